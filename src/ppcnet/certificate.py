@@ -1,0 +1,197 @@
+"""The theorem's constants (thm:main), computed as its proof constructs them.
+
+z_low, z_high, D (eq:interval_invariance), ebar_i = h_i D (eq:ehat_bound),
+d0_i, the largest admissible dbar_i of eq:d_condition, beta_i
+(eq:beta_proof), vbar_i (eq:velocity_bound), tau_q (eq:follower_dwell,
+eq:leader_dwell), sbar_i (eq:sbar), sigma_min(W) and the leader-following
+bound eq:leader_result.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .graph import LEADER
+from .scenario import Scenario
+
+#: dbar_i is taken this fraction below the supremum of eq:d_condition, whose
+#: inequalities are strict.
+DBAR_MARGIN = 1e-6
+
+
+def phi_t_one_minus(x: float) -> float:
+    """phi_T(1 - x) for x in (0, 2), without cancellation near the barrier."""
+    return 0.5 * math.log((2.0 - x) / x) / (x * (2.0 - x))
+
+
+def d_condition_sides(d: float, h: float, k: float, ebar: float, rho0: float, rho_inf: float,
+                      decay: float, theta: float) -> tuple[float, float]:
+    """Left and right sides of eq:d_condition at dbar_i = d."""
+    lhs = h * k / (ebar + d) * phi_t_one_minus(d / rho_inf)
+    rhs = decay * (rho0 - rho_inf) + theta * max(ebar + d - rho_inf, 0.0)
+    return lhs, rhs
+
+
+@dataclass(frozen=True)
+class FollowerConstants:
+    id: int
+    h: float
+    delta: float
+    e0: float
+    ebar: float
+    d0: float
+    dbar_sup: float
+    dbar: float
+    beta: float
+    vbar: float
+    tau: float
+    sbar: float
+    in_neighbours: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class Certificate:
+    scenario: str
+    z_low: float
+    z_high: float
+    D: float
+    vbar0: float
+    tau0: float
+    sigma_min: float
+    followers: tuple[FollowerConstants, ...]
+    leader_bound_0: float
+    leader_bound_inf: float
+    bounds_estimated: bool
+    rate_estimated: bool
+
+    @property
+    def sbar(self) -> dict[int, float]:
+        return {f.id: f.sbar for f in self.followers}
+
+    def leader_bound(self, rho: np.ndarray) -> np.ndarray:
+        """eq:leader_result: ||rho(t) + Delta + sbar||_2 / sigma_min(W); rho is (N, T)."""
+        extra = np.array([f.delta + f.sbar for f in self.followers])[:, None]
+        return np.linalg.norm(rho + extra, axis=0) / self.sigma_min
+
+    def to_dict(self) -> dict:
+        return {
+            "scenario": self.scenario,
+            "z_low": self.z_low, "z_high": self.z_high, "D": self.D,
+            "leader": {"vbar0": self.vbar0, "tau0": _num(self.tau0),
+                       "bounds_estimated": self.bounds_estimated,
+                       "rate_estimated": self.rate_estimated},
+            "sigma_min_W": self.sigma_min,
+            "followers": {str(f.id): {
+                "h": f.h, "Delta": f.delta, "e0": f.e0, "ebar": f.ebar, "d0": f.d0,
+                "dbar_sup": f.dbar_sup, "dbar": f.dbar, "beta": f.beta, "vbar": f.vbar,
+                "tau": _num(f.tau), "sbar": f.sbar, "Q": list(f.in_neighbours)}
+                for f in self.followers},
+            "leader_bound": {"t0": self.leader_bound_0, "t_inf": self.leader_bound_inf},
+        }
+
+
+def _num(x: float):
+    return None if math.isinf(x) else x
+
+
+def _dbar_sup(h, k, ebar, d0, rho0, rho_inf, decay, theta) -> float:
+    """Supremum of the d in (0, min(d0, rho_inf)) satisfying eq:d_condition.
+
+    The left side decreases and the right side does not decrease in d, so
+    the admissible set is an interval (0, d*); d* is found by bisection on
+    log d."""
+    top = min(d0, rho_inf)
+
+    def ok(d: float) -> bool:
+        lhs, rhs = d_condition_sides(d, h, k, ebar, rho0, rho_inf, decay, theta)
+        return lhs > rhs
+
+    if ok(top * (1.0 - 1e-15)):
+        return top
+    lo, hi = math.log(top) - 700.0, math.log(top)
+    lo = max(lo, math.log(5e-324) + 1.0)
+    if not ok(math.exp(lo)):
+        return 0.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if ok(math.exp(mid)):
+            lo = mid
+        else:
+            hi = mid
+    return math.exp(lo)
+
+
+def certify(sc: Scenario) -> Certificate:
+    z_init = sc.initial_state()
+    follower_z = [z_init[i] for i in sc.graph.ids]
+    z_low = min(sc.leader.z_min, *follower_z)
+    z_high = max(sc.leader.z_max, *follower_z)
+    D = z_high - z_low
+    vbar0 = sc.leader.max_rate
+    tau0 = sc.leader_threshold / vbar0 if vbar0 > 0 else math.inf
+    e0 = sc.initial_errors()
+    h = dict(zip(sc.graph.ids, sc.graph.h))
+
+    partial = {}
+    for fid in sc.graph.ids:
+        f = sc.follower[fid]
+        ebar = h[fid] * D
+        d0 = f.rho0 - abs(e0[fid])
+        sup = _dbar_sup(h[fid], f.gain, ebar, d0, f.rho0, f.rho_inf, f.decay, f.theta)
+        dbar = sup * (1.0 - DBAR_MARGIN)
+        # beta = ebar / (ebar + dbar); phi_T(beta) without cancellation
+        beta = ebar / (ebar + dbar)
+        one_minus = dbar / (ebar + dbar)
+        phi = phi_t_one_minus(one_minus) if ebar > 0 else 0.0
+        vbar = f.gain / f.rho_inf * phi
+        tau = f.threshold / vbar if vbar > 0 else math.inf
+        partial[fid] = (ebar, d0, sup, dbar, beta, vbar, tau)
+
+    taus = {LEADER: tau0, **{fid: partial[fid][6] for fid in sc.graph.ids}}
+    out = []
+    for fid in sc.graph.ids:
+        f = sc.follower[fid]
+        q_in = tuple(sorted(sc.graph.in_weights(fid)))
+        terms = 0.0
+        for q in q_in:
+            x = f.theta * taus[q]
+            terms += 1.0 if math.isinf(x) else 1.0 / -math.expm1(-x)
+        sbar = sc.delta[fid] * terms
+        ebar, d0, sup, dbar, beta, vbar, tau = partial[fid]
+        out.append(FollowerConstants(fid, float(h[fid]), sc.delta[fid], e0[fid], ebar, d0, sup,
+                                     dbar, beta, vbar, tau, sbar, q_in))
+
+    sigma = sc.graph.sigma_min
+    extra = np.array([c.delta + c.sbar for c in out])
+    rho0 = np.array([sc.follower[i].rho0 for i in sc.graph.ids])
+    rinf = np.array([sc.follower[i].rho_inf for i in sc.graph.ids])
+    return Certificate(sc.name, z_low, z_high, D, vbar0, tau0, sigma, tuple(out),
+                       float(np.linalg.norm(rho0 + extra) / sigma),
+                       float(np.linalg.norm(rinf + extra) / sigma),
+                       sc.leader.bounds_estimated, sc.leader.rate_estimated)
+
+
+def format_table(cert: Certificate) -> str:
+    est = lambda flag: " (estimated)" if flag else ""  # noqa: E731
+    lines = [
+        f"certificate for scenario '{cert.scenario}' (thm:main)",
+        f"  z_low = {cert.z_low:.6g}, z_high = {cert.z_high:.6g}, D = {cert.D:.6g}"
+        f"{est(cert.bounds_estimated)}",
+        f"  leader: vbar_0 = {cert.vbar0:.6g}{est(cert.rate_estimated)}, tau_0 = {cert.tau0:.6g} s",
+        f"  sigma_min(W) = {cert.sigma_min:.7f}",
+        "",
+        f"  {'i':>3} {'h_i':>6} {'Delta_i':>9} {'e_i(0)':>9} {'ebar_i':>8} {'d0_i':>8} "
+        f"{'sup dbar_i':>11} {'dbar_i':>11} {'beta_i':>12} {'vbar_i':>10} {'tau_i':>10} {'sbar_i':>10}",
+    ]
+    for f in cert.followers:
+        lines.append(
+            f"  {f.id:>3} {f.h:>6.3g} {f.delta:>9.4g} {f.e0:>9.4g} {f.ebar:>8.4g} {f.d0:>8.4g} "
+            f"{f.dbar_sup:>11.4e} {f.dbar:>11.4e} {f.beta:>12.9f} {f.vbar:>10.4e} "
+            f"{f.tau:>10.4e} {f.sbar:>10.4e}")
+    lines += ["",
+              f"  eq:leader_result: ||z - 1 z_0|| <= {cert.leader_bound_0:.6g} at t = 0, "
+              f"-> {cert.leader_bound_inf:.6g} as t -> inf"]
+    return "\n".join(lines)

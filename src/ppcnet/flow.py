@@ -1,0 +1,312 @@
+"""The flow of one follower between receptions, integrated exactly enough.
+
+Between two receptions at follower i every held sample is constant
+(eq:sample_hold), so z_i follows the scalar ODE
+
+    dz_i/dt = u_i = -(k_i / varrho_i(t)) phi_T((h_i z_i - r_i) / varrho_i(t))
+
+with r_i = sum_j a_ij zhat_j + b_i zhat_0 held, varrho_i = rho_i + s_i,
+rho_i from eq:rho and s_i decaying by eq:s_flow (eq:consensus_dynamics,
+eq:ehat_flow). The equation is stiff near the barrier |xi_i| -> 1, so it is
+integrated with an adaptive Dormand-Prince 5(4) pair whose trial stages are
+rejected (and the step shrunk) whenever one would leave (-1, 1); its fourth
+order dense output locates trigger crossings inside a step.
+
+Everything here is pure: no clock, no I/O. Both the node cores (node.py) and
+the reference simulator (reference.py) drive these objects.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import NamedTuple
+
+# Dormand-Prince 5(4) tableau and Shampine's dense output, as in Dormand &
+# Prince (1980) and scipy.integrate.RK45.
+_A21 = 1 / 5
+_A31, _A32 = 3 / 40, 9 / 40
+_A41, _A42, _A43 = 44 / 45, -56 / 15, 32 / 9
+_A51, _A52, _A53, _A54 = 19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729
+_A61, _A62, _A63, _A64, _A65 = 9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656
+_B1, _B3, _B4, _B5, _B6 = 35 / 384, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84
+_C2, _C3, _C4, _C5 = 1 / 5, 3 / 10, 4 / 5, 8 / 9
+_E1, _E3, _E4, _E5, _E6, _E7 = (
+    -71 / 57600, 71 / 16695, -71 / 1920, 17253 / 339200, -22 / 525, 1 / 40)
+_P = (
+    (1.0, -8048581381 / 2820520608, 8663915743 / 2820520608, -12715105075 / 11282082432),
+    (0.0, 0.0, 0.0, 0.0),
+    (0.0, 131558114200 / 32700410799, -68118460800 / 10900136933, 87487479700 / 32700410799),
+    (0.0, -1754552775 / 470086768, 14199869525 / 1410260304, -10690763975 / 1880347072),
+    (0.0, 127303824393 / 49829197408, -318862633887 / 49829197408,
+     701980252875 / 199316789632),
+    (0.0, -282668133 / 205662961, 2019193451 / 616988883, -1453857185 / 822651844),
+    (0.0, 40617522 / 29380423, -110615467 / 29380423, 69997945 / 29380423),
+)
+
+#: Contacts within this relative distance of a threshold count as reaching it.
+#: eq:trigger_rule fires on ``|z - zhat| >= c``; the paper's data put some
+#: extrema exactly on the threshold lattice (z_0 = sin(0.5 t) touches 1 when
+#: zhat_0 = 0.99), so whether such a tangential contact fires would otherwise
+#: depend on round-off. Comparing against ``c (1 - TRIGGER_RTOL)`` makes every
+#: contact up to round-off fire, deterministically, in every mode.
+TRIGGER_RTOL = 1e-9
+
+DEFAULT_RTOL = 1e-9
+DEFAULT_ATOL = 1e-11
+
+
+def effective_threshold(c: float) -> float:
+    return c * (1.0 - TRIGGER_RTOL)
+
+
+class BarrierError(ArithmeticError):
+    """A trial stage would leave the barrier domain (-1, 1)."""
+
+
+@dataclass(frozen=True, slots=True)
+class FollowerLaw:
+    """The constants of follower i's closed loop."""
+
+    gain: float      # k_i
+    h: float         # h_i = sum_j a_ij + b_i
+    rho0: float      # rho_i^0
+    rho_inf: float   # rho_i^inf
+    decay: float     # l_i
+    theta: float     # theta_i
+
+
+class Step(NamedTuple):
+    """One accepted step [t0, t0 + h] with its dense output."""
+
+    t0: float
+    h: float
+    z0: float
+    z1: float
+    f0: float
+    f1: float
+    q0: float
+    q1: float
+    q2: float
+    q3: float
+
+    @property
+    def t1(self) -> float:
+        return self.t0 + self.h
+
+    def z_at(self, t: float) -> float:
+        th = (t - self.t0) / self.h
+        return self.z0 + self.h * th * (self.q0 + th * (self.q1 + th * (self.q2 + th * self.q3)))
+
+
+class FollowerFlow:
+    """Adaptive integration of one follower's held-input flow.
+
+    ``reset(t, z, r, s)`` starts a segment (new held inputs r, correction s at
+    t); ``step(t_end)`` takes one accepted step and returns it; ``land(step,
+    t)`` recomputes the state at an interior instant with one exact sub-step
+    from the step's start (5th order, not the dense output), which is where a
+    reception starts the next segment.
+    """
+
+    __slots__ = ("law", "rtol", "atol", "t", "z", "f", "r", "s_seg", "t_seg",
+                 "h_next", "n_steps", "n_rejected", "_a", "_ninv")
+
+    def __init__(self, law: FollowerLaw, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL):
+        self.law = law
+        self.rtol = rtol
+        self.atol = atol
+        self._a = law.rho0 - law.rho_inf
+        self.n_steps = 0
+        self.n_rejected = 0
+        self.h_next = 0.0
+        self.t = self.z = self.f = self.r = self.s_seg = self.t_seg = 0.0
+
+    # -- closed-loop quantities -------------------------------------------------
+    def varrho(self, t: float) -> float:
+        """varrho_i = rho_i + s_i in the current segment."""
+        law = self.law
+        return (self._a * math.exp(-law.decay * t) + law.rho_inf
+                + self.s_seg * math.exp(-law.theta * (t - self.t_seg)))
+
+    def s_at(self, t: float) -> float:
+        return self.s_seg * math.exp(-self.law.theta * (t - self.t_seg))
+
+    def ehat(self, z: float) -> float:
+        return self.law.h * z - self.r
+
+    def rate(self, t: float, z: float) -> float:
+        """u_i(t) of eq:consensus_dynamics; raises BarrierError outside (-1, 1)."""
+        law = self.law
+        vr = (self._a * math.exp(-law.decay * t) + law.rho_inf
+              + self.s_seg * math.exp(-law.theta * (t - self.t_seg)))
+        xi = (law.h * z - self.r) / vr
+        if not -1.0 < xi < 1.0:
+            raise BarrierError(xi)
+        return -(law.gain / vr) * (math.atanh(xi) / (1.0 - xi * xi))
+
+    def stiffness(self, t: float, z: float) -> float:
+        """|d u_i / d z_i| = (k_i h_i / varrho^2) phi_T'(xi)."""
+        law = self.law
+        vr = self.varrho(t)
+        xi = (law.h * z - self.r) / vr
+        w = 1.0 - xi * xi
+        return law.gain * law.h / (vr * vr) * (1.0 + 2.0 * xi * math.atanh(xi)) / (w * w)
+
+    # -- segments and steps -----------------------------------------------------
+    def reset(self, t: float, z: float, r: float, s: float) -> None:
+        """Start a segment at t: held inputs r, correction term s (after eq:s_reset)."""
+        self.t, self.z, self.r, self.s_seg, self.t_seg = t, z, r, s, t
+        self.f = self.rate(t, z)
+        # a jump in the inputs restarts the transient: size the first step
+        # from the local time constant rather than from the last segment.
+        h0 = 0.1 / self.stiffness(t, z)
+        if self.h_next <= 0.0 or h0 < self.h_next:
+            self.h_next = h0
+
+    def _trial(self, t: float, z: float, f0: float, h: float):
+        """One Dormand-Prince step of size h from (t, z); raises BarrierError."""
+        law = self.law
+        a, rinf, decay, theta = self._a, law.rho_inf, law.decay, law.theta
+        gain, hh, r, s_seg, t_seg = law.gain, law.h, self.r, self.s_seg, self.t_seg
+        exp, atanh = math.exp, math.atanh
+
+        def rate(tt: float, zz: float) -> float:  # eq:consensus_dynamics, inlined
+            vr = a * exp(-decay * tt) + rinf + s_seg * exp(-theta * (tt - t_seg))
+            xi = (hh * zz - r) / vr
+            if not -1.0 < xi < 1.0:
+                raise BarrierError(xi)
+            return -(gain / vr) * (atanh(xi) / (1.0 - xi * xi))
+
+        k2 = rate(t + _C2 * h, z + h * (_A21 * f0))
+        k3 = rate(t + _C3 * h, z + h * (_A31 * f0 + _A32 * k2))
+        k4 = rate(t + _C4 * h, z + h * (_A41 * f0 + _A42 * k2 + _A43 * k3))
+        k5 = rate(t + _C5 * h, z + h * (_A51 * f0 + _A52 * k2 + _A53 * k3 + _A54 * k4))
+        k6 = rate(t + h, z + h * (_A61 * f0 + _A62 * k2 + _A63 * k3 + _A64 * k4 + _A65 * k5))
+        z1 = z + h * (_B1 * f0 + _B3 * k3 + _B4 * k4 + _B5 * k5 + _B6 * k6)
+        k7 = rate(t + h, z1)
+        return z1, k2, k3, k4, k5, k6, k7
+
+    def step(self, t_end: float) -> Step:
+        """Take one accepted adaptive step from the current state, not past t_end."""
+        t, z, f0 = self.t, self.z, self.f
+        h = min(self.h_next, t_end - t)
+        if h <= 0.0:
+            raise ValueError(f"step at t={t} with t_end={t_end}")
+        while True:
+            try:
+                z1, k2, k3, k4, k5, k6, k7 = self._trial(t, z, f0, h)
+            except BarrierError:
+                self.n_rejected += 1
+                h *= 0.25
+                continue
+            err = h * abs(_E1 * f0 + _E3 * k3 + _E4 * k4 + _E5 * k5 + _E6 * k6 + _E7 * k7)
+            scale = self.atol + self.rtol * max(abs(z), abs(z1))
+            errn = err / scale
+            if errn <= 1.0:
+                fac = 10.0 if errn == 0.0 else min(10.0, 0.9 * errn ** -0.2)
+                self.h_next = h * fac
+                break
+            self.n_rejected += 1
+            h *= max(0.2, 0.9 * errn ** -0.2)
+        t1 = t + h
+        if t_end - t1 <= 1e-12 * max(1.0, abs(t_end)):
+            t1 = t_end
+        self.t, self.z, self.f = t1, z1, k7
+        self.n_steps += 1
+        return self._dense(t, z, f0, t1 - t, (z1, k2, k3, k4, k5, k6, k7))
+
+    def land(self, step: Step, t: float) -> Step:
+        """Cut ``step`` at t in [step.t0, step.t1] and make z(t) the current
+        state, by one exact sub-step from step.t0 (5th order, not the dense
+        output): a reception at t starts the next segment there. Returns the
+        sub-step [step.t0, t]."""
+        if t >= step.t1:
+            self.t, self.z, self.f = step.t1, step.z1, step.f1
+            return step
+        h = t - step.t0
+        if h <= 0.0:
+            self.t, self.z, self.f = step.t0, step.z0, step.f0
+            return Step(step.t0, 0.0, step.z0, step.z0, step.f0, step.f0, step.f0, 0.0, 0.0, 0.0)
+        sub = self._dense(step.t0, step.z0, step.f0, h, self._trial(step.t0, step.z0, step.f0, h))
+        self.t, self.z, self.f = t, sub.z1, sub.f1
+        return sub
+
+    @staticmethod
+    def _dense(t: float, z: float, f0: float, h: float, stages) -> Step:
+        z1, _k2, k3, k4, k5, k6, k7 = stages
+        p = _P
+        q1 = p[0][1] * f0 + p[2][1] * k3 + p[3][1] * k4 + p[4][1] * k5 + p[5][1] * k6 + p[6][1] * k7
+        q2 = p[0][2] * f0 + p[2][2] * k3 + p[3][2] * k4 + p[4][2] * k5 + p[5][2] * k6 + p[6][2] * k7
+        q3 = p[0][3] * f0 + p[2][3] * k3 + p[3][3] * k4 + p[4][3] * k5 + p[5][3] * k6 + p[6][3] * k7
+        return Step(t, h, z, z1, f0, k7, f0, q1, q2, q3)
+
+
+def first_crossing(step: Step, t_from: float, zhat: float, c_eff: float) -> float | None:
+    """First t in [t_from, step.t1] with |z(t) - zhat| >= c_eff on the dense
+    output of ``step`` (eq:trigger_rule), or None.
+
+    A crossing at the step's end, or at an interior extremum (derivative sign
+    change), is bracketed and refined by the Illinois method.
+    """
+    t0, h = step.t0, step.h
+    lo = (t_from - t0) / h if t_from > t0 else 0.0
+    if lo >= 1.0:
+        return None
+    z0, q0, q1, q2, q3 = step.z0, step.q0, step.q1, step.q2, step.q3
+
+    def g(th: float) -> float:
+        return abs(z0 + h * th * (q0 + th * (q1 + th * (q2 + th * q3))) - zhat) - c_eff
+
+    def dz(th: float) -> float:
+        return q0 + th * (2.0 * q1 + th * (3.0 * q2 + th * 4.0 * q3))
+
+    g_lo = g(lo)
+    if g_lo >= 0.0:
+        return t0 + lo * h
+    hi = 1.0
+    g_hi = g(hi)
+    if g_hi < 0.0:
+        d_lo, d_hi = dz(lo), dz(1.0)
+        if d_lo * d_hi >= 0.0:
+            return None
+        # an extremum of z inside: find it, see whether it reaches the threshold
+        a, b = lo, 1.0
+        for _ in range(60):
+            m = 0.5 * (a + b)
+            if dz(m) * d_lo > 0.0:
+                a = m
+            else:
+                b = m
+            if b - a < 1e-15:
+                break
+        hi = 0.5 * (a + b)
+        g_hi = g(hi)
+        if g_hi < 0.0:
+            return None
+    return t0 + h * _bracketed_root(g, lo, hi, g_lo, g_hi, 1e-15 * (abs(zhat) + c_eff))
+
+
+def _bracketed_root(g, a: float, b: float, ga: float, gb: float, gtol: float) -> float:
+    """Root of g in [a, b] with ga < 0 <= gb by the Illinois method; returns
+    the end b, where g >= 0, once g(b) < gtol or the bracket is at round-off."""
+    side = 0
+    gb_true = gb
+    for _ in range(80):
+        if gb_true < gtol or b - a <= 1e-15:
+            break
+        c = (a * gb - b * ga) / (gb - ga)
+        if not a < c < b:
+            c = 0.5 * (a + b)
+        gc = g(c)
+        if gc >= 0.0:
+            b, gb, gb_true = c, gc, gc
+            if side == 1:
+                ga *= 0.5
+            side = 1
+        else:
+            a, ga = c, gc
+            if side == -1:
+                gb *= 0.5
+            side = -1
+    return b

@@ -1,0 +1,98 @@
+"""The augmented communication graph (Notation and Preliminaries).
+
+Followers are indexed by position k = 0..N-1 in ``ids`` (sorted follower
+ids); node 0 is the leader. ``A[k, m] = a_ij`` (i = ids[k] receives from
+j = ids[m]), ``b[k] = b_i``, L, B, W = L + B, h_i, Q_i and Delta_i (eq:Delta).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+LEADER = 0
+
+
+@dataclass(frozen=True)
+class Graph:
+    ids: tuple[int, ...]                         # follower ids, sorted
+    edges: tuple[tuple[int, int, float], ...]    # (from, to, weight)
+
+    @cached_property
+    def index(self) -> dict[int, int]:
+        return {node: k for k, node in enumerate(self.ids)}
+
+    @cached_property
+    def n(self) -> int:
+        return len(self.ids)
+
+    @cached_property
+    def A(self) -> np.ndarray:
+        a = np.zeros((self.n, self.n))
+        for src, dst, w in self.edges:
+            if src != LEADER:
+                a[self.index[dst], self.index[src]] = w
+        return a
+
+    @cached_property
+    def b(self) -> np.ndarray:
+        b = np.zeros(self.n)
+        for src, dst, w in self.edges:
+            if src == LEADER:
+                b[self.index[dst]] = w
+        return b
+
+    @cached_property
+    def L(self) -> np.ndarray:
+        return np.diag(self.A.sum(axis=1)) - self.A
+
+    @cached_property
+    def B(self) -> np.ndarray:
+        return np.diag(self.b)
+
+    @cached_property
+    def W(self) -> np.ndarray:
+        return self.L + self.B
+
+    @cached_property
+    def h(self) -> np.ndarray:
+        """h_i = sum_j a_ij + b_i (the diagonal of H)."""
+        return self.A.sum(axis=1) + self.b
+
+    @cached_property
+    def sigma_min(self) -> float:
+        """Smallest singular value of W (eq:leader_result)."""
+        return float(np.linalg.svd(self.W, compute_uv=False).min())
+
+    def in_weights(self, node: int) -> dict[int, float]:
+        """{q: weight} over Q_i, the nodes node i receives from (leader as 0)."""
+        return {src: w for src, dst, w in self.edges if dst == node}
+
+    def out_neighbours(self, node: int) -> tuple[int, ...]:
+        return tuple(sorted(dst for src, dst, _ in self.edges if src == node))
+
+    def delta(self, thresholds: dict[int, float]) -> np.ndarray:
+        """eq:Delta: Delta_i = sum_j a_ij c_j + b_i c_0, for all followers."""
+        return np.array([sum(w * thresholds[q] for q, w in self.in_weights(i).items())
+                         for i in self.ids])
+
+    def unreachable(self) -> list[int]:
+        """Followers with no directed path from the leader (Assumption ass:graph)."""
+        out: dict[int, list[int]] = {}
+        for src, dst, _ in self.edges:
+            out.setdefault(src, []).append(dst)
+        seen = {LEADER}
+        todo = deque([LEADER])
+        while todo:
+            for nxt in out.get(todo.popleft(), ()):
+                if nxt not in seen:
+                    seen.add(nxt)
+                    todo.append(nxt)
+        return [i for i in self.ids if i not in seen]
+
+    def e(self, z: np.ndarray, z0) -> np.ndarray:
+        """eq:actual_error_stacked: e = W (z - 1 z_0); z is (N,) or (N, T)."""
+        return self.W @ (z - z0)

@@ -1,0 +1,138 @@
+"""Metrics and the theory audit, shared by every mode.
+
+Everything is computed from ``Samples`` (signals on a grid) and the event
+lists, so a reference trace and an emulated run are measured identically.
+Violations are counted over grid samples (follower, instant):
+eq:sampled_local |ehat_i| < rho_i + s_i, eq:actual_local
+|e_i| < rho_i + Delta_i + s_i, eq:s_result s_i <= sbar_i, and over instants
+for eq:leader_result.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+
+import numpy as np
+
+from .certificate import Certificate
+from .graph import LEADER
+from .performance import phi_t, rho
+from .scenario import Scenario
+from .trace import Broadcast, Samples, Update
+
+
+def signals(sc: Scenario, smp: Samples) -> dict[str, np.ndarray]:
+    """Derived signals: ehat, e, rho, u, normalized errors, leader error."""
+    g = sc.graph
+    rho_t = np.vstack([rho(smp.t, sc.follower[i].rho0, sc.follower[i].rho_inf,
+                           sc.follower[i].decay) for i in g.ids])
+    # eq:sampled_error_stacked: ehat = H z - A zhat - b zhat_0
+    ehat = g.h[:, None] * smp.z - g.A @ smp.zhat - g.b[:, None] * smp.zhat0[None, :]
+    e = g.e(smp.z, smp.z0[None, :])                      # eq:actual_error_stacked
+    delta = np.array([sc.delta[i] for i in g.ids])[:, None]
+    varrho = rho_t + smp.s
+    gain = np.array([sc.follower[i].gain for i in g.ids])[:, None]
+    xi_hat = ehat / varrho
+    inside = np.abs(xi_hat) < 1.0
+    u = np.where(inside, -(gain / varrho) * phi_t(np.where(inside, xi_hat, 0.0)), np.nan)
+    return {
+        "rho": rho_t, "ehat": ehat, "e": e, "u": u,
+        "sampled_norm": np.abs(ehat) / varrho,
+        "continuous_norm": np.abs(e) / (varrho + delta),
+        "leader_error": np.linalg.norm(smp.z - smp.z0[None, :], axis=0),
+    }
+
+
+def event_stats(sc: Scenario, broadcasts: list[Broadcast], updates: list[Update]) -> dict:
+    nodes = [LEADER, *sc.graph.ids]
+    post = Counter(b.node for b in broadcasts if b.t > 0.0)
+    times: dict[int, list[float]] = {q: [] for q in nodes}
+    for b in sorted(broadcasts, key=lambda b: (b.t, b.node)):
+        times.setdefault(b.node, []).append(b.t)
+    per_node_gap = {}
+    for q in nodes:
+        gaps = np.diff(times[q]) if len(times[q]) > 1 else np.array([])
+        per_node_gap[str(q)] = float(gaps.min()) if gaps.size else None
+    finite = [v for v in per_node_gap.values() if v is not None]
+    adverse = Counter(u.node for u in updates if u.adverse)
+    return {
+        "transmissions": {"total": int(sum(post.values())),
+                          "per_node": {str(q): int(post.get(q, 0)) for q in nodes}},
+        "min_inter_event": {"overall": min(finite) if finite else None, "per_node": per_node_gap},
+        "adverse_receptions": {str(i): int(adverse.get(i, 0)) for i in sc.graph.ids},
+    }
+
+
+def summarize(sc: Scenario, cert: Certificate, smp: Samples, broadcasts: list[Broadcast],
+              updates: list[Update], mode: str, wall_time: float) -> dict:
+    """The summary (the keys of ``ppcnet simulate --json``)."""
+    sig = signals(sc, smp)
+    sbar = np.array([cert.sbar[i] for i in sc.graph.ids])[:, None]
+    bound = cert.leader_bound(sig["rho"])
+    sampled = sig["sampled_norm"]
+    continuous = sig["continuous_norm"]
+    sampled_bad = ~(sampled < 1.0)          # NaN counts as a violation
+    continuous_bad = ~(continuous < 1.0)
+    s_bad = smp.s > sbar
+    leader_bad = sig["leader_error"] > bound
+    out = {
+        "scenario": sc.name,
+        "mode": mode,
+        "horizon": sc.horizon,
+        "wall_time": wall_time,
+        **event_stats(sc, broadcasts, updates),
+        "max_normalized": {"sampled": _max(sampled), "continuous": _max(continuous)},
+        "max_s": {str(i): float(smp.s[k].max()) for k, i in enumerate(sc.graph.ids)},
+        "violations": {"sampled": int(sampled_bad.sum()), "continuous": int(continuous_bad.sum()),
+                       "s_bound": int(s_bad.sum()), "leader_bound": int(leader_bad.sum())},
+        "leader_error": {"max": float(sig["leader_error"].max()),
+                         "final": float(sig["leader_error"][-1])},
+    }
+    ordered = {k: out[k] for k in ("scenario", "mode", "horizon", "wall_time", "transmissions",
+                                   "min_inter_event", "max_normalized", "max_s",
+                                   "adverse_receptions", "violations", "leader_error")}
+    return ordered
+
+
+def _max(a: np.ndarray) -> float:
+    return math.nan if np.isnan(a).any() else float(a.max())
+
+
+def format_summary(summary: dict, cert: Certificate | None = None) -> str:
+    tx = summary["transmissions"]
+    gap = summary["min_inter_event"]
+    v = summary["violations"]
+    held = all(n == 0 for n in v.values())
+    lines = [
+        f"scenario '{summary['scenario']}'  mode {summary['mode']}  horizon {summary['horizon']:g} s"
+        f"  wall {summary['wall_time']:.3f} s",
+        f"  transmissions after t=0: {tx['total']}   min inter-event time: "
+        f"{_fmt(gap['overall'])} s",
+        "",
+        f"  {'node':>4} {'tx':>6} {'min gap [s]':>12} {'max s_i':>10} {'sbar_i':>10} {'adverse':>8}",
+    ]
+    for node, count in tx["per_node"].items():
+        s = summary["max_s"].get(node)
+        sbar = cert.sbar.get(int(node)) if cert and node != "0" else None
+        adv = summary["adverse_receptions"].get(node)
+        lines.append(f"  {node:>4} {count:>6} {_fmt(gap['per_node'][node]):>12} "
+                     f"{_fmt(s):>10} {_fmt(sbar):>10} {'' if adv is None else adv:>8}")
+    mn = summary["max_normalized"]
+    le = summary["leader_error"]
+    lines += [
+        "",
+        f"  max |ehat_i|/(rho_i+s_i) = {mn['sampled']:.6f}   "
+        f"max |e_i|/(rho_i+Delta_i+s_i) = {mn['continuous']:.6f}",
+        f"  ||z - 1 z_0||: max {le['max']:.6g}, final {le['final']:.6g}",
+        f"  audit: eq:sampled_local {v['sampled']}, eq:actual_local {v['continuous']}, "
+        f"s_i <= sbar_i {v['s_bound']}, eq:leader_result {v['leader_bound']} violations -> "
+        + ("all bounds held" if held else "BOUNDS VIOLATED"),
+    ]
+    return "\n".join(lines)
+
+
+def _fmt(x) -> str:
+    if x is None:
+        return "-"
+    return f"{x:.6g}"

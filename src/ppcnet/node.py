@@ -1,0 +1,259 @@
+"""Sans-IO node cores: the protocol of one node, driven from outside.
+
+A core never reads a clock, sleeps or does I/O. Its driver calls
+
+* ``start()`` once: the t = 0 broadcast (all nodes transmit at t = 0);
+* ``advance(now)``: fire every own trigger up to ``now`` (eq:trigger_rule),
+  returning the broadcasts, each stamped with its exact crossing instant;
+* ``receive(samples, now)`` (followers): integrate to ``now``, apply all the
+  samples received at that instant together (eq:sample_reset), evaluate the
+  adverse-reception rule and reset s_i (eq:s_reset), restart the flow;
+* ``next_deadline()``: the exact instant of the next own trigger if nothing
+  arrives before it (``inf`` if none before the horizon).
+
+The same core runs under the virtual clock, the scaled wall clock, in one
+process or many.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .flow import DEFAULT_ATOL, DEFAULT_RTOL, FollowerFlow, FollowerLaw, Step, effective_threshold, first_crossing
+from .leader import LeaderTrajectory, next_crossing
+from .performance import phi_t, rho
+from .trace import Broadcast
+
+
+@dataclass(frozen=True, slots=True)
+class Sample:
+    """A received broadcast: ``sender``'s state ``value`` sent at ``t_sent``."""
+
+    sender: int
+    value: float
+    seq: int = 0
+    t_sent: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class Reception:
+    """What applying samples did at a follower (eq:s_reset)."""
+
+    t: float
+    senders: tuple[int, ...]
+    ehat_before: float
+    ehat_after: float
+    s_before: float
+    s_after: float
+
+    @property
+    def adverse(self) -> bool:
+        return self.s_after > self.s_before
+
+
+class LeaderCore:
+    """Node 0: broadcasts z_0(t) whenever it drifts by c_0 from its last sample."""
+
+    node = 0
+
+    def __init__(self, trajectory: LeaderTrajectory, threshold: float, horizon: float):
+        self.trajectory = trajectory
+        self.c_eff = effective_threshold(threshold)
+        self.horizon = horizon
+        self.zhat = trajectory(0.0)
+        self.seq = 0
+        self._deadline = math.inf
+        self.t = 0.0
+
+    def start(self) -> list[Broadcast]:
+        self.zhat = self.trajectory(0.0)
+        self._plan(0.0)
+        return [Broadcast(0.0, 0, self.zhat, 0)]
+
+    def _plan(self, t: float) -> None:
+        nxt = next_crossing(self.trajectory, t, self.zhat, self.c_eff, self.horizon)
+        self._deadline = math.inf if nxt is None else nxt
+
+    def next_deadline(self) -> float:
+        return self._deadline
+
+    def advance(self, now: float) -> list[Broadcast]:
+        out = []
+        while self._deadline <= now:
+            t = self._deadline
+            self.seq += 1
+            self.zhat = self.trajectory(t)
+            out.append(Broadcast(t, 0, self.zhat, self.seq))
+            self._plan(t)
+        self.t = max(self.t, now)
+        return out
+
+    def state(self, now: float) -> float:
+        return self.trajectory(now)
+
+
+class FollowerCore:
+    """Follower i: held samples, barrier control, correction term, trigger."""
+
+    def __init__(self, node: int, law: FollowerLaw, threshold: float, delta: float,
+                 weights: dict[int, float], z0: float, initial_samples: dict[int, float],
+                 horizon: float, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
+                 lookahead: float = math.inf):
+        self.node = node
+        self.lookahead = lookahead
+        self.law = law
+        self.c_eff = effective_threshold(threshold)
+        self.delta = delta                    # Delta_i (eq:Delta)
+        self.weights = dict(weights)          # a_ij, b_i over Q_i
+        self.held = {q: initial_samples[q] for q in self.weights}
+        self.horizon = horizon
+        self.flow = FollowerFlow(law, rtol, atol)
+        self.flow.reset(0.0, z0, self._r(), 0.0)
+        self.zhat = z0
+        self.seq = 0
+        self.t = 0.0                          # the core has been advanced to here
+        self._steps: list[Step] = []          # look-ahead steps from about self.t on
+        self._search_from = 0.0               # own trigger search starts here ...
+        self._scan = 0                        # ... in this look-ahead step
+        self._deadline: float | None = None
+        self._exact = False                   # _deadline is a trigger, not a look-ahead end
+        self.receptions: list[Reception] = []
+
+    def _r(self) -> float:
+        return sum(w * self.held[q] for q, w in self.weights.items())
+
+    # -- the driver's interface ------------------------------------------------------
+    def start(self) -> list[Broadcast]:
+        return [Broadcast(0.0, self.node, self.zhat, 0)]
+
+    def next_deadline(self) -> float:
+        """The exact instant of the next own trigger if nothing arrives before,
+        or, when none lies within ``lookahead`` simulated seconds, the end of
+        the integrated look-ahead (the core then just integrates further when
+        advanced there; a small look-ahead bounds the integration wasted by
+        receptions arriving first)."""
+        if self._deadline is None:
+            self._deadline, self._exact = self._find_trigger()
+        return self._deadline
+
+    def advance(self, now: float) -> list[Broadcast]:
+        out = []
+        while self.next_deadline() <= now:
+            t = self._deadline
+            self._deadline = None
+            if not self._exact:
+                continue
+            step = self._steps[self._scan]
+            self.seq += 1
+            self.zhat = step.z_at(t)
+            out.append(Broadcast(t, self.node, self.zhat, self.seq))
+            self._search_from = t
+        if now > self.t:
+            self.t = now
+            # forget look-ahead steps wholly before now and before the search point
+            k = 0
+            while k < min(len(self._steps) - 1, self._scan) and self._steps[k].t1 <= now:
+                k += 1
+            if k:
+                del self._steps[:k]
+                self._scan -= k
+        return out
+
+    def receive(self, samples, now: float) -> list[Broadcast]:
+        """Apply every sample received at ``now`` as one aggregate update."""
+        if isinstance(samples, Sample):
+            samples = [samples]
+        out = self.advance(now)
+        z = self.state(now, exact=True)
+        flow = self.flow
+        ehat_before = self.law.h * z - flow.r
+        s_before = flow.s_at(now)
+        senders = []
+        for sample in samples:
+            if sample.sender in self.held:
+                self.held[sample.sender] = sample.value
+                senders.append(sample.sender)
+        r = self._r()
+        ehat_after = self.law.h * z - r
+        s_after = s_before + self.delta if abs(ehat_after) > abs(ehat_before) else s_before
+        flow.reset(now, z, r, s_after)
+        self._steps = []
+        self._scan = 0
+        self._search_from = now
+        self._deadline = None
+        self.receptions.append(Reception(now, tuple(senders), ehat_before, ehat_after,
+                                         s_before, s_after))
+        return out
+
+    # -- state for telemetry -----------------------------------------------------------
+    def state(self, now: float, exact: bool = False) -> float:
+        """z_i(now), for now at or after the last reception. ``exact`` lands the
+        flow on now with one exact sub-step (where a new segment starts)."""
+        flow = self.flow
+        if not self._steps and now <= flow.t:
+            return flow.z
+        while flow.t < now and flow.t < self.horizon:
+            self._steps.append(flow.step(self.horizon))
+        if now >= flow.t:
+            return flow.z
+        step = self._step_at(now)
+        return flow.land(step, now).z1 if exact else step.z_at(now)
+
+    def telemetry(self, now: float) -> dict[str, float]:
+        """z, zhat, ehat, s, rho, u at ``now`` (ehat and u on the held samples)."""
+        z = self.state(now)
+        law = self.law
+        rho_i = rho(now, law.rho0, law.rho_inf, law.decay)
+        s = self.flow.s_at(now)
+        ehat = law.h * z - self.flow.r
+        xi = ehat / (rho_i + s)
+        u = -(law.gain / (rho_i + s)) * phi_t(xi) if -1.0 < xi < 1.0 else math.nan
+        return {"z": z, "zhat": self.zhat, "ehat": ehat, "s": s, "rho": rho_i, "u": u}
+
+    # -- internals -----------------------------------------------------------------------
+    def _step_at(self, t: float) -> Step:
+        for step in self._steps:
+            if step.t0 <= t <= step.t1:
+                return step
+        raise AssertionError(f"node {self.node}: no step holds t={t}")  # pragma: no cover
+
+    def _find_trigger(self) -> tuple[float, bool]:
+        """(instant, exact): the first crossing after _search_from, searching
+        the stored steps from _scan on, then integrating at most ``lookahead``
+        further; (end of look-ahead, False) if there is none."""
+        steps = self._steps
+        while self._scan < len(steps):
+            hit = first_crossing(steps[self._scan], self._search_from, self.zhat, self.c_eff)
+            if hit is not None:
+                return hit, True
+            self._scan += 1
+        flow = self.flow
+        stop = flow.t + self.lookahead
+        while flow.t < self.horizon:
+            steps.append(flow.step(self.horizon))
+            hit = first_crossing(steps[-1], self._search_from, self.zhat, self.c_eff)
+            if hit is not None:
+                self._scan = len(steps) - 1
+                return hit, True
+            self._scan = len(steps)
+            if flow.t >= stop:
+                return flow.t, False
+        return math.inf, True
+
+
+def build_cores(scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
+                lookahead: float = math.inf):
+    """One core per node of ``scenario``: {0: LeaderCore, i: FollowerCore}."""
+    from .reference import law_of
+
+    sc = scenario
+    z_init = sc.initial_state()
+    cores: dict[int, LeaderCore | FollowerCore] = {
+        0: LeaderCore(sc.leader, sc.leader_threshold, sc.horizon)}
+    for fid in sc.graph.ids:
+        weights = sc.graph.in_weights(fid)
+        cores[fid] = FollowerCore(fid, law_of(sc, fid), sc.follower[fid].threshold, sc.delta[fid],
+                                  weights, z_init[fid], {q: z_init[q] for q in weights},
+                                  sc.horizon, rtol, atol, lookahead)
+    return cores

@@ -1,0 +1,165 @@
+"""The exact reference simulator: the hybrid solution of the whole network
+under the paper's idealised network (instantaneous, lossless delivery).
+
+Between communication events each follower flows independently on its held
+inputs (eq:sample_hold), so the network is advanced as a conservative
+discrete-event simulation: the follower whose integration lags furthest
+behind takes its next adaptive step (flow.py) until every node's next
+trigger instant is known up to the earliest one, t_l. At t_l the set S_l of
+nodes triggering there (within ``SIMULTANEOUS`` seconds) updates together
+(eq:sample_reset); every receiver computes ehat_i before and after applying
+all of S_l's samples, resets s_i (eq:s_reset) and restarts its flow exactly
+at t_l. The t = 0 broadcast of every node initialises the samples and is
+not counted as a transmission.
+
+This module does not use the node cores of node.py: the two implementations
+share only the single-follower integrator and check each other.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from .flow import DEFAULT_ATOL, DEFAULT_RTOL, FollowerFlow, FollowerLaw, Step, effective_threshold, first_crossing
+from .graph import LEADER
+from .leader import next_crossing
+from .scenario import Scenario
+from .trace import Broadcast, Trace, Update
+
+#: Trigger instants closer than this to the earliest one form one event (S_l).
+SIMULTANEOUS = 1e-12
+
+
+def law_of(scenario: Scenario, fid: int) -> FollowerLaw:
+    f = scenario.follower[fid]
+    h = sum(scenario.graph.in_weights(fid).values())
+    return FollowerLaw(gain=f.gain, h=h, rho0=f.rho0, rho_inf=f.rho_inf, decay=f.decay,
+                       theta=f.theta)
+
+
+class _Follower:
+    __slots__ = ("id", "flow", "steps", "zhat", "c_eff", "search_from", "trigger",
+                 "weights", "delta", "seq")
+
+    def __init__(self, fid, flow, zhat, c_eff, weights, delta):
+        self.id = fid
+        self.flow = flow
+        self.steps: list[Step] = []
+        self.zhat = zhat
+        self.c_eff = c_eff
+        self.search_from = 0.0
+        self.trigger = math.inf
+        self.weights = weights
+        self.delta = delta
+        self.seq = 0
+
+
+def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL) -> Trace:
+    wall0 = time.perf_counter()
+    sc = scenario
+    horizon = sc.horizon
+    trace = Trace(sc, "reference")
+    z_init = sc.initial_state()
+    held = dict(z_init)                      # zhat_q for every node q
+    for q in [LEADER, *sc.graph.ids]:
+        trace.broadcasts.append(Broadcast(0.0, q, z_init[q], 0))
+
+    out = {q: sc.graph.out_neighbours(q) for q in [LEADER, *sc.graph.ids]}
+    fol: dict[int, _Follower] = {}
+    for fid in sc.graph.ids:
+        weights = sc.graph.in_weights(fid)
+        flow = FollowerFlow(law_of(sc, fid), rtol, atol)
+        r = sum(w * held[q] for q, w in weights.items())
+        flow.reset(0.0, z_init[fid], r, 0.0)
+        fol[fid] = _Follower(fid, flow, z_init[fid], effective_threshold(sc.follower[fid].threshold),
+                             weights, sc.delta[fid])
+    order = list(fol.values())
+
+    c0_eff = effective_threshold(sc.leader_threshold)
+    leader_seq = 0
+    leader_next = next_crossing(sc.leader, 0.0, held[LEADER], c0_eff, horizon)
+    if leader_next is None:
+        leader_next = math.inf
+
+    while True:
+        # advance the most lagging follower until the earliest event is certain
+        while True:
+            t_ev = leader_next
+            lag = None
+            for f in order:
+                if f.trigger < t_ev:
+                    t_ev = f.trigger
+                if f.trigger == math.inf and f.flow.t < horizon and (lag is None or f.flow.t < lag.flow.t):
+                    lag = f
+            if lag is None or lag.flow.t >= t_ev:
+                break
+            step = lag.flow.step(horizon)
+            lag.steps.append(step)
+            hit = first_crossing(step, lag.search_from, lag.zhat, lag.c_eff)
+            if hit is not None:
+                lag.trigger = hit
+        if t_ev > horizon:
+            break
+
+        # S_l: every node triggering at t_ev; eq:sample_reset
+        fired: list[int] = []
+        cutoff = t_ev + SIMULTANEOUS
+        if leader_next <= cutoff:
+            leader_seq += 1
+            value = sc.leader(leader_next)
+            held[LEADER] = value
+            trace.broadcasts.append(Broadcast(t_ev, LEADER, value, leader_seq))
+            fired.append(LEADER)
+        for f in order:
+            if f.trigger <= cutoff:
+                value = f.steps[-1].z_at(f.trigger)  # the trigger lies in the last step
+                f.seq += 1
+                f.zhat = value
+                held[f.id] = value
+                trace.broadcasts.append(Broadcast(t_ev, f.id, value, f.seq))
+                fired.append(f.id)
+                f.trigger = math.inf
+                f.search_from = t_ev
+
+        # receptions: aggregate update at every out-neighbour; eq:s_reset
+        receivers = sorted({i for q in fired for i in out[q]})
+        for i in receivers:
+            f = fol[i]
+            flow = f.flow
+            steps = f.steps
+            while steps and steps[-1].t0 >= t_ev:
+                steps.pop()
+            if steps:
+                sub = flow.land(steps[-1], t_ev)
+                steps[-1] = sub
+            z = flow.z
+            ehat_before = flow.law.h * z - flow.r
+            r = sum(w * held[q] for q, w in f.weights.items())
+            ehat_after = flow.law.h * z - r
+            s_before = flow.s_at(t_ev)
+            s_after = s_before + f.delta if abs(ehat_after) > abs(ehat_before) else s_before
+            flow.reset(t_ev, z, r, s_after)
+            f.trigger = math.inf
+            f.search_from = t_ev
+            trace.updates.append(Update(t_ev, i, tuple(q for q in fired if i in out[q]),
+                                        ehat_before, ehat_after, s_before, s_after))
+
+        # the new samples move every broadcaster's own trigger reference
+        for q in fired:
+            if q == LEADER:
+                nxt = next_crossing(sc.leader, t_ev, held[LEADER], c0_eff, horizon)
+                leader_next = math.inf if nxt is None else nxt
+            else:
+                f = fol[q]
+                if f.trigger == math.inf and f.steps and f.steps[-1].t1 > t_ev:
+                    hit = first_crossing(f.steps[-1], t_ev, f.zhat, f.c_eff)
+                    if hit is not None:
+                        f.trigger = hit
+
+    trace.steps = {f.id: f.steps for f in order}
+    trace.stats = {"steps": sum(f.flow.n_steps for f in order),
+                   "rejected": sum(f.flow.n_rejected for f in order)}
+    trace.wall_time = time.perf_counter() - wall0
+    return trace
+

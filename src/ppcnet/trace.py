@@ -1,0 +1,152 @@
+"""What a run leaves behind, in one form for every mode.
+
+A ``Trace`` is the raw record: broadcasts (t = 0 included), the aggregate
+receptions applied by each follower, and, for the reference simulator, every
+integration step with its dense output. ``Samples`` holds the signals of the
+paper's figures on a time grid; the metrics (metrics.py) read only Samples
+and the event lists, so the reference simulator and the emulator's telemetry
+are audited by the same code.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .flow import Step
+from .graph import LEADER
+from .scenario import Scenario
+
+
+@dataclass(frozen=True, slots=True)
+class Broadcast:
+    """Node ``node`` sent ``value`` at simulated time ``t`` (eq:sample_reset)."""
+
+    t: float
+    node: int
+    value: float
+    seq: int
+
+
+@dataclass(frozen=True, slots=True)
+class Update:
+    """Follower ``node`` applied the samples of ``senders`` at ``t`` (eq:s_reset)."""
+
+    t: float
+    node: int
+    senders: tuple[int, ...]
+    ehat_before: float
+    ehat_after: float
+    s_before: float
+    s_after: float
+
+    @property
+    def adverse(self) -> bool:
+        return self.s_after > self.s_before
+
+
+@dataclass
+class Trace:
+    scenario: Scenario
+    mode: str
+    broadcasts: list[Broadcast] = field(default_factory=list)
+    updates: list[Update] = field(default_factory=list)
+    steps: dict[int, list[Step]] = field(default_factory=dict)
+    wall_time: float = 0.0
+    stats: dict = field(default_factory=dict)
+
+
+@dataclass
+class Samples:
+    """Signals on a grid ``t`` (nondecreasing; an instant may appear twice,
+    as the left limit then the value after the jump). Rows follow
+    ``scenario.graph.ids``."""
+
+    t: np.ndarray
+    z0: np.ndarray        # z_0(t)
+    zhat0: np.ndarray     # held leader sample
+    z: np.ndarray         # (N, T) follower states
+    zhat: np.ndarray      # (N, T) their held samples
+    s: np.ndarray         # (N, T) correction terms
+    left: np.ndarray | None = None   # True where a row is the left limit at a jump
+
+
+def _held(times: np.ndarray, values: np.ndarray, t: np.ndarray, left: np.ndarray) -> np.ndarray:
+    """Piecewise-constant, right-continuous signal; left limits where ``left``."""
+    k = np.where(left, np.searchsorted(times, t, "left"), np.searchsorted(times, t, "right")) - 1
+    return values[np.clip(k, 0, None)]
+
+
+def event_grid(trace: Trace, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """A uniform grid of spacing <= dt plus every post-initial broadcast
+    instant twice (left limit, then value); returns (t, left)."""
+    horizon = trace.scenario.horizon
+    n = int(np.ceil(horizon / dt)) + 1
+    uniform = np.linspace(0.0, horizon, n)
+    tb = np.array([b.t for b in trace.broadcasts if b.t > 0.0])
+    t = np.concatenate([uniform, tb, tb])
+    left = np.concatenate([np.zeros(n, bool), np.ones(tb.size, bool), np.zeros(tb.size, bool)])
+    order = np.lexsort((~left, t))
+    return t[order], left[order]
+
+
+def dense_states(steps: list[Step], t: np.ndarray) -> np.ndarray:
+    """Evaluate a follower's recorded steps (dense output) at times t."""
+    arr = np.array(steps, dtype=float)
+    t0, h, z0, q0, q1, q2, q3 = arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 6], arr[:, 7], arr[:, 8], arr[:, 9]
+    k = np.clip(np.searchsorted(t0, t, "right") - 1, 0, len(steps) - 1)
+    th = np.clip((t - t0[k]) / h[k], 0.0, 1.0)
+    return z0[k] + h[k] * th * (q0[k] + th * (q1[k] + th * (q2[k] + th * q3[k])))
+
+
+def sample_reference(trace: Trace, dt: float = 1e-3) -> Samples:
+    """Samples of a reference trace on ``event_grid(trace, dt)``."""
+    sc = trace.scenario
+    t, left = event_grid(trace, dt)
+    by_node: dict[int, tuple[list[float], list[float]]] = {}
+    for b in trace.broadcasts:
+        ts, vs = by_node.setdefault(b.node, ([], []))
+        ts.append(b.t)
+        vs.append(b.value)
+    held = {q: _held(np.array(ts), np.array(vs), t, left) for q, (ts, vs) in by_node.items()}
+    n = sc.graph.n
+    z = np.empty((n, t.size))
+    s = np.empty((n, t.size))
+    for k, fid in enumerate(sc.graph.ids):
+        z[k] = dense_states(trace.steps[fid], t)
+        ups = [u for u in trace.updates if u.node == fid]
+        tu = np.array([0.0] + [u.t for u in ups])
+        su = np.array([0.0] + [u.s_after for u in ups])
+        kk = np.where(left, np.searchsorted(tu, t, "left"), np.searchsorted(tu, t, "right")) - 1
+        kk = np.clip(kk, 0, None)
+        s[k] = su[kk] * np.exp(-sc.follower[fid].theta * (t - tu[kk]))
+    zhat = np.vstack([held[fid] for fid in sc.graph.ids])
+    return Samples(t, sc.leader.values(t), held[LEADER], z, zhat, s, left)
+
+
+def save_npz(path, trace: Trace, smp: Samples, sig: dict[str, np.ndarray]) -> None:
+    """Trajectories on the grid plus every event, for plotting.
+
+    Arrays: t, left (True where the row is the left limit at a jump), ids,
+    z0, zhat0, and (N, T) z, zhat, s, ehat, e, u, rho; events as
+    bcast_t/bcast_node/bcast_value/bcast_seq and
+    update_t/update_node/update_adverse/update_s_before/update_s_after.
+    """
+    sc = trace.scenario
+    t = smp.t
+    left = smp.left if smp.left is not None else np.zeros(t.size, bool)
+    np.savez_compressed(
+        path, scenario=sc.name, mode=trace.mode, t=t, left=left, ids=np.array(sc.graph.ids),
+        z0=smp.z0, zhat0=smp.zhat0, z=smp.z, zhat=smp.zhat, s=smp.s,
+        ehat=sig["ehat"], e=sig["e"], u=sig["u"], rho=sig["rho"],
+        bcast_t=np.array([b.t for b in trace.broadcasts]),
+        bcast_node=np.array([b.node for b in trace.broadcasts], dtype=int),
+        bcast_value=np.array([b.value for b in trace.broadcasts]),
+        bcast_seq=np.array([b.seq for b in trace.broadcasts], dtype=int),
+        update_t=np.array([u.t for u in trace.updates]),
+        update_node=np.array([u.node for u in trace.updates], dtype=int),
+        update_adverse=np.array([u.adverse for u in trace.updates], dtype=bool),
+        update_s_before=np.array([u.s_before for u in trace.updates]),
+        update_s_after=np.array([u.s_after for u in trace.updates]),
+    )
