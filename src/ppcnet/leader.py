@@ -113,7 +113,8 @@ class LeaderTrajectory:
 def estimate(text: str, horizon: float, n: int = 200_001):
     """Dense estimate of (min, max, max |dz/dt|, finite) of z_0 on [0, horizon].
 
-    The rate is taken from central differences on the grid, which resolves
+    The rate is taken from difference quotients on the grid (exactly 0 for a
+    constant), which resolves
     any trajectory whose features are wider than horizon / n.
     """
     _, array = compile_expression(text)
@@ -122,7 +123,7 @@ def estimate(text: str, horizon: float, n: int = 200_001):
     finite = bool(np.all(np.isfinite(z)))
     if not finite:
         return math.nan, math.nan, math.nan, False
-    rate = float(np.max(np.abs(np.gradient(z, t)))) if n > 1 and horizon > 0 else 0.0
+    rate = float(np.max(np.abs(np.diff(z) / np.diff(t)))) if n > 1 and horizon > 0 else 0.0
     return float(z.min()), float(z.max()), rate, True
 
 

@@ -1,0 +1,55 @@
+"""simulate --json / --trace and certify --json, as later tools read them."""
+
+import json
+
+import numpy as np
+
+from ppcnet.cli import main
+from tests.conftest import CONFIGS
+
+KEYS = ["scenario", "mode", "horizon", "wall_time", "transmissions", "min_inter_event",
+        "max_normalized", "max_s", "adverse_receptions", "violations", "leader_error"]
+
+
+def test_simulate_writes_the_summary_and_trace(tmp_path, capsys):
+    js, npz = tmp_path / "out" / "s.json", tmp_path / "t.npz"
+    assert main(["simulate", str(CONFIGS / "constant_leader.yaml"), "--json", str(js),
+                 "--trace", str(npz)]) == 0
+    out = capsys.readouterr().out
+    assert "all bounds held" in out
+    summary = json.loads(js.read_text())
+    assert list(summary) == KEYS
+    assert summary["mode"] == "reference"
+    assert set(summary["transmissions"]) == {"total", "per_node"}
+    assert set(summary["transmissions"]["per_node"]) == {"0", "1", "2", "3"}
+    assert summary["transmissions"]["total"] == sum(summary["transmissions"]["per_node"].values())
+    assert set(summary["min_inter_event"]) == {"overall", "per_node"}
+    assert set(summary["max_normalized"]) == {"sampled", "continuous"}
+    assert set(summary["max_s"]) == set(summary["adverse_receptions"]) == {"1", "2", "3"}
+    assert set(summary["violations"]) == {"sampled", "continuous", "s_bound", "leader_bound"}
+    assert set(summary["leader_error"]) == {"max", "final"}
+    assert f"{summary['transmissions']['total']}" in out
+
+    data = np.load(npz)
+    n, T = data["z"].shape
+    assert n == 3 and T == data["t"].size
+    for key in ("zhat", "s", "ehat", "e", "u", "rho"):
+        assert data[key].shape == (3, T)
+    assert data["bcast_t"].size == summary["transmissions"]["total"] + 4
+    assert np.all(np.diff(data["t"]) >= 0)
+    # the trace's own samples reproduce the audit
+    norm = np.abs(data["ehat"]) / (data["rho"] + data["s"])
+    assert abs(norm.max() - summary["max_normalized"]["sampled"]) < 1e-12
+
+
+def test_json_to_stdout_is_pure_json(capsys):
+    assert main(["certify", str(CONFIGS / "paper.yaml"), "--json", "-"]) == 0
+    cert = json.loads(capsys.readouterr().out)
+    assert cert["D"] == 4.0 and cert["leader"]["tau0"] == 0.02
+    assert set(cert["followers"]) == {"1", "2", "3", "4", "5", "6"}
+
+
+def test_certify_prints_a_table(capsys):
+    assert main(["certify", str(CONFIGS / "paper.yaml")]) == 0
+    out = capsys.readouterr().out
+    assert "sigma_min(W) = 0.5176381" in out and "D = 4" in out and "tau_0 = 0.02 s" in out
