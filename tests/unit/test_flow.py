@@ -51,7 +51,7 @@ def test_the_flow_never_leaves_the_barrier(xi0, s0, t0):
             t = step.t0 + th * step.h
             assert abs(step.z_at(t)) / flow.varrho(t) < 1.0
     # eq:ehat_flow: |ehat| never grows between receptions (here r = 0, h = 1)
-    assert abs(flow.z) <= abs(xi0 * vr) + 1e-12
+    assert abs(flow.z) <= abs(xi0 * vr) + 10 * flow.atol   # up to the integrator tolerance
 
 
 def test_first_crossing_is_the_first_instant_at_the_threshold():
