@@ -52,6 +52,11 @@ _P = (
 #: contact up to round-off fire, deterministically, in every mode.
 TRIGGER_RTOL = 1e-9
 
+try:  # the compiled step (setup.py); the Python step below computes the same
+    from ._flowc import step as _c_step
+except ImportError:  # pragma: no cover - exercised where no compiler is available
+    _c_step = None
+
 DEFAULT_RTOL = 1e-9
 DEFAULT_ATOL = 1e-11
 
@@ -110,10 +115,12 @@ class FollowerFlow:
     """
 
     __slots__ = ("law", "rtol", "atol", "t", "z", "f", "r", "s_seg", "t_seg",
-                 "h_next", "n_steps", "n_rejected", "_a", "_ninv")
+                 "h_next", "n_steps", "n_rejected", "_a", "_c")
 
-    def __init__(self, law: FollowerLaw, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL):
+    def __init__(self, law: FollowerLaw, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
+                 compiled: bool = True):
         self.law = law
+        self._c = _c_step if compiled else None
         self.rtol = rtol
         self.atol = atol
         self._a = law.rho0 - law.rho_inf
@@ -189,6 +196,26 @@ class FollowerFlow:
 
     def step(self, t_end: float) -> Step:
         """Take one accepted adaptive step from the current state, not past t_end."""
+        if self._c is None:
+            return self._py_step(t_end)
+        t, z, f0 = self.t, self.z, self.f
+        law = self.law
+        try:
+            h, z1, k7, q1, q2, q3, h_next, rejected = self._c(
+                t, z, f0, self.h_next, t_end, self.rtol, self.atol, 0.0, self._a, law.rho_inf,
+                law.decay, law.theta, law.gain, law.h, self.r, self.s_seg, self.t_seg)
+        except ArithmeticError:
+            raise ValueError(f"step at t={t} with t_end={t_end}") from None
+        self.h_next = h_next
+        self.n_rejected += rejected
+        t1 = t + h
+        if t_end - t1 <= 1e-12 * max(1.0, abs(t_end)):
+            t1 = t_end
+        self.t, self.z, self.f = t1, z1, k7
+        self.n_steps += 1
+        return Step(t, t1 - t, z, z1, f0, k7, f0, q1, q2, q3)
+
+    def _py_step(self, t_end: float) -> Step:
         t, z, f0 = self.t, self.z, self.f
         h = min(self.h_next, t_end - t)
         if h <= 0.0:
@@ -228,7 +255,14 @@ class FollowerFlow:
         if h <= 0.0:
             self.t, self.z, self.f = step.t0, step.z0, step.f0
             return Step(step.t0, 0.0, step.z0, step.z0, step.f0, step.f0, step.f0, 0.0, 0.0, 0.0)
-        sub = self._dense(step.t0, step.z0, step.f0, h, self._trial(step.t0, step.z0, step.f0, h))
+        if self._c is None:
+            sub = self._dense(step.t0, step.z0, step.f0, h, self._trial(step.t0, step.z0, step.f0, h))
+        else:
+            law = self.law
+            _, z1, k7, q1, q2, q3, _, _ = self._c(
+                step.t0, step.z0, step.f0, h, t, self.rtol, self.atol, 1.0, self._a, law.rho_inf,
+                law.decay, law.theta, law.gain, law.h, self.r, self.s_seg, self.t_seg)
+            sub = Step(step.t0, h, step.z0, z1, step.f0, k7, step.f0, q1, q2, q3)
         self.t, self.z, self.f = t, sub.z1, sub.f1
         return sub
 

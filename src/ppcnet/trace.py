@@ -11,6 +11,7 @@ are audited by the same code.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import chain
 
 import numpy as np
 
@@ -93,7 +94,7 @@ def event_grid(trace: Trace, dt: float) -> tuple[np.ndarray, np.ndarray]:
 
 def dense_states(steps: list[Step], t: np.ndarray) -> np.ndarray:
     """Evaluate a follower's recorded steps (dense output) at times t."""
-    arr = np.array(steps, dtype=float)
+    arr = np.fromiter(chain.from_iterable(steps), float, count=10 * len(steps)).reshape(-1, 10)
     t0, h, z0, q0, q1, q2, q3 = arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 6], arr[:, 7], arr[:, 8], arr[:, 9]
     k = np.clip(np.searchsorted(t0, t, "right") - 1, 0, len(steps) - 1)
     th = np.clip((t - t0[k]) / h[k], 0.0, 1.0)

@@ -74,3 +74,18 @@ def test_no_crossing_while_the_drift_stays_below_the_threshold():
     drift = abs(step.z1 - step.z0)
     assert first_crossing(step, 0.0, step.z0, drift * 1.5) is None
     assert first_crossing(step, 0.0, step.z0, drift * 0.5) is not None
+
+
+def test_the_compiled_step_computes_what_the_python_step_computes():
+    from ppcnet import flow as flow_mod
+    if flow_mod._c_step is None:
+        pytest.skip("the C kernel is not built here (no compiler at install)")
+    a, b = FollowerFlow(LAW, compiled=True), FollowerFlow(LAW, compiled=False)
+    for f in (a, b):
+        f.reset(0.0, 2.0, 0.0, 0.0)
+    for _ in range(300):
+        sa, sb = a.step(30.0), b.step(30.0)
+        assert sa == pytest.approx(sb, rel=1e-13, abs=1e-15)
+    assert a.n_rejected == b.n_rejected
+    mid = sa.t0 + 0.4 * sa.h
+    assert a.land(sa, mid) == pytest.approx(b.land(sb, mid), rel=1e-13, abs=1e-15)

@@ -1,0 +1,127 @@
+/* The Dormand-Prince 5(4) step of flow.py, compiled: the hot loop of every
+ * mode. It computes exactly what FollowerFlow._py_step computes (same
+ * tableau, same controller, same operation order where it matters) and is
+ * tested against it; flow.py falls back to the Python version when this
+ * module is not built.
+ *
+ * step(t, z, f0, h, t_end, rtol, atol, fixed,
+ *      a, rho_inf, decay, theta, gain, hh, r, s_seg, t_seg)
+ *   -> (h, z1, k7, q1, q2, q3, h_next, rejected)
+ * fixed != 0: one trial of size h, no error control (raises ArithmeticError
+ * if a stage leaves the barrier domain).
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+
+typedef struct {
+    double a, rinf, decay, theta, gain, hh, r, s_seg, t_seg;
+} law_t;
+
+/* eq:consensus_dynamics; returns 0 outside the barrier domain (-1, 1) */
+static int rate(const law_t *L, double t, double z, double *out) {
+    double vr = L->a * exp(-L->decay * t) + L->rinf + L->s_seg * exp(-L->theta * (t - L->t_seg));
+    double xi = (L->hh * z - L->r) / vr;
+    if (!(xi > -1.0 && xi < 1.0)) return 0;
+    *out = -(L->gain / vr) * (atanh(xi) / (1.0 - xi * xi));
+    return 1;
+}
+
+static const double C2 = 1.0 / 5, C3 = 3.0 / 10, C4 = 4.0 / 5, C5 = 8.0 / 9;
+static const double A21 = 1.0 / 5;
+static const double A31 = 3.0 / 40, A32 = 9.0 / 40;
+static const double A41 = 44.0 / 45, A42 = -56.0 / 15, A43 = 32.0 / 9;
+static const double A51 = 19372.0 / 6561, A52 = -25360.0 / 2187, A53 = 64448.0 / 6561,
+                    A54 = -212.0 / 729;
+static const double A61 = 9017.0 / 3168, A62 = -355.0 / 33, A63 = 46732.0 / 5247,
+                    A64 = 49.0 / 176, A65 = -5103.0 / 18656;
+static const double B1 = 35.0 / 384, B3 = 500.0 / 1113, B4 = 125.0 / 192,
+                    B5 = -2187.0 / 6784, B6 = 11.0 / 84;
+static const double E1 = -71.0 / 57600, E3 = 71.0 / 16695, E4 = -71.0 / 1920,
+                    E5 = 17253.0 / 339200, E6 = -22.0 / 525, E7 = 1.0 / 40;
+static const double P[7][4] = {
+    {1.0, -8048581381.0 / 2820520608, 8663915743.0 / 2820520608, -12715105075.0 / 11282082432},
+    {0.0, 0.0, 0.0, 0.0},
+    {0.0, 131558114200.0 / 32700410799, -68118460800.0 / 10900136933, 87487479700.0 / 32700410799},
+    {0.0, -1754552775.0 / 470086768, 14199869525.0 / 1410260304, -10690763975.0 / 1880347072},
+    {0.0, 127303824393.0 / 49829197408, -318862633887.0 / 49829197408,
+     701980252875.0 / 199316789632},
+    {0.0, -282668133.0 / 205662961, 2019193451.0 / 616988883, -1453857185.0 / 822651844},
+    {0.0, 40617522.0 / 29380423, -110615467.0 / 29380423, 69997945.0 / 29380423},
+};
+
+/* one trial; returns 0 if a stage left the barrier domain */
+static int trial(const law_t *L, double t, double z, double f0, double h, double k[8]) {
+    double k2, k3, k4, k5, k6, k7, z1;
+    if (!rate(L, t + C2 * h, z + h * (A21 * f0), &k2)) return 0;
+    if (!rate(L, t + C3 * h, z + h * (A31 * f0 + A32 * k2), &k3)) return 0;
+    if (!rate(L, t + C4 * h, z + h * (A41 * f0 + A42 * k2 + A43 * k3), &k4)) return 0;
+    if (!rate(L, t + C5 * h, z + h * (A51 * f0 + A52 * k2 + A53 * k3 + A54 * k4), &k5)) return 0;
+    if (!rate(L, t + h, z + h * (A61 * f0 + A62 * k2 + A63 * k3 + A64 * k4 + A65 * k5), &k6))
+        return 0;
+    z1 = z + h * (B1 * f0 + B3 * k3 + B4 * k4 + B5 * k5 + B6 * k6);
+    if (!rate(L, t + h, z1, &k7)) return 0;
+    k[0] = f0; k[1] = k2; k[2] = k3; k[3] = k4; k[4] = k5; k[5] = k6; k[6] = k7; k[7] = z1;
+    return 1;
+}
+
+static PyObject *step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    double v[17];
+    if (nargs != 17) {
+        PyErr_SetString(PyExc_TypeError, "step() takes 17 arguments");
+        return NULL;
+    }
+    for (int i = 0; i < 17; i++) {
+        v[i] = PyFloat_AsDouble(args[i]);
+        if (v[i] == -1.0 && PyErr_Occurred()) return NULL;
+    }
+    double t = v[0], z = v[1], f0 = v[2], h = v[3], t_end = v[4], rtol = v[5], atol = v[6];
+    int fixed = v[7] != 0.0;
+    law_t L = {v[8], v[9], v[10], v[11], v[12], v[13], v[14], v[15], v[16]};
+    double k[8], h_next = h;
+    long rejected = 0;
+    if (fixed) {
+        if (!trial(&L, t, z, f0, h, k)) {
+            PyErr_SetString(PyExc_ArithmeticError, "sub-step left the barrier domain");
+            return NULL;
+        }
+    } else {
+        if (t_end - t < h) h = t_end - t;
+        for (;;) {
+            if (!(h > 0.0) || rejected > 10000) {
+                PyErr_SetString(PyExc_ArithmeticError, "step size underflow");
+                return NULL;
+            }
+            if (!trial(&L, t, z, f0, h, k)) {
+                rejected++;
+                h *= 0.25;
+                continue;
+            }
+            double err = h * fabs(E1 * f0 + E3 * k[2] + E4 * k[3] + E5 * k[4] + E6 * k[5]
+                                  + E7 * k[6]);
+            double scale = atol + rtol * fmax(fabs(z), fabs(k[7]));
+            double errn = err / scale;
+            if (errn <= 1.0) {
+                double fac = errn == 0.0 ? 10.0 : fmin(10.0, 0.9 * pow(errn, -0.2));
+                h_next = h * fac;
+                break;
+            }
+            rejected++;
+            h *= fmax(0.2, 0.9 * pow(errn, -0.2));
+        }
+    }
+    double q[3];
+    for (int j = 1; j < 4; j++)
+        q[j - 1] = P[0][j] * k[0] + P[2][j] * k[2] + P[3][j] * k[3] + P[4][j] * k[4]
+                   + P[5][j] * k[5] + P[6][j] * k[6];
+    return Py_BuildValue("(dddddddl)", h, k[7], k[6], q[0], q[1], q[2], h_next, rejected);
+}
+
+static PyMethodDef methods[] = {
+    {"step", (PyCFunction)(void (*)(void))step, METH_FASTCALL, "One Dormand-Prince 5(4) step."},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module = {PyModuleDef_HEAD_INIT, "_flowc", NULL, -1, methods};
+
+PyMODINIT_FUNC PyInit__flowc(void) { return PyModule_Create(&module); }
