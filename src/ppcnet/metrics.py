@@ -2,7 +2,8 @@
 
 Everything is computed from ``Samples`` (signals on a grid) and the event
 lists, so a reference trace and an emulated run are measured identically.
-Violations are counted over grid samples (follower, instant):
+Violations are counted over samples (follower, instant) of the grid and,
+for the sampled error, also just before and after every reception:
 eq:sampled_local |ehat_i| < rho_i + s_i, eq:actual_local
 |e_i| < rho_i + Delta_i + s_i, eq:s_result s_i <= sbar_i, and over instants
 for eq:leader_result.
@@ -27,8 +28,10 @@ def signals(sc: Scenario, smp: Samples) -> dict[str, np.ndarray]:
     g = sc.graph
     rho_t = np.vstack([rho(smp.t, sc.follower[i].rho0, sc.follower[i].rho_inf,
                            sc.follower[i].decay) for i in g.ids])
-    # eq:sampled_error_stacked: ehat = H z - A zhat - b zhat_0
-    ehat = g.h[:, None] * smp.z - g.A @ smp.zhat - g.b[:, None] * smp.zhat0[None, :]
+    if smp.ehat is not None:
+        ehat = smp.ehat
+    else:  # eq:sampled_error_stacked: ehat = H z - A zhat - b zhat_0
+        ehat = g.h[:, None] * smp.z - g.A @ smp.zhat - g.b[:, None] * smp.zhat0[None, :]
     e = g.e(smp.z, smp.z0[None, :])                      # eq:actual_error_stacked
     delta = np.array([sc.delta[i] for i in g.ids])[:, None]
     varrho = rho_t + smp.s
@@ -70,7 +73,8 @@ def summarize(sc: Scenario, cert: Certificate, smp: Samples, broadcasts: list[Br
     sig = signals(sc, smp)
     sbar = np.array([cert.sbar[i] for i in sc.graph.ids])[:, None]
     bound = cert.leader_bound(sig["rho"])
-    sampled = sig["sampled_norm"]
+    # the sampled error jumps at receptions: audit both sides of every jump
+    sampled = np.concatenate([sig["sampled_norm"].ravel(), jump_samples(sc, updates)])
     continuous = sig["continuous_norm"]
     sampled_bad = ~(sampled < 1.0)          # NaN counts as a violation
     continuous_bad = ~(continuous < 1.0)
@@ -93,6 +97,23 @@ def summarize(sc: Scenario, cert: Certificate, smp: Samples, broadcasts: list[Br
                                    "min_inter_event", "max_normalized", "max_s",
                                    "adverse_receptions", "violations", "leader_error")}
     return ordered
+
+
+def jump_samples(sc: Scenario, updates: list[Update]) -> np.ndarray:
+    """|ehat_i| / (rho_i + s_i) just before and just after every aggregate
+    reception (eq:sampled_local on both sides of the jump)."""
+    if not updates:
+        return np.zeros(0)
+    node = np.array([u.node for u in updates])
+    t = np.array([u.t for u in updates])
+    f = {i: sc.follower[i] for i in sc.graph.ids}
+    rho0 = np.array([f[i].rho0 for i in node])
+    rinf = np.array([f[i].rho_inf for i in node])
+    decay = np.array([f[i].decay for i in node])
+    r = rho(t, rho0, rinf, decay)
+    before = np.abs([u.ehat_before for u in updates]) / (r + [u.s_before for u in updates])
+    after = np.abs([u.ehat_after for u in updates]) / (r + [u.s_after for u in updates])
+    return np.concatenate([before, after])
 
 
 def _max(a: np.ndarray) -> float:

@@ -60,36 +60,28 @@ class Trace:
 
 @dataclass
 class Samples:
-    """Signals on a grid ``t`` (nondecreasing; an instant may appear twice,
-    as the left limit then the value after the jump). Rows follow
-    ``scenario.graph.ids``."""
+    """Signals on a grid ``t``; rows follow ``scenario.graph.ids``. ``ehat``
+    is what each follower computed on the samples it held (with network
+    latency these differ from the senders' own last broadcasts); when absent
+    it is computed from ``zhat`` (eq:sampled_error_stacked), exact for the
+    instantaneous network of the reference."""
 
     t: np.ndarray
     z0: np.ndarray        # z_0(t)
-    zhat0: np.ndarray     # held leader sample
+    zhat0: np.ndarray     # the leader's last broadcast
     z: np.ndarray         # (N, T) follower states
-    zhat: np.ndarray      # (N, T) their held samples
+    zhat: np.ndarray      # (N, T) their last broadcasts
     s: np.ndarray         # (N, T) correction terms
-    left: np.ndarray | None = None   # True where a row is the left limit at a jump
+    ehat: np.ndarray | None = None
 
 
-def _held(times: np.ndarray, values: np.ndarray, t: np.ndarray, left: np.ndarray) -> np.ndarray:
-    """Piecewise-constant, right-continuous signal; left limits where ``left``."""
-    k = np.where(left, np.searchsorted(times, t, "left"), np.searchsorted(times, t, "right")) - 1
-    return values[np.clip(k, 0, None)]
+def _held(times: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Piecewise-constant, right-continuous signal sampled at t."""
+    return values[np.clip(np.searchsorted(times, t, "right") - 1, 0, None)]
 
 
-def event_grid(trace: Trace, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """A uniform grid of spacing <= dt plus every post-initial broadcast
-    instant twice (left limit, then value); returns (t, left)."""
-    horizon = trace.scenario.horizon
-    n = int(np.ceil(horizon / dt)) + 1
-    uniform = np.linspace(0.0, horizon, n)
-    tb = np.array([b.t for b in trace.broadcasts if b.t > 0.0])
-    t = np.concatenate([uniform, tb, tb])
-    left = np.concatenate([np.zeros(n, bool), np.ones(tb.size, bool), np.zeros(tb.size, bool)])
-    order = np.lexsort((~left, t))
-    return t[order], left[order]
+def uniform_grid(horizon: float, dt: float) -> np.ndarray:
+    return np.linspace(0.0, horizon, int(np.ceil(horizon / dt - 1e-9)) + 1)
 
 
 def dense_states(steps: list[Step], t: np.ndarray) -> np.ndarray:
@@ -97,20 +89,21 @@ def dense_states(steps: list[Step], t: np.ndarray) -> np.ndarray:
     arr = np.fromiter(chain.from_iterable(steps), float, count=10 * len(steps)).reshape(-1, 10)
     t0, h, z0, q0, q1, q2, q3 = arr[:, 0], arr[:, 1], arr[:, 2], arr[:, 6], arr[:, 7], arr[:, 8], arr[:, 9]
     k = np.clip(np.searchsorted(t0, t, "right") - 1, 0, len(steps) - 1)
-    th = np.clip((t - t0[k]) / h[k], 0.0, 1.0)
+    th = np.clip((t - t0[k]) / np.where(h[k] > 0, h[k], 1.0), 0.0, 1.0)
     return z0[k] + h[k] * th * (q0[k] + th * (q1[k] + th * (q2[k] + th * q3[k])))
 
 
 def sample_reference(trace: Trace, dt: float = 1e-3) -> Samples:
-    """Samples of a reference trace on ``event_grid(trace, dt)``."""
+    """Samples of a reference trace on a uniform grid of spacing <= dt (the
+    jumps at events are audited from the Update records, see metrics.py)."""
     sc = trace.scenario
-    t, left = event_grid(trace, dt)
+    t = uniform_grid(sc.horizon, dt)
     by_node: dict[int, tuple[list[float], list[float]]] = {}
     for b in trace.broadcasts:
         ts, vs = by_node.setdefault(b.node, ([], []))
         ts.append(b.t)
         vs.append(b.value)
-    held = {q: _held(np.array(ts), np.array(vs), t, left) for q, (ts, vs) in by_node.items()}
+    held = {q: _held(np.array(ts), np.array(vs), t) for q, (ts, vs) in by_node.items()}
     n = sc.graph.n
     z = np.empty((n, t.size))
     s = np.empty((n, t.size))
@@ -119,26 +112,23 @@ def sample_reference(trace: Trace, dt: float = 1e-3) -> Samples:
         ups = [u for u in trace.updates if u.node == fid]
         tu = np.array([0.0] + [u.t for u in ups])
         su = np.array([0.0] + [u.s_after for u in ups])
-        kk = np.where(left, np.searchsorted(tu, t, "left"), np.searchsorted(tu, t, "right")) - 1
-        kk = np.clip(kk, 0, None)
+        kk = np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)
         s[k] = su[kk] * np.exp(-sc.follower[fid].theta * (t - tu[kk]))
     zhat = np.vstack([held[fid] for fid in sc.graph.ids])
-    return Samples(t, sc.leader.values(t), held[LEADER], z, zhat, s, left)
+    return Samples(t, sc.leader.values(t), held[LEADER], z, zhat, s)
 
 
 def save_npz(path, trace: Trace, smp: Samples, sig: dict[str, np.ndarray]) -> None:
     """Trajectories on the grid plus every event, for plotting.
 
-    Arrays: t, left (True where the row is the left limit at a jump), ids,
-    z0, zhat0, and (N, T) z, zhat, s, ehat, e, u, rho; events as
-    bcast_t/bcast_node/bcast_value/bcast_seq and
-    update_t/update_node/update_adverse/update_s_before/update_s_after.
+    Arrays: t, ids, z0, zhat0, and (N, T) z, zhat, s, ehat, e, u, rho on the
+    grid; events as bcast_t/bcast_node/bcast_value/bcast_seq and
+    update_t/update_node/update_adverse/update_ehat_before/update_ehat_after/
+    update_s_before/update_s_after.
     """
     sc = trace.scenario
-    t = smp.t
-    left = smp.left if smp.left is not None else np.zeros(t.size, bool)
     np.savez_compressed(
-        path, scenario=sc.name, mode=trace.mode, t=t, left=left, ids=np.array(sc.graph.ids),
+        path, scenario=sc.name, mode=trace.mode, t=smp.t, ids=np.array(sc.graph.ids),
         z0=smp.z0, zhat0=smp.zhat0, z=smp.z, zhat=smp.zhat, s=smp.s,
         ehat=sig["ehat"], e=sig["e"], u=sig["u"], rho=sig["rho"],
         bcast_t=np.array([b.t for b in trace.broadcasts]),
@@ -148,6 +138,8 @@ def save_npz(path, trace: Trace, smp: Samples, sig: dict[str, np.ndarray]) -> No
         update_t=np.array([u.t for u in trace.updates]),
         update_node=np.array([u.node for u in trace.updates], dtype=int),
         update_adverse=np.array([u.adverse for u in trace.updates], dtype=bool),
+        update_ehat_before=np.array([u.ehat_before for u in trace.updates]),
+        update_ehat_after=np.array([u.ehat_after for u in trace.updates]),
         update_s_before=np.array([u.s_before for u in trace.updates]),
         update_s_after=np.array([u.s_after for u in trace.updates]),
     )

@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from ppcnet.cli import main
 from tests.conftest import CONFIGS
@@ -37,9 +38,15 @@ def test_simulate_writes_the_summary_and_trace(tmp_path, capsys):
         assert data[key].shape == (3, T)
     assert data["bcast_t"].size == summary["transmissions"]["total"] + 4
     assert np.all(np.diff(data["t"]) >= 0)
-    # the trace's own samples reproduce the audit
+    # the trace's own samples and jumps reproduce the audit
     norm = np.abs(data["ehat"]) / (data["rho"] + data["s"])
-    assert abs(norm.max() - summary["max_normalized"]["sampled"]) < 1e-12
+    ids = list(data["ids"])
+    k = [ids.index(i) for i in data["update_node"]]
+    rho_at = data["rho"][k, np.searchsorted(data["t"], data["update_t"])]
+    before = np.abs(data["update_ehat_before"]) / (rho_at + data["update_s_before"])
+    assert norm.max() <= summary["max_normalized"]["sampled"]
+    assert max(norm.max(), before.max()) == pytest.approx(summary["max_normalized"]["sampled"],
+                                                          abs=1e-3)
 
 
 def test_json_to_stdout_is_pure_json(capsys):
