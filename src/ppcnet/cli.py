@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import sys
 import time
 from pathlib import Path
@@ -50,7 +51,41 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rtol", type=float, default=None, help="integrator relative tolerance")
     p.add_argument("--atol", type=float, default=None, help="integrator absolute tolerance")
     p.add_argument("--grid", type=float, default=1e-3, metavar="DT",
-                   help="metric grid spacing in simulated seconds, besides every event (1e-3)")
+                   help="metric grid spacing in simulated seconds (1e-3); jumps are audited at every event")
+    p.add_argument("--rrd", metavar="PATH", help="write the run as a Rerun recording (.rrd), "
+                   "in the same entity layout as ppcnet run")
+
+    p = sub.add_parser("run", help="every agent as an asyncio task over Zenoh (or the virtual "
+                       "clock), the monitor streaming to Rerun")
+    _scenario_args(p)
+    p.add_argument("--clock", choices=("wall", "virtual"), default="wall",
+                   help="wall: scaled wall clock over real Zenoh; virtual: deterministic, "
+                   "memory transport (default wall)")
+    p.add_argument("--time-scale", type=float, default=1.0, metavar="X",
+                   help="simulated seconds per wall second (1 = real time)")
+    p.add_argument("--latency", metavar="DELAY[,JITTER[,LOSS]]", default=None,
+                   help="injected on every edge, receiving side, in simulated seconds and a "
+                   "loss probability, e.g. 0.02,0.005,0.01")
+    p.add_argument("--seed", type=int, default=0, help="seed of the injected latency model")
+    p.add_argument("--telemetry-rate", type=float, default=100.0, metavar="HZ",
+                   help="telemetry per simulated second (100)")
+    p.add_argument("--out", metavar="DIR", help="folder for the outputs (default runs/<name>-<timestamp>)")
+    p.add_argument("--json", metavar="PATH", help="summary JSON (default OUT/summary.json; '-' for stdout)")
+    p.add_argument("--log", metavar="PATH", help="every broadcast and reception as JSON lines "
+                   "(default OUT/events.jsonl)")
+    p.add_argument("--rrd", metavar="PATH", help="Rerun recording (default OUT/recording.rrd)")
+    p.add_argument("--serve", type=int, metavar="PORT", default=None,
+                   help="serve the recording live on 127.0.0.1:PORT for 'rerun --connect' (0: any free port)")
+    p.add_argument("--spawn", action="store_true", help="spawn a Rerun viewer (needs a display)")
+    p.add_argument("--run-name", metavar="NAME", help="key scope ppcnet/NAME/... (default <name>-<timestamp>)")
+    p.add_argument("--listen", action="append", metavar="ENDPOINT", help="Zenoh listen endpoint "
+                   "(default tcp/127.0.0.1:0)")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT", help="Zenoh endpoint to connect to")
+    p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh json5 config file (overrides the defaults)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--lookahead", type=float, default=None, metavar="SECONDS",
+                   help="simulated look-ahead of each agent's integrator (default 0.05 s of wall "
+                   "time; 0.02 s on the virtual clock)")
     return parser
 
 
@@ -121,11 +156,22 @@ def cmd_simulate(args) -> int:
                         time.perf_counter() - wall0)
     if args.json:
         _write(args.json, _json(summary))
+    if args.trace or args.rrd:
+        sig = signals(sc, smp)
     if args.trace:
         try:
-            save_npz(args.trace, trace, smp, signals(sc, smp))
+            save_npz(args.trace, trace, smp, sig)
         except OSError as exc:
             raise UsageError(f"{args.trace}: cannot write: {exc.strerror or exc}") from None
+    if args.rrd:
+        from .viewer import RerunSink, log_reference
+        try:
+            Path(args.rrd).parent.mkdir(parents=True, exist_ok=True)
+            sink = RerunSink(sc, cert, rrd=args.rrd, recording_id=f"{sc.name}-reference")
+        except OSError as exc:
+            raise UsageError(f"{args.rrd}: cannot write: {exc.strerror or exc}") from None
+        log_reference(sink, trace, smp, sig)
+        sink.close()
     if args.json != "-":
         print(format_summary(summary, cert))
         print(f"  integrator: {trace.stats['steps']} steps ({trace.stats['rejected']} rejected), "
@@ -133,7 +179,67 @@ def cmd_simulate(args) -> int:
     return 0
 
 
-COMMANDS = {"validate": cmd_validate, "certify": cmd_certify, "simulate": cmd_simulate}
+def cmd_run(args) -> int:
+    from .certificate import certify
+    from .metrics import format_summary
+    from .runtime.run import RunError, RunOptions, execute
+    from .scenario import load
+    from .transport.latency import LinkModel, parse_link
+
+    _positive("--time-scale", args.time_scale)
+    _positive("--telemetry-rate", args.telemetry_rate)
+    if args.lookahead is not None and not args.lookahead >= 0:
+        raise UsageError(f"ppcnet: --lookahead must be >= 0, got {args.lookahead}")
+    if args.serve is not None and not 0 <= args.serve <= 65535:
+        raise UsageError(f"ppcnet: --serve must be a port 0-65535, got {args.serve}")
+    try:
+        link = parse_link(args.latency) if args.latency else LinkModel()
+    except ValueError as exc:
+        raise UsageError(f"ppcnet: --latency {exc} (got {args.latency!r})") from None
+    if args.run_name is not None and not re.fullmatch(r"[A-Za-z0-9_-]+", args.run_name):
+        raise UsageError(f"ppcnet: --run-name must match [A-Za-z0-9_-]+ (got {args.run_name!r})")
+    sc = load(args.scenario, args.overrides)
+    opts = RunOptions(sc, clock=args.clock, time_scale=args.time_scale, link=link, seed=args.seed,
+                      telemetry_rate=args.telemetry_rate, out_dir=Path(args.out) if args.out else None,
+                      json_path=args.json, log_path=args.log, rrd_path=args.rrd,
+                      serve_port=args.serve, spawn=args.spawn, run_name=args.run_name,
+                      listen=args.listen, connect=args.connect, zenoh_config=args.zenoh_config,
+                      progress=not args.no_progress, lookahead=args.lookahead)
+    try:
+        summary = execute(opts)
+    except RunError as exc:
+        raise UsageError(str(exc)) from None
+    if args.json != "-":
+        cert = certify(sc)
+        print(format_summary(summary, cert))
+        print(format_emulation(summary))
+        paths = summary["_paths"]
+        print(f"  wrote {paths['summary']}, {paths['events']}, {paths['rrd']}")
+    return 0
+
+
+def format_emulation(summary: dict) -> str:
+    lat, lag = summary["latency"], summary["lag"]
+    ms = lambda x: "-" if x is None else f"{x * 1e3:.3f} ms"  # noqa: E731
+    edges = summary["edges"]
+    short = {k: v for k, v in edges.items() if v["sent"] != v["received"] + v.get("in_flight", 0)}
+    inj = summary["injected"]
+    lines = [
+        f"  run '{summary['run']}': complete {summary['complete']}, reached t = "
+        f"{summary['t_reached']:.6g} s",
+        f"  injected per edge: delay {inj['delay']:g} s, jitter {inj['jitter']:g} s, loss "
+        f"{inj['loss']:g} (seed {inj['seed']}); {summary['lost_injected']} samples dropped by it",
+        f"  network latency (wall): p50 {ms(lat['p50'])}, p99 {ms(lat['p99'])}, max {ms(lat['max'])}"
+        f";  lag behind the wall clock: p99 {ms(lag['p99'])}, max {ms(lag['max'])}",
+        "  delivery per edge: " + ("every broadcast received (or held past the horizon)"
+                                   if not short else f"MISSING on {short}"),
+        f"  dropped packets: {summary['dropped_packets'] or 'none'}",
+    ]
+    return "\n".join(lines)
+
+
+COMMANDS = {"validate": cmd_validate, "certify": cmd_certify, "simulate": cmd_simulate,
+            "run": cmd_run}
 
 
 def main(argv: list[str] | None = None) -> int:

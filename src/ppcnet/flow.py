@@ -280,14 +280,20 @@ def first_crossing(step: Step, t_from: float, zhat: float, c_eff: float) -> floa
     """First t in [t_from, step.t1] with |z(t) - zhat| >= c_eff on the dense
     output of ``step`` (eq:trigger_rule), or None.
 
-    A crossing at the step's end, or at an interior extremum (derivative sign
-    change), is bracketed and refined by the Illinois method.
+    The maximum of |z - zhat| over the step lies at its end or at an interior
+    extremum of z (a sign change of dz/dt); either is bracketed and the
+    crossing refined by the Illinois method.
     """
     t0, h = step.t0, step.h
+    z0, q0, q1, q2, q3 = step.z0, step.q0, step.q1, step.q2, step.q3
     lo = (t_from - t0) / h if t_from > t0 else 0.0
     if lo >= 1.0:
         return None
-    z0, q0, q1, q2, q3 = step.z0, step.q0, step.q1, step.q2, step.q3
+    g_hi = abs(step.z1 - zhat) - c_eff
+    d_hi = q0 + 2.0 * q1 + 3.0 * q2 + 4.0 * q3
+    d_lo = q0 + lo * (2.0 * q1 + lo * (3.0 * q2 + lo * 4.0 * q3))
+    if g_hi < 0.0 and d_lo * d_hi > 0.0:
+        return None          # monotone on [lo, 1] and below the threshold at its end
 
     def g(th: float) -> float:
         return abs(z0 + h * th * (q0 + th * (q1 + th * (q2 + th * q3))) - zhat) - c_eff
@@ -299,9 +305,7 @@ def first_crossing(step: Step, t_from: float, zhat: float, c_eff: float) -> floa
     if g_lo >= 0.0:
         return t0 + lo * h
     hi = 1.0
-    g_hi = g(hi)
     if g_hi < 0.0:
-        d_lo, d_hi = dz(lo), dz(1.0)
         if d_lo * d_hi >= 0.0:
             return None
         # an extremum of z inside: find it, see whether it reaches the threshold

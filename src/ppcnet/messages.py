@@ -15,8 +15,11 @@ Broadcast (``ppcnet/<run>/bcast/<node>``, the only control traffic), 39 bytes::
     38     1    u8    reserved (= 0)
 
 Telemetry (``.../telemetry/<node>``, kind 2) and reception records
-(``.../event/<node>``, kind 3) share the header (version, kind, node id) and
-carry the fields of ``Telemetry`` and ``ReceptionRecord`` as f64/u64.
+(``.../event/<node>``, kind 3) travel in batches: a header (u8 version,
+u8 kind, u32 node id, u16 count) followed by ``count`` fixed rows, the
+fields of ``Telemetry`` (8 x f64) and ``ReceptionRecord`` (f64 t, u32 sender,
+u64 seq, f64 t_sent, u8 adverse, 6 x f64). Telemetry is not control traffic
+and is never counted as a transmission.
 """
 
 from __future__ import annotations
@@ -29,8 +32,10 @@ VERSION = 1
 KIND_BROADCAST, KIND_TELEMETRY, KIND_RECEPTION = 1, 2, 3
 
 _BCAST = struct.Struct("<BBIQdddB")
-_TELEM = struct.Struct("<BBIdddddddd")
-_RECEP = struct.Struct("<BBIdIQdBdddddd")
+_BATCH = struct.Struct("<BBIH")
+_TELEM_ROW = struct.Struct("<dddddddd")
+_RECEP_ROW = struct.Struct("<dIQdBdddddd")
+MAX_BATCH = 4096
 
 BROADCAST_SIZE = _BCAST.size
 MAX_NODE_ID = 2**32 - 1
@@ -107,28 +112,51 @@ def decode_broadcast(payload: bytes) -> BroadcastMsg:
     return BroadcastMsg(sender, seq, t_sim, value, t_wall)
 
 
-def encode_telemetry(m: Telemetry) -> bytes:
-    return _TELEM.pack(VERSION, KIND_TELEMETRY, m.node, m.t, m.z, m.zhat, m.ehat, m.s, m.rho,
-                       m.u, m.lag)
+def _encode_batch(kind: int, node: int, rows: list, row: struct.Struct, fields) -> bytes:
+    if not 0 < len(rows) <= MAX_BATCH:
+        raise ValueError(f"a batch holds 1 to {MAX_BATCH} rows")
+    return _BATCH.pack(VERSION, kind, node, len(rows)) + b"".join(row.pack(*fields(r)) for r in rows)
 
 
-def decode_telemetry(payload: bytes) -> Telemetry:
-    _header(payload, KIND_TELEMETRY, _TELEM.size)
-    _, _, node, t, z, zhat, ehat, s, rho, u, lag = _TELEM.unpack(payload)
-    if not (math.isfinite(t) and math.isfinite(z)):
+def _decode_batch(payload: bytes, kind: int, row: struct.Struct):
+    if len(payload) < _BATCH.size:
+        raise DecodeError("size")
+    version, k, node, count = _BATCH.unpack_from(payload)
+    if version != VERSION:
+        raise DecodeError("version")
+    if k != kind:
+        raise DecodeError("kind")
+    if count == 0 or len(payload) != _BATCH.size + count * row.size:
+        raise DecodeError("size")
+    return node, row.iter_unpack(payload[_BATCH.size:])
+
+
+def encode_telemetry(rows: list[Telemetry]) -> bytes:
+    """One batch of telemetry rows of one node."""
+    return _encode_batch(KIND_TELEMETRY, rows[0].node, rows, _TELEM_ROW,
+                         lambda m: (m.t, m.z, m.zhat, m.ehat, m.s, m.rho, m.u, m.lag))
+
+
+def decode_telemetry(payload: bytes) -> list[Telemetry]:
+    node, rows = _decode_batch(payload, KIND_TELEMETRY, _TELEM_ROW)
+    out = [Telemetry(node, *r) for r in rows]
+    if not all(math.isfinite(m.t) and math.isfinite(m.z) and m.t >= 0 for m in out):
         raise DecodeError("non_finite")
-    return Telemetry(node, t, z, zhat, ehat, s, rho, u, lag)
+    return out
 
 
-def encode_reception(m: ReceptionRecord) -> bytes:
-    return _RECEP.pack(VERSION, KIND_RECEPTION, m.node, m.t, m.sender, m.seq, m.t_sent,
-                       int(m.adverse), m.ehat_before, m.ehat_after, m.s_before, m.s_after,
-                       m.latency_wall, m.latency_injected)
+def encode_reception(rows: list[ReceptionRecord]) -> bytes:
+    """One batch of reception records of one receiver."""
+    return _encode_batch(KIND_RECEPTION, rows[0].node, rows, _RECEP_ROW,
+                         lambda m: (m.t, m.sender, m.seq, m.t_sent, int(m.adverse), m.ehat_before,
+                                    m.ehat_after, m.s_before, m.s_after, m.latency_wall,
+                                    m.latency_injected))
 
 
-def decode_reception(payload: bytes) -> ReceptionRecord:
-    _header(payload, KIND_RECEPTION, _RECEP.size)
-    (_, _, node, t, sender, seq, t_sent, adverse, eb, ea, sb, sa, lw, li) = _RECEP.unpack(payload)
-    if not math.isfinite(t):
+def decode_reception(payload: bytes) -> list[ReceptionRecord]:
+    node, rows = _decode_batch(payload, KIND_RECEPTION, _RECEP_ROW)
+    out = [ReceptionRecord(node, t, sender, seq, t_sent, bool(adv), eb, ea, sb, sa, lw, li)
+           for (t, sender, seq, t_sent, adv, eb, ea, sb, sa, lw, li) in rows]
+    if not all(math.isfinite(m.t) for m in out):
         raise DecodeError("non_finite")
-    return ReceptionRecord(node, t, sender, seq, t_sent, bool(adverse), eb, ea, sb, sa, lw, li)
+    return out

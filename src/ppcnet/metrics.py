@@ -3,7 +3,7 @@
 Everything is computed from ``Samples`` (signals on a grid) and the event
 lists, so a reference trace and an emulated run are measured identically.
 Violations are counted over samples (follower, instant) of the grid and,
-for the sampled error, also just before and after every reception:
+for the sampled error and s_i, also just before and after every reception:
 eq:sampled_local |ehat_i| < rho_i + s_i, eq:actual_local
 |e_i| < rho_i + Delta_i + s_i, eq:s_result s_i <= sbar_i, and over instants
 for eq:leader_result.
@@ -79,6 +79,11 @@ def summarize(sc: Scenario, cert: Certificate, smp: Samples, broadcasts: list[Br
     sampled_bad = ~(sampled < 1.0)          # NaN counts as a violation
     continuous_bad = ~(continuous < 1.0)
     s_bad = smp.s > sbar
+    # s_i peaks right after its jumps: audit those instants too
+    s_after: dict[int, list[float]] = {i: [] for i in sc.graph.ids}
+    for u in updates:
+        s_after[u.node].append(u.s_after)
+    s_jump_bad = sum(int(np.sum(np.array(v) > cert.sbar[i])) for i, v in s_after.items())
     leader_bad = sig["leader_error"] > bound
     out = {
         "scenario": sc.name,
@@ -87,9 +92,11 @@ def summarize(sc: Scenario, cert: Certificate, smp: Samples, broadcasts: list[Br
         "wall_time": wall_time,
         **event_stats(sc, broadcasts, updates),
         "max_normalized": {"sampled": _max(sampled), "continuous": _max(continuous)},
-        "max_s": {str(i): float(smp.s[k].max()) for k, i in enumerate(sc.graph.ids)},
+        "max_s": {str(i): float(max(smp.s[k].max(), max(s_after[i], default=0.0)))
+                  for k, i in enumerate(sc.graph.ids)},
         "violations": {"sampled": int(sampled_bad.sum()), "continuous": int(continuous_bad.sum()),
-                       "s_bound": int(s_bad.sum()), "leader_bound": int(leader_bad.sum())},
+                       "s_bound": int(s_bad.sum()) + s_jump_bad,
+                       "leader_bound": int(leader_bad.sum())},
         "leader_error": {"max": float(sig["leader_error"].max()),
                          "final": float(sig["leader_error"][-1])},
     }

@@ -96,12 +96,9 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
                 break
             step = lag.flow.step(horizon)
             lag.steps.append(step)
-            # a crossing needs the end past the threshold or an interior extremum
-            if (abs(step.z1 - lag.zhat) >= lag.c_eff
-                    or step.q0 * (step.q0 + 2.0 * step.q1 + 3.0 * step.q2 + 4.0 * step.q3) <= 0.0):
-                hit = first_crossing(step, lag.search_from, lag.zhat, lag.c_eff)
-                if hit is not None:
-                    lag.trigger = hit
+            hit = first_crossing(step, lag.search_from, lag.zhat, lag.c_eff)
+            if hit is not None:
+                lag.trigger = hit
         if t_ev > horizon:
             break
 

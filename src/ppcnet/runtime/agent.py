@@ -1,0 +1,183 @@
+"""One node's runtime logic around its core, shared by every driver.
+
+Still sans-IO: an ``Agent`` is handed payloads with their reception time and
+woken at instants it asks for; it returns what to publish. It decodes and
+validates broadcasts (malformed, forged or replayed ones are counted by
+reason and dropped), holds received samples for the injected delay, applies
+them to the core in time order, and emits telemetry on its simulated grid and
+a reception record per applied sample.
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import math
+from collections import Counter
+from dataclasses import dataclass
+
+from ..messages import BroadcastMsg, DecodeError, ReceptionRecord, Telemetry, decode_broadcast
+from ..node import FollowerCore, LeaderCore, Sample, build_cores
+from ..scenario import Scenario
+from ..transport.latency import LatencyModel, draw
+
+
+@dataclass(frozen=True)
+class Keys:
+    """Zenoh key expressions of one run: ``ppcnet/<run>/<kind>/<node>``."""
+
+    run: str
+    prefix: str = "ppcnet"
+
+    def _k(self, kind: str, node: int | str) -> str:
+        return f"{self.prefix}/{self.run}/{kind}/{node}"
+
+    def bcast(self, node: int | str) -> str:
+        return self._k("bcast", node)
+
+    def telemetry(self, node: int | str) -> str:
+        return self._k("telemetry", node)
+
+    def event(self, node: int | str) -> str:
+        return self._k("event", node)
+
+    def everything(self) -> str:
+        return f"{self.prefix}/{self.run}/*/*"
+
+    def node_of(self, key: str) -> int | None:
+        """The node id that ends ``key``, or None."""
+        last = key.rsplit("/", 1)[-1]
+        return int(last) if last.isdigit() else None
+
+
+class Agent:
+    def __init__(self, scenario: Scenario, node: int, core: LeaderCore | FollowerCore,
+                 latency: LatencyModel, telemetry_period: float, lazy_telemetry: bool = False):
+        self.scenario = scenario
+        self.node = node
+        self.core = core
+        self.horizon = scenario.horizon
+        self.in_neighbours = set(scenario.graph.in_weights(node)) if node else set()
+        self.latency = latency
+        self.rng = latency.stream(node)
+        self.period = telemetry_period
+        # lazy: telemetry instants do not wake the agent; they are emitted when
+        # it wakes anyway (virtual clock: nobody watches in between)
+        self.lazy_telemetry = lazy_telemetry
+        self._k_tel = 0                                   # next telemetry index
+        self._pending: list = []                          # (t_release, n, msg, latency_wall, injected)
+        self._n = itertools.count()
+        self._last_seq = {q: -1 for q in self.in_neighbours}
+        self.dropped: Counter[str] = Counter()
+        self.lost_injected = 0
+        self.sent = 0
+
+    # -- inputs ----------------------------------------------------------------------
+    def start(self) -> list[BroadcastMsg]:
+        out = [BroadcastMsg(b.node, b.seq, b.t, b.value) for b in self.core.start()]
+        self.sent += len(out)
+        return out
+
+    def on_payload(self, key_node: int | None, payload: bytes, t_recv: float,
+                   wall_recv: float | None = None) -> None:
+        """A payload arrived on ``.../bcast/<key_node>`` at simulated time
+        t_recv (monotonic wall time wall_recv, for the latency record)."""
+        try:
+            msg = decode_broadcast(payload)
+        except DecodeError as exc:
+            self.dropped[exc.reason] += 1
+            return
+        if msg.sender != key_node:
+            self.dropped["sender_mismatch"] += 1
+            return
+        if msg.sender not in self.in_neighbours:
+            self.dropped["not_in_neighbour"] += 1
+            return
+        if msg.seq <= self._last_seq[msg.sender]:
+            self.dropped["replayed"] += 1
+            return
+        self._last_seq[msg.sender] = msg.seq
+        delay = draw(self.latency.link(msg.sender, self.node), self.rng)
+        if delay is None:
+            self.lost_injected += 1
+            return
+        latency_wall = math.nan if wall_recv is None else wall_recv - msg.t_wall
+        heapq.heappush(self._pending, (t_recv + delay, next(self._n), msg, latency_wall, delay))
+
+    # -- scheduling ------------------------------------------------------------------
+    def _next_telemetry(self) -> float:
+        t = self._k_tel * self.period
+        return t if t <= self.horizon + 1e-12 else math.inf
+
+    def next_wake(self) -> float:
+        t = self.core.next_deadline()
+        if self._pending:
+            t = min(t, self._pending[0][0])
+        t_tel = self._next_telemetry()
+        if self.lazy_telemetry:
+            if t > self.horizon and t_tel != math.inf:
+                t = self.horizon
+        else:
+            t = min(t, t_tel)
+        return t if t <= self.horizon + 1e-12 else math.inf
+
+    def in_flight(self) -> Counter[int]:
+        """Accepted samples not applied yet, per sender (held past the horizon)."""
+        return Counter(m.sender for _, _, m, _, _ in self._pending)
+
+    @property
+    def done(self) -> bool:
+        return self.next_wake() == math.inf
+
+    def wake(self, now: float, lag: float = 0.0) -> list:
+        """Process everything due up to ``now`` in time order; returns the
+        messages to publish: BroadcastMsg, Telemetry, ReceptionRecord."""
+        out: list = []
+        core = self.core
+        pending = self._pending
+        while True:
+            t_rel = pending[0][0] if pending else math.inf
+            t_tel = self._next_telemetry()
+            t = min(t_rel, t_tel)
+            if t > now or t == math.inf:
+                break
+            if t_rel <= t_tel:
+                batch = []
+                while pending and pending[0][0] <= t_rel:
+                    batch.append(heapq.heappop(pending))
+                # a sample applied late (its instant already passed here) takes the present
+                t_apply = max(t_rel, core.t)
+                out += self._broadcasts(core.receive(
+                    [Sample(m.sender, m.value, m.seq, m.t_sim) for _, _, m, _, _ in batch], t_apply))
+                rec = core.receptions[-1]
+                for _, _, m, lw, inj in batch:
+                    out.append(ReceptionRecord(self.node, t_apply, m.sender, m.seq, m.t_sim,
+                                               rec.adverse, rec.ehat_before, rec.ehat_after,
+                                               rec.s_before, rec.s_after, lw, inj))
+            else:
+                out += self._broadcasts(core.advance(t_tel))
+                out.append(self.telemetry(t_tel, lag))
+                self._k_tel += 1
+        out += self._broadcasts(core.advance(min(now, self.horizon)))
+        return out
+
+    def _broadcasts(self, bs) -> list[BroadcastMsg]:
+        self.sent += len(bs)
+        return [BroadcastMsg(b.node, b.seq, b.t, b.value) for b in bs]
+
+    def telemetry(self, t: float, lag: float = 0.0) -> Telemetry:
+        core = self.core
+        if isinstance(core, LeaderCore):
+            nan = math.nan
+            return Telemetry(0, t, core.state(t), core.zhat, nan, 0.0, nan, nan, lag)
+        v = core.telemetry(t)
+        return Telemetry(self.node, t, v["z"], v["zhat"], v["ehat"], v["s"], v["rho"], v["u"], lag)
+
+
+def build_agents(scenario: Scenario, latency: LatencyModel, telemetry_period: float,
+                 lookahead: float, rtol: float | None = None, atol: float | None = None,
+                 nodes=None, lazy_telemetry: bool = False) -> dict[int, Agent]:
+    kw = {k: v for k, v in (("rtol", rtol), ("atol", atol)) if v is not None}
+    cores = build_cores(scenario, lookahead=lookahead, **kw)
+    return {q: Agent(scenario, q, core, latency, telemetry_period, lazy_telemetry)
+            for q, core in cores.items() if nodes is None or q in nodes}

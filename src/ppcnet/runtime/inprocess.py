@@ -1,0 +1,154 @@
+"""Every agent as an asyncio task in one process, over real Zenoh, on the
+scaled wall clock.
+
+Each task waits for its agent's next wake instant (a trigger crossing, a
+held sample's release or a telemetry instant) or for a sample, whichever is
+first; there is no polling tick. Zenoh callbacks, on Zenoh's threads, stamp
+the arrival with the monotonic clock and hand the payload to the loop with
+``call_soon_threadsafe``. Lag (how late a task ran for the instant it woke
+for) is measured per agent and reported.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections.abc import Callable
+
+import numpy as np
+
+from ..clock import ScaledWallClock
+from .agent import Agent, Keys
+from .virtual import Outbox
+
+
+class AgentTask:
+    def __init__(self, agent: Agent, keys: Keys, put, clock: ScaledWallClock, batch: int = 10):
+        self.agent = agent
+        self.keys = keys
+        self.outbox = Outbox(put, keys, agent.node, batch)
+        self.clock = clock
+        self.lags: list[float] = []
+        self._waiter: asyncio.Future | None = None
+        self.errors = 0
+
+    def on_sample(self, key: str, payload: bytes, wall: float) -> None:
+        """On the loop thread: a payload that Zenoh received at ``wall``."""
+        self.agent.on_payload(self.keys.node_of(key), payload, self.clock.to_sim(wall), wall)
+        w = self._waiter
+        if w is not None and not w.done():
+            w.set_result(None)
+
+    def publish(self, messages: list) -> None:
+        self.outbox.send(messages, time.monotonic())
+
+    async def run(self) -> None:
+        loop = asyncio.get_running_loop()
+        agent, clock = self.agent, self.clock
+        self.publish(agent.start())
+        while True:
+            t_next = agent.next_wake()
+            if t_next == math.inf:
+                self.outbox.flush()
+                return
+            target = clock.to_wall(t_next)
+            if target > time.monotonic():
+                self._waiter = fut = loop.create_future()
+                handle = loop.call_at(target, _resolve, fut)
+                try:
+                    await fut
+                finally:
+                    handle.cancel()
+                    self._waiter = None
+            wall = time.monotonic()
+            now = min(clock.to_sim(wall), agent.horizon)
+            if now >= t_next:
+                lag = wall - target
+                self.lags.append(lag)
+            else:
+                lag = 0.0          # woken by a sample, ahead of the scheduled instant
+            self.publish(agent.wake(now, lag))
+
+
+def _resolve(fut: asyncio.Future) -> None:
+    if not fut.done():
+        fut.set_result(None)
+
+
+async def run_inprocess(agents: dict[int, Agent], keys: Keys, transport, clock_scale: float,
+                        monitor=None, progress: Callable[[float], None] | None = None,
+                        stop: asyncio.Event | None = None, drain_timeout: float = 5.0) -> dict:
+    """Run every agent as a task over ``transport`` (put/subscribe); returns
+    run statistics. ``stop`` ends the run early (complete=False)."""
+    loop = asyncio.get_running_loop()
+    # the epoch is set once everything is subscribed
+    clock = ScaledWallClock(clock_scale, epoch=math.inf)
+    tasks = {q: AgentTask(a, keys, transport.put, clock) for q, a in agents.items()}
+
+    def to_loop(fn):
+        def cb(key, payload, wall):
+            try:
+                loop.call_soon_threadsafe(fn, key, payload, wall)
+            except RuntimeError:
+                pass               # the loop has closed: the run is over
+        return cb
+
+    for i, agent in agents.items():
+        for q in agent.in_neighbours:
+            transport.subscribe(keys.bcast(q), to_loop(tasks[i].on_sample))
+    if monitor is not None:
+        transport.subscribe(keys.everything(), to_loop(monitor.on_payload))
+
+    wall0 = time.perf_counter()
+    clock.epoch = time.monotonic()
+    runners = [asyncio.ensure_future(t.run()) for t in tasks.values()]
+    stopper = asyncio.ensure_future(stop.wait()) if stop is not None else None
+    horizon = next(iter(agents.values())).horizon
+    complete = True
+    try:
+        pending = set(runners)
+        while pending:
+            waits = pending | ({stopper} if stopper else set())
+            done, _ = await asyncio.wait(waits, timeout=0.2, return_when=asyncio.FIRST_COMPLETED)
+            for t in done:
+                if t is stopper:
+                    complete = False
+                    pending = set()
+                    break
+                t.result()           # raise an agent's exception here
+            pending -= done
+            if progress:
+                progress(min(clock.now(), horizon))
+    finally:
+        for r in runners:
+            r.cancel()
+        await asyncio.gather(*runners, return_exceptions=True)
+        if stopper:
+            stopper.cancel()
+    run_wall = time.perf_counter() - wall0
+
+    # wait (with a deadline) for the monitor to have every record the agents published
+    if monitor is not None and complete:
+        want_tel = sum(a._k_tel for a in agents.values())
+        want_bc = sum(a.sent for a in agents.values())
+        deadline = time.monotonic() + drain_timeout
+        while time.monotonic() < deadline:
+            have_tel = sum(len(v) for v in monitor.telemetry.values())
+            if have_tel >= want_tel and len(monitor.broadcasts) >= want_bc:
+                break
+            await asyncio.sleep(0.01)
+    lags = np.array([lag for t in tasks.values() for lag in t.lags])
+    return {
+        "wall_time": run_wall,
+        "t_reached": min(clock.now(), horizon) if not complete else horizon,
+        "complete": complete,
+        "lag": _lag_stats(lags),
+        "lag_per_node": {str(q): _lag_stats(np.array(t.lags)) for q, t in tasks.items()},
+    }
+
+
+def _lag_stats(a: np.ndarray) -> dict:
+    if a.size == 0:
+        return {"p99": None, "max": None}
+    return {"p99": float(np.percentile(a, 99)), "max": float(a.max())}

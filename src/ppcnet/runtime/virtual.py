@@ -1,0 +1,131 @@
+"""Deterministic runs under the virtual clock over the memory transport.
+
+The same Agents as the Zenoh runtime; a ``MemoryBus`` carries the same
+encoded payloads on the same key names, instantly, to the same subscribers
+(a receiver's out-neighbour keys, the monitor's everything). The injected
+latency model is applied by the receiving agent, as over Zenoh. Runs with
+the same seed produce identical event logs.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import defaultdict
+from collections.abc import Callable
+
+from ..clock import VirtualClock
+from ..messages import BroadcastMsg, ReceptionRecord, Telemetry, encode_broadcast, encode_reception, encode_telemetry
+from .agent import Agent, Keys
+
+
+class MemoryBus:
+    """Publish/subscribe inside one process, synchronous; a subscription key
+    may use ``*`` for exactly one chunk, as in Zenoh."""
+
+    def __init__(self) -> None:
+        self._exact: dict[str, list[Callable[[str, bytes], None]]] = defaultdict(list)
+        self._patterns: list[tuple[list[str], Callable[[str, bytes], None]]] = []
+        self.published = 0
+
+    def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> None:
+        if "*" in key:
+            self._patterns.append((key.split("/"), callback))
+        else:
+            self._exact[key].append(callback)
+
+    def put(self, key: str, payload: bytes) -> None:
+        self.published += 1
+        for cb in self._exact.get(key, ()):
+            cb(key, payload)
+        if self._patterns:
+            chunks = key.split("/")
+            for pattern, cb in self._patterns:
+                if len(pattern) == len(chunks) and all(p in ("*", c) for p, c in zip(pattern, chunks)):
+                    cb(key, payload)
+
+
+class Outbox:
+    """Encodes one agent's outputs onto the run's keys: broadcasts at once,
+    telemetry and reception records in batches of ``batch`` rows (flush()
+    sends what is left)."""
+
+    def __init__(self, put, keys: Keys, node: int, batch: int = 10):
+        self.put, self.keys, self.node, self.batch = put, keys, node, batch
+        self._tel: list[Telemetry] = []
+        self._rec: list[ReceptionRecord] = []
+
+    def send(self, messages: list, t_wall: float = 0.0) -> None:
+        for m in messages:
+            if isinstance(m, BroadcastMsg):
+                self.put(self.keys.bcast(self.node), encode_broadcast(
+                    BroadcastMsg(m.sender, m.seq, m.t_sim, m.value, t_wall)))
+            elif isinstance(m, Telemetry):
+                self._tel.append(m)
+            elif isinstance(m, ReceptionRecord):
+                self._rec.append(m)
+        if len(self._tel) >= self.batch or len(self._rec) >= self.batch:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._rec:
+            self.put(self.keys.event(self.node), encode_reception(self._rec))
+            self._rec = []
+        if self._tel:
+            self.put(self.keys.telemetry(self.node), encode_telemetry(self._tel))
+            self._tel = []
+
+
+def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
+                injections: list[tuple[float, str, bytes]] = (),
+                progress: Callable[[float], None] | None = None) -> dict:
+    """Run every agent to the horizon on simulated time; ``injections`` are
+    (t, key, payload) puts made by an outsider at simulated time t."""
+    outbox: dict[int, Outbox] = {}
+    wall0 = time.perf_counter()
+    clock = VirtualClock()
+    bus = MemoryBus()
+    scheduled: dict[int, float] = {}
+    version: dict[int, int] = {q: 0 for q in agents}
+
+    def reschedule(q: int) -> None:
+        t = agents[q].next_wake()
+        if t == math.inf or scheduled.get(q) == t:
+            return
+        version[q] += 1
+        v = version[q]
+        scheduled[q] = t
+        clock.call_at(max(t, clock.now), lambda: wake(q, v))
+
+    def wake(q: int, v: int) -> None:
+        if v != version[q]:
+            return                   # superseded
+        scheduled.pop(q, None)
+        outbox[q].send(agents[q].wake(clock.now))
+        reschedule(q)
+        if progress:
+            progress(clock.now)
+
+    def deliver(q: int):
+        def cb(key: str, payload: bytes) -> None:
+            agents[q].on_payload(keys.node_of(key), payload, clock.now)
+            reschedule(q)
+        return cb
+
+    outbox = {q: Outbox(bus.put, keys, q) for q in agents}
+    for i, agent in agents.items():
+        for q in agent.in_neighbours:
+            bus.subscribe(keys.bcast(q), deliver(i))
+    if monitor is not None:
+        bus.subscribe(keys.everything(), monitor.on_payload)
+    for t, key, payload in injections:
+        clock.call_at(t, lambda key=key, payload=payload: bus.put(key, payload))
+    for q, agent in agents.items():
+        outbox[q].send(agent.start())
+    for q in agents:
+        reschedule(q)
+    clock.run()
+    for box in outbox.values():
+        box.flush()
+    return {"wall_time": time.perf_counter() - wall0, "t_reached": clock.now,
+            "published": bus.published}

@@ -1,0 +1,85 @@
+"""Eclipse Zenoh transport (see ../shared/notes/zenoh_rerun.md).
+
+Default: peer mode listening on 127.0.0.1 only, multicast scouting and gossip
+off, so nothing outside the run's explicit endpoints is found. A user json5
+config file, or ``--connect``/``--listen`` endpoints, override it.
+Broadcasts are RELIABLE with congestion control BLOCK (the default DROP
+loses samples under load) and express (no batching). Subscriber callbacks run
+on Zenoh's threads: the payload is copied to bytes there and handed on with
+the monotonic reception time.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+
+import zenoh
+
+
+class TransportError(RuntimeError):
+    pass
+
+
+def make_config(listen: list[str] | None = None, connect: list[str] | None = None,
+                config_file: str | None = None, mode: str = "peer") -> zenoh.Config:
+    if config_file:
+        try:
+            cfg = zenoh.Config.from_file(config_file)
+        except Exception as exc:  # zenoh raises its own ZError
+            raise TransportError(f"{config_file}: invalid Zenoh config: {exc}") from None
+    else:
+        cfg = zenoh.Config()
+        cfg.insert_json5("mode", json.dumps(mode))
+        cfg.insert_json5("scouting/multicast/enabled", "false")
+        cfg.insert_json5("scouting/gossip/enabled", "false")
+        if listen is None and mode != "client":
+            listen = ["tcp/127.0.0.1:0"]
+    if listen is not None:
+        cfg.insert_json5("listen/endpoints", json.dumps(listen))
+    if connect:
+        cfg.insert_json5("connect/endpoints", json.dumps(connect))
+    return cfg
+
+
+class ZenohTransport:
+    """One Zenoh session; ``put`` on declared publishers, ``subscribe`` with a
+    callback(key, payload, t_wall_received) run on a Zenoh thread."""
+
+    def __init__(self, config: zenoh.Config):
+        try:
+            self.session = zenoh.open(config)
+        except Exception as exc:
+            raise TransportError(f"cannot open a Zenoh session: {exc}") from None
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._subs: list = []
+
+    def put(self, key: str, payload: bytes) -> None:
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self._pubs[key] = self.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE, express=True)
+        pub.put(payload)
+
+    def subscribe(self, key: str, callback: Callable[[str, bytes, float], None]) -> None:
+        def on_sample(sample: zenoh.Sample) -> None:
+            t = time.monotonic()
+            callback(str(sample.key_expr), sample.payload.to_bytes(), t)
+        self._subs.append(self.session.declare_subscriber(key, on_sample))
+
+    def close(self) -> None:
+        for sub in self._subs:
+            try:
+                sub.undeclare()
+            except Exception:  # noqa: BLE001 - already closed
+                pass
+        self._subs.clear()
+        for pub in self._pubs.values():
+            try:
+                pub.undeclare()
+            except Exception:  # noqa: BLE001
+                pass
+        self._pubs.clear()
+        self.session.close()

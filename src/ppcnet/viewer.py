@@ -1,0 +1,258 @@
+"""Rerun sink: the entity layout, the default blueprint, live gRPC server and
+.rrd file (see ../shared/notes/zenoh_rerun.md).
+
+Everything is logged on the ``sim_time`` timeline (a duration, simulated
+seconds) in batches with ``send_columns``. The reference simulator and the
+emulator's monitor write the same entities:
+
+    states/leader, states/follower_<i>          z_0, z_i
+    inputs/follower_<i>                         u_i
+    normalized/sampled_max, normalized/continuous_max, normalized/bound
+                                                max_i |ehat_i|/(rho_i+s_i), max_i |e_i|/(rho_i+Delta_i+s_i), 1
+    envelope/follower_<i>/{e,ehat,upper,lower}  e_i, ehat_i, +-(rho_i+Delta_i+s_i)
+    correction/follower_<i>                     s_i
+    leader_error/{norm,bound}                   ||z - 1 z_0||, eq:leader_result
+    events/node_<q>                             one point (value q) per broadcast
+    latency/reception_ms                        measured network latency per reception (emulation)
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections import defaultdict
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from .certificate import Certificate
+from .graph import LEADER
+from .performance import phi_t, rho
+from .scenario import Scenario
+
+TIMELINE = "sim_time"
+PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+           (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
+
+
+def _color(k: int):
+    return PALETTE[k % len(PALETTE)]
+
+
+def highlighted_follower(sc: Scenario) -> int:
+    """The follower whose envelope gets its own view: 4 as in the paper's
+    figure when it exists, else the last follower."""
+    return 4 if 4 in sc.graph.ids else sc.graph.ids[-1]
+
+
+def blueprint(sc: Scenario) -> rrb.Blueprint:
+    f = highlighted_follower(sc)
+    views = [
+        rrb.TimeSeriesView(origin="/states", name="Leader and follower states"),
+        rrb.TimeSeriesView(origin="/inputs", name="Follower inputs u_i"),
+        rrb.TimeSeriesView(origin="/normalized", name="Max normalized errors (bound 1)"),
+        rrb.TimeSeriesView(origin=f"/envelope/follower_{f}",
+                           name=f"e_{f} and its envelope +-(rho+Delta+s)"),
+        rrb.TimeSeriesView(origin="/correction", name="Correction terms s_i"),
+        rrb.TimeSeriesView(origin="/events", name="Broadcasts per node"),
+        rrb.TimeSeriesView(origin="/latency", name="Reception latency [ms wall]"),
+        rrb.TimeSeriesView(origin="/leader_error", name="||z - 1 z0|| and eq:leader_result"),
+    ]
+    return rrb.Blueprint(rrb.Grid(*views), rrb.TimePanel(timeline=TIMELINE), collapse_panels=False)
+
+
+class RerunSink:
+    """Batches signals and events and sends them to the chosen sinks."""
+
+    def __init__(self, sc: Scenario, cert: Certificate, rrd: str | None = None,
+                 serve_port: int | None = None, spawn: bool = False, recording_id: str | None = None,
+                 memory: bool = False):
+        self.sc, self.cert = sc, cert
+        self.rec = rr.RecordingStream("ppcnet", recording_id=recording_id)
+        sinks = []
+        if serve_port is not None:
+            sinks.append(rr.GrpcServerSink(bind_ip="127.0.0.1", port=serve_port))
+        if rrd:
+            sinks.append(rr.FileSink(rrd))
+        self.memory = self.rec.memory_recording() if memory else None
+        if sinks:
+            self.rec.set_sinks(*sinks, default_blueprint=blueprint(sc))
+        elif not memory and not spawn:
+            raise ValueError("RerunSink needs a sink")
+        if spawn:
+            if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+                raise RuntimeError("--spawn needs a display (DISPLAY or WAYLAND_DISPLAY is unset)")
+            self.rec.spawn(default_blueprint=blueprint(sc))
+        self.url = f"rerun+http://127.0.0.1:{serve_port}/proxy" if serve_port is not None else None
+        self._ids = sc.graph.ids
+        self._pending_rows: dict[int, dict[int, object]] = defaultdict(dict)
+        self._inbox: list = []
+        self._lock = threading.Lock()
+        self._flush_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._buf: dict[str, tuple[list, list]] = defaultdict(lambda: ([], []))
+        self._delta = np.array([sc.delta[i] for i in self._ids])[:, None]
+        self._sbar = np.array([cert.sbar[i] for i in self._ids])[:, None]
+        self._style()
+
+    def _style(self) -> None:
+        log = self.rec.log
+        log("states/leader", rr.SeriesLines(colors=[(0, 0, 0)], names=["z_0 (leader)"], widths=[2.0]),
+            static=True)
+        log("normalized/sampled_max", rr.SeriesLines(colors=[_color(0)], names=["max sampled"]), static=True)
+        log("normalized/continuous_max", rr.SeriesLines(colors=[_color(1)], names=["max continuous"]),
+            static=True)
+        log("normalized/bound", rr.SeriesLines(colors=[(200, 0, 0)], names=["1"]), static=True)
+        log("leader_error/norm", rr.SeriesLines(colors=[_color(0)], names=["||z - 1 z0||"]), static=True)
+        log("leader_error/bound", rr.SeriesLines(colors=[(200, 0, 0)], names=["bound"]), static=True)
+        log("latency/reception_ms", rr.SeriesPoints(colors=[_color(2)], names=["latency"],
+                                                     marker_sizes=[1.5]), static=True)
+        for k, i in enumerate(self._ids):
+            c = _color(k)
+            name = f"follower {i}"
+            log(f"states/follower_{i}", rr.SeriesLines(colors=[c], names=[f"z_{i}"]), static=True)
+            log(f"inputs/follower_{i}", rr.SeriesLines(colors=[c], names=[f"u_{i}"]), static=True)
+            log(f"correction/follower_{i}", rr.SeriesLines(colors=[c], names=[f"s_{i}"]), static=True)
+            log(f"envelope/follower_{i}/e", rr.SeriesLines(colors=[c], names=[f"e_{i}"]), static=True)
+            log(f"envelope/follower_{i}/ehat", rr.SeriesLines(colors=[(150, 150, 150)],
+                                                              names=[f"ehat_{i}"]), static=True)
+            for side in ("upper", "lower"):
+                log(f"envelope/follower_{i}/{side}", rr.SeriesLines(colors=[(200, 0, 0)],
+                                                                    names=[f"{side} envelope"]),
+                    static=True)
+            log(f"events/node_{i}", rr.SeriesPoints(colors=[c], names=[name], marker_sizes=[2.0]),
+                static=True)
+        log("events/node_0", rr.SeriesPoints(colors=[(0, 0, 0)], names=["leader"], marker_sizes=[2.0]),
+            static=True)
+
+    # -- signals on a grid ---------------------------------------------------------------
+    def grid(self, t, z0, z, ehat, s, u=None) -> None:
+        """Signals at grid instants t (T,): z0 (T,), z/ehat/s (N, T)."""
+        sc, ids = self.sc, self._ids
+        if t.size == 0:
+            return
+        r = np.vstack([rho(t, sc.follower[i].rho0, sc.follower[i].rho_inf, sc.follower[i].decay)
+                       for i in ids])
+        e = sc.graph.e(z, z0[None, :])
+        varrho = r + s
+        if u is None:
+            xi = ehat / varrho
+            gain = np.array([sc.follower[i].gain for i in ids])[:, None]
+            inside = np.abs(xi) < 1
+            u = np.where(inside, -(gain / varrho) * phi_t(np.where(inside, xi, 0.0)), np.nan)
+        env = varrho + self._delta
+        self._col("states/leader", t, z0)
+        self._col("normalized/sampled_max", t, np.max(np.abs(ehat) / varrho, axis=0))
+        self._col("normalized/continuous_max", t, np.max(np.abs(e) / env, axis=0))
+        self._col("normalized/bound", t, np.ones(t.size))
+        self._col("leader_error/norm", t, np.linalg.norm(z - z0[None, :], axis=0))
+        self._col("leader_error/bound", t, self.cert.leader_bound(r))
+        for k, i in enumerate(ids):
+            self._col(f"states/follower_{i}", t, z[k])
+            self._col(f"inputs/follower_{i}", t, u[k])
+            self._col(f"correction/follower_{i}", t, s[k])
+            self._col(f"envelope/follower_{i}/e", t, e[k])
+            self._col(f"envelope/follower_{i}/ehat", t, ehat[k])
+            self._col(f"envelope/follower_{i}/upper", t, env[k])
+            self._col(f"envelope/follower_{i}/lower", t, -env[k])
+
+    def _col(self, entity: str, t, values) -> None:
+        ts, vs = self._buf[entity]
+        ts.append(np.asarray(t, float))
+        vs.append(np.asarray(values, float))
+
+    # -- live input from the monitor: queued, converted at flush() ------------------------
+    def telemetry(self, rows) -> None:
+        with self._lock:
+            self._inbox.append(("t", rows))
+
+    def broadcast(self, b) -> None:
+        with self._lock:
+            self._inbox.append(("b", b))
+
+    def receptions(self, rows) -> None:
+        with self._lock:
+            self._inbox.append(("r", rows))
+
+    def _drain_inbox(self) -> None:
+        with self._lock:
+            inbox, self._inbox = self._inbox, []
+        events: dict[int, list[float]] = defaultdict(list)
+        lat_t, lat_v = [], []
+        for kind, item in inbox:
+            if kind == "t":
+                for m in item:
+                    self._pending_rows[round(m.t * 1e9)][m.node] = m
+            elif kind == "b":
+                events[item.node].append(item.t)
+            else:
+                for m in item:
+                    if np.isfinite(m.latency_wall):
+                        lat_t.append(m.t)
+                        lat_v.append(m.latency_wall * 1e3)
+        for q, ts in events.items():
+            self._col(f"events/node_{q}", ts, [float(q)] * len(ts))
+        if lat_t:
+            self._col("latency/reception_ms", lat_t, lat_v)
+
+    def start_background(self, period: float = 0.25) -> None:
+        """Flush from a thread of its own every ``period`` wall seconds, so the
+        agents' event loop never waits for Rerun."""
+        def loop():
+            while not self._stop.wait(period):
+                self.flush()
+        self._thread = threading.Thread(target=loop, name="rerun-sink", daemon=True)
+        self._thread.start()
+
+    def _complete_rows(self) -> None:
+        want = len(self._ids) + 1
+        done = sorted(k for k, row in self._pending_rows.items() if len(row) == want)
+        if not done:
+            return
+        rows = [self._pending_rows.pop(k) for k in done]
+        t = np.array([row[LEADER].t for row in rows])
+        z0 = np.array([row[LEADER].z for row in rows])
+
+        def mat(field):
+            return np.array([[getattr(row[i], field) for row in rows] for i in self._ids])
+
+        self.grid(t, z0, mat("z"), mat("ehat"), mat("s"), mat("u"))
+
+    # -- output ---------------------------------------------------------------------------
+    def flush(self) -> None:
+        with self._flush_lock:
+            self._flush()
+
+    def _flush(self) -> None:
+        self._drain_inbox()
+        self._complete_rows()
+        for entity, (ts, vs) in self._buf.items():
+            if not ts:
+                continue
+            t = np.concatenate(ts)
+            v = np.concatenate(vs)
+            # whole nanoseconds, rounded (a float duration would be truncated: 2.05 s -> 2049999999 ns)
+            ns = np.round(t * 1e9).astype(np.int64).astype("timedelta64[ns]")
+            self.rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=ns)],
+                                  columns=rr.Scalars.columns(scalars=v))
+            ts.clear()
+            vs.clear()
+
+    def close(self) -> None:
+        if self._thread is not None:
+            self._stop.set()
+            self._thread.join()
+            self._thread = None
+        self.flush()
+        self.rec.flush()
+        self.rec.disconnect()
+
+
+def log_reference(sink: RerunSink, trace, smp, sig) -> None:
+    """The reference run in the emulator's entity layout."""
+    sink.grid(smp.t, smp.z0, smp.z, sig["ehat"], smp.s, sig["u"])
+    for b in trace.broadcasts:
+        sink.broadcast(b)
+    sink.flush()

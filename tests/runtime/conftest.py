@@ -1,0 +1,21 @@
+import pytest
+
+from ppcnet.certificate import certify
+from ppcnet.monitor import Monitor
+from ppcnet.runtime.agent import Keys, build_agents
+from ppcnet.runtime.virtual import run_virtual
+from ppcnet.transport.latency import LatencyModel, LinkModel
+
+
+def virtual_run(sc, link=LinkModel(), seed=0, injections=(), period=0.01):
+    agents = build_agents(sc, LatencyModel(link, seed=seed), period, lookahead=0.02,
+                          lazy_telemetry=True)
+    monitor = Monitor(sc, certify(sc), period)
+    stats = run_virtual(agents, Keys("test"), monitor, injections=list(injections))
+    in_flight = {q: a.in_flight() for q, a in agents.items()}
+    return agents, monitor, monitor.summary("virtual", stats["wall_time"], in_flight=in_flight)
+
+
+@pytest.fixture(scope="session")
+def paper_virtual(paper):
+    return virtual_run(paper)

@@ -1,0 +1,110 @@
+"""The agents on the virtual clock over the memory transport."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ppcnet.certificate import certify
+from ppcnet.messages import BroadcastMsg, encode_broadcast
+from ppcnet.metrics import summarize
+from ppcnet.trace import sample_reference
+from ppcnet.transport.latency import LinkModel
+from tests.runtime.conftest import virtual_run
+
+
+@pytest.fixture(scope="module")
+def reference_summary(paper, paper_trace):
+    return summarize(paper, certify(paper), sample_reference(paper_trace), paper_trace.broadcasts,
+                     paper_trace.updates, "reference", 0.0)
+
+
+def log_of(monitor):
+    return ([(b.t, b.node, b.seq, b.value) for b in monitor.broadcasts],
+            [(r.t, r.node, r.sender, r.seq, r.adverse, r.s_after) for r in monitor.receptions])
+
+
+def test_zero_latency_matches_the_reference(paper_virtual, reference_summary):
+    _, _, summary = paper_virtual
+    ref = reference_summary
+    n, m = summary["transmissions"]["total"], ref["transmissions"]["total"]
+    assert abs(n - m) <= 0.005 * m
+    for q, count in ref["transmissions"]["per_node"].items():
+        assert abs(summary["transmissions"]["per_node"][q] - count) <= max(2, 0.01 * count)
+    for key in ("sampled", "continuous"):
+        assert abs(summary["max_normalized"][key] - ref["max_normalized"][key]) < 1e-3
+    assert summary["violations"] == {"sampled": 0, "continuous": 0, "s_bound": 0, "leader_bound": 0}
+    assert summary["telemetry"]["instants"] == 3001 and summary["telemetry"]["incomplete_instants"] == 0
+
+
+def test_every_broadcast_reaches_every_out_neighbour(paper_virtual):
+    _, _, summary = paper_virtual
+    for edge, row in summary["edges"].items():
+        assert row["sent"] == row["received"] + row["in_flight"], edge
+        assert row["sent"] > 900
+
+
+def test_same_seed_same_event_log(paper):
+    link = LinkModel(0.01, 0.005, 0.05)
+    _, a, _ = virtual_run(paper, link, seed=3)
+    _, b, _ = virtual_run(paper, link, seed=3)
+    _, c, _ = virtual_run(paper, link, seed=4)
+    assert log_of(a) == log_of(b)
+    assert log_of(a) != log_of(c)
+
+
+def test_injected_loss_is_counted_and_not_a_drop(paper):
+    agents, _, summary = virtual_run(paper, LinkModel(0.0, 0.0, 0.1), seed=1)
+    lost = sum(a.lost_injected for a in agents.values())
+    assert 0.07 * 6000 < lost < 0.13 * 6000
+    assert all(not a.dropped for a in agents.values())
+    for row in summary["edges"].values():
+        assert row["received"] < row["sent"]
+
+
+def test_twenty_ms_delay_is_audited_truthfully(paper):
+    """With 20 ms injected delay the run completes, and the monitor's counts
+    equal an independent recount from the raw telemetry and records."""
+    _, mon, summary = virtual_run(paper, LinkModel(0.02))
+    assert summary["t_reached"] == pytest.approx(30.0)
+    sc = paper
+    smp, _ = mon.samples()
+    ids = sc.graph.ids
+    rho = np.array([[(sc.follower[i].rho0 - sc.follower[i].rho_inf) * math.exp(-sc.follower[i].decay * t)
+                     + sc.follower[i].rho_inf for t in smp.t] for i in ids])
+    W = sc.graph.W
+    e = W @ (smp.z - smp.z0)
+    delta = np.array([[sc.delta[i]] for i in ids])
+    cont = int(np.sum(~(np.abs(e) / (rho + delta + smp.s) < 1)))
+    grid_sampled = int(np.sum(~(np.abs(smp.ehat) / (rho + smp.s) < 1)))
+    jumps = 0
+    for r in {(r.node, r.t): r for r in mon.receptions}.values():
+        f = sc.follower[r.node]
+        rt = (f.rho0 - f.rho_inf) * math.exp(-f.decay * r.t) + f.rho_inf
+        jumps += (abs(r.ehat_before) >= rt + r.s_before) + (abs(r.ehat_after) >= rt + r.s_after)
+    assert summary["violations"]["continuous"] == cont
+    assert summary["violations"]["sampled"] == grid_sampled + jumps
+    # the 20 ms of delay is visible in the records
+    assert summary["latency_injected_sim"]["p50"] == pytest.approx(0.02)
+
+
+def test_garbage_and_forged_payloads_are_dropped_and_change_nothing(paper, paper_virtual):
+    _, clean, _ = paper_virtual
+    good = encode_broadcast(BroadcastMsg(1, 10**9, 5.0, 123.0))     # a plausible forged sample
+    injections = []
+    for k in range(200):
+        t = 0.05 + 0.1 * k
+        injections += [
+            (t, "ppcnet/test/bcast/1", b"garbage"),                              # size
+            (t, "ppcnet/test/bcast/1", b"\x09" + good[1:]),                      # version
+            (t, "ppcnet/test/bcast/2", good),                                    # sender != key
+            (t, "ppcnet/test/bcast/1", encode_broadcast(BroadcastMsg(1, 0, t, 9.0))),  # replayed
+        ]
+    agents, mon, summary = virtual_run(paper, injections=injections)
+    dropped = {}
+    for a in agents.values():
+        for reason, n in a.dropped.items():
+            dropped[reason] = dropped.get(reason, 0) + n
+    # follower 1's out-neighbours are 3 and 4, follower 2's are 5 and 6
+    assert dropped == {"size": 400, "version": 400, "sender_mismatch": 400, "replayed": 400}
+    assert log_of(mon) == log_of(clean)

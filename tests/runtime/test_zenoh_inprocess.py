@@ -1,0 +1,88 @@
+"""Every agent as an asyncio task in one process over real Zenoh on
+127.0.0.1, at time scale 10, with an outsider publishing garbage."""
+
+import json
+import threading
+import time
+
+import pytest
+import zenoh
+
+from ppcnet.messages import BroadcastMsg, encode_broadcast
+from ppcnet.runtime.run import RunOptions, execute, free_port
+from ppcnet.transport.zenoh import make_config
+
+GARBAGE_ROUNDS = 300
+
+
+def _garbage(port, run, stop):
+    cfg = make_config(listen=[], connect=[f"tcp/127.0.0.1:{port}"])
+    with zenoh.open(cfg) as session:
+        pubs = {k: session.declare_publisher(f"ppcnet/{run}/bcast/{k}",
+                                             congestion_control=zenoh.CongestionControl.BLOCK)
+                for k in (1, 2)}
+        # wait for the run's subscribers (a condition, with a deadline)
+        deadline = time.monotonic() + 10
+        while not pubs[1].matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.01)
+        for k in range(GARBAGE_ROUNDS):
+            pubs[1].put(b"\x00garbage")                                       # size
+            pubs[2].put(encode_broadcast(BroadcastMsg(1, 10**9, 1.0, 5.0)))   # sender != key
+        stop.wait(30)
+
+
+@pytest.fixture(scope="module")
+def zenoh_run(paper, tmp_path_factory):
+    out = tmp_path_factory.mktemp("zrun")
+    port = free_port()
+    run = "zt"
+    stop = threading.Event()
+    thread = threading.Thread(target=_garbage, args=(port, run, stop), daemon=True)
+    thread.start()
+    try:
+        summary = execute(RunOptions(paper, time_scale=10.0, out_dir=out, run_name=run,
+                                     listen=[f"tcp/127.0.0.1:{port}"], progress=False))
+    finally:
+        stop.set()
+        thread.join(10)
+    return summary, out
+
+
+def test_counts_match_the_reference(zenoh_run, paper_trace):
+    summary, _ = zenoh_run
+    ref = sum(1 for b in paper_trace.broadcasts if b.t > 0)
+    assert abs(summary["transmissions"]["total"] - ref) <= 0.02 * ref
+    assert summary["mode"] == "inprocess" and summary["complete"] is True
+
+
+def test_every_broadcast_is_received_by_every_out_neighbour(zenoh_run):
+    summary, _ = zenoh_run
+    for edge, row in summary["edges"].items():
+        assert row["sent"] == row["received"] + row["in_flight"], edge
+
+
+def test_lag_and_latency_are_reported(zenoh_run):
+    summary, _ = zenoh_run
+    assert summary["lag"]["p99"] is not None and summary["lag"]["max"] >= summary["lag"]["p99"] >= 0
+    lat = summary["latency"]
+    assert 0 < lat["p50"] <= lat["p99"] <= lat["max"] < 1.0
+
+
+def test_garbage_is_counted_and_dropped(zenoh_run):
+    summary, _ = zenoh_run
+    # bcast/1 feeds followers 3 and 4, bcast/2 feeds 5 and 6
+    assert summary["dropped_packets"] == {"size": 2 * GARBAGE_ROUNDS,
+                                          "sender_mismatch": 2 * GARBAGE_ROUNDS}
+    assert summary["monitor_dropped"] == {"size": GARBAGE_ROUNDS,
+                                          "sender_mismatch": GARBAGE_ROUNDS}
+
+
+def test_outputs_are_written(zenoh_run):
+    summary, out = zenoh_run
+    saved = json.loads((out / "summary.json").read_text())
+    assert saved["transmissions"] == summary["transmissions"]
+    lines = (out / "events.jsonl").read_text().splitlines()
+    kinds = {json.loads(line)["type"] for line in lines}
+    assert kinds == {"broadcast", "reception"}
+    assert sum(1 for line in lines if '"broadcast"' in line) == summary["transmissions"]["total"] + 7
+    assert (out / "recording.rrd").stat().st_size > 0
