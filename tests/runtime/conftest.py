@@ -9,7 +9,7 @@ from ppcnet.transport.latency import LatencyModel, LinkModel
 
 def virtual_run(sc, link=LinkModel(), seed=0, injections=(), period=0.01):
     agents = build_agents(sc, LatencyModel(link, seed=seed), period, lookahead=0.02,
-                          lazy_telemetry=True)
+                          telemetry_wake_every=0)
     monitor = Monitor(sc, certify(sc), period)
     stats = run_virtual(agents, Keys("test"), monitor, injections=list(injections))
     in_flight = {q: a.in_flight() for q, a in agents.items()}

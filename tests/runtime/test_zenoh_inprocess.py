@@ -51,8 +51,9 @@ def zenoh_run(paper, tmp_path_factory):
 def test_counts_match_the_reference(zenoh_run, paper_trace):
     summary, _ = zenoh_run
     ref = sum(1 for b in paper_trace.broadcasts if b.t > 0)
-    assert abs(summary["transmissions"]["total"] - ref) <= 0.02 * ref
-    assert summary["mode"] == "inprocess" and summary["complete"] is True
+    brief = {k: summary[k] for k in ("transmissions", "complete", "t_reached", "lag", "latency")}
+    assert abs(summary["transmissions"]["total"] - ref) <= 0.02 * ref, brief
+    assert summary["mode"] == "inprocess" and summary["complete"] is True, brief
 
 
 def test_every_broadcast_is_received_by_every_out_neighbour(zenoh_run):

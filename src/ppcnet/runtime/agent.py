@@ -52,7 +52,7 @@ class Keys:
 
 class Agent:
     def __init__(self, scenario: Scenario, node: int, core: LeaderCore | FollowerCore,
-                 latency: LatencyModel, telemetry_period: float, lazy_telemetry: bool = False):
+                 latency: LatencyModel, telemetry_period: float, telemetry_wake_every: int = 1):
         self.scenario = scenario
         self.node = node
         self.core = core
@@ -61,9 +61,10 @@ class Agent:
         self.latency = latency
         self.rng = latency.stream(node)
         self.period = telemetry_period
-        # lazy: telemetry instants do not wake the agent; they are emitted when
-        # it wakes anyway (virtual clock: nobody watches in between)
-        self.lazy_telemetry = lazy_telemetry
+        # only every n-th telemetry instant wakes the agent; the ones between are
+        # emitted, exactly, whenever it wakes (0: never; the virtual clock, where
+        # nobody watches in between, and the last instants at the horizon)
+        self.telemetry_wake_every = telemetry_wake_every
         self._k_tel = 0                                   # next telemetry index
         self._pending: list = []                          # (t_release, n, msg, latency_wall, injected)
         self._n = itertools.count()
@@ -113,12 +114,13 @@ class Agent:
         t = self.core.next_deadline()
         if self._pending:
             t = min(t, self._pending[0][0])
-        t_tel = self._next_telemetry()
-        if self.lazy_telemetry:
-            if t > self.horizon and t_tel != math.inf:
+        if self._next_telemetry() != math.inf:
+            n = self.telemetry_wake_every
+            if n:
+                k = -(-self._k_tel // n) * n             # next multiple of n
+                t = min(t, k * self.period, self.horizon)
+            elif t > self.horizon:
                 t = self.horizon
-        else:
-            t = min(t, t_tel)
         return t if t <= self.horizon + 1e-12 else math.inf
 
     def in_flight(self) -> Counter[int]:
@@ -176,8 +178,8 @@ class Agent:
 
 def build_agents(scenario: Scenario, latency: LatencyModel, telemetry_period: float,
                  lookahead: float, rtol: float | None = None, atol: float | None = None,
-                 nodes=None, lazy_telemetry: bool = False) -> dict[int, Agent]:
+                 nodes=None, telemetry_wake_every: int = 1) -> dict[int, Agent]:
     kw = {k: v for k, v in (("rtol", rtol), ("atol", atol)) if v is not None}
     cores = build_cores(scenario, lookahead=lookahead, **kw)
-    return {q: Agent(scenario, q, core, latency, telemetry_period, lazy_telemetry)
+    return {q: Agent(scenario, q, core, latency, telemetry_period, telemetry_wake_every)
             for q, core in cores.items() if nodes is None or q in nodes}

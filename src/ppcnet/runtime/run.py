@@ -131,7 +131,7 @@ def execute(opts: RunOptions) -> dict:
         if opts.clock == "virtual":
             from .virtual import run_virtual
             agents = build_agents(sc, latency, period, lookahead=opts.lookahead or 0.02,
-                                  lazy_telemetry=True)
+                                  telemetry_wake_every=0)
             stats = run_virtual(agents, keys, monitor, injections=opts.injections,
                                 progress=progress)
             stats["complete"] = True
@@ -141,7 +141,9 @@ def execute(opts: RunOptions) -> dict:
             from .inprocess import run_inprocess
             # simulated look-ahead worth about 50 ms of wall time
             lookahead = opts.lookahead or 0.05 * opts.time_scale
-            agents = build_agents(sc, latency, period, lookahead=lookahead)
+            # telemetry goes out in batches of 10 instants (0.1 simulated s at 100 Hz)
+            agents = build_agents(sc, latency, period, lookahead=lookahead,
+                                  telemetry_wake_every=10)
             try:
                 transport = ZenohTransport(make_config(opts.listen, opts.connect, opts.zenoh_config))
             except TransportError as exc:
