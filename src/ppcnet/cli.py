@@ -66,6 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--latency", metavar="DELAY[,JITTER[,LOSS]]", default=None,
                    help="injected on every edge, receiving side, in simulated seconds and a "
                    "loss probability, e.g. 0.02,0.005,0.01")
+    p.add_argument("--edge-latency", action="append", default=[], metavar="FROM-TO=DELAY[,JITTER[,LOSS]]",
+                   help="injected on one edge instead of --latency, e.g. 0-1=0.05 (repeatable)")
     p.add_argument("--seed", type=int, default=0, help="seed of the injected latency model")
     p.add_argument("--telemetry-rate", type=float, default=100.0, metavar="HZ",
                    help="telemetry per simulated second (100)")
@@ -196,10 +198,24 @@ def cmd_run(args) -> int:
         link = parse_link(args.latency) if args.latency else LinkModel()
     except ValueError as exc:
         raise UsageError(f"ppcnet: --latency {exc} (got {args.latency!r})") from None
+    edge_links = {}
+    for item in args.edge_latency:
+        m = re.fullmatch(r"(\d+)-(\d+)=(.+)", item)
+        try:
+            if not m:
+                raise ValueError("must be FROM-TO=DELAY[,JITTER[,LOSS]], e.g. 0-1=0.05")
+            edge_links[int(m.group(1)), int(m.group(2))] = parse_link(m.group(3))
+        except ValueError as exc:
+            raise UsageError(f"ppcnet: --edge-latency {exc} (got {item!r})") from None
     if args.run_name is not None and not re.fullmatch(r"[A-Za-z0-9_-]+", args.run_name):
         raise UsageError(f"ppcnet: --run-name must match [A-Za-z0-9_-]+ (got {args.run_name!r})")
     sc = load(args.scenario, args.overrides)
-    opts = RunOptions(sc, clock=args.clock, time_scale=args.time_scale, link=link, seed=args.seed,
+    edges = {(q, i) for q, i, _ in sc.graph.edges}
+    for q, i in edge_links:
+        if (q, i) not in edges:
+            raise UsageError(f"ppcnet: --edge-latency {q}-{i}: no such edge in {args.scenario}")
+    opts = RunOptions(sc, clock=args.clock, time_scale=args.time_scale, link=link,
+                      edge_links=edge_links, seed=args.seed,
                       telemetry_rate=args.telemetry_rate, out_dir=Path(args.out) if args.out else None,
                       json_path=args.json, log_path=args.log, rrd_path=args.rrd,
                       serve_port=args.serve, spawn=args.spawn, run_name=args.run_name,
@@ -224,13 +240,17 @@ def format_emulation(summary: dict) -> str:
     edges = summary["edges"]
     short = {k: v for k, v in edges.items() if v["sent"] != v["received"] + v.get("in_flight", 0)}
     inj = summary["injected"]
+    per_edge = "".join(f"; {e}: {v}" for e, v in inj.get("edges", {}).items())
     lines = [
         f"  run '{summary['run']}': complete {summary['complete']}, reached t = "
         f"{summary['t_reached']:.6g} s",
         f"  injected per edge: delay {inj['delay']:g} s, jitter {inj['jitter']:g} s, loss "
-        f"{inj['loss']:g} (seed {inj['seed']}); {summary['lost_injected']} samples dropped by it",
+        f"{inj['loss']:g}{per_edge} (seed {inj['seed']}); {summary['lost_injected']} samples "
+        "dropped by it",
         f"  network latency (wall): p50 {ms(lat['p50'])}, p99 {ms(lat['p99'])}, max {ms(lat['max'])}"
-        f";  lag behind the wall clock: p99 {ms(lag['p99'])}, max {ms(lag['max'])}",
+        + (f" (simulated p50 {ms(summary['latency_sim']['p50'])}, p99 {ms(summary['latency_sim']['p99'])})"
+           if summary.get("latency_sim", {}).get("p50") is not None else "")
+        + f";  lag behind the wall clock: p99 {ms(lag['p99'])}, max {ms(lag['max'])}",
         "  delivery per edge: " + ("every broadcast received (or held past the horizon)"
                                    if not short else f"MISSING on {short}"),
         f"  dropped packets: {summary['dropped_packets'] or 'none'}",

@@ -138,16 +138,27 @@ def format_summary(summary: dict, cert: Certificate | None = None) -> str:
         f"  transmissions after t=0: {tx['total']}   min inter-event time: "
         f"{_fmt(gap['overall'])} s",
         "",
-        f"  {'node':>4} {'tx':>6} {'min gap [s]':>12} {'max s_i':>10} {'sbar_i':>10} {'adverse':>8}",
+        f"  {'node':>4} {'tx':>6} {'min gap [s]':>12} {'tau_q [s]':>10} {'max s_i':>10} "
+        f"{'sbar_i':>10} {'adverse':>8}",
     ]
+    taus = {}
+    if cert:
+        taus = {"0": cert.tau0, **{str(f.id): f.tau for f in cert.followers}}
     for node, count in tx["per_node"].items():
         s = summary["max_s"].get(node)
         sbar = cert.sbar.get(int(node)) if cert and node != "0" else None
         adv = summary["adverse_receptions"].get(node)
+        tau = taus.get(node)
         lines.append(f"  {node:>4} {count:>6} {_fmt(gap['per_node'][node]):>12} "
+                     f"{_fmt(None if tau is None or math.isinf(tau) else tau):>10} "
                      f"{_fmt(s):>10} {_fmt(sbar):>10} {'' if adv is None else adv:>8}")
     mn = summary["max_normalized"]
     le = summary["leader_error"]
+    if cert:
+        short = [q for q, g in gap["per_node"].items()
+                 if g is not None and taus.get(q) is not None and g < taus[q]]
+        lines.append("  certified dwell times tau_q (eq:follower_dwell, eq:leader_dwell): "
+                     + ("every gap >= tau_q" if not short else f"gaps below tau_q at nodes {short}"))
     lines += [
         "",
         f"  max |ehat_i|/(rho_i+s_i) = {mn['sampled']:.6f}   "

@@ -52,3 +52,23 @@ def test_a_serve_port_in_use_is_one_line(capsys, tmp_path):
         port = s.getsockname()[1]
         code = main(["run", PAPER, "--clock", "virtual", "--serve", str(port), "--out", str(tmp_path)])
     assert (code, capsys.readouterr().err) == (2, f"--serve {port}: port already in use on 127.0.0.1\n")
+
+
+def test_a_live_server_with_no_viewer_never_blocks(tmp_path, capsys):
+    assert main(["run", PAPER, "--clock", "virtual", "--set", "horizon=2", "--serve", "0",
+                 "--out", str(tmp_path), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("live viewer: rerun --connect rerun+http://127.0.0.1:")
+    assert (tmp_path / "recording.rrd").stat().st_size > 0
+
+
+def test_latency_on_one_edge(tmp_path, capsys):
+    assert main(["run", PAPER, "--clock", "virtual", "--set", "horizon=2", "--out", str(tmp_path),
+                 "--edge-latency", "0-1=0.05", "--json", "-"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["injected"]["edges"] == {"0->1": [0.05, 0.0, 0.0]}
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    delays = {(e["sender"], e["node"]): e["latency_injected"] for e in events if e["type"] == "reception"}
+    assert delays[0, 1] == 0.05 and delays[0, 2] == 0.0 and delays[1, 3] == 0.0
+    code = main(["run", PAPER, "--edge-latency", "3-1=0.05", "--out", str(tmp_path)])
+    assert (code, capsys.readouterr().err) == (2, f"ppcnet: --edge-latency 3-1: no such edge in {PAPER}\n")

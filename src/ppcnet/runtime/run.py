@@ -27,6 +27,7 @@ class RunOptions:
     clock: str = "wall"                 # "wall" or "virtual"
     time_scale: float = 1.0
     link: LinkModel = field(default_factory=LinkModel)
+    edge_links: dict = field(default_factory=dict)    # (from, to) -> LinkModel
     seed: int = 0
     telemetry_rate: float = 100.0       # per simulated second
     out_dir: Path | None = None         # default runs/<name>-<timestamp>
@@ -120,13 +121,16 @@ def execute(opts: RunOptions) -> dict:
     if sink.url:
         print(f"live viewer: rerun --connect {sink.url}", flush=True)
     period = 1.0 / opts.telemetry_rate
-    latency = LatencyModel(opts.link, seed=opts.seed)
+    latency = LatencyModel(opts.link, dict(opts.edge_links), seed=opts.seed)
     monitor = Monitor(sc, cert, period, sink=sink, log=log)
     keys = Keys(run_name)
     progress = Progress(sc.horizon, opts.progress)
     extra: dict = {"run": run_name, "injected": {"delay": opts.link.delay,
                                                  "jitter": opts.link.jitter,
                                                  "loss": opts.link.loss, "seed": opts.seed}}
+    if opts.edge_links:
+        extra["injected"]["edges"] = {f"{q}->{i}": [m.delay, m.jitter, m.loss]
+                                      for (q, i), m in sorted(opts.edge_links.items())}
     try:
         if opts.clock == "virtual":
             from .virtual import run_virtual
@@ -169,6 +173,8 @@ def execute(opts: RunOptions) -> dict:
         summary = monitor.summary(mode, stats["wall_time"], extra, in_flight=in_flight)
         if "lag" in stats:
             summary["lag"] = stats["lag"]
+            summary["latency_sim"] = {k: None if v is None else v * opts.time_scale
+                                      for k, v in summary["latency"].items()}
         if mode == "virtual":
             summary["latency"] = {"p50": None, "p99": None, "max": None}
             summary["lag"] = {"p99": None, "max": None}
