@@ -88,7 +88,148 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lookahead", type=float, default=None, metavar="SECONDS",
                    help="simulated look-ahead of each agent's integrator (default 0.05 s of wall "
                    "time; 0.02 s on the virtual clock)")
+    def zenoh_args(p, listen_help="Zenoh listen endpoint"):
+        p.add_argument("--listen", action="append", metavar="ENDPOINT", help=listen_help)
+        p.add_argument("--connect", action="append", metavar="ENDPOINT",
+                       help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (a router)")
+        p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh json5 config file "
+                       "(overrides the defaults: auth, TLS, access control...)")
+
+    def injected_args(p):
+        p.add_argument("--latency", metavar="DELAY[,JITTER[,LOSS]]", default=None,
+                       help="injected on every edge, receiving side, in simulated seconds")
+        p.add_argument("--seed", type=int, default=0, help="seed of the injected latency model")
+        p.add_argument("--telemetry-rate", type=float, default=100.0, metavar="HZ",
+                       help="telemetry per simulated second (100)")
+
+    p = sub.add_parser("agent", help="one node as its own process")
+    _scenario_args(p)
+    p.add_argument("--node", type=int, required=True, help="node id (0 is the leader)")
+    p.add_argument("--run-name", required=True, metavar="NAME", help="the run's key scope")
+    zenoh_args(p)
+    injected_args(p)
+    p.add_argument("--start-timeout", type=float, default=30.0, metavar="S",
+                   help="exit if no start arrives within S wall seconds (30)")
+    p.add_argument("--rejoin", action="store_true", help="resume a follower from its last "
+                   "published telemetry, as kept by the run's monitor")
+
+    p = sub.add_parser("monitor", help="the monitor as its own process")
+    _scenario_args(p)
+    p.add_argument("--run-name", required=True, metavar="NAME", help="the run's key scope")
+    p.add_argument("--out", metavar="DIR", help="folder for the outputs (default runs/NAME)")
+    p.add_argument("--json", metavar="PATH", help="summary JSON (default OUT/summary.json)")
+    p.add_argument("--log", metavar="PATH", help="events as JSON lines (default OUT/events.jsonl)")
+    p.add_argument("--rrd", metavar="PATH", help="Rerun recording (default OUT/recording.rrd)")
+    p.add_argument("--serve", type=int, metavar="PORT", default=None,
+                   help="serve the recording live on 127.0.0.1:PORT (0: any free port)")
+    p.add_argument("--start-timeout", type=float, default=60.0, metavar="S",
+                   help="exit if no start arrives within S wall seconds (60)")
+    zenoh_args(p)
+    injected_args(p)
+
+    p = sub.add_parser("launch", help="the monitor and one process per node on 127.0.0.1")
+    _scenario_args(p)
+    p.add_argument("--time-scale", type=float, default=1.0, metavar="X",
+                   help="simulated seconds per wall second (1 = real time)")
+    p.add_argument("--run-name", metavar="NAME", help="key scope (default <name>-<timestamp>)")
+    p.add_argument("--out", metavar="DIR", help="folder for the outputs (default runs/<run>)")
+    p.add_argument("--json", metavar="PATH", help="summary JSON (default OUT/summary.json)")
+    p.add_argument("--log", metavar="PATH", help="events as JSON lines (default OUT/events.jsonl)")
+    p.add_argument("--rrd", metavar="PATH", help="Rerun recording (default OUT/recording.rrd)")
+    p.add_argument("--serve", type=int, metavar="PORT", default=None,
+                   help="serve the recording live on 127.0.0.1:PORT (0: any free port)")
+    injected_args(p)
+
+    p = sub.add_parser("router", help="a Zenoh router for agents on several hosts")
+    p.add_argument("--listen", action="append", required=True, metavar="ENDPOINT",
+                   help="e.g. tcp/0.0.0.0:7447 (repeatable)")
+    p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh json5 config file")
     return parser
+
+
+def _link(args):
+    from .transport.latency import LinkModel, parse_link
+    try:
+        return parse_link(args.latency) if args.latency else LinkModel()
+    except ValueError as exc:
+        raise UsageError(f"ppcnet: --latency {exc} (got {args.latency!r})") from None
+
+
+def _run_name(name):
+    if name is not None and not re.fullmatch(r"[A-Za-z0-9_-]+", name):
+        raise UsageError(f"ppcnet: --run-name must match [A-Za-z0-9_-]+ (got {name!r})")
+    return name
+
+
+def cmd_agent(args) -> int:
+    from .runtime.processes import AgentOptions, ProcessError, agent_main
+    from .scenario import load
+    _positive("--telemetry-rate", args.telemetry_rate)
+    sc = load(args.scenario, args.overrides)
+    opts = AgentOptions(sc, args.node, _run_name(args.run_name), args.connect, args.listen,
+                        args.zenoh_config, _link(args), args.seed, args.telemetry_rate,
+                        args.start_timeout, args.rejoin)
+    try:
+        return agent_main(opts)
+    except ProcessError as exc:
+        raise UsageError(f"ppcnet agent {args.node}: {exc}") from None
+
+
+def cmd_monitor(args) -> int:
+    from .certificate import certify
+    from .metrics import format_summary
+    from .runtime.processes import MonitorOptions, ProcessError, monitor_main
+    from .scenario import load
+    sc = load(args.scenario, args.overrides)
+    run = _run_name(args.run_name)
+    opts = MonitorOptions(sc, run, Path(args.out) if args.out else Path("runs") / run,
+                          args.json, args.log, args.rrd, args.serve, args.connect, args.listen,
+                          args.zenoh_config, args.telemetry_rate, args.start_timeout,
+                          link=_link(args), seed=args.seed)
+    try:
+        summary = monitor_main(opts)
+    except ProcessError as exc:
+        raise UsageError(f"ppcnet monitor: {exc}") from None
+    print(format_summary(summary, certify(sc)))
+    print(format_emulation(summary))
+    faults = summary.get("faults") or []
+    for f in faults:
+        print(f"  fault: node {f['node']} {f['kind']} at t = {f['t_sim']:.4g} s "
+              f"(detected {f['detected_after_s'] * 1e3:.1f} ms after its last message)")
+    paths = summary["_paths"]
+    print(f"  wrote {paths['summary']}, {paths['events']}, {paths['rrd']}", flush=True)
+    return 0 if summary["complete"] else 130
+
+
+def cmd_launch(args) -> int:
+    from .runtime.processes import LaunchOptions, ProcessError, launch_main
+    from .scenario import load
+    _positive("--time-scale", args.time_scale)
+    _positive("--telemetry-rate", args.telemetry_rate)
+    _link(args)
+    sc = load(args.scenario, args.overrides)
+    child = ["--telemetry-rate", str(args.telemetry_rate), "--seed", str(args.seed)]
+    if args.latency:
+        child += ["--latency", args.latency]
+    mon = list(child)
+    for flag, value in (("--json", args.json), ("--log", args.log), ("--rrd", args.rrd)):
+        if value:
+            mon += [flag, value]
+    opts = LaunchOptions(args.scenario, args.overrides, sc, args.time_scale,
+                         _run_name(args.run_name), Path(args.out) if args.out else None,
+                         args.serve, child, mon)
+    try:
+        return launch_main(opts)
+    except ProcessError as exc:
+        raise UsageError(f"ppcnet launch: {exc}") from None
+
+
+def cmd_router(args) -> int:
+    from .runtime.processes import ProcessError, router_main
+    try:
+        return router_main(args.listen, args.zenoh_config)
+    except ProcessError as exc:
+        raise UsageError(f"ppcnet router: {exc}") from None
 
 
 def _write(path: str, text: str) -> None:
@@ -259,7 +400,8 @@ def format_emulation(summary: dict) -> str:
 
 
 COMMANDS = {"validate": cmd_validate, "certify": cmd_certify, "simulate": cmd_simulate,
-            "run": cmd_run}
+            "run": cmd_run, "agent": cmd_agent, "monitor": cmd_monitor, "launch": cmd_launch,
+            "router": cmd_router}
 
 
 def main(argv: list[str] | None = None) -> int:

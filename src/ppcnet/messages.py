@@ -95,7 +95,7 @@ def encode_broadcast(m: BroadcastMsg) -> bytes:
 
 def _header(payload: bytes, kind: int, size: int) -> None:
     if len(payload) != size:
-        raise DecodeError("size")
+        raise DecodeError("oversized" if len(payload) > size else "size")
     if payload[0] != VERSION:
         raise DecodeError("version")
     if payload[1] != kind:
@@ -104,7 +104,7 @@ def _header(payload: bytes, kind: int, size: int) -> None:
 
 def decode_broadcast(payload: bytes) -> BroadcastMsg:
     """Decode and check a broadcast; raises DecodeError(reason) with reason in
-    size, version, kind, non_finite."""
+    size (too short), oversized, version, kind, non_finite."""
     _header(payload, KIND_BROADCAST, _BCAST.size)
     _, _, sender, seq, t_sim, value, t_wall, _ = _BCAST.unpack(payload)
     if not (math.isfinite(t_sim) and math.isfinite(value) and math.isfinite(t_wall)) or t_sim < 0:

@@ -99,7 +99,10 @@ class FollowerCore:
     def __init__(self, node: int, law: FollowerLaw, threshold: float, delta: float,
                  weights: dict[int, float], z0: float, initial_samples: dict[int, float],
                  horizon: float, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
-                 lookahead: float = math.inf):
+                 lookahead: float = math.inf, t0: float = 0.0, s0: float = 0.0, seq0: int = 0):
+        """A core starting at t0 (0 for a run's start; later for a rejoin) in
+        state z0 with correction term s0, holding ``initial_samples``; its
+        first broadcast, at t0, carries sequence number seq0."""
         self.node = node
         self.lookahead = lookahead
         self.law = law
@@ -109,12 +112,12 @@ class FollowerCore:
         self.held = {q: initial_samples[q] for q in self.weights}
         self.horizon = horizon
         self.flow = FollowerFlow(law, rtol, atol)
-        self.flow.reset(0.0, z0, self._r(), 0.0)
+        self.flow.reset(t0, z0, self._r(), s0)
         self.zhat = z0
-        self.seq = 0
-        self.t = 0.0                          # the core has been advanced to here
+        self.seq = seq0
+        self.t = t0                           # the core has been advanced to here
         self._steps: list[Step] = []          # look-ahead steps from about self.t on
-        self._search_from = 0.0               # own trigger search starts here ...
+        self._search_from = t0                # own trigger search starts here ...
         self._scan = 0                        # ... in this look-ahead step
         self._deadline: float | None = None
         self._exact = False                   # _deadline is a trigger, not a look-ahead end
@@ -125,7 +128,7 @@ class FollowerCore:
 
     # -- the driver's interface ------------------------------------------------------
     def start(self) -> list[Broadcast]:
-        return [Broadcast(0.0, self.node, self.zhat, 0)]
+        return [Broadcast(self.t, self.node, self.zhat, self.seq)]
 
     def next_deadline(self) -> float:
         """The exact instant of the next own trigger if nothing arrives before,

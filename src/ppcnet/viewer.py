@@ -58,6 +58,7 @@ def blueprint(sc: Scenario) -> rrb.Blueprint:
         rrb.TimeSeriesView(origin="/events", name="Broadcasts per node"),
         rrb.TimeSeriesView(origin="/latency", name="Reception latency [ms wall]"),
         rrb.TimeSeriesView(origin="/leader_error", name="||z - 1 z0|| and eq:leader_result"),
+        rrb.TextLogView(origin="/faults", name="Faults"),
     ]
     return rrb.Blueprint(rrb.Grid(*views), rrb.TimePanel(timeline=TIMELINE), collapse_panels=False)
 
@@ -196,6 +197,13 @@ class RerunSink:
             self._col(f"events/node_{q}", ts, [float(q)] * len(ts))
         if lat_t:
             self._col("latency/reception_ms", lat_t, lat_v)
+
+    def fault(self, node: int, t_sim: float, what: str) -> None:
+        """An outage or a rejoin, on the timeline at once."""
+        with self._flush_lock:
+            self.rec.set_time(TIMELINE, duration=np.timedelta64(round(t_sim * 1e9), "ns"))
+            self.rec.log(f"faults/node_{node}", rr.TextLog(f"node {node}: {what}",
+                                                          level=rr.TextLogLevel.WARN))
 
     def start_background(self, period: float = 0.25) -> None:
         """Flush from a thread of its own every ``period`` wall seconds, so the

@@ -27,12 +27,12 @@ def test_random_bytes_never_crash_the_decoders(data):
         try:
             decode(data)
         except DecodeError as exc:
-            assert exc.reason in {"size", "version", "kind", "non_finite"}
+            assert exc.reason in {"size", "oversized", "version", "kind", "non_finite"}
 
 
 @pytest.mark.parametrize("mutate, reason", [
     (lambda d: d[:-1], "size"),
-    (lambda d: d + b"\0", "size"),
+    (lambda d: d + b"\0", "oversized"),
     (lambda d: b"\x02" + d[1:], "version"),
     (lambda d: d[:1] + b"\x02" + d[2:], "kind"),
     (lambda d: d[:22] + struct.pack("<d", math.nan) + d[30:], "non_finite"),

@@ -1,0 +1,640 @@
+"""One OS process per node, a monitor process, and the launcher.
+
+Topology (``ppcnet launch``): the launcher opens a Zenoh session in router
+mode on ``tcp/127.0.0.1:<free port>``; the monitor and every agent are
+clients of it (clients are routed by a router; peers would need gossip).
+Across hosts the same works with ``ppcnet router`` (or any zenohd) and
+``--connect tcp/HOST:PORT``.
+
+Start: every process subscribes to ``ppcnet/<run>/ctl/start`` before it
+declares its liveliness token ``ppcnet/<run>/alive/<node>`` (the monitor's is
+``alive/monitor``). The launcher waits for all tokens, then publishes the
+start message: the common epoch as UNIX time, a little in the future, and
+the time scale. Each process maps it onto its own monotonic clock; nobody
+integrates before it. Agents that see no start within ``start_timeout`` exit
+with a message. At the horizon each agent publishes ``ctl/done/<node>`` with
+its counters (sent, dropped per reason, samples held past the horizon, lag)
+and exits; the monitor finishes when every node is done or lost.
+
+Faults: the monitor's liveliness subscriber sees a token vanish (a killed
+process: within milliseconds; a stopped one: at lease expiry, 1 s with the
+lease set here) and records the outage; the others go on holding the lost
+node's last sample. ``ppcnet agent --rejoin`` asks the monitor (queryable
+``ppcnet/<run>/state/<node>``) for the node's last telemetry and restarts
+from it. SIGINT/SIGTERM stop every process cleanly; the monitor then writes
+its outputs with ``"complete": false``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import zenoh
+
+from ..certificate import certify
+from ..clock import ScaledWallClock
+from ..monitor import Monitor
+from ..node import FollowerCore
+from ..reference import law_of
+from ..scenario import Scenario
+from ..transport.latency import LatencyModel, LinkModel
+from ..transport.zenoh import TransportError, ZenohTransport, make_config
+from .agent import Agent, Keys, build_agents
+from .inprocess import AgentTask, _lag_stats
+from .run import RunError, _clean
+
+#: liveliness lease (ms): how soon a stopped process is noticed
+LEASE_MS = 1000
+#: the start epoch lies this far in the future when announced (s)
+START_MARGIN = 0.5
+
+
+class ProcessError(RuntimeError):
+    """One line, exit 2."""
+
+
+def ctl(keys: Keys, what: str) -> str:
+    return f"{keys.prefix}/{keys.run}/ctl/{what}"
+
+
+def alive(keys: Keys, who) -> str:
+    return f"{keys.prefix}/{keys.run}/alive/{who}"
+
+
+def state_key(keys: Keys, node) -> str:
+    return f"{keys.prefix}/{keys.run}/state/{node}"
+
+
+def session_config(connect: list[str] | None, listen: list[str] | None,
+                   zenoh_config: str | None, mode: str | None = None) -> zenoh.Config:
+    """Client of a router when --connect is given, else a peer on 127.0.0.1;
+    the lease is shortened so that a stalled process is noticed in ~1 s."""
+    if mode is None:
+        mode = "client" if connect and not zenoh_config else "peer"
+    cfg = make_config(listen, connect, zenoh_config, mode=mode)
+    if not zenoh_config:
+        cfg.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    return cfg
+
+
+def open_transport(cfg: zenoh.Config) -> ZenohTransport:
+    try:
+        return ZenohTransport(cfg)
+    except TransportError as exc:
+        raise ProcessError(str(exc).splitlines()[0]) from None
+
+
+def epoch_to_monotonic(epoch_unix: float) -> float:
+    return time.monotonic() + (epoch_unix - time.time())
+
+
+class Start:
+    """Waits for the start message (thread-safe: set from a Zenoh thread)."""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop):
+        self.loop = loop
+        self.future: asyncio.Future = loop.create_future()
+
+    def on_sample(self, key: str, payload: bytes, wall: float) -> None:
+        try:
+            msg = json.loads(payload)
+            epoch, scale = float(msg["epoch_unix"]), float(msg["time_scale"])
+        except (ValueError, KeyError, TypeError):
+            return
+        self.loop.call_soon_threadsafe(self._set, (epoch, scale))
+
+    def _set(self, value) -> None:
+        if not self.future.done():
+            self.future.set_result(value)
+
+
+def _install_stop(loop, stop: asyncio.Event) -> None:
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, stop.set)
+        except (NotImplementedError, RuntimeError):  # pragma: no cover
+            pass
+
+
+# -- one agent ------------------------------------------------------------------------
+
+@dataclass
+class AgentOptions:
+    scenario: Scenario
+    node: int
+    run: str
+    connect: list[str] | None = None
+    listen: list[str] | None = None
+    zenoh_config: str | None = None
+    link: LinkModel = field(default_factory=LinkModel)
+    seed: int = 0
+    telemetry_rate: float = 100.0
+    start_timeout: float = 30.0
+    rejoin: bool = False
+
+
+def agent_main(opts: AgentOptions) -> int:
+    sc = opts.scenario
+    if opts.node != 0 and opts.node not in sc.follower:
+        raise ProcessError(f"--node {opts.node}: no such node in {sc.source} "
+                           f"(nodes: 0, {', '.join(map(str, sc.graph.ids))})")
+    if opts.rejoin and opts.node == 0:
+        raise ProcessError("--rejoin: only a follower can rejoin (the leader's state is z_0(t))")
+    transport = open_transport(session_config(opts.connect, opts.listen, opts.zenoh_config))
+    try:
+        return asyncio.run(_agent(opts, transport))
+    finally:
+        transport.close()
+
+
+async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
+    sc, node = opts.scenario, opts.node
+    keys = Keys(opts.run)
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    _install_stop(loop, stop)
+    transport.subscribe(ctl(keys, "stop"), lambda k, p, w: loop.call_soon_threadsafe(stop.set))
+    start = Start(loop)
+    transport.subscribe(ctl(keys, "start"), start.on_sample)
+    period = 1.0 / opts.telemetry_rate
+    latency = LatencyModel(opts.link, seed=opts.seed)
+    rejoined = None
+    if opts.rejoin:
+        state = _query_state(transport, keys, node, opts.start_timeout)
+        epoch, scale = state["epoch_unix"], state["time_scale"]
+        agent, rejoined = _rejoining_agent(sc, node, latency, period, state,
+                                           ScaledWallClock(scale, epoch_to_monotonic(epoch)).now())
+    else:
+        agent = build_agents(sc, latency, period, lookahead=0.05, nodes={node},
+                             telemetry_wake_every=10)[node]
+    clock = ScaledWallClock(1.0, epoch=math.inf)
+    task = AgentTask(agent, keys, transport.put, clock)
+
+    def deliver(key, payload, wall):
+        try:
+            loop.call_soon_threadsafe(task.on_sample, key, payload, wall)
+        except RuntimeError:
+            pass
+    for q in agent.in_neighbours:
+        transport.subscribe(keys.bcast(q), deliver)
+    # in-neighbours announce the end of their broadcasts (ctl/end/<q>); their
+    # last samples travel ahead of it, so once all have ended nothing is in flight
+    ended: set[int] = set()
+    all_ended = asyncio.Event()
+
+    def on_end(key, payload, wall):
+        def mark():
+            q = keys.node_of(key)
+            ended.add(q)
+            if agent.in_neighbours <= ended:
+                all_ended.set()
+        try:
+            loop.call_soon_threadsafe(mark)
+        except RuntimeError:
+            pass
+    transport.subscribe(ctl(keys, "end/*"), on_end)
+    if not agent.in_neighbours:
+        all_ended.set()
+    token = transport.session.liveliness().declare_token(alive(keys, node))
+    try:
+        if opts.rejoin:
+            clock.time_scale, clock.epoch = scale, epoch_to_monotonic(epoch)
+        else:
+            waiter = asyncio.ensure_future(stop.wait())
+            done, _ = await asyncio.wait({start.future, waiter}, timeout=opts.start_timeout,
+                                         return_when=asyncio.FIRST_COMPLETED)
+            waiter.cancel()
+            if stop.is_set():
+                return 130
+            if start.future not in done:
+                print(f"ppcnet agent {node}: no start from the launcher within "
+                      f"{opts.start_timeout:g} s (run '{opts.run}'); is everyone connected?",
+                      file=sys.stderr)
+                return 2
+            epoch, scale = start.future.result()
+            clock.time_scale, clock.epoch = scale, epoch_to_monotonic(epoch)
+        _set_lookahead(agent, 0.05 * clock.time_scale)
+        runner = asyncio.ensure_future(task.run())
+        stopper = asyncio.ensure_future(stop.wait())
+        await asyncio.wait({runner, stopper}, return_when=asyncio.FIRST_COMPLETED)
+        complete = runner.done() and not stop.is_set()
+        runner.cancel()
+        stopper.cancel()
+        if runner.done() and not runner.cancelled() and runner.exception():
+            raise runner.exception()
+        transport.put(ctl(keys, f"end/{node}"), b"{}")
+        if complete:
+            # samples still arriving from in-neighbours are counted as held past the horizon
+            try:
+                await asyncio.wait_for(all_ended.wait(), timeout=2.0)
+            except asyncio.TimeoutError:
+                pass
+            await asyncio.sleep(0)      # let queued deliveries run
+        task.outbox.flush()
+        done_msg = {"node": node, "complete": complete, "sent": agent.sent,
+                    "telemetry": agent._k_tel, "dropped": dict(agent.dropped),
+                    "lost_injected": agent.lost_injected,
+                    "in_flight": {str(q): n for q, n in agent.in_flight().items()},
+                    "lag": _lag_stats(_array(task.lags)), "rejoined": rejoined}
+        transport.put(ctl(keys, f"done/{node}"), json.dumps(_clean(done_msg)).encode())
+        return 0 if complete else 130
+    finally:
+        token.undeclare()
+
+
+def _array(xs):
+    import numpy as np
+    return np.array(xs)
+
+
+def _set_lookahead(agent: Agent, lookahead: float) -> None:
+    core = agent.core
+    if isinstance(core, FollowerCore):
+        core.lookahead = lookahead
+
+
+def _query_state(transport: ZenohTransport, keys: Keys, node: int, timeout: float) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for reply in transport.session.get(state_key(keys, node), timeout=2.0):
+            try:
+                return json.loads(reply.ok.payload.to_bytes())
+            except Exception:  # noqa: BLE001 - an error reply; ask again
+                continue
+        time.sleep(0.1)
+    raise ProcessError(f"--rejoin: no monitor of run '{keys.run}' answered for node {node} "
+                       f"within {timeout:g} s")
+
+
+def _rejoining_agent(sc: Scenario, node: int, latency, period, state: dict, now: float):
+    """A follower resuming from its last published telemetry at simulated
+    time ``now``: z as last reported, s decayed from it by eq:s_flow, the
+    in-neighbours' last broadcasts as its held samples. If the barrier no
+    longer holds there (the network moved on during the outage), s is raised
+    until |xi| = 0.9, and the summary says so."""
+    f = sc.follower[node]
+    weights = sc.graph.in_weights(node)
+    held = {q: float(state["held"][str(q)]) for q in weights}
+    z, t_last = float(state["z"]), float(state["t"])
+    s = float(state["s"]) * math.exp(-f.theta * max(0.0, now - t_last))
+    law = law_of(sc, node)
+    ehat = law.h * z - sum(w * held[q] for q, w in weights.items())
+    rho_now = (f.rho0 - f.rho_inf) * math.exp(-f.decay * now) + f.rho_inf
+    bumped = abs(ehat) >= 0.9 * (rho_now + s)
+    if bumped:
+        s = abs(ehat) / 0.9 - rho_now
+    core = FollowerCore(node, law, f.threshold, sc.delta[node], weights, z, held, sc.horizon,
+                        lookahead=0.05, t0=now, s0=s, seq0=int(state["seq"]) + 1)
+    agent = Agent(sc, node, core, latency, period, telemetry_wake_every=10)
+    agent._k_tel = math.ceil(now / period - 1e-9)
+    agent._last_seq.update({int(q): int(v) for q, v in state.get("last_seq", {}).items()
+                            if int(q) in agent._last_seq})
+    return agent, {"t": now, "from_t": t_last, "z": z, "s": s, "s_raised_for_barrier": bumped}
+
+
+# -- the monitor ------------------------------------------------------------------------
+
+@dataclass
+class MonitorOptions:
+    scenario: Scenario
+    run: str
+    out_dir: Path
+    json_path: str | None = None
+    log_path: str | None = None
+    rrd_path: str | None = None
+    serve_port: int | None = None
+    connect: list[str] | None = None
+    listen: list[str] | None = None
+    zenoh_config: str | None = None
+    telemetry_rate: float = 100.0
+    start_timeout: float = 60.0
+    grace: float = 2.0          # wall seconds past the horizon to wait for lost nodes
+    link: LinkModel = field(default_factory=LinkModel)   # what the agents inject (reported)
+    seed: int = 0
+
+
+def monitor_main(opts: MonitorOptions) -> dict:
+    from ..viewer import RerunSink
+    sc = opts.scenario
+    cert = certify(sc)
+    out = opts.out_dir
+    json_path = opts.json_path or str(out / "summary.json")
+    log_path = opts.log_path or str(out / "events.jsonl")
+    rrd_path = opts.rrd_path or str(out / "recording.rrd")
+    for p in (json_path, log_path, rrd_path):
+        Path(p).parent.mkdir(parents=True, exist_ok=True)
+    transport = open_transport(session_config(opts.connect, opts.listen, opts.zenoh_config))
+    log = open(log_path, "w")  # noqa: SIM115 - closed below
+    sink = RerunSink(sc, cert, rrd=rrd_path, serve_port=opts.serve_port, recording_id=opts.run)
+    if sink.url:
+        print(f"live viewer: rerun --connect {sink.url}", flush=True)
+    monitor = Monitor(sc, cert, 1.0 / opts.telemetry_rate, sink=sink, log=log)
+    try:
+        summary = asyncio.run(_monitor(opts, transport, monitor, sink))
+    finally:
+        transport.close()
+        sink.close()
+        log.close()
+    Path(json_path).write_text(json.dumps(_clean(summary), indent=2) + "\n")
+    summary["_paths"] = {"summary": json_path, "events": log_path, "rrd": rrd_path}
+    return summary
+
+
+async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Monitor, sink) -> dict:
+    sc = opts.scenario
+    keys = Keys(opts.run)
+    nodes = [0, *sc.graph.ids]
+    loop = asyncio.get_running_loop()
+    stop = asyncio.Event()
+    _install_stop(loop, stop)
+    transport.subscribe(ctl(keys, "stop"), lambda k, p, w: loop.call_soon_threadsafe(stop.set))
+    start = Start(loop)
+    transport.subscribe(ctl(keys, "start"), start.on_sample)
+    clock = ScaledWallClock(1.0, epoch=math.inf)
+    epoch_unix = [None]
+    last_wall: dict[int, float] = {}
+    done_msgs: dict[int, dict] = {}
+    lost: set[int] = set()
+    faults: list[dict] = []
+    changed = asyncio.Event()
+
+    def on_data(key, payload, wall):
+        node = keys.node_of(key)
+        if node is not None:
+            last_wall[node] = wall
+        monitor.on_payload(key, payload)
+
+    def to_loop(fn):
+        def cb(key, payload, wall):
+            try:
+                loop.call_soon_threadsafe(fn, key, payload, wall)
+            except RuntimeError:
+                pass
+        return cb
+
+    for kind in ("bcast", "telemetry", "event"):
+        transport.subscribe(f"{keys.prefix}/{keys.run}/{kind}/*", to_loop(on_data))
+
+    def on_done(key, payload, wall):
+        try:
+            msg = json.loads(payload)
+            done_msgs[int(msg["node"])] = msg
+        except (ValueError, KeyError, TypeError):
+            monitor.dropped["ctl_malformed"] += 1
+        changed.set()
+    transport.subscribe(ctl(keys, "done/*"), to_loop(on_done))
+
+    def on_alive(sample: zenoh.Sample):
+        wall = time.monotonic()
+        loop.call_soon_threadsafe(_alive, str(sample.key_expr), sample.kind, wall)
+
+    def _alive(key, kind, wall):
+        who = key.rsplit("/", 1)[-1]
+        if not who.isdigit():
+            return
+        node = int(who)
+        t_sim = clock.now() if math.isfinite(clock.epoch) else 0.0
+        if kind == zenoh.SampleKind.DELETE and node not in done_msgs:
+            lost.add(node)
+            entry = {"node": node, "kind": "lost", "t_sim": t_sim,
+                     "detected_after_s": wall - last_wall.get(node, wall),
+                     "detected_at_unix": time.time() - (time.monotonic() - wall)}
+            faults.append(entry)
+            sink.fault(node, t_sim, "lost liveliness")
+        elif kind == zenoh.SampleKind.PUT and node in lost:
+            lost.discard(node)
+            faults.append({"node": node, "kind": "rejoined", "t_sim": t_sim,
+                           "detected_after_s": 0.0,
+                           "detected_at_unix": time.time() - (time.monotonic() - wall)})
+            sink.fault(node, t_sim, "rejoined")
+        changed.set()
+
+    live_sub = transport.session.liveliness().declare_subscriber(alive(keys, "*"), on_alive)
+
+    def on_query(query: zenoh.Query):
+        """The last telemetry of a node, for ``ppcnet agent --rejoin``."""
+        node = keys.node_of(str(query.key_expr))
+        rows = monitor.telemetry.get(node, {}) if node is not None else {}
+        if not rows or epoch_unix[0] is None:
+            query.reply_err(b"no telemetry for that node yet")
+            return
+        last = rows[max(rows)]
+        held = {}
+        last_seq = {}
+        for b in monitor.broadcasts:
+            held[b.node] = b.value
+            last_seq[b.node] = b.seq
+        state = {"epoch_unix": epoch_unix[0], "time_scale": clock.time_scale, "t": last.t,
+                 "z": last.z, "s": last.s, "seq": last_seq.get(node, 0),
+                 "held": {str(q): v for q, v in held.items()},
+                 "last_seq": {str(q): v for q, v in last_seq.items()}}
+        query.reply(query.key_expr, json.dumps(state).encode())
+    queryable = transport.session.declare_queryable(state_key(keys, "*"), on_query)
+    token = transport.session.liveliness().declare_token(alive(keys, "monitor"))
+    sink.start_background()
+    wall0 = time.perf_counter()
+    complete = False
+    try:
+        waiter = asyncio.ensure_future(stop.wait())
+        done, _ = await asyncio.wait({start.future, waiter}, timeout=opts.start_timeout,
+                                     return_when=asyncio.FIRST_COMPLETED)
+        waiter.cancel()
+        if start.future in done:
+            epoch_unix[0], scale = start.future.result()
+            clock.time_scale, clock.epoch = scale, epoch_to_monotonic(epoch_unix[0])
+            wall0 = time.perf_counter()
+            end_wall = clock.to_wall(sc.horizon) + opts.grace
+            while not stop.is_set():
+                finished = all(q in done_msgs for q in nodes)
+                if finished:
+                    break
+                if time.monotonic() > end_wall and all(q in done_msgs or q in lost for q in nodes):
+                    break
+                changed.clear()
+                try:
+                    await asyncio.wait_for(changed.wait(), timeout=0.2)
+                except asyncio.TimeoutError:
+                    pass
+            complete = (not stop.is_set() and all(q in done_msgs and done_msgs[q]["complete"]
+                                                   for q in nodes))
+            # the agents' last batches travel just ahead of their done messages
+            want_tel = sum(m.get("telemetry", 0) for m in done_msgs.values())
+            deadline = time.monotonic() + 1.0
+            while (sum(len(monitor.telemetry[q]) for q in done_msgs) < want_tel
+                   and time.monotonic() < deadline):
+                await asyncio.sleep(0.01)
+    finally:
+        token.undeclare()
+        queryable.undeclare()
+        live_sub.undeclare()
+    wall_time = time.perf_counter() - wall0
+    # a token that vanished because its node finished the horizon is no fault
+    faults = [f for f in faults if not (f["kind"] == "lost" and f["node"] in done_msgs
+                                        and done_msgs[f["node"]]["complete"]
+                                        and f["t_sim"] >= sc.horizon - 1e-9)]
+    dropped = Counter()
+    in_flight: dict[int, Counter] = {}
+    lag_p99, lag_max = [], []
+    for q, msg in done_msgs.items():
+        dropped.update(msg.get("dropped", {}))
+        in_flight[q] = Counter({int(k): v for k, v in msg.get("in_flight", {}).items()})
+        lag = msg.get("lag") or {}
+        if lag.get("p99") is not None and lag.get("max") is not None:
+            lag_p99.append(lag["p99"])
+            lag_max.append(lag["max"])
+    extra = {"run": opts.run, "complete": complete,
+             "t_reached": sc.horizon if complete else monitor.t_reached,
+             "faults": faults, "dropped_packets": dict(dropped),
+             "lost_injected": sum(m.get("lost_injected", 0) for m in done_msgs.values()),
+             "injected": {"delay": opts.link.delay, "jitter": opts.link.jitter,
+                          "loss": opts.link.loss, "seed": opts.seed},
+             "rejoins": {str(q): m["rejoined"] for q, m in done_msgs.items() if m.get("rejoined")}}
+    if not monitor.telemetry[0]:
+        raise ProcessError(f"monitor: no telemetry arrived for run '{opts.run}'")
+    summary = monitor.summary("processes", wall_time, extra,
+                              in_flight=in_flight if len(in_flight) == len(nodes) else None)
+    summary["lag"] = {"p99": max(lag_p99) if lag_p99 else None,
+                      "max": max(lag_max) if lag_max else None}
+    summary["latency_sim"] = {k: None if v is None else v * clock.time_scale
+                              for k, v in summary["latency"].items()}
+    return summary
+
+
+# -- the launcher -----------------------------------------------------------------------
+
+@dataclass
+class LaunchOptions:
+    scenario_path: str
+    overrides: list[str]
+    scenario: Scenario
+    time_scale: float = 1.0
+    run: str | None = None
+    out_dir: Path | None = None
+    serve_port: int | None = None
+    child_args: list[str] = field(default_factory=list)    # forwarded to agents (latency, seed...)
+    monitor_args: list[str] = field(default_factory=list)  # forwarded to the monitor
+    alive_timeout: float = 30.0
+
+
+def launch_main(opts: LaunchOptions) -> int:
+    from .run import free_port
+    sc = opts.scenario
+    run = opts.run or f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = opts.out_dir or Path("runs") / run
+    out.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    router_cfg = make_config([endpoint], None, None, mode="router")
+    router_cfg.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    router = open_transport(router_cfg)
+    base = [sys.executable, "-m", "ppcnet"]
+    common = [opts.scenario_path, *sum((["--set", o] for o in opts.overrides), []),
+              "--run-name", run, "--connect", endpoint]
+    procs: dict[str, subprocess.Popen] = {}
+    stop_requested = [False]
+
+    def on_signal(signum, frame):
+        stop_requested[0] = True
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    present: set[str] = set()
+    sub = router.session.liveliness().declare_subscriber(
+        alive(Keys(run), "*"), lambda s: present.add(str(s.key_expr).rsplit("/", 1)[-1])
+        if s.kind == zenoh.SampleKind.PUT else None, history=True)
+    code = 1
+    try:
+        procs["monitor"] = subprocess.Popen(
+            [*base, "monitor", *common, "--out", str(out), *opts.monitor_args,
+             *(["--serve", str(opts.serve_port)] if opts.serve_port is not None else [])],
+            start_new_session=True)
+        for q in [0, *sc.graph.ids]:
+            procs[str(q)] = subprocess.Popen([*base, "agent", *common, "--node", str(q),
+                                              *opts.child_args],
+                                             stdout=subprocess.DEVNULL, start_new_session=True)
+        want = set(procs)
+        deadline = time.monotonic() + opts.alive_timeout
+        while not want <= present:
+            if stop_requested[0]:
+                break
+            dead = [k for k, p in procs.items() if p.poll() is not None]
+            if dead:
+                raise ProcessError(f"launch: {', '.join(dead)} exited before the start "
+                                   f"(exit codes {[procs[k].returncode for k in dead]})")
+            if time.monotonic() > deadline:
+                raise ProcessError(f"launch: not alive after {opts.alive_timeout:g} s: "
+                                   f"{', '.join(sorted(want - present))}")
+            time.sleep(0.01)
+        if not stop_requested[0]:
+            start = {"epoch_unix": time.time() + START_MARGIN, "time_scale": opts.time_scale}
+            router.put(ctl(Keys(run), "start"), json.dumps(start).encode())
+        monitor = procs["monitor"]
+        while monitor.poll() is None:
+            if stop_requested[0]:
+                _stop_all(router, run, procs)
+                break
+            time.sleep(0.02)
+        code = monitor.wait()
+        # agents finish at the horizon; give stragglers a moment, then stop them
+        deadline = time.monotonic() + 2.0
+        while any(p.poll() is None for p in procs.values()) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        _stop_all(router, run, procs)
+        return 130 if stop_requested[0] and code == 0 else code
+    finally:
+        _stop_all(router, run, procs, quiet=True)
+        sub.undeclare()
+        router.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _stop_all(router, run: str, procs: dict, quiet: bool = False, timeout: float = 1.5) -> None:
+    """Ask everyone to stop (ctl/stop and SIGTERM), then SIGKILL after timeout."""
+    alive_procs = [p for p in procs.values() if p.poll() is None]
+    if not alive_procs:
+        return
+    try:
+        router.put(ctl(Keys(run), "stop"), b"{}")
+    except Exception:  # noqa: BLE001 - the router may be closing
+        pass
+    for p in alive_procs:
+        try:
+            os.kill(p.pid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+    deadline = time.monotonic() + timeout
+    for p in alive_procs:
+        try:
+            p.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def router_main(listen: list[str], zenoh_config: str | None) -> int:
+    cfg = make_config(listen, None, zenoh_config, mode="router")
+    if not zenoh_config:
+        cfg.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    transport = open_transport(cfg)
+    print(f"ppcnet router: listening on {', '.join(listen)}", flush=True)
+    stop = [False]
+
+    def on_signal(signum, frame):
+        stop[0] = True
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, on_signal)
+    try:
+        while not stop[0]:
+            time.sleep(0.1)
+    finally:
+        transport.close()
+    return 0
