@@ -512,6 +512,32 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
 
 # -- the launcher -----------------------------------------------------------------------
 
+class Presence:
+    """The liveliness tokens present under ``ppcnet/<run>/alive/*``."""
+
+    def __init__(self, session: zenoh.Session, run: str):
+        self.present: set[str] = set()
+
+        def on(sample: zenoh.Sample) -> None:
+            who = str(sample.key_expr).rsplit("/", 1)[-1]
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.present.add(who)
+            else:
+                self.present.discard(who)
+        self._sub = session.liveliness().declare_subscriber(alive(Keys(run), "*"), on,
+                                                            history=True)
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def announce_start(put, run: str, time_scale: float) -> dict:
+    """Publish the start barrier: the common epoch, START_MARGIN from now."""
+    start = {"epoch_unix": time.time() + START_MARGIN, "time_scale": time_scale}
+    put(ctl(Keys(run), "start"), json.dumps(start).encode())
+    return start
+
+
 @dataclass
 class LaunchOptions:
     scenario_path: str
@@ -546,10 +572,8 @@ def launch_main(opts: LaunchOptions) -> int:
     def on_signal(signum, frame):
         stop_requested[0] = True
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    present: set[str] = set()
-    sub = router.session.liveliness().declare_subscriber(
-        alive(Keys(run), "*"), lambda s: present.add(str(s.key_expr).rsplit("/", 1)[-1])
-        if s.kind == zenoh.SampleKind.PUT else None, history=True)
+    presence = Presence(router.session, run)
+    present = presence.present
     code = 1
     try:
         procs["monitor"] = subprocess.Popen(
@@ -574,8 +598,11 @@ def launch_main(opts: LaunchOptions) -> int:
                                    f"{', '.join(sorted(want - present))}")
             time.sleep(0.01)
         if not stop_requested[0]:
-            start = {"epoch_unix": time.time() + START_MARGIN, "time_scale": opts.time_scale}
-            router.put(ctl(Keys(run), "start"), json.dumps(start).encode())
+            start = announce_start(router.put, run, opts.time_scale)
+            pids = " ".join(f"{k}={p.pid}" for k, p in procs.items())
+            print(f"ppcnet launch: run '{run}' via router {endpoint}; started at UNIX time "
+                  f"{start['epoch_unix']:.3f}, time scale {opts.time_scale:g}; pids {pids}",
+                  flush=True)
         monitor = procs["monitor"]
         while monitor.poll() is None:
             if stop_requested[0]:
@@ -590,14 +617,14 @@ def launch_main(opts: LaunchOptions) -> int:
         _stop_all(router, run, procs)
         return 130 if stop_requested[0] and code == 0 else code
     finally:
-        _stop_all(router, run, procs, quiet=True)
-        sub.undeclare()
+        _stop_all(router, run, procs)
+        presence.close()
         router.close()
         for s, h in old.items():
             signal.signal(s, h)
 
 
-def _stop_all(router, run: str, procs: dict, quiet: bool = False, timeout: float = 1.5) -> None:
+def _stop_all(router, run: str, procs: dict, timeout: float = 1.2) -> None:
     """Ask everyone to stop (ctl/stop and SIGTERM), then SIGKILL after timeout."""
     alive_procs = [p for p in procs.values() if p.poll() is None]
     if not alive_procs:

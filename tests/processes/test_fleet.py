@@ -1,0 +1,142 @@
+"""Separate processes on 127.0.0.1: launch, faults, Ctrl-C, parallel runs."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from rerun.chunk import RrdReader
+
+from tests.conftest import CONFIGS
+from tests.processes.conftest import PPCNET, pids_of, wait_for
+
+PAPER = str(CONFIGS / "paper.yaml")
+
+
+@pytest.fixture(scope="module")
+def launched(tmp_path_factory, paper_trace):
+    out = tmp_path_factory.mktemp("launch")
+    proc = subprocess.run([*PPCNET, "launch", PAPER, "--time-scale", "5", "--out", str(out),
+                           "--run-name", "launch-test"], capture_output=True, text=True, timeout=120)
+    return proc, json.loads((out / "summary.json").read_text()), out
+
+
+def test_launch_matches_the_reference(launched, paper_trace):
+    proc, summary, _ = launched
+    assert proc.returncode == 0, proc.stderr
+    ref = sum(1 for b in paper_trace.broadcasts if b.t > 0)
+    assert summary["mode"] == "processes" and summary["complete"] is True
+    assert abs(summary["transmissions"]["total"] - ref) <= 0.02 * ref
+    assert summary["faults"] == []
+    assert summary["dropped_packets"] == {}
+
+
+def test_launch_delivers_every_broadcast(launched):
+    _, summary, _ = launched
+    for edge, row in summary["edges"].items():
+        assert row["sent"] == row["received"] + row["in_flight"], edge
+
+
+def test_launch_leaves_no_process_and_readable_files(launched):
+    proc, summary, out = launched
+    assert "ppcnet launch: run 'launch-test'" in proc.stdout
+    assert pids_of("launch-test") == []
+    lines = (out / "events.jsonl").read_text().splitlines()
+    assert len(lines) > 10000
+    assert sum(1 for _ in RrdReader(str(out / "recording.rrd")).stream()) > 0
+
+
+def test_a_killed_follower_is_detected_and_the_run_completes(fleet_factory):
+    fleet = fleet_factory("kill-test")
+    fleet.start(time_scale=5)
+    wait_for(lambda: time.time() >= fleet.sim_to_unix(10.0), 10, "t = 10 s simulated")
+    killed_at = time.time()
+    os.kill(fleet.procs["3"].pid, signal.SIGKILL)
+    code, out, err, summary = fleet.monitor_result()
+    [fault] = summary["faults"]
+    assert fault["node"] == 3 and fault["kind"] == "lost"
+    assert fault["detected_at_unix"] - killed_at < 0.1
+    assert 9.9 < fault["t_sim"] < 10.6
+    assert "fault: node 3 lost" in out
+    # the others went on to the horizon, holding 3's last sample (3 is a leaf)
+    assert summary["t_reached"] == 30.0
+    others = {q: n for q, n in summary["transmissions"]["per_node"].items() if q != "3"}
+    assert all(n > 900 for n in others.values())
+    assert summary["transmissions"]["per_node"]["3"] < 400
+    assert summary["complete"] is False and code == 130
+
+
+def test_a_killed_follower_rejoins(fleet_factory):
+    fleet = fleet_factory("rejoin-test")
+    fleet.start(time_scale=5)
+    wait_for(lambda: time.time() >= fleet.sim_to_unix(10.0), 10, "t = 10 s simulated")
+    os.kill(fleet.procs["3"].pid, signal.SIGKILL)
+    fleet.procs["3"].wait()
+    wait_for(lambda: "3" not in fleet.presence.present, 2, "3's token to vanish")
+    wait_for(lambda: time.time() >= fleet.sim_to_unix(12.0), 10, "t = 12 s simulated")
+    fleet.procs["3b"] = fleet.agent(3, "--rejoin")
+    code, out, err, summary = fleet.monitor_result()
+    kinds = [(f["node"], f["kind"]) for f in summary["faults"]]
+    assert kinds == [(3, "lost"), (3, "rejoined")]
+    rejoin = summary["rejoins"]["3"]
+    # the new process needs a moment to start (about 0.3 s wall, 1.5 s simulated here)
+    assert 12.0 <= rejoin["t"] < 17.0 and 9.9 < rejoin["from_t"] <= 10.6
+    assert summary["complete"] is True and code == 0
+    # after the rejoin, follower 3 broadcasts again and its samples are applied
+    ups = [json.loads(line) for line in (fleet.out / "events.jsonl").read_text().splitlines()]
+    late = [e for e in ups if e["type"] == "broadcast" and e["node"] == 3 and e["t"] > rejoin["t"]]
+    assert len(late) > 100
+    assert summary["violations"]["sampled"] == 0
+
+
+def test_sigint_stops_everything_within_two_seconds(tmp_path):
+    out = tmp_path / "sigint"
+    proc = subprocess.Popen([*PPCNET, "launch", PAPER, "--time-scale", "2", "--set", "horizon=10",
+                             "--out", str(out), "--run-name", "sigint-test"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    line = wait_for(lambda: proc.stdout.readline(), 60, "the launcher's start line")
+    assert "started at UNIX time" in line
+    epoch = float(line.split("UNIX time ")[1].split(",")[0])
+    pids = [int(kv.split("=")[1]) for kv in line.split("pids ")[1].split()]
+    wait_for(lambda: time.time() >= epoch + 2.5, 10, "halfway (5 s simulated)")
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    proc.wait(10)
+    elapsed = time.monotonic() - t0
+    assert elapsed < 2.0, elapsed
+    assert proc.returncode == 130
+    for pid in pids:
+        assert not os.path.exists(f"/proc/{pid}") or open(f"/proc/{pid}/stat").read().split()[2] == "Z"
+    assert pids_of("sigint-test") == []
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["complete"] is False
+    assert 3.0 < summary["t_reached"] < 8.0
+    proc.stdout.close()
+    proc.stderr.close()
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    assert events and max(e["t"] for e in events) < 8.0
+    assert sum(1 for _ in RrdReader(str(out / "recording.rrd")).stream()) > 0
+
+
+def test_two_runs_at_once_do_not_mix(tmp_path):
+    procs = [subprocess.Popen([*PPCNET, "launch", PAPER, "--time-scale", "5", "--set", "horizon=10",
+                               "--out", str(tmp_path / name), "--run-name", name],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+             for name in ("twin-a", "twin-b")]
+    for p in procs:
+        p.wait(120)
+        err = p.stderr.read()
+        p.stderr.close()
+        assert p.returncode == 0, err
+    for name in ("twin-a", "twin-b"):
+        s = json.loads((tmp_path / name / "summary.json").read_text())
+        assert s["run"] == name and s["complete"] is True
+        assert s["dropped_packets"] == {} and s["monitor_dropped"] == {}
+        for edge, row in s["edges"].items():
+            assert row["sent"] == row["received"] + row["in_flight"], (name, edge)
+        # each monitor saw one t = 0 broadcast per node: nothing of the twin
+        events = [json.loads(line) for line in (tmp_path / name / "events.jsonl").read_text().splitlines()]
+        assert sum(1 for e in events if e["type"] == "broadcast" and e["t"] == 0.0) == 7
