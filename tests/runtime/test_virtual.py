@@ -1,6 +1,7 @@
 """The agents on the virtual clock over the memory transport."""
 
 import math
+import struct
 
 import numpy as np
 import pytest
@@ -88,23 +89,37 @@ def test_twenty_ms_delay_is_audited_truthfully(paper):
     assert summary["latency_injected_sim"]["p50"] == pytest.approx(0.02)
 
 
-def test_garbage_and_forged_payloads_are_dropped_and_change_nothing(paper, paper_virtual):
-    _, clean, _ = paper_virtual
+def garbage_mix(key1, key2, n, t0=0.05, dt=0.0025):
+    """n payloads of seven kinds: malformed, oversized, forged, replayed."""
     good = encode_broadcast(BroadcastMsg(1, 10**9, 5.0, 123.0))     # a plausible forged sample
-    injections = []
-    for k in range(200):
-        t = 0.05 + 0.1 * k
-        injections += [
-            (t, "ppcnet/test/bcast/1", b"garbage"),                              # size
-            (t, "ppcnet/test/bcast/1", b"\x09" + good[1:]),                      # version
-            (t, "ppcnet/test/bcast/2", good),                                    # sender != key
-            (t, "ppcnet/test/bcast/1", encode_broadcast(BroadcastMsg(1, 0, t, 9.0))),  # replayed
-        ]
-    agents, mon, summary = virtual_run(paper, injections=injections)
+    kinds = [
+        (key1, b"garbage", "size"),
+        (key1, good + b"\0" * 100, "oversized"),
+        (key1, b"\x09" + good[1:], "version"),
+        (key1, good[:1] + b"\x07" + good[2:], "kind"),
+        (key1, good[:22] + struct.pack("<d", math.inf) + good[30:], "non_finite"),
+        (key2, good, "sender_mismatch"),
+        (key1, encode_broadcast(BroadcastMsg(1, 0, 0.0, 9.0)), "replayed"),
+    ]
+    out = []
+    for k in range(n):
+        key, payload, reason = kinds[k % len(kinds)]
+        out.append((t0 + dt * (k // len(kinds)), key, payload, reason))
+    return out
+
+
+def test_ten_thousand_garbage_and_forged_payloads_change_nothing(paper, paper_virtual):
+    _, clean, _ = paper_virtual
+    mix = garbage_mix("ppcnet/test/bcast/1", "ppcnet/test/bcast/2", 10_000)
+    agents, mon, summary = virtual_run(paper, injections=[(t, k, p) for t, k, p, _ in mix])
     dropped = {}
     for a in agents.values():
         for reason, n in a.dropped.items():
             dropped[reason] = dropped.get(reason, 0) + n
-    # follower 1's out-neighbours are 3 and 4, follower 2's are 5 and 6
-    assert dropped == {"size": 400, "version": 400, "sender_mismatch": 400, "replayed": 400}
+    want = {}
+    for _, _, _, reason in mix:               # each payload reaches two followers
+        want[reason] = want.get(reason, 0) + 2
+    assert dropped == want
+    assert sum(dropped.values()) == 20_000
+    assert sum(mon.dropped.values()) == 10_000
     assert log_of(mon) == log_of(clean)

@@ -81,7 +81,10 @@ def session_config(connect: list[str] | None, listen: list[str] | None,
     the lease is shortened so that a stalled process is noticed in ~1 s."""
     if mode is None:
         mode = "client" if connect and not zenoh_config else "peer"
-    cfg = make_config(listen, connect, zenoh_config, mode=mode)
+    try:
+        cfg = make_config(listen, connect, zenoh_config, mode=mode)
+    except TransportError as exc:
+        raise ProcessError(str(exc)) from None
     if not zenoh_config:
         cfg.insert_json5("transport/link/tx/lease", str(LEASE_MS))
     return cfg
@@ -648,7 +651,10 @@ def _stop_all(router, run: str, procs: dict, timeout: float = 1.2) -> None:
 
 
 def router_main(listen: list[str], zenoh_config: str | None) -> int:
-    cfg = make_config(listen, None, zenoh_config, mode="router")
+    try:
+        cfg = make_config(listen, None, zenoh_config, mode="router")
+    except TransportError as exc:
+        raise ProcessError(str(exc)) from None
     if not zenoh_config:
         cfg.insert_json5("transport/link/tx/lease", str(LEASE_MS))
     transport = open_transport(cfg)

@@ -12,6 +12,7 @@ the monotonic reception time.
 from __future__ import annotations
 
 import json
+import re
 import time
 from collections.abc import Callable
 
@@ -22,13 +23,23 @@ class TransportError(RuntimeError):
     pass
 
 
+def _clean(exc: Exception) -> str:
+    """Zenoh's message on one line, without its Rust source locations."""
+    text = " ".join(str(exc).split())
+    return re.sub(r"\s*at /\S+?\.rs:\d+\.?", "", text).strip()
+
+
 def make_config(listen: list[str] | None = None, connect: list[str] | None = None,
                 config_file: str | None = None, mode: str = "peer") -> zenoh.Config:
+    """The defaults above, or ``config_file`` as written (its mode, auth, TLS,
+    ACL...); explicit ``listen``/``connect`` endpoints override either."""
     if config_file:
         try:
             cfg = zenoh.Config.from_file(config_file)
         except Exception as exc:  # zenoh raises its own ZError
-            raise TransportError(f"{config_file}: invalid Zenoh config: {exc}") from None
+            raise TransportError(f"{config_file}: invalid Zenoh config: {_clean(exc)}") from None
+        if mode == "router":             # ppcnet router: a router whatever the file says
+            cfg.insert_json5("mode", json.dumps(mode))
     else:
         cfg = zenoh.Config()
         cfg.insert_json5("mode", json.dumps(mode))
@@ -51,7 +62,7 @@ class ZenohTransport:
         try:
             self.session = zenoh.open(config)
         except Exception as exc:
-            raise TransportError(f"cannot open a Zenoh session: {exc}") from None
+            raise TransportError(f"cannot open a Zenoh session: {_clean(exc)}") from None
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs: list = []
 

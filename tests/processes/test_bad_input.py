@@ -1,0 +1,72 @@
+"""Every CLI error of the process commands is one line and exit code 2."""
+
+import socket
+import subprocess
+
+from tests.conftest import CONFIGS
+from tests.processes.conftest import PPCNET
+
+PAPER = str(CONFIGS / "paper.yaml")
+
+
+def run(*args, timeout=30):
+    return subprocess.run([*PPCNET, *args], capture_output=True, text=True, timeout=timeout)
+
+
+def one_line(proc, text):
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr == text + "\n"
+    assert "Traceback" not in proc.stdout + proc.stderr
+
+
+def test_unknown_node_id():
+    one_line(run("agent", PAPER, "--node", "9", "--run-name", "x"),
+             f"ppcnet agent 9: --node 9: no such node in {PAPER} (nodes: 0, 1, 2, 3, 4, 5, 6)")
+
+
+def test_the_leader_cannot_rejoin():
+    one_line(run("agent", PAPER, "--node", "0", "--run-name", "x", "--rejoin"),
+             "ppcnet agent 0: --rejoin: only a follower can rejoin (the leader's state is z_0(t))")
+
+
+def test_unreachable_router():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]            # bound, not listening: nobody answers there
+        one_line(run("agent", PAPER, "--node", "1", "--run-name", "x", "--connect",
+                     f"tcp/127.0.0.1:{port}"),
+                 f"ppcnet agent 1: cannot open a Zenoh session: Unable to connect to any of "
+                 f"[Single(tcp/127.0.0.1:{port})]!")
+
+
+def test_router_port_in_use():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        proc = run("router", "--listen", f"tcp/127.0.0.1:{port}")
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+    assert proc.stderr.startswith(f"ppcnet router: cannot open a Zenoh session: Can not create a "
+                                  f"new TCP listener bound to tcp/127.0.0.1:{port}")
+    assert "Address already in use" in proc.stderr
+
+
+def test_no_start_within_the_timeout():
+    one_line(run("agent", PAPER, "--node", "1", "--run-name", "lonely", "--start-timeout", "0.5"),
+             "ppcnet agent 1: no start from the launcher within 0.5 s (run 'lonely'); "
+             "is everyone connected?")
+
+
+def test_bad_zenoh_config_file(tmp_path):
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ mode: 3 ")
+    proc = run("agent", PAPER, "--node", "1", "--run-name", "x", "--zenoh-config", str(bad))
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1
+    assert proc.stderr.startswith(f"ppcnet agent 1: {bad}: invalid Zenoh config: ")
+
+
+def test_yaml_error_in_launch(tmp_path):
+    broken = tmp_path / "b.yaml"
+    broken.write_text("name: [\n")
+    proc = run("launch", str(broken))
+    assert proc.returncode == 2 and proc.stderr.startswith(f"{broken}: line 2, column 1: YAML syntax error")
