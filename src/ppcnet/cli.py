@@ -140,6 +140,27 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve the recording live on 127.0.0.1:PORT (0: any free port)")
     injected_args(p)
 
+    p = sub.add_parser("start", help="wait for a run's monitor and nodes, then start it "
+                       "(fleets started by hand or on several hosts)")
+    _scenario_args(p)
+    p.add_argument("--run-name", required=True, metavar="NAME", help="the run's key scope")
+    p.add_argument("--time-scale", type=float, default=1.0, metavar="X",
+                   help="simulated seconds per wall second (1 = real time)")
+    p.add_argument("--alive-timeout", type=float, default=60.0, metavar="S",
+                   help="give up if not everyone is alive within S seconds (60)")
+    zenoh_args(p)
+
+    p = sub.add_parser("secure", help="write Zenoh configs for an authenticated, "
+                       "access-controlled run (router, one client per participant)")
+    _scenario_args(p)
+    p.add_argument("--run-name", required=True, metavar="NAME", help="the run's key scope")
+    p.add_argument("--out", required=True, metavar="DIR", help="folder for the files")
+    p.add_argument("--host", default="127.0.0.1", help="the router's listening address (127.0.0.1)")
+    p.add_argument("--port", type=int, default=7447, help="the router's port (7447)")
+    p.add_argument("--tls-ca", metavar="PEM", help="CA certificate that signed the router's")
+    p.add_argument("--tls-cert", metavar="PEM", help="the router's TLS certificate")
+    p.add_argument("--tls-key", metavar="PEM", help="the router's TLS private key")
+
     p = sub.add_parser("router", help="a Zenoh router for agents on several hosts")
     p.add_argument("--listen", action="append", required=True, metavar="ENDPOINT",
                    help="e.g. tcp/0.0.0.0:7447 (repeatable)")
@@ -222,6 +243,38 @@ def cmd_launch(args) -> int:
         return launch_main(opts)
     except ProcessError as exc:
         raise UsageError(f"ppcnet launch: {exc}") from None
+
+
+def cmd_start(args) -> int:
+    from .runtime.processes import ProcessError, start_main
+    from .scenario import load
+    _positive("--time-scale", args.time_scale)
+    sc = load(args.scenario, args.overrides)
+    try:
+        return start_main(sc, _run_name(args.run_name), args.connect, args.zenoh_config,
+                          args.time_scale, args.alive_timeout)
+    except ProcessError as exc:
+        raise UsageError(f"ppcnet start: {exc}") from None
+
+
+def cmd_secure(args) -> int:
+    from .scenario import load
+    from .security import write_secure_configs
+    sc = load(args.scenario, args.overrides)
+    tls_args = (args.tls_ca, args.tls_cert, args.tls_key)
+    if any(tls_args) and not all(tls_args):
+        raise UsageError("ppcnet secure: TLS needs all of --tls-ca, --tls-cert and --tls-key")
+    for flag, path in zip(("--tls-ca", "--tls-cert", "--tls-key"), tls_args):
+        if path and not Path(path).is_file():
+            raise UsageError(f"{path}: no such file ({flag})")
+    try:
+        files = write_secure_configs(sc, _run_name(args.run_name), Path(args.out), args.host,
+                                     args.port, tls_args if all(tls_args) else None)
+    except OSError as exc:
+        raise UsageError(f"{args.out}: cannot write: {exc.strerror or exc}") from None
+    print(f"wrote {files['router']} (router), {files['users']} (credentials) and "
+          f"{len(files) - 2} client configs in {args.out}")
+    return 0
 
 
 def cmd_router(args) -> int:
@@ -401,7 +454,7 @@ def format_emulation(summary: dict) -> str:
 
 COMMANDS = {"validate": cmd_validate, "certify": cmd_certify, "simulate": cmd_simulate,
             "run": cmd_run, "agent": cmd_agent, "monitor": cmd_monitor, "launch": cmd_launch,
-            "router": cmd_router}
+            "start": cmd_start, "secure": cmd_secure, "router": cmd_router}
 
 
 def main(argv: list[str] | None = None) -> int:

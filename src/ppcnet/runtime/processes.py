@@ -671,3 +671,27 @@ def router_main(listen: list[str], zenoh_config: str | None) -> int:
     finally:
         transport.close()
     return 0
+
+
+def start_main(sc: Scenario, run: str, connect: list[str] | None, zenoh_config: str | None,
+               time_scale: float, alive_timeout: float) -> int:
+    """``ppcnet start``: wait for the monitor and every node of ``sc`` to be
+    alive in run ``run``, then publish the start barrier (as the launcher
+    does, for fleets started by hand or on several hosts)."""
+    transport = open_transport(session_config(connect, None, zenoh_config))
+    presence = Presence(transport.session, run)
+    want = {"monitor", *map(str, [0, *sc.graph.ids])}
+    try:
+        deadline = time.monotonic() + alive_timeout
+        while not want <= presence.present:
+            if time.monotonic() > deadline:
+                raise ProcessError(f"not alive after {alive_timeout:g} s in run '{run}': "
+                                   f"{', '.join(sorted(want - presence.present))}")
+            time.sleep(0.01)
+        start = announce_start(transport.put, run, time_scale)
+        print(f"ppcnet start: run '{run}' started at UNIX time {start['epoch_unix']:.3f}, "
+              f"time scale {time_scale:g}", flush=True)
+        return 0
+    finally:
+        presence.close()
+        transport.close()

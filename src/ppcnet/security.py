@@ -1,0 +1,103 @@
+"""Zenoh config files for an authenticated, access-controlled run.
+
+``ppcnet secure`` writes, for one run of one scenario:
+
+* ``users.txt``: one ``user:password`` line per participant (random passwords);
+* ``router.json5``: the router, listening on ``tls/...`` (given a certificate
+  and key) or ``tcp/...``, checking user/password (``transport.auth.usrpwd``)
+  and enforcing an access-control list: every participant may subscribe,
+  query and receive everything of the run, but may publish only on its own
+  keys (agent q: ``bcast/q``, ``telemetry/q``, ``event/q``, ``ctl/end/q``,
+  ``ctl/done/q``, token ``alive/q``; the monitor: token ``alive/monitor``;
+  ``control``: ``ctl/start``, ``ctl/stop``). A put outside them is dropped by
+  the router;
+* ``agent<q>.json5``, ``monitor.json5``, ``control.json5``: clients of that
+  router with their credentials (and the CA to check its certificate).
+
+The files are plain Zenoh configuration: pass them with ``--zenoh-config``.
+"""
+
+from __future__ import annotations
+
+import json
+import secrets
+from pathlib import Path
+
+from .graph import LEADER
+from .scenario import Scenario
+
+ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
+                "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
+LISTENING = ["declare_subscriber", "declare_liveliness_subscriber", "query", "liveliness_query",
+             "reply", "declare_queryable"]
+
+
+def own_keys(run: str, who: str) -> list[str]:
+    base = f"ppcnet/{run}"
+    if who == "monitor":
+        return [f"{base}/alive/monitor"]
+    if who == "control":
+        return [f"{base}/ctl/start", f"{base}/ctl/stop"]
+    q = who.removeprefix("agent")
+    return [f"{base}/bcast/{q}", f"{base}/telemetry/{q}", f"{base}/event/{q}",
+            f"{base}/ctl/end/{q}", f"{base}/ctl/done/{q}", f"{base}/alive/{q}"]
+
+
+def access_control(run: str, participants: list[str]) -> dict:
+    rules = [
+        {"id": "receive", "permission": "allow", "flows": ["egress"], "messages": ALL_MESSAGES,
+         "key_exprs": [f"ppcnet/{run}/**"]},
+        {"id": "listen", "permission": "allow", "flows": ["ingress"], "messages": LISTENING,
+         "key_exprs": [f"ppcnet/{run}/**"]},
+    ]
+    subjects = [{"id": "everyone"}]
+    policies = [{"rules": ["receive", "listen"], "subjects": ["everyone"]}]
+    for who in participants:
+        rules.append({"id": f"publish-{who}", "permission": "allow", "flows": ["ingress"],
+                      "messages": ["put", "liveliness_token"], "key_exprs": own_keys(run, who)})
+        subjects.append({"id": who, "usernames": [who]})
+        policies.append({"rules": [f"publish-{who}"], "subjects": [who]})
+    return {"enabled": True, "default_permission": "deny", "rules": rules,
+            "subjects": subjects, "policies": policies}
+
+
+def write_secure_configs(sc: Scenario, run: str, out: Path, host: str, port: int,
+                         tls: tuple[str, str, str] | None = None) -> dict[str, Path]:
+    """Write the files described above; ``tls`` is (CA certificate, router
+    certificate, router key) paths. Returns {name: path}."""
+    out.mkdir(parents=True, exist_ok=True)
+    participants = [f"agent{q}" for q in [LEADER, *sc.graph.ids]] + ["monitor", "control"]
+    passwords = {who: secrets.token_urlsafe(18) for who in participants}
+    users = out / "users.txt"
+    users.write_text("".join(f"{who}:{pw}\n" for who, pw in passwords.items()))
+    users.chmod(0o600)
+    proto = "tls" if tls else "tcp"
+    files = {"users": users}
+    router = {
+        "mode": "router",
+        "listen": {"endpoints": [f"{proto}/{host}:{port}"]},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
+        "transport": {"auth": {"usrpwd": {"dictionary_file": str(users.resolve())}},
+                      "link": {"tx": {"lease": 1000}}},
+        "access_control": access_control(run, participants),
+    }
+    if tls:
+        ca, cert, key = (str(Path(p).resolve()) for p in tls)
+        router["transport"]["link"]["tls"] = {"listen_certificate": cert, "listen_private_key": key}
+    files["router"] = out / "router.json5"
+    files["router"].write_text(json.dumps(router, indent=2) + "\n")
+    connect_host = "localhost" if tls and host in ("127.0.0.1", "0.0.0.0") else host
+    for who in participants:
+        client = {
+            "mode": "client",
+            "connect": {"endpoints": [f"{proto}/{connect_host}:{port}"]},
+            "transport": {"auth": {"usrpwd": {"user": who, "password": passwords[who]}},
+                          "link": {"tx": {"lease": 1000}}},
+        }
+        if tls:
+            client["transport"]["link"]["tls"] = {"root_ca_certificate": ca}
+        path = out / f"{who}.json5"
+        path.write_text(json.dumps(client, indent=2) + "\n")
+        path.chmod(0o600)
+        files[who] = path
+    return files
