@@ -425,7 +425,7 @@ def cmd_run(args) -> int:
         print(format_emulation(summary))
         paths = summary["_paths"]
         print(f"  wrote {paths['summary']}, {paths['events']}, {paths['rrd']}")
-    return 0
+    return 0 if summary["complete"] else 130
 
 
 def format_emulation(summary: dict) -> str:

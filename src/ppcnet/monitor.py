@@ -37,6 +37,8 @@ class Monitor:
         self.telemetry: dict[int, dict[int, object]] = {q: {} for q in self.nodes}
         self.dropped: Counter[str] = Counter()
         self._last_seq: dict[int, int] = {}
+        self.clock = None        # a ScaledWallClock, when the run has one
+        self.trigger_errors: list[float] = []
         self.t_reached = 0.0
 
     # -- inputs (payloads as they arrive on a run's keys) --------------------------------
@@ -53,6 +55,9 @@ class Monitor:
             self.dropped["replayed"] += 1
             return
         self._last_seq[m.sender] = m.seq
+        if self.clock is not None and m.t_sim > 0.0 and m.t_wall > 0.0:
+            # publication time minus the exact crossing instant on the wall clock
+            self.trigger_errors.append(m.t_wall - self.clock.to_wall(m.t_sim))
         b = Broadcast(m.t_sim, m.sender, m.value, m.seq)
         self.broadcasts.append(b)
         if self.log:
@@ -163,6 +168,7 @@ class Monitor:
         inj = np.array([r.latency_injected for r in self.receptions])
         lags = np.array([m.lag for tel in self.telemetry.values() for m in tel.values()])
         out["latency"] = _quantiles(lat)
+        out["trigger_error"] = _quantiles(np.array(self.trigger_errors))
         out["latency_injected_sim"] = _quantiles(inj)
         out["lag"] = {k: v for k, v in _quantiles(lags).items() if k in ("p99", "max")}
         out["edges"] = self.per_edge(in_flight)

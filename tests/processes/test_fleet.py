@@ -140,3 +140,67 @@ def test_two_runs_at_once_do_not_mix(tmp_path):
         # each monitor saw one t = 0 broadcast per node: nothing of the twin
         events = [json.loads(line) for line in (tmp_path / name / "events.jsonl").read_text().splitlines()]
         assert sum(1 for e in events if e["type"] == "broadcast" and e["t"] == 0.0) == 7
+
+
+def test_a_stalled_agent_is_noticed_within_the_lease(fleet_factory):
+    """SIGSTOP: the process keeps its connection but stops answering; the
+    router drops it at lease expiry (LEASE_MS = 1000 ms, set by ppcnet) and
+    the monitor records the outage."""
+    from ppcnet.runtime.processes import LEASE_MS
+    fleet = fleet_factory("stall-test")
+    fleet.start(time_scale=5)
+    wait_for(lambda: time.time() >= fleet.sim_to_unix(5.0), 10, "t = 5 s simulated")
+    stopped_at = time.time()
+    os.kill(fleet.procs["5"].pid, signal.SIGSTOP)
+    try:
+        wait_for(lambda: "5" not in fleet.presence.present, 5 * LEASE_MS / 1000, "5's token to expire")
+    finally:
+        os.kill(fleet.procs["5"].pid, signal.SIGKILL)
+    code, out, err, summary = fleet.monitor_result()
+    [fault] = summary["faults"]
+    assert fault["node"] == 5 and fault["kind"] == "lost"
+    noticed = fault["detected_at_unix"] - stopped_at
+    assert 0.5 * LEASE_MS / 1000 < noticed < 2.5 * LEASE_MS / 1000, noticed
+    assert summary["t_reached"] == 30.0
+
+
+def _interrupt_midway(cmd, out, sig, wall_at):
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    wait_for(lambda: (out / "events.jsonl").exists() and (out / "events.jsonl").stat().st_size > 0
+             or proc.poll() is not None, 60, "the run to produce events")
+    time.sleep(wall_at)  # a fixed point of the run's own wall time, not a guess at readiness
+    t0 = time.monotonic()
+    proc.send_signal(sig)
+    proc.wait(10)
+    elapsed = time.monotonic() - t0
+    proc.stdout.close()
+    proc.stderr.close()
+    return proc.returncode, elapsed
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_run_stops_cleanly_on_a_signal(tmp_path, sig):
+    out = tmp_path / "run"
+    code, elapsed = _interrupt_midway(
+        [*PPCNET, "run", PAPER, "--time-scale", "2", "--set", "horizon=10", "--out", str(out),
+         "--no-progress", "--run-name", f"sig-run-{int(sig)}"], out, sig, 1.5)
+    assert code == 130 and elapsed < 2.0, (code, elapsed)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["complete"] is False and 1.0 < summary["t_reached"] < 9.0
+    assert sum(1 for _ in RrdReader(str(out / "recording.rrd")).stream()) > 0
+    assert pids_of(f"sig-run-{int(sig)}") == []
+
+
+def test_monitor_stops_cleanly_on_sigterm(fleet_factory):
+    fleet = fleet_factory("sigterm-monitor")
+    fleet.start(time_scale=5)
+    wait_for(lambda: time.time() >= fleet.sim_to_unix(10.0), 10, "t = 10 s simulated")
+    t0 = time.monotonic()
+    fleet.procs["monitor"].send_signal(signal.SIGTERM)
+    code, out, err, summary = fleet.monitor_result(timeout=10)
+    assert time.monotonic() - t0 < 2.0
+    assert code == 130 and summary["complete"] is False
+    assert 9.0 < summary["t_reached"] < 15.0
+    lines = (fleet.out / "events.jsonl").read_text().splitlines()
+    assert all(json.loads(line) for line in lines)
+    assert sum(1 for _ in RrdReader(str(fleet.out / "recording.rrd")).stream()) > 0

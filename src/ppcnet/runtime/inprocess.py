@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import selectors
 import time
 from collections.abc import Callable
 
@@ -71,6 +72,23 @@ class AgentTask:
             self.publish(agent.wake(now, lag))
 
 
+def run_precise(coro):
+    """asyncio.run on a select()-based loop: select() takes its timeout in
+    microseconds, where epoll rounds it up to whole milliseconds, so timers
+    (trigger instants) fire within tens of microseconds instead of up to 1 ms
+    late. A run has a handful of file descriptors, where select() is cheap."""
+    loop = asyncio.SelectorEventLoop(selectors.SelectSelector())
+    try:
+        asyncio.set_event_loop(loop)
+        return loop.run_until_complete(coro)
+    finally:
+        try:
+            loop.run_until_complete(loop.shutdown_asyncgens())
+        finally:
+            asyncio.set_event_loop(None)
+            loop.close()
+
+
 def _resolve(fut: asyncio.Future) -> None:
     if not fut.done():
         fut.set_result(None)
@@ -102,6 +120,8 @@ async def run_inprocess(agents: dict[int, Agent], keys: Keys, transport, clock_s
 
     wall0 = time.perf_counter()
     clock.epoch = time.monotonic()
+    if monitor is not None:
+        monitor.clock = clock
     runners = [asyncio.ensure_future(t.run()) for t in tasks.values()]
     stopper = asyncio.ensure_future(stop.wait()) if stop is not None else None
     horizon = next(iter(agents.values())).horizon

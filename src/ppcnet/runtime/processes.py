@@ -50,7 +50,7 @@ from ..scenario import Scenario
 from ..transport.latency import LatencyModel, LinkModel
 from ..transport.zenoh import TransportError, ZenohTransport, make_config
 from .agent import Agent, Keys, build_agents
-from .inprocess import AgentTask, _lag_stats
+from .inprocess import AgentTask, _lag_stats, run_precise
 from .run import RunError, _clean
 
 #: liveliness lease (ms): how soon a stopped process is noticed
@@ -155,7 +155,7 @@ def agent_main(opts: AgentOptions) -> int:
         raise ProcessError("--rejoin: only a follower can rejoin (the leader's state is z_0(t))")
     transport = open_transport(session_config(opts.connect, opts.listen, opts.zenoh_config))
     try:
-        return asyncio.run(_agent(opts, transport))
+        return run_precise(_agent(opts, transport))
     finally:
         transport.close()
 
@@ -455,6 +455,7 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
         if start.future in done:
             epoch_unix[0], scale = start.future.result()
             clock.time_scale, clock.epoch = scale, epoch_to_monotonic(epoch_unix[0])
+            monitor.clock = clock
             wall0 = time.perf_counter()
             end_wall = clock.to_wall(sc.horizon) + opts.grace
             while not stop.is_set():

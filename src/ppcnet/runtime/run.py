@@ -142,7 +142,7 @@ def execute(opts: RunOptions) -> dict:
             mode = "virtual"
         else:
             from ..transport.zenoh import TransportError, ZenohTransport, make_config
-            from .inprocess import run_inprocess
+            from .inprocess import run_precise
             # simulated look-ahead worth about 50 ms of wall time
             lookahead = opts.lookahead or 0.05 * opts.time_scale
             # telemetry goes out in batches of 10 instants (0.1 simulated s at 100 Hz)
@@ -156,7 +156,7 @@ def execute(opts: RunOptions) -> dict:
             old_interval = sys.getswitchinterval()
             sys.setswitchinterval(5e-4)
             try:
-                stats = asyncio.run(_run_wall(agents, keys, transport, opts.time_scale, monitor,
+                stats = run_precise(_run_wall(agents, keys, transport, opts.time_scale, monitor,
                                               progress, sink))
             finally:
                 sys.setswitchinterval(old_interval)
