@@ -2,6 +2,8 @@
 
 import time
 
+import zenoh
+
 from tests.processes.conftest import wait_for
 from tests.runtime.test_virtual import garbage_mix
 
@@ -12,8 +14,16 @@ def test_ten_thousand_bad_packets_are_counted_and_crash_nothing(fleet_factory):
     wait_for(lambda: time.time() >= fleet.sim_to_unix(1.0), 10, "t = 1 s simulated")
     run = fleet.run
     mix = garbage_mix(f"ppcnet/{run}/bcast/1", f"ppcnet/{run}/bcast/2", 10_000)
+    # RELIABLE + BLOCK, as the agents publish: the default DROP may shed a burst
+    pubs = {}
     for _, key, payload, _ in mix:
-        fleet.session.put(key, payload)
+        if key not in pubs:
+            pubs[key] = fleet.session.declare_publisher(
+                key, congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE)
+        pubs[key].put(payload)
+    for pub in pubs.values():
+        pub.undeclare()
     code, out, err, summary = fleet.monitor_result()
     assert code == 0 and summary["complete"] is True, err
     for q in fleet.nodes:

@@ -72,6 +72,8 @@ class Agent:
         self.dropped: Counter[str] = Counter()
         self.lost_injected = 0
         self.sent = 0
+        self.records = 0                                  # reception records emitted
+        self.telemetry_rows = 0                           # telemetry rows emitted
 
     # -- inputs ----------------------------------------------------------------------
     def start(self) -> list[BroadcastMsg]:
@@ -153,6 +155,7 @@ class Agent:
                     [Sample(m.sender, m.value, m.seq, m.t_sim) for _, _, m, _, _ in batch], t_apply))
                 rec = core.receptions[-1]
                 for _, _, m, lw, inj in batch:
+                    self.records += 1
                     out.append(ReceptionRecord(self.node, t_apply, m.sender, m.seq, m.t_sim,
                                                rec.adverse, rec.ehat_before, rec.ehat_after,
                                                rec.s_before, rec.s_after, lw, inj))
@@ -160,6 +163,7 @@ class Agent:
                 out += self._broadcasts(core.advance(t_tel))
                 out.append(self.telemetry(t_tel, lag))
                 self._k_tel += 1
+                self.telemetry_rows += 1
         out += self._broadcasts(core.advance(min(now, self.horizon)))
         return out
 

@@ -150,7 +150,7 @@ async def run_inprocess(agents: dict[int, Agent], keys: Keys, transport, clock_s
 
     # wait (with a deadline) for the monitor to have every record the agents published
     if monitor is not None and complete:
-        want_tel = sum(a._k_tel for a in agents.values())
+        want_tel = sum(a.telemetry_rows for a in agents.values())
         want_bc = sum(a.sent for a in agents.values())
         deadline = time.monotonic() + drain_timeout
         while time.monotonic() < deadline:

@@ -190,24 +190,25 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
             pass
     for q in agent.in_neighbours:
         transport.subscribe(keys.bcast(q), deliver)
-    # in-neighbours announce the end of their broadcasts (ctl/end/<q>); their
-    # last samples travel ahead of it, so once all have ended nothing is in flight
-    ended: set[int] = set()
-    all_ended = asyncio.Event()
+    # in-neighbours announce the end of their broadcasts with their last sequence
+    # number (ctl/end/<q>); once each one's last sample is here, nothing is in
+    # flight. (The marker may overtake the sample: another subscriber, another thread.)
+    last_seq_of: dict[int, int] = {}
 
     def on_end(key, payload, wall):
-        def mark():
-            q = keys.node_of(key)
-            ended.add(q)
-            if agent.in_neighbours <= ended:
-                all_ended.set()
         try:
-            loop.call_soon_threadsafe(mark)
+            q, seq = keys.node_of(key), int(json.loads(payload)["seq"])
+        except (ValueError, KeyError, TypeError):
+            return
+        try:
+            loop.call_soon_threadsafe(last_seq_of.__setitem__, q, seq)
         except RuntimeError:
             pass
     transport.subscribe(ctl(keys, "end/*"), on_end)
-    if not agent.in_neighbours:
-        all_ended.set()
+
+    def all_in() -> bool:
+        return all(q in last_seq_of and agent._last_seq[q] >= last_seq_of[q]
+                   for q in agent.in_neighbours)
     token = transport.session.liveliness().declare_token(alive(keys, node))
     try:
         if opts.rejoin:
@@ -235,17 +236,16 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
         stopper.cancel()
         if runner.done() and not runner.cancelled() and runner.exception():
             raise runner.exception()
-        transport.put(ctl(keys, f"end/{node}"), b"{}")
+        transport.put(ctl(keys, f"end/{node}"), json.dumps({"seq": agent.core.seq}).encode())
         if complete:
             # samples still arriving from in-neighbours are counted as held past the horizon
-            try:
-                await asyncio.wait_for(all_ended.wait(), timeout=2.0)
-            except asyncio.TimeoutError:
-                pass
-            await asyncio.sleep(0)      # let queued deliveries run
+            deadline = time.monotonic() + 2.0
+            while not all_in() and time.monotonic() < deadline:
+                await asyncio.sleep(0.005)
         task.outbox.flush()
         done_msg = {"node": node, "complete": complete, "sent": agent.sent,
-                    "telemetry": agent._k_tel, "dropped": dict(agent.dropped),
+                    "telemetry": agent.telemetry_rows, "records": agent.records,
+                    "dropped": dict(agent.dropped),
                     "lost_injected": agent.lost_injected,
                     "in_flight": {str(q): n for q, n in agent.in_flight().items()},
                     "lag": _lag_stats(_array(task.lags)), "rejoined": rejoined}
@@ -471,10 +471,16 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
                     pass
             complete = (not stop.is_set() and all(q in done_msgs and done_msgs[q]["complete"]
                                                    for q in nodes))
-            # the agents' last batches travel just ahead of their done messages
-            want_tel = sum(m.get("telemetry", 0) for m in done_msgs.values())
-            deadline = time.monotonic() + 1.0
-            while (sum(len(monitor.telemetry[q]) for q in done_msgs) < want_tel
+            # an agent's last batches travel ahead of its done message, but on other
+            # keys, whose callbacks may run later here: wait for what each announced
+            # (a rejoined node's counts cover its second life only, hence >=)
+            def arrived(q, msg):
+                records = sum(1 for r in monitor.receptions if r.node == q)
+                sent = sum(1 for b in monitor.broadcasts if b.node == q)
+                return (len(monitor.telemetry[q]) >= msg.get("telemetry", 0)
+                        and records >= msg.get("records", 0) and sent >= msg.get("sent", 0))
+            deadline = time.monotonic() + 2.0
+            while (not all(arrived(q, m) for q, m in done_msgs.items())
                    and time.monotonic() < deadline):
                 await asyncio.sleep(0.01)
     finally:
