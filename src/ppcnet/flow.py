@@ -22,6 +22,8 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from .roots import bracketed_root, sign_change
+
 # Dormand-Prince 5(4) tableau and Shampine's dense output, as in Dormand &
 # Prince (1980) and scipy.integrate.RK45.
 _A21 = 1 / 5
@@ -309,42 +311,8 @@ def first_crossing(step: Step, t_from: float, zhat: float, c_eff: float) -> floa
         if d_lo * d_hi >= 0.0:
             return None
         # an extremum of z inside: find it, see whether it reaches the threshold
-        a, b = lo, 1.0
-        for _ in range(60):
-            m = 0.5 * (a + b)
-            if dz(m) * d_lo > 0.0:
-                a = m
-            else:
-                b = m
-            if b - a < 1e-15:
-                break
-        hi = 0.5 * (a + b)
+        hi = sign_change(dz, lo, 1.0, d_lo, 1e-15)
         g_hi = g(hi)
         if g_hi < 0.0:
             return None
-    return t0 + h * _bracketed_root(g, lo, hi, g_lo, g_hi, 1e-15 * (abs(zhat) + c_eff))
-
-
-def _bracketed_root(g, a: float, b: float, ga: float, gb: float, gtol: float) -> float:
-    """Root of g in [a, b] with ga < 0 <= gb by the Illinois method; returns
-    the end b, where g >= 0, once g(b) < gtol or the bracket is at round-off."""
-    side = 0
-    gb_true = gb
-    for _ in range(80):
-        if gb_true < gtol or b - a <= 1e-15:
-            break
-        c = (a * gb - b * ga) / (gb - ga)
-        if not a < c < b:
-            c = 0.5 * (a + b)
-        gc = g(c)
-        if gc >= 0.0:
-            b, gb, gb_true = c, gc, gc
-            if side == 1:
-                ga *= 0.5
-            side = 1
-        else:
-            a, ga = c, gc
-            if side == -1:
-                gb *= 0.5
-            side = -1
-    return b
+    return t0 + h * bracketed_root(g, lo, hi, g_lo, g_hi, 1e-15 * (abs(zhat) + c_eff), 1e-15)

@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .roots import bracketed_root, sign_change
+
 FUNCTIONS = ("sin", "cos", "tan", "exp", "log", "sqrt", "tanh", "atan", "abs", "min", "max")
 CONSTANTS = {"pi": math.pi, "e": math.e}
 
@@ -155,50 +157,13 @@ def next_crossing(traj: LeaderTrajectory, t_from: float, zhat: float, c_eff: flo
     da = d(a)
     while a < t_end:
         b = min(a + width, t_end)
-        gb = g(b)
-        if gb >= c_eff:
-            return _refine(g, a, b, g(a), gb, c_eff)
         db = d(b)
-        if da * db < 0.0:
-            lo, hi = a, b
-            for _ in range(60):
-                m = 0.5 * (lo + hi)
-                if d(m) * da > 0.0:
-                    lo = m
-                else:
-                    hi = m
-                if hi - lo <= 1e-13 * span:
-                    break
-            m = 0.5 * (lo + hi)
-            gm = g(m)
-            if gm >= c_eff:
-                return _refine(g, a, m, g(a), gm, c_eff)
+        hit, g_hit = b, g(b)
+        if g_hit < c_eff and da * db < 0.0:          # an extremum of z_0 inside
+            hit = sign_change(d, a, b, da, 1e-13 * span)
+            g_hit = g(hit)
+        if g_hit >= c_eff:
+            return bracketed_root(lambda t: g(t) - c_eff, a, hit, g(a) - c_eff, g_hit - c_eff,
+                                  1e-16 * (c_eff + 1.0), 1e-15 * max(1.0, abs(hit)))
         a, da = b, db
     return None
-
-
-def _refine(g, a: float, b: float, ga: float, gb: float, c_eff: float) -> float:
-    """Crossing of g = c_eff in [a, b], ga < c_eff <= gb (Illinois); returns a
-    point where g >= c_eff."""
-    fa, fb = ga - c_eff, gb - c_eff
-    side = 0
-    for _ in range(80):
-        if b - a <= 1e-15 * max(1.0, abs(b)):
-            break
-        c = (a * fb - b * fa) / (fb - fa)
-        if not a < c < b:
-            c = 0.5 * (a + b)
-        fc = g(c) - c_eff
-        if fc >= 0.0:
-            b, fb = c, fc
-            if side == 1:
-                fa *= 0.5
-            side = 1
-            if fc < 1e-16 * (c_eff + 1.0):
-                break
-        else:
-            a, fa = c, fc
-            if side == -1:
-                fb *= 0.5
-            side = -1
-    return b

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from .flow import DEFAULT_ATOL, DEFAULT_RTOL, FollowerFlow, FollowerLaw, Step, effective_threshold, first_crossing
 from .leader import LeaderTrajectory, next_crossing
 from .performance import phi_t, rho
-from .trace import Broadcast
+from .trace import Broadcast, Update
 
 
 @dataclass(frozen=True, slots=True)
@@ -34,22 +34,6 @@ class Sample:
     value: float
     seq: int = 0
     t_sent: float = 0.0
-
-
-@dataclass(frozen=True, slots=True)
-class Reception:
-    """What applying samples did at a follower (eq:s_reset)."""
-
-    t: float
-    senders: tuple[int, ...]
-    ehat_before: float
-    ehat_after: float
-    s_before: float
-    s_after: float
-
-    @property
-    def adverse(self) -> bool:
-        return self.s_after > self.s_before
 
 
 class LeaderCore:
@@ -121,7 +105,7 @@ class FollowerCore:
         self._scan = 0                        # ... in this look-ahead step
         self._deadline: float | None = None
         self._exact = False                   # _deadline is a trigger, not a look-ahead end
-        self.receptions: list[Reception] = []
+        self.receptions: list[Update] = []
 
     def _r(self) -> float:
         return sum(w * self.held[q] for q, w in self.weights.items())
@@ -185,8 +169,8 @@ class FollowerCore:
         self._scan = 0
         self._search_from = now
         self._deadline = None
-        self.receptions.append(Reception(now, tuple(senders), ehat_before, ehat_after,
-                                         s_before, s_after))
+        self.receptions.append(Update(now, self.node, tuple(senders), ehat_before, ehat_after,
+                                      s_before, s_after))
         return out
 
     # -- state for telemetry -----------------------------------------------------------

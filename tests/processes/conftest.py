@@ -31,6 +31,23 @@ def wait_for(condition, timeout: float, what: str):
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
+def stop_processes(procs) -> None:
+    """SIGTERM whatever still runs, SIGKILL after 5 s, close the pipes."""
+    procs = list(procs)
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    for p in procs:
+        try:
+            p.wait(5)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+        for stream in (p.stdout, p.stderr):
+            if stream:
+                stream.close()
+
+
 class Fleet:
     """ppcnet router, monitor and one agent per node, as separate processes."""
 
@@ -76,18 +93,7 @@ class Fleet:
         return mon.returncode, out, err, summary
 
     def close(self):
-        for p in self.procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in self.procs.values():
-            try:
-                p.wait(5)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-            for stream in (p.stdout, p.stderr):
-                if stream:
-                    stream.close()
+        stop_processes(self.procs.values())
         self.presence.close()
         self.session.close()
 

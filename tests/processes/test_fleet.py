@@ -122,7 +122,7 @@ def test_sigint_stops_everything_within_two_seconds(tmp_path):
 
 
 def test_two_runs_at_once_do_not_mix(tmp_path):
-    procs = [subprocess.Popen([*PPCNET, "launch", PAPER, "--time-scale", "5", "--set", "horizon=10",
+    procs = [subprocess.Popen([*PPCNET, "launch", PAPER, "--time-scale", "2", "--set", "horizon=6",
                                "--out", str(tmp_path / name), "--run-name", name],
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
              for name in ("twin-a", "twin-b")]

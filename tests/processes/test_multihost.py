@@ -13,7 +13,7 @@ import time
 import pytest
 
 from tests.conftest import CONFIGS
-from tests.processes.conftest import wait_for
+from tests.processes.conftest import stop_processes
 
 PAPER = str(CONFIGS / "paper.yaml")
 
@@ -82,17 +82,7 @@ def test_a_run_across_two_network_namespaces(two_hosts, tmp_path):
         for a in agents:
             assert a.wait(10) == 0
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-        for p in procs:
-            try:
-                p.wait(5)
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait()
-            p.stdout.close()
-            p.stderr.close()
+        stop_processes(procs)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["complete"] is True
     assert summary["faults"] == [] and summary["dropped_packets"] == {}

@@ -12,7 +12,7 @@ from ppcnet.messages import BroadcastMsg, encode_broadcast
 from ppcnet.runtime.processes import Presence
 from ppcnet.runtime.run import free_port
 from tests.conftest import CONFIGS
-from tests.processes.conftest import PPCNET, wait_for
+from tests.processes.conftest import PPCNET, stop_processes, wait_for
 
 PAPER = str(CONFIGS / "paper.yaml")
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="openssl is not installed")
@@ -54,17 +54,7 @@ def secure_run(tmp_path):
                    str(conf / "router.json5"))
     assert "listening" in router.stdout.readline()
     yield conf, run, spawn, tmp_path
-    for p in procs:
-        if p.poll() is None:
-            p.terminate()
-    for p in procs:
-        try:
-            p.wait(5)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait()
-        p.stdout.close()
-        p.stderr.close()
+    stop_processes(procs)
 
 
 def test_a_tls_authenticated_run_with_access_control(secure_run):

@@ -72,6 +72,17 @@ class AgentTask:
             self.publish(agent.wake(now, lag))
 
 
+def on_loop(loop: asyncio.AbstractEventLoop, fn):
+    """A Zenoh callback(key, payload, wall) that runs fn with the same
+    arguments on ``loop``'s thread; after the loop has closed it does nothing."""
+    def callback(key, payload, wall):
+        try:
+            loop.call_soon_threadsafe(fn, key, payload, wall)
+        except RuntimeError:
+            pass                   # the loop has closed: the run is over
+    return callback
+
+
 def run_precise(coro):
     """asyncio.run on a select()-based loop: select() takes its timeout in
     microseconds, where epoll rounds it up to whole milliseconds, so timers
@@ -104,19 +115,11 @@ async def run_inprocess(agents: dict[int, Agent], keys: Keys, transport, clock_s
     clock = ScaledWallClock(clock_scale, epoch=math.inf)
     tasks = {q: AgentTask(a, keys, transport.put, clock) for q, a in agents.items()}
 
-    def to_loop(fn):
-        def cb(key, payload, wall):
-            try:
-                loop.call_soon_threadsafe(fn, key, payload, wall)
-            except RuntimeError:
-                pass               # the loop has closed: the run is over
-        return cb
-
     for i, agent in agents.items():
         for q in agent.in_neighbours:
-            transport.subscribe(keys.bcast(q), to_loop(tasks[i].on_sample))
+            transport.subscribe(keys.bcast(q), on_loop(loop, tasks[i].on_sample))
     if monitor is not None:
-        transport.subscribe(keys.everything(), to_loop(monitor.on_payload))
+        transport.subscribe(keys.everything(), on_loop(loop, monitor.on_payload))
 
     wall0 = time.perf_counter()
     clock.epoch = time.monotonic()

@@ -50,13 +50,15 @@ from ..scenario import Scenario
 from ..transport.latency import LatencyModel, LinkModel
 from ..transport.zenoh import TransportError, ZenohTransport, make_config
 from .agent import Agent, Keys, build_agents
-from .inprocess import AgentTask, _lag_stats, run_precise
+from .inprocess import AgentTask, _lag_stats, on_loop, run_precise
 from .run import RunError, _clean
 
 #: liveliness lease (ms): how soon a stopped process is noticed
 LEASE_MS = 1000
 #: the start epoch lies this far in the future when announced (s)
 START_MARGIN = 0.5
+#: at the end, the longest wait (wall s) for samples and records still in transit
+DRAIN_TIMEOUT = 10.0
 
 
 class ProcessError(RuntimeError):
@@ -166,7 +168,7 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     _install_stop(loop, stop)
-    transport.subscribe(ctl(keys, "stop"), lambda k, p, w: loop.call_soon_threadsafe(stop.set))
+    transport.subscribe(ctl(keys, "stop"), on_loop(loop, lambda k, p, w: stop.set()))
     start = Start(loop)
     transport.subscribe(ctl(keys, "start"), start.on_sample)
     period = 1.0 / opts.telemetry_rate
@@ -183,13 +185,8 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
     clock = ScaledWallClock(1.0, epoch=math.inf)
     task = AgentTask(agent, keys, transport.put, clock)
 
-    def deliver(key, payload, wall):
-        try:
-            loop.call_soon_threadsafe(task.on_sample, key, payload, wall)
-        except RuntimeError:
-            pass
     for q in agent.in_neighbours:
-        transport.subscribe(keys.bcast(q), deliver)
+        transport.subscribe(keys.bcast(q), on_loop(loop, task.on_sample))
     # in-neighbours announce the end of their broadcasts with their last sequence
     # number (ctl/end/<q>); once each one's last sample is here, nothing is in
     # flight. (The marker may overtake the sample: another subscriber, another thread.)
@@ -197,14 +194,10 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
 
     def on_end(key, payload, wall):
         try:
-            q, seq = keys.node_of(key), int(json.loads(payload)["seq"])
+            last_seq_of[keys.node_of(key)] = int(json.loads(payload)["seq"])
         except (ValueError, KeyError, TypeError):
-            return
-        try:
-            loop.call_soon_threadsafe(last_seq_of.__setitem__, q, seq)
-        except RuntimeError:
             pass
-    transport.subscribe(ctl(keys, "end/*"), on_end)
+    transport.subscribe(ctl(keys, "end/*"), on_loop(loop, on_end))
 
     def all_in() -> bool:
         return all(q in last_seq_of and agent._last_seq[q] >= last_seq_of[q]
@@ -239,7 +232,8 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
         transport.put(ctl(keys, f"end/{node}"), json.dumps({"seq": agent.core.seq}).encode())
         if complete:
             # samples still arriving from in-neighbours are counted as held past the horizon
-            deadline = time.monotonic() + 2.0
+            # (a condition; the deadline only bounds a wait for a crashed in-neighbour)
+            deadline = time.monotonic() + DRAIN_TIMEOUT
             while not all_in() and time.monotonic() < deadline:
                 await asyncio.sleep(0.005)
         task.outbox.flush()
@@ -360,7 +354,7 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
     loop = asyncio.get_running_loop()
     stop = asyncio.Event()
     _install_stop(loop, stop)
-    transport.subscribe(ctl(keys, "stop"), lambda k, p, w: loop.call_soon_threadsafe(stop.set))
+    transport.subscribe(ctl(keys, "stop"), on_loop(loop, lambda k, p, w: stop.set()))
     start = Start(loop)
     transport.subscribe(ctl(keys, "start"), start.on_sample)
     clock = ScaledWallClock(1.0, epoch=math.inf)
@@ -377,16 +371,8 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
             last_wall[node] = wall
         monitor.on_payload(key, payload)
 
-    def to_loop(fn):
-        def cb(key, payload, wall):
-            try:
-                loop.call_soon_threadsafe(fn, key, payload, wall)
-            except RuntimeError:
-                pass
-        return cb
-
     for kind in ("bcast", "telemetry", "event"):
-        transport.subscribe(f"{keys.prefix}/{keys.run}/{kind}/*", to_loop(on_data))
+        transport.subscribe(f"{keys.prefix}/{keys.run}/{kind}/*", on_loop(loop, on_data))
 
     def on_done(key, payload, wall):
         try:
@@ -395,7 +381,7 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
         except (ValueError, KeyError, TypeError):
             monitor.dropped["ctl_malformed"] += 1
         changed.set()
-    transport.subscribe(ctl(keys, "done/*"), to_loop(on_done))
+    transport.subscribe(ctl(keys, "done/*"), on_loop(loop, on_done))
 
     def on_alive(sample: zenoh.Sample):
         wall = time.monotonic()
@@ -479,7 +465,7 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
                 sent = sum(1 for b in monitor.broadcasts if b.node == q)
                 return (len(monitor.telemetry[q]) >= msg.get("telemetry", 0)
                         and records >= msg.get("records", 0) and sent >= msg.get("sent", 0))
-            deadline = time.monotonic() + 2.0
+            deadline = time.monotonic() + DRAIN_TIMEOUT
             while (not all(arrived(q, m) for q, m in done_msgs.items())
                    and time.monotonic() < deadline):
                 await asyncio.sleep(0.01)
