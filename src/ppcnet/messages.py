@@ -145,6 +145,17 @@ def decode_telemetry(payload: bytes) -> list[Telemetry]:
     return out
 
 
+def decode_telemetry_array(payload: bytes):
+    """The same check as decode_telemetry, the rows as a (count, 8) float
+    array in Telemetry field order (t, z, zhat, ehat, s, rho, u, lag)."""
+    import numpy as np
+    node, _ = _decode_batch(payload, KIND_TELEMETRY, _TELEM_ROW)
+    rows = np.frombuffer(payload, dtype="<f8", offset=_BATCH.size).reshape(-1, 8)
+    if not (np.all(np.isfinite(rows[:, :2])) and np.all(rows[:, 0] >= 0)):
+        raise DecodeError("non_finite")
+    return node, rows
+
+
 def encode_reception(rows: list[ReceptionRecord]) -> bytes:
     """One batch of reception records of one receiver."""
     return _encode_batch(KIND_RECEPTION, rows[0].node, rows, _RECEP_ROW,

@@ -17,10 +17,50 @@ import numpy as np
 
 from .certificate import Certificate
 from .graph import LEADER
-from .messages import (DecodeError, decode_broadcast, decode_reception, decode_telemetry)
+from .messages import DecodeError, Telemetry, decode_broadcast, decode_reception, decode_telemetry_array
 from .metrics import summarize
 from .scenario import Scenario
 from .trace import Broadcast, Samples, Update
+
+
+class TelemetryGrid:
+    """Telemetry rows of every node, stored by grid index k = t / period in
+    growable arrays: (node, k, field) with fields in Telemetry order."""
+
+    def __init__(self, nodes: list[int], period: float, horizon: float):
+        self.nodes = list(nodes)
+        self.row_of = {q: i for i, q in enumerate(self.nodes)}
+        self.period = period
+        size = int(round(horizon / period)) + 1
+        self.data = np.full((len(self.nodes), size, 8), np.nan)
+        self.have = np.zeros((len(self.nodes), size), bool)
+        self.counts = np.zeros(len(self.nodes), int)
+
+    def add(self, node: int, rows: np.ndarray) -> None:
+        k = np.rint(rows[:, 0] / self.period).astype(np.int64)
+        if k.size and k.max() >= self.have.shape[1]:         # past the planned size: grow
+            grow = max(int(k.max()) + 1 - self.have.shape[1], self.have.shape[1])
+            self.data = np.concatenate([self.data, np.full((len(self.nodes), grow, 8), np.nan)], 1)
+            self.have = np.concatenate([self.have, np.zeros((len(self.nodes), grow), bool)], 1)
+        i = self.row_of[node]
+        self.counts[i] += int(np.count_nonzero(~self.have[i, k]))
+        self.data[i, k] = rows
+        self.have[i, k] = True
+
+    def count(self, node: int) -> int:
+        return int(self.counts[self.row_of[node]])
+
+    def total(self) -> int:
+        return int(self.counts.sum())
+
+    def last(self, node: int) -> Telemetry | None:
+        i = self.row_of[node]
+        ks = np.nonzero(self.have[i])[0]
+        return Telemetry(node, *self.data[i, ks[-1]]) if ks.size else None
+
+    def complete(self) -> np.ndarray:
+        """Grid indices every node has reported."""
+        return np.nonzero(self.have.all(axis=0))[0]
 
 
 class Monitor:
@@ -34,7 +74,7 @@ class Monitor:
         self.nodes = [LEADER, *scenario.graph.ids]
         self.broadcasts: list[Broadcast] = []
         self.receptions = []                 # ReceptionRecord
-        self.telemetry: dict[int, dict[int, object]] = {q: {} for q in self.nodes}
+        self.grid = TelemetryGrid(self.nodes, telemetry_period, scenario.horizon)
         self.dropped: Counter[str] = Counter()
         self._last_seq: dict[int, int] = {}
         self.clock = None        # a ScaledWallClock, when the run has one
@@ -48,7 +88,7 @@ class Monitor:
         except DecodeError as exc:
             self.dropped[exc.reason] += 1
             return
-        if m.sender != key_node or m.sender not in self.telemetry:
+        if m.sender != key_node or m.sender not in self.grid.row_of:
             self.dropped["sender_mismatch" if m.sender != key_node else "unknown_node"] += 1
             return
         if m.seq <= self._last_seq.get(m.sender, -1):
@@ -81,19 +121,17 @@ class Monitor:
 
     def on_telemetry(self, key_node: int | None, payload: bytes) -> None:
         try:
-            rows = decode_telemetry(payload)
+            node, rows = decode_telemetry_array(payload)
         except DecodeError as exc:
             self.dropped["telemetry_" + exc.reason] += 1
             return
-        if rows[0].node != key_node or key_node not in self.telemetry:
+        if node != key_node or node not in self.grid.row_of:
             self.dropped["telemetry_sender_mismatch"] += 1
             return
-        table = self.telemetry[key_node]
-        for m in rows:
-            table[round(m.t / self.period)] = m
-        self.t_reached = max(self.t_reached, rows[-1].t)
+        self.grid.add(node, rows)
+        self.t_reached = max(self.t_reached, float(rows[-1, 0]))
         if self.sink:
-            self.sink.telemetry(rows)
+            self.sink.telemetry(node, rows)
 
     def on_reception(self, key_node: int | None, payload: bytes) -> None:
         try:
@@ -120,20 +158,14 @@ class Monitor:
     def samples(self) -> tuple[Samples, int]:
         """Signals on the telemetry grid instants every node reported; returns
         (samples, number of grid instants left out for missing telemetry)."""
-        ks = set.intersection(*(set(v) for v in self.telemetry.values())) if self.telemetry else set()
-        allk = set().union(*(set(v) for v in self.telemetry.values()))
-        ks = sorted(ks)
-        ids = self.sc.graph.ids
-        lead = self.telemetry[LEADER]
-
-        def rows(field):
-            return np.array([[getattr(self.telemetry[i][k], field) for k in ks] for i in ids])
-
-        smp = Samples(
-            t=np.array([lead[k].t for k in ks]),
-            z0=np.array([lead[k].z for k in ks]), zhat0=np.array([lead[k].zhat for k in ks]),
-            z=rows("z"), zhat=rows("zhat"), s=rows("s"), ehat=rows("ehat"))
-        return smp, len(allk) - len(ks)
+        g = self.grid
+        ks = g.complete()
+        reported = int(np.count_nonzero(g.have.any(axis=0)))
+        lead = g.data[g.row_of[LEADER], ks]
+        fol = g.data[[g.row_of[i] for i in self.sc.graph.ids]][:, ks]      # (N, T, 8)
+        smp = Samples(t=lead[:, 0], z0=lead[:, 1], zhat0=lead[:, 2], z=fol[:, :, 1],
+                      zhat=fol[:, :, 2], s=fol[:, :, 4], ehat=fol[:, :, 3])
+        return smp, reported - ks.size
 
     def updates(self) -> list[Update]:
         """Reception records grouped into aggregate updates (one per node, instant)."""
@@ -166,7 +198,7 @@ class Monitor:
         out = summarize(self.sc, self.cert, smp, self.broadcasts, self.updates(), mode, wall_time)
         lat = np.array([r.latency_wall for r in self.receptions if math.isfinite(r.latency_wall)])
         inj = np.array([r.latency_injected for r in self.receptions])
-        lags = np.array([m.lag for tel in self.telemetry.values() for m in tel.values()])
+        lags = self.grid.data[:, :, 7][self.grid.have]
         out["latency"] = _quantiles(lat)
         out["trigger_error"] = _quantiles(np.array(self.trigger_errors))
         out["latency_injected_sim"] = _quantiles(inj)

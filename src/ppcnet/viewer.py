@@ -68,7 +68,7 @@ class RerunSink:
 
     def __init__(self, sc: Scenario, cert: Certificate, rrd: str | None = None,
                  serve_port: int | None = None, spawn: bool = False, recording_id: str | None = None,
-                 memory: bool = False):
+                 memory: bool = False, telemetry_rate: float = 100.0):
         self.sc, self.cert = sc, cert
         self.rec = rr.RecordingStream("ppcnet", recording_id=recording_id)
         sinks = []
@@ -87,7 +87,9 @@ class RerunSink:
             self.rec.spawn(default_blueprint=blueprint(sc))
         self.url = f"rerun+http://127.0.0.1:{serve_port}/proxy" if serve_port is not None else None
         self._ids = sc.graph.ids
-        self._pending_rows: dict[int, dict[int, object]] = defaultdict(dict)
+        from .monitor import TelemetryGrid
+        self._grid = TelemetryGrid([LEADER, *sc.graph.ids], 1.0 / telemetry_rate, sc.horizon)
+        self._logged = np.zeros(self._grid.have.shape[1], bool)
         self._inbox: list = []
         self._lock = threading.Lock()
         self._flush_lock = threading.Lock()
@@ -165,9 +167,10 @@ class RerunSink:
         vs.append(np.asarray(values, float))
 
     # -- live input from the monitor: queued, converted at flush() ------------------------
-    def telemetry(self, rows) -> None:
+    def telemetry(self, node: int, rows) -> None:
+        """A batch of telemetry rows of ``node``: a (n, 8) array, Telemetry order."""
         with self._lock:
-            self._inbox.append(("t", rows))
+            self._inbox.append(("t", (node, rows)))
 
     def broadcast(self, b) -> None:
         with self._lock:
@@ -184,8 +187,7 @@ class RerunSink:
         lat_t, lat_v = [], []
         for kind, item in inbox:
             if kind == "t":
-                for m in item:
-                    self._pending_rows[round(m.t * 1e9)][m.node] = m
+                self._grid.add(*item)
             elif kind == "b":
                 events[item.node].append(item.t)
             else:
@@ -215,18 +217,19 @@ class RerunSink:
         self._thread.start()
 
     def _complete_rows(self) -> None:
-        want = len(self._ids) + 1
-        done = sorted(k for k, row in self._pending_rows.items() if len(row) == want)
-        if not done:
+        """Log the grid instants every node has now reported, once each."""
+        g = self._grid
+        if self._logged.size < g.have.shape[1]:            # the grid grew
+            self._logged = np.concatenate(
+                [self._logged, np.zeros(g.have.shape[1] - self._logged.size, bool)])
+        ks = g.complete()
+        ks = ks[~self._logged[ks]]
+        if not ks.size:
             return
-        rows = [self._pending_rows.pop(k) for k in done]
-        t = np.array([row[LEADER].t for row in rows])
-        z0 = np.array([row[LEADER].z for row in rows])
-
-        def mat(field):
-            return np.array([[getattr(row[i], field) for row in rows] for i in self._ids])
-
-        self.grid(t, z0, mat("z"), mat("ehat"), mat("s"), mat("u"))
+        self._logged[ks] = True
+        lead = g.data[g.row_of[LEADER], ks]
+        fol = g.data[[g.row_of[i] for i in self._ids]][:, ks]
+        self.grid(lead[:, 0], lead[:, 1], fol[:, :, 1], fol[:, :, 3], fol[:, :, 4], fol[:, :, 6])
 
     # -- output ---------------------------------------------------------------------------
     def flush(self) -> None:

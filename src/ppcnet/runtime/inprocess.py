@@ -12,6 +12,7 @@ for) is measured per agent and reported.
 from __future__ import annotations
 
 import asyncio
+import gc
 import math
 import selectors
 import time
@@ -89,6 +90,11 @@ def run_precise(coro):
     (trigger instants) fire within tens of microseconds instead of up to 1 ms
     late. A run has a handful of file descriptors, where select() is cheap."""
     loop = asyncio.SelectorEventLoop(selectors.SelectSelector())
+    # The imports (numpy, zenoh, rerun, pyarrow) leave hundreds of thousands of
+    # long-lived objects; freezing them keeps the collector from rescanning
+    # them in the middle of a run (a full collection paused the loop 44 ms).
+    gc.collect()
+    gc.freeze()
     try:
         asyncio.set_event_loop(loop)
         return loop.run_until_complete(coro)
@@ -157,7 +163,7 @@ async def run_inprocess(agents: dict[int, Agent], keys: Keys, transport, clock_s
         want_bc = sum(a.sent for a in agents.values())
         deadline = time.monotonic() + drain_timeout
         while time.monotonic() < deadline:
-            have_tel = sum(len(v) for v in monitor.telemetry.values())
+            have_tel = monitor.grid.total()
             if have_tel >= want_tel and len(monitor.broadcasts) >= want_bc:
                 break
             await asyncio.sleep(0.01)

@@ -332,7 +332,8 @@ def monitor_main(opts: MonitorOptions) -> dict:
         Path(p).parent.mkdir(parents=True, exist_ok=True)
     transport = open_transport(session_config(opts.connect, opts.listen, opts.zenoh_config))
     log = open(log_path, "w")  # noqa: SIM115 - closed below
-    sink = RerunSink(sc, cert, rrd=rrd_path, serve_port=opts.serve_port, recording_id=opts.run)
+    sink = RerunSink(sc, cert, rrd=rrd_path, serve_port=opts.serve_port, recording_id=opts.run,
+                     telemetry_rate=opts.telemetry_rate)
     if sink.url:
         print(f"live viewer: rerun --connect {sink.url}", flush=True)
     monitor = Monitor(sc, cert, 1.0 / opts.telemetry_rate, sink=sink, log=log)
@@ -413,11 +414,10 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
     def on_query(query: zenoh.Query):
         """The last telemetry of a node, for ``ppcnet agent --rejoin``."""
         node = keys.node_of(str(query.key_expr))
-        rows = monitor.telemetry.get(node, {}) if node is not None else {}
-        if not rows or epoch_unix[0] is None:
+        last = monitor.grid.last(node) if node in monitor.grid.row_of else None
+        if last is None or epoch_unix[0] is None:
             query.reply_err(b"no telemetry for that node yet")
             return
-        last = rows[max(rows)]
         held = {}
         last_seq = {}
         for b in monitor.broadcasts:
@@ -463,7 +463,7 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
             def arrived(q, msg):
                 records = sum(1 for r in monitor.receptions if r.node == q)
                 sent = sum(1 for b in monitor.broadcasts if b.node == q)
-                return (len(monitor.telemetry[q]) >= msg.get("telemetry", 0)
+                return (monitor.grid.count(q) >= msg.get("telemetry", 0)
                         and records >= msg.get("records", 0) and sent >= msg.get("sent", 0))
             deadline = time.monotonic() + DRAIN_TIMEOUT
             while (not all(arrived(q, m) for q, m in done_msgs.items())
@@ -495,7 +495,7 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
              "injected": {"delay": opts.link.delay, "jitter": opts.link.jitter,
                           "loss": opts.link.loss, "seed": opts.seed},
              "rejoins": {str(q): m["rejoined"] for q, m in done_msgs.items() if m.get("rejoined")}}
-    if not monitor.telemetry[0]:
+    if monitor.grid.count(0) == 0:
         raise ProcessError(f"monitor: no telemetry arrived for run '{opts.run}'")
     summary = monitor.summary("processes", wall_time, extra,
                               in_flight=in_flight if len(in_flight) == len(nodes) else None)

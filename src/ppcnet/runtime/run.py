@@ -114,7 +114,7 @@ def execute(opts: RunOptions) -> dict:
         raise RunError(f"{log_path}: cannot write: {exc.strerror}") from None
     try:
         sink = RerunSink(sc, cert, rrd=rrd_path, serve_port=opts.serve_port, spawn=opts.spawn,
-                         recording_id=run_name)
+                         recording_id=run_name, telemetry_rate=opts.telemetry_rate)
     except (RuntimeError, ValueError) as exc:
         log.close()
         raise RunError(str(exc)) from None
