@@ -39,6 +39,7 @@ from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 import zenoh
 
 from ..certificate import certify
@@ -242,16 +243,11 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
                     "dropped": dict(agent.dropped),
                     "lost_injected": agent.lost_injected,
                     "in_flight": {str(q): n for q, n in agent.in_flight().items()},
-                    "lag": _lag_stats(_array(task.lags)), "rejoined": rejoined}
+                    "lag": _lag_stats(np.array(task.lags)), "rejoined": rejoined}
         transport.put(ctl(keys, f"done/{node}"), json.dumps(_clean(done_msg)).encode())
         return 0 if complete else 130
     finally:
         token.undeclare()
-
-
-def _array(xs):
-    import numpy as np
-    return np.array(xs)
 
 
 def _set_lookahead(agent: Agent, lookahead: float) -> None:
