@@ -25,7 +25,7 @@ def _garbage(port, run, stop):
         deadline = time.monotonic() + 10
         while not pubs[1].matching_status.matching and time.monotonic() < deadline:
             time.sleep(0.01)
-        for k in range(GARBAGE_ROUNDS):
+        for _ in range(GARBAGE_ROUNDS):
             pubs[1].put(b"\x00garbage")                                       # size
             pubs[2].put(encode_broadcast(BroadcastMsg(1, 10**9, 1.0, 5.0)))   # sender != key
         stop.wait(30)

@@ -52,7 +52,7 @@ from ..transport.latency import LatencyModel, LinkModel
 from ..transport.zenoh import TransportError, ZenohTransport, make_config
 from .agent import Agent, Keys, build_agents
 from .inprocess import AgentTask, _lag_stats, on_loop, run_precise
-from .run import RunError, _clean
+from .run import _clean
 
 #: liveliness lease (ms): how soon a stopped process is noticed
 LEASE_MS = 1000
