@@ -102,6 +102,13 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument("--telemetry-rate", type=float, default=100.0, metavar="HZ",
                        help="telemetry per simulated second (100)")
 
+    def output_args(p):
+        p.add_argument("--json", metavar="PATH", help="summary JSON (default OUT/summary.json)")
+        p.add_argument("--log", metavar="PATH", help="events as JSON lines (default OUT/events.jsonl)")
+        p.add_argument("--rrd", metavar="PATH", help="Rerun recording (default OUT/recording.rrd)")
+        p.add_argument("--serve", type=int, metavar="PORT", default=None,
+                       help="serve the recording live on 127.0.0.1:PORT (0: any free port)")
+
     p = sub.add_parser("agent", help="one node as its own process")
     _scenario_args(p)
     p.add_argument("--node", type=int, required=True, help="node id (0 is the leader)")
@@ -117,11 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     _scenario_args(p)
     p.add_argument("--run-name", required=True, metavar="NAME", help="the run's key scope")
     p.add_argument("--out", metavar="DIR", help="folder for the outputs (default runs/NAME)")
-    p.add_argument("--json", metavar="PATH", help="summary JSON (default OUT/summary.json)")
-    p.add_argument("--log", metavar="PATH", help="events as JSON lines (default OUT/events.jsonl)")
-    p.add_argument("--rrd", metavar="PATH", help="Rerun recording (default OUT/recording.rrd)")
-    p.add_argument("--serve", type=int, metavar="PORT", default=None,
-                   help="serve the recording live on 127.0.0.1:PORT (0: any free port)")
+    output_args(p)
     p.add_argument("--start-timeout", type=float, default=60.0, metavar="S",
                    help="exit if no start arrives within S wall seconds (60)")
     zenoh_args(p)
@@ -133,11 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated seconds per wall second (1 = real time)")
     p.add_argument("--run-name", metavar="NAME", help="key scope (default <name>-<timestamp>)")
     p.add_argument("--out", metavar="DIR", help="folder for the outputs (default runs/<run>)")
-    p.add_argument("--json", metavar="PATH", help="summary JSON (default OUT/summary.json)")
-    p.add_argument("--log", metavar="PATH", help="events as JSON lines (default OUT/events.jsonl)")
-    p.add_argument("--rrd", metavar="PATH", help="Rerun recording (default OUT/recording.rrd)")
-    p.add_argument("--serve", type=int, metavar="PORT", default=None,
-                   help="serve the recording live on 127.0.0.1:PORT (0: any free port)")
+    output_args(p)
     injected_args(p)
 
     p = sub.add_parser("start", help="wait for a run's monitor and nodes, then start it "

@@ -124,6 +124,16 @@ class Start:
             self.future.set_result(value)
 
 
+def _control(loop, transport: ZenohTransport, keys: Keys) -> tuple[asyncio.Event, "Start"]:
+    """The stop event (SIGINT, SIGTERM or ctl/stop) and the start barrier."""
+    stop = asyncio.Event()
+    _install_stop(loop, stop)
+    transport.subscribe(ctl(keys, "stop"), on_loop(loop, lambda k, p, w: stop.set()))
+    start = Start(loop)
+    transport.subscribe(ctl(keys, "start"), start.on_sample)
+    return stop, start
+
+
 def _install_stop(loop, stop: asyncio.Event) -> None:
     for sig in (signal.SIGINT, signal.SIGTERM):
         try:
@@ -167,11 +177,7 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
     sc, node = opts.scenario, opts.node
     keys = Keys(opts.run)
     loop = asyncio.get_running_loop()
-    stop = asyncio.Event()
-    _install_stop(loop, stop)
-    transport.subscribe(ctl(keys, "stop"), on_loop(loop, lambda k, p, w: stop.set()))
-    start = Start(loop)
-    transport.subscribe(ctl(keys, "start"), start.on_sample)
+    stop, start = _control(loop, transport, keys)
     period = 1.0 / opts.telemetry_rate
     latency = LatencyModel(opts.link, seed=opts.seed)
     rejoined = None
@@ -349,11 +355,7 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
     keys = Keys(opts.run)
     nodes = [0, *sc.graph.ids]
     loop = asyncio.get_running_loop()
-    stop = asyncio.Event()
-    _install_stop(loop, stop)
-    transport.subscribe(ctl(keys, "stop"), on_loop(loop, lambda k, p, w: stop.set()))
-    start = Start(loop)
-    transport.subscribe(ctl(keys, "start"), start.on_sample)
+    stop, start = _control(loop, transport, keys)
     clock = ScaledWallClock(1.0, epoch=math.inf)
     epoch_unix = [None]
     last_wall: dict[int, float] = {}
