@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 from collections import Counter, defaultdict
 
 import numpy as np
@@ -21,6 +22,40 @@ from .messages import DecodeError, Telemetry, decode_broadcast, decode_reception
 from .metrics import summarize
 from .scenario import Scenario
 from .trace import Broadcast, Samples, Update
+
+
+class LineWriter:
+    """A text file written from a thread of its own, so that the event loop
+    that produces the lines never waits for the disk."""
+
+    def __init__(self, path: str, period: float = 0.2):
+        self._file = open(path, "w")  # noqa: SIM115 - closed in close()
+        self._lines: list[str] = []
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._period = period
+        self._thread = threading.Thread(target=self._run, name="line-writer", daemon=True)
+        self._thread.start()
+
+    def write(self, text: str) -> None:
+        with self._lock:
+            self._lines.append(text)
+
+    def _drain(self) -> None:
+        with self._lock:
+            lines, self._lines = self._lines, []
+        if lines:
+            self._file.write("".join(lines))
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._period):
+            self._drain()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self._drain()
+        self._file.close()
 
 
 class TelemetryGrid:
@@ -70,7 +105,7 @@ class Monitor:
         self.cert = cert
         self.period = telemetry_period
         self.sink = sink
-        self.log = log                       # a text file for JSON lines, or None
+        self.log = log                       # where JSON lines go (a LineWriter), or None
         self.nodes = [LEADER, *scenario.graph.ids]
         self.broadcasts: list[Broadcast] = []
         self.receptions = []                 # ReceptionRecord

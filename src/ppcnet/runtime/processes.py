@@ -44,7 +44,7 @@ import zenoh
 
 from ..certificate import certify
 from ..clock import ScaledWallClock
-from ..monitor import Monitor
+from ..monitor import LineWriter, Monitor
 from ..node import FollowerCore
 from ..reference import law_of
 from ..scenario import Scenario
@@ -333,7 +333,7 @@ def monitor_main(opts: MonitorOptions) -> dict:
     for p in (json_path, log_path, rrd_path):
         Path(p).parent.mkdir(parents=True, exist_ok=True)
     transport = open_transport(session_config(opts.connect, opts.listen, opts.zenoh_config))
-    log = open(log_path, "w")  # noqa: SIM115 - closed below
+    log = LineWriter(log_path)
     sink = RerunSink(sc, cert, rrd=rrd_path, serve_port=opts.serve_port, recording_id=opts.run,
                      telemetry_rate=opts.telemetry_rate)
     if sink.url:

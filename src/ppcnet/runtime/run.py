@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..certificate import certify
-from ..monitor import Monitor
+from ..monitor import LineWriter, Monitor
 from ..scenario import Scenario
 from ..transport.latency import LatencyModel, LinkModel
 from .agent import Keys, build_agents
@@ -109,7 +109,7 @@ def execute(opts: RunOptions) -> dict:
 
     from ..viewer import RerunSink
     try:
-        log = open(log_path, "w")  # noqa: SIM115 - closed in finally
+        log = LineWriter(log_path)
     except OSError as exc:
         raise RunError(f"{log_path}: cannot write: {exc.strerror}") from None
     try:
