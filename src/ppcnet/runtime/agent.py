@@ -125,6 +125,18 @@ class Agent:
                 t = self.horizon
         return t if t <= self.horizon + 1e-12 else math.inf
 
+    def last_seq(self, sender: int) -> int:
+        """The highest sequence number accepted from ``sender`` (-1: none)."""
+        return self._last_seq[sender]
+
+    def resume(self, t: float, last_seq: dict[int, int]) -> None:
+        """Continue a run at simulated time t (a rejoin): telemetry from the
+        next grid instant on, and no sample older than ``last_seq`` accepted."""
+        self._k_tel = math.ceil(t / self.period - 1e-9)
+        for q, seq in last_seq.items():
+            if q in self._last_seq:
+                self._last_seq[q] = seq
+
     def in_flight(self) -> Counter[int]:
         """Accepted samples not applied yet, per sender (held past the horizon)."""
         return Counter(m.sender for _, _, m, _, _ in self._pending)

@@ -207,7 +207,7 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
     transport.subscribe(ctl(keys, "end/*"), on_loop(loop, on_end))
 
     def all_in() -> bool:
-        return all(q in last_seq_of and agent._last_seq[q] >= last_seq_of[q]
+        return all(q in last_seq_of and agent.last_seq(q) >= last_seq_of[q]
                    for q in agent.in_neighbours)
     token = transport.session.liveliness().declare_token(alive(keys, node))
     try:
@@ -295,9 +295,7 @@ def _rejoining_agent(sc: Scenario, node: int, latency, period, state: dict, now:
     core = FollowerCore(node, law, f.threshold, sc.delta[node], weights, z, held, sc.horizon,
                         lookahead=0.05, t0=now, s0=s, seq0=int(state["seq"]) + 1)
     agent = Agent(sc, node, core, latency, period, telemetry_wake_every=10)
-    agent._k_tel = math.ceil(now / period - 1e-9)
-    agent._last_seq.update({int(q): int(v) for q, v in state.get("last_seq", {}).items()
-                            if int(q) in agent._last_seq})
+    agent.resume(now, {int(q): int(v) for q, v in state.get("last_seq", {}).items()})
     return agent, {"t": now, "from_t": t_last, "z": z, "s": s, "s_raised_for_barrier": bumped}
 
 
