@@ -60,6 +60,8 @@ LEASE_MS = 1000
 START_MARGIN = 0.5
 #: at the end, the longest wait (wall s) for samples and records still in transit
 DRAIN_TIMEOUT = 10.0
+#: the interpreter's GIL switch interval in agent processes (default 5 ms)
+SWITCH_INTERVAL = 5e-4
 
 
 class ProcessError(RuntimeError):
@@ -167,6 +169,8 @@ def agent_main(opts: AgentOptions) -> int:
     if opts.rejoin and opts.node == 0:
         raise ProcessError("--rejoin: only a follower can rejoin (the leader's state is z_0(t))")
     transport = open_transport(session_config(opts.connect, opts.listen, opts.zenoh_config))
+    # Zenoh callbacks need the GIL promptly: ask a busy loop to yield it sooner
+    sys.setswitchinterval(SWITCH_INTERVAL)
     try:
         return run_precise(_agent(opts, transport))
     finally:
