@@ -25,27 +25,27 @@ from .trace import Broadcast, Samples, Update
 
 
 class LineWriter:
-    """A text file written from a thread of its own, so that the event loop
-    that produces the lines never waits for the disk."""
+    """JSON lines written from a thread of its own: the event loop hands over
+    records and never waits for their formatting or for the disk."""
 
     def __init__(self, path: str, period: float = 0.2):
         self._file = open(path, "w")  # noqa: SIM115 - closed in close()
-        self._lines: list[str] = []
+        self._lines: list[dict] = []
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._period = period
         self._thread = threading.Thread(target=self._run, name="line-writer", daemon=True)
         self._thread.start()
 
-    def write(self, text: str) -> None:
+    def write(self, record: dict) -> None:
         with self._lock:
-            self._lines.append(text)
+            self._lines.append(record)
 
     def _drain(self) -> None:
         with self._lock:
-            lines, self._lines = self._lines, []
-        if lines:
-            self._file.write("".join(lines))
+            records, self._lines = self._lines, []
+        if records:
+            self._file.write("".join(json.dumps(r) + "\n" for r in records))
 
     def _run(self) -> None:
         while not self._stop.wait(self._period):
@@ -136,8 +136,8 @@ class Monitor:
         b = Broadcast(m.t_sim, m.sender, m.value, m.seq)
         self.broadcasts.append(b)
         if self.log:
-            self.log.write(json.dumps({"type": "broadcast", "t": m.t_sim, "node": m.sender,
-                                       "seq": m.seq, "value": m.value}) + "\n")
+            self.log.write({"type": "broadcast", "t": m.t_sim, "node": m.sender, "seq": m.seq,
+                            "value": m.value})
         if self.sink:
             self.sink.broadcast(b)
 
@@ -180,12 +180,12 @@ class Monitor:
         self.receptions += rows
         if self.log:
             for m in rows:
-                self.log.write(json.dumps({
+                self.log.write({
                     "type": "reception", "t": m.t, "node": m.node, "sender": m.sender,
                     "seq": m.seq, "t_sent": m.t_sent, "adverse": m.adverse,
                     "s_before": m.s_before, "s_after": m.s_after,
                     "latency_wall": _finite(m.latency_wall),
-                    "latency_injected": m.latency_injected}) + "\n")
+                    "latency_injected": m.latency_injected})
         if self.sink:
             self.sink.receptions(rows)
 
