@@ -351,11 +351,9 @@ def cmd_simulate(args) -> int:
                         time.perf_counter() - wall0)
     if args.json:
         _write(args.json, _json(summary))
-    if args.trace or args.rrd:
-        sig = signals(sc, smp)
     if args.trace:
         try:
-            save_npz(args.trace, trace, smp, sig)
+            save_npz(args.trace, trace, smp, signals(sc, smp))
         except OSError as exc:
             raise UsageError(f"{args.trace}: cannot write: {exc.strerror or exc}") from None
     if args.rrd:
@@ -365,7 +363,7 @@ def cmd_simulate(args) -> int:
             sink = RerunSink(sc, cert, rrd=args.rrd, recording_id=f"{sc.name}-reference")
         except OSError as exc:
             raise UsageError(f"{args.rrd}: cannot write: {exc.strerror or exc}") from None
-        log_reference(sink, trace, smp, sig)
+        log_reference(sink, trace, smp)
         sink.close()
     if args.json != "-":
         print(format_summary(summary, cert))

@@ -22,6 +22,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from .performance import s_decay
 from .roots import bracketed_root, sign_change
 
 # Dormand-Prince 5(4) tableau and Shampine's dense output, as in Dormand &
@@ -139,7 +140,7 @@ class FollowerFlow:
                 + self.s_seg * math.exp(-law.theta * (t - self.t_seg)))
 
     def s_at(self, t: float) -> float:
-        return self.s_seg * math.exp(-self.law.theta * (t - self.t_seg))
+        return s_decay(self.s_seg, t - self.t_seg, self.law.theta)
 
     def ehat(self, z: float) -> float:
         return self.law.h * z - self.r

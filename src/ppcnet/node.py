@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 from .flow import DEFAULT_ATOL, DEFAULT_RTOL, FollowerFlow, FollowerLaw, Step, effective_threshold, first_crossing
 from .leader import LeaderTrajectory, next_crossing
-from .performance import phi_t, rho
+from .performance import control, rho, s_reset
 from .trace import Broadcast, Update
 
 
@@ -163,7 +163,7 @@ class FollowerCore:
                 senders.append(sample.sender)
         r = self._r()
         ehat_after = self.law.h * z - r
-        s_after = s_before + self.delta if abs(ehat_after) > abs(ehat_before) else s_before
+        s_after = s_reset(s_before, ehat_before, ehat_after, self.delta)
         flow.reset(now, z, r, s_after)
         self._steps = []
         self._scan = 0
@@ -194,8 +194,7 @@ class FollowerCore:
         rho_i = rho(now, law.rho0, law.rho_inf, law.decay)
         s = self.flow.s_at(now)
         ehat = law.h * z - self.flow.r
-        xi = ehat / (rho_i + s)
-        u = -(law.gain / (rho_i + s)) * phi_t(xi) if -1.0 < xi < 1.0 else math.nan
+        u = control(ehat, rho_i + s, law.gain) if abs(ehat) < rho_i + s else math.nan
         return {"z": z, "zhat": self.zhat, "ehat": ehat, "s": s, "rho": rho_i, "u": u}
 
     # -- internals -----------------------------------------------------------------------

@@ -19,12 +19,6 @@ def rho(t, rho0: float, rho_inf: float, decay: float):
     return (rho0 - rho_inf) * math.exp(-decay * t) + rho_inf
 
 
-def rho_dot(t, rho0: float, rho_inf: float, decay: float):
-    if isinstance(t, np.ndarray):
-        return -decay * (rho0 - rho_inf) * np.exp(-decay * t)
-    return -decay * (rho0 - rho_inf) * math.exp(-decay * t)
-
-
 def phi_t(xi):
     """phi_T(xi) = T'(xi) T(xi) = atanh(xi) / (1 - xi^2) on (-1, 1)."""
     if isinstance(xi, np.ndarray):

@@ -24,6 +24,7 @@ import time
 from .flow import DEFAULT_ATOL, DEFAULT_RTOL, FollowerFlow, FollowerLaw, Step, effective_threshold, first_crossing
 from .graph import LEADER
 from .leader import next_crossing
+from .performance import s_reset
 from .scenario import Scenario
 from .trace import Broadcast, Trace, Update
 
@@ -138,7 +139,7 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
             r = sum(w * held[q] for q, w in f.weights.items())
             ehat_after = flow.law.h * z - r
             s_before = flow.s_at(t_ev)
-            s_after = s_before + f.delta if abs(ehat_after) > abs(ehat_before) else s_before
+            s_after = s_reset(s_before, ehat_before, ehat_after, f.delta)
             flow.reset(t_ev, z, r, s_after)
             f.trigger = math.inf
             f.search_from = t_ev

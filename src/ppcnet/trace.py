@@ -17,6 +17,7 @@ import numpy as np
 
 from .flow import Step
 from .graph import LEADER
+from .performance import s_decay
 from .scenario import Scenario
 
 
@@ -113,7 +114,7 @@ def sample_reference(trace: Trace, dt: float = 1e-3) -> Samples:
         tu = np.array([0.0] + [u.t for u in ups])
         su = np.array([0.0] + [u.s_after for u in ups])
         kk = np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)
-        s[k] = su[kk] * np.exp(-sc.follower[fid].theta * (t - tu[kk]))
+        s[k] = s_decay(su[kk], t - tu[kk], sc.follower[fid].theta)
     zhat = np.vstack([held[fid] for fid in sc.graph.ids])
     return Samples(t, sc.leader.values(t), held[LEADER], z, zhat, s)
 

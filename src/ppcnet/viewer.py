@@ -28,8 +28,9 @@ import rerun.blueprint as rrb
 
 from .certificate import Certificate
 from .graph import LEADER
-from .performance import phi_t, rho
+from .metrics import signals
 from .scenario import Scenario
+from .trace import Samples
 
 TIMELINE = "sim_time"
 PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
@@ -131,33 +132,26 @@ class RerunSink:
             static=True)
 
     # -- signals on a grid ---------------------------------------------------------------
-    def grid(self, t, z0, z, ehat, s, u=None) -> None:
-        """Signals at grid instants t (T,): z0 (T,), z/ehat/s (N, T)."""
-        sc, ids = self.sc, self._ids
+    def grid(self, smp: Samples) -> None:
+        """Signals on a grid: the paper's quantities as metrics.signals derives
+        them, so the viewer shows what the audit counts."""
+        t = smp.t
         if t.size == 0:
             return
-        r = np.vstack([rho(t, sc.follower[i].rho0, sc.follower[i].rho_inf, sc.follower[i].decay)
-                       for i in ids])
-        e = sc.graph.e(z, z0[None, :])
-        varrho = r + s
-        if u is None:
-            xi = ehat / varrho
-            gain = np.array([sc.follower[i].gain for i in ids])[:, None]
-            inside = np.abs(xi) < 1
-            u = np.where(inside, -(gain / varrho) * phi_t(np.where(inside, xi, 0.0)), np.nan)
-        env = varrho + self._delta
-        self._col("states/leader", t, z0)
-        self._col("normalized/sampled_max", t, np.max(np.abs(ehat) / varrho, axis=0))
-        self._col("normalized/continuous_max", t, np.max(np.abs(e) / env, axis=0))
+        sig = signals(self.sc, smp)
+        env = sig["rho"] + smp.s + self._delta
+        self._col("states/leader", t, smp.z0)
+        self._col("normalized/sampled_max", t, np.max(sig["sampled_norm"], axis=0))
+        self._col("normalized/continuous_max", t, np.max(sig["continuous_norm"], axis=0))
         self._col("normalized/bound", t, np.ones(t.size))
-        self._col("leader_error/norm", t, np.linalg.norm(z - z0[None, :], axis=0))
-        self._col("leader_error/bound", t, self.cert.leader_bound(r))
-        for k, i in enumerate(ids):
-            self._col(f"states/follower_{i}", t, z[k])
-            self._col(f"inputs/follower_{i}", t, u[k])
-            self._col(f"correction/follower_{i}", t, s[k])
-            self._col(f"envelope/follower_{i}/e", t, e[k])
-            self._col(f"envelope/follower_{i}/ehat", t, ehat[k])
+        self._col("leader_error/norm", t, sig["leader_error"])
+        self._col("leader_error/bound", t, self.cert.leader_bound(sig["rho"]))
+        for k, i in enumerate(self._ids):
+            self._col(f"states/follower_{i}", t, smp.z[k])
+            self._col(f"inputs/follower_{i}", t, sig["u"][k])
+            self._col(f"correction/follower_{i}", t, smp.s[k])
+            self._col(f"envelope/follower_{i}/e", t, sig["e"][k])
+            self._col(f"envelope/follower_{i}/ehat", t, sig["ehat"][k])
             self._col(f"envelope/follower_{i}/upper", t, env[k])
             self._col(f"envelope/follower_{i}/lower", t, -env[k])
 
@@ -229,7 +223,8 @@ class RerunSink:
         self._logged[ks] = True
         lead = g.data[g.row_of[LEADER], ks]
         fol = g.data[[g.row_of[i] for i in self._ids]][:, ks]
-        self.grid(lead[:, 0], lead[:, 1], fol[:, :, 1], fol[:, :, 3], fol[:, :, 4], fol[:, :, 6])
+        self.grid(Samples(t=lead[:, 0], z0=lead[:, 1], zhat0=lead[:, 2], z=fol[:, :, 1],
+                          zhat=fol[:, :, 2], s=fol[:, :, 4], ehat=fol[:, :, 3]))
 
     # -- output ---------------------------------------------------------------------------
     def flush(self) -> None:
@@ -261,9 +256,9 @@ class RerunSink:
         self.rec.disconnect()
 
 
-def log_reference(sink: RerunSink, trace, smp, sig) -> None:
+def log_reference(sink: RerunSink, trace, smp: Samples) -> None:
     """The reference run in the emulator's entity layout."""
-    sink.grid(smp.t, smp.z0, smp.z, sig["ehat"], smp.s, sig["u"])
+    sink.grid(smp)
     for b in trace.broadcasts:
         sink.broadcast(b)
     sink.flush()

@@ -141,10 +141,6 @@ class Agent:
         """Accepted samples not applied yet, per sender (held past the horizon)."""
         return Counter(m.sender for _, _, m, _, _ in self._pending)
 
-    @property
-    def done(self) -> bool:
-        return self.next_wake() == math.inf
-
     def wake(self, now: float, lag: float = 0.0) -> list:
         """Process everything due up to ``now`` in time order; returns the
         messages to publish: BroadcastMsg, Telemetry, ReceptionRecord."""

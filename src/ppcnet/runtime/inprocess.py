@@ -173,7 +173,6 @@ async def run_inprocess(agents: dict[int, Agent], keys: Keys, transport, clock_s
         "t_reached": min(clock.now(), horizon) if not complete else horizon,
         "complete": complete,
         "lag": _lag_stats(lags),
-        "lag_per_node": {str(q): _lag_stats(np.array(t.lags)) for q, t in tasks.items()},
     }
 
 

@@ -46,6 +46,7 @@ from ..certificate import certify
 from ..clock import ScaledWallClock
 from ..monitor import LineWriter, Monitor
 from ..node import FollowerCore
+from ..performance import rho
 from ..reference import law_of
 from ..scenario import Scenario
 from ..transport.latency import LatencyModel, LinkModel
@@ -292,7 +293,7 @@ def _rejoining_agent(sc: Scenario, node: int, latency, period, state: dict, now:
     s = float(state["s"]) * math.exp(-f.theta * max(0.0, now - t_last))
     law = law_of(sc, node)
     ehat = law.h * z - sum(w * held[q] for q, w in weights.items())
-    rho_now = (f.rho0 - f.rho_inf) * math.exp(-f.decay * now) + f.rho_inf
+    rho_now = rho(now, f.rho0, f.rho_inf, f.decay)
     bumped = abs(ehat) >= 0.9 * (rho_now + s)
     if bumped:
         s = abs(ehat) / 0.9 - rho_now

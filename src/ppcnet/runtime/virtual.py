@@ -26,7 +26,6 @@ class MemoryBus:
     def __init__(self) -> None:
         self._exact: dict[str, list[Callable[[str, bytes], None]]] = defaultdict(list)
         self._patterns: list[tuple[list[str], Callable[[str, bytes], None]]] = []
-        self.published = 0
 
     def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> None:
         if "*" in key:
@@ -35,7 +34,6 @@ class MemoryBus:
             self._exact[key].append(callback)
 
     def put(self, key: str, payload: bytes) -> None:
-        self.published += 1
         for cb in self._exact.get(key, ()):
             cb(key, payload)
         if self._patterns:
@@ -127,5 +125,4 @@ def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
     clock.run()
     for box in outbox.values():
         box.flush()
-    return {"wall_time": time.perf_counter() - wall0, "t_reached": clock.now,
-            "published": bus.published}
+    return {"wall_time": time.perf_counter() - wall0, "t_reached": clock.now}
