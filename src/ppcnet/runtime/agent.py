@@ -16,7 +16,8 @@ import math
 from collections import Counter
 from dataclasses import dataclass
 
-from ..messages import BroadcastMsg, DecodeError, ReceptionRecord, Telemetry, decode_broadcast
+from ..messages import (BroadcastMsg, DecodeError, ReceptionRecord, Telemetry, decode_broadcast,
+                        encode_broadcast, encode_reception, encode_telemetry)
 from ..node import FollowerCore, LeaderCore, Sample, build_cores
 from ..scenario import Scenario
 from ..transport.latency import LatencyModel, draw
@@ -186,6 +187,37 @@ class Agent:
             return Telemetry(0, t, core.state(t), core.zhat, nan, 0.0, nan, nan, lag)
         v = core.telemetry(t)
         return Telemetry(self.node, t, v["z"], v["zhat"], v["ehat"], v["s"], v["rho"], v["u"], lag)
+
+
+class Outbox:
+    """Encodes one agent's outputs onto the run's keys: broadcasts at once,
+    telemetry and reception records in batches of ``batch`` rows (flush()
+    sends what is left)."""
+
+    def __init__(self, put, keys: Keys, node: int, batch: int = 10):
+        self.put, self.keys, self.node, self.batch = put, keys, node, batch
+        self._tel: list[Telemetry] = []
+        self._rec: list[ReceptionRecord] = []
+
+    def send(self, messages: list, t_wall: float = 0.0) -> None:
+        for m in messages:
+            if isinstance(m, BroadcastMsg):
+                self.put(self.keys.bcast(self.node), encode_broadcast(
+                    BroadcastMsg(m.sender, m.seq, m.t_sim, m.value, t_wall)))
+            elif isinstance(m, Telemetry):
+                self._tel.append(m)
+            elif isinstance(m, ReceptionRecord):
+                self._rec.append(m)
+        if len(self._tel) >= self.batch or len(self._rec) >= self.batch:
+            self.flush()
+
+    def flush(self) -> None:
+        if self._rec:
+            self.put(self.keys.event(self.node), encode_reception(self._rec))
+            self._rec = []
+        if self._tel:
+            self.put(self.keys.telemetry(self.node), encode_telemetry(self._tel))
+            self._tel = []
 
 
 def build_agents(scenario: Scenario, latency: LatencyModel, telemetry_period: float,

@@ -21,8 +21,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ..clock import ScaledWallClock
-from .agent import Agent, Keys
-from .virtual import Outbox
+from .agent import Agent, Keys, Outbox
 
 
 class AgentTask:

@@ -15,8 +15,7 @@ from collections import defaultdict
 from collections.abc import Callable
 
 from ..clock import VirtualClock
-from ..messages import BroadcastMsg, ReceptionRecord, Telemetry, encode_broadcast, encode_reception, encode_telemetry
-from .agent import Agent, Keys
+from .agent import Agent, Keys, Outbox
 
 
 class MemoryBus:
@@ -43,43 +42,11 @@ class MemoryBus:
                     cb(key, payload)
 
 
-class Outbox:
-    """Encodes one agent's outputs onto the run's keys: broadcasts at once,
-    telemetry and reception records in batches of ``batch`` rows (flush()
-    sends what is left)."""
-
-    def __init__(self, put, keys: Keys, node: int, batch: int = 10):
-        self.put, self.keys, self.node, self.batch = put, keys, node, batch
-        self._tel: list[Telemetry] = []
-        self._rec: list[ReceptionRecord] = []
-
-    def send(self, messages: list, t_wall: float = 0.0) -> None:
-        for m in messages:
-            if isinstance(m, BroadcastMsg):
-                self.put(self.keys.bcast(self.node), encode_broadcast(
-                    BroadcastMsg(m.sender, m.seq, m.t_sim, m.value, t_wall)))
-            elif isinstance(m, Telemetry):
-                self._tel.append(m)
-            elif isinstance(m, ReceptionRecord):
-                self._rec.append(m)
-        if len(self._tel) >= self.batch or len(self._rec) >= self.batch:
-            self.flush()
-
-    def flush(self) -> None:
-        if self._rec:
-            self.put(self.keys.event(self.node), encode_reception(self._rec))
-            self._rec = []
-        if self._tel:
-            self.put(self.keys.telemetry(self.node), encode_telemetry(self._tel))
-            self._tel = []
-
-
 def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
                 injections: list[tuple[float, str, bytes]] = (),
                 progress: Callable[[float], None] | None = None) -> dict:
     """Run every agent to the horizon on simulated time; ``injections`` are
     (t, key, payload) puts made by an outsider at simulated time t."""
-    outbox: dict[int, Outbox] = {}
     wall0 = time.perf_counter()
     clock = VirtualClock()
     bus = MemoryBus()
