@@ -45,9 +45,10 @@ def test_sbar_follows_eq_sbar(paper):
     assert by_id[1].sbar == pytest.approx(0.01 / (1 - math.exp(-0.2)))
 
 
-@given(st.floats(1e-9, 1.999))
+@given(st.floats(1e-6, 1.999))
 def test_phi_t_one_minus_matches_phi_t(x):
-    assert phi_t_one_minus(x) == pytest.approx(phi_t(1 - x), rel=1e-6) if x > 1e-6 else True
+    # below 1e-6, phi_t(1 - x) itself loses the digits phi_t_one_minus keeps
+    assert phi_t_one_minus(x) == pytest.approx(phi_t(1 - x), rel=1e-6)
 
 
 @given(st.floats(1e-6, 0.079), st.floats(1e-6, 0.079))
