@@ -82,7 +82,11 @@ def test_a_killed_follower_rejoins(fleet_factory):
     assert kinds == [(3, "lost"), (3, "rejoined")]
     rejoin = summary["rejoins"]["3"]
     # the new process needs a moment to start (about 0.3 s wall, 1.5 s simulated here)
-    assert 12.0 <= rejoin["t"] < 17.0 and 9.9 < rejoin["from_t"] <= 10.6
+    assert 12.0 <= rejoin["t"] < 17.0
+    # it resumes from the last telemetry 3 published before the kill: telemetry
+    # leaves in batches of 10 rows at 100 Hz, so up to 0.1 s simulated (plus
+    # 3's own lag) can still have been unsent when it died
+    assert 9.8 <= rejoin["from_t"] <= 10.6
     assert summary["complete"] is True and code == 0
     # after the rejoin, follower 3 broadcasts again and its samples are applied
     ups = [json.loads(line) for line in (fleet.out / "events.jsonl").read_text().splitlines()]
