@@ -98,6 +98,16 @@ class Scenario:
 
 # -- loading ------------------------------------------------------------------------
 
+class _Loader(yaml.SafeLoader):
+    """YAML's safe loader, reading ``1e6`` and ``2E-3`` as numbers: PyYAML
+    follows YAML 1.1, where a float needs a dot, so ``horizon: 1e6`` would
+    otherwise arrive as the string '1e6'."""
+
+
+_Loader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(r"""^[-+]?(?:
+      [0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+
+    | \.[0-9_]+[eE][-+]?[0-9]+)$""", re.X), list("-+0123456789."))
+
 def load(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scenario:
     """Read, override (``path=value`` strings) and validate a scenario file."""
     name = str(path)
@@ -110,7 +120,7 @@ def load(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scena
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(name, "", f"cannot read: {exc}") from None
     try:
-        raw = yaml.safe_load(text)
+        raw = yaml.load(text, Loader=_Loader)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
@@ -145,7 +155,7 @@ def apply_override(file: str, raw: Any, item: str) -> Any:
     if not parts:
         raise ScenarioError(file, "--set", "must be PATH=VALUE, e.g. followers[0].gain=2", item)
     try:
-        value = yaml.safe_load(value_text)
+        value = yaml.load(value_text, Loader=_Loader)
     except yaml.YAMLError:
         value = value_text
     node = raw

@@ -131,6 +131,16 @@ def test_set_overrides_before_validation(capsys):
     assert code == 2 and "must be PATH=VALUE" in err
 
 
+def test_exponent_notation_is_a_number(capsys, tmp_path):
+    # PyYAML reads YAML 1.1, where 3e1 (no dot) would be the string '3e1'
+    path = tmp_path / "exp.yaml"
+    path.write_text((CONFIGS / "paper.yaml").read_text().replace("horizon: 30.0", "horizon: 3e1"))
+    code, out, err = run_cli(capsys, "validate", str(path), "--set", "leader.threshold=1E-2")
+    assert code == 0 and err == "" and "horizon 30 s" in out
+    code, _, err = run_cli(capsys, "validate", str(path), "--set", "leader.threshold=-1e-2")
+    assert code == 2 and err == f"{path}: leader.threshold: must be > 0 (got -0.01)\n"
+
+
 def test_bad_options_are_one_line(capsys):
     code, _, err = run_cli(capsys, "simulate", str(CONFIGS / "paper.yaml"), "--rtol", "-1")
     assert (code, err) == (2, "ppcnet: --rtol must be > 0, got -1.0\n")
