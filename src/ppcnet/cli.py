@@ -25,6 +25,14 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: {message}")
 
 
+def _endpoint(text: str) -> str:
+    from .transport.zenoh import TransportError, check_endpoint
+    try:
+        return check_endpoint(text)
+    except TransportError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _scenario_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenario", help="scenario YAML file, e.g. configs/paper.yaml")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="PATH=VALUE",
@@ -80,17 +88,17 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve the recording live on 127.0.0.1:PORT for 'rerun --connect' (0: any free port)")
     p.add_argument("--spawn", action="store_true", help="spawn a Rerun viewer (needs a display)")
     p.add_argument("--run-name", metavar="NAME", help="key scope ppcnet/NAME/... (default <name>-<timestamp>)")
-    p.add_argument("--listen", action="append", metavar="ENDPOINT", help="Zenoh listen endpoint "
+    p.add_argument("--listen", action="append", metavar="ENDPOINT", type=_endpoint, help="Zenoh listen endpoint "
                    "(default tcp/127.0.0.1:0)")
-    p.add_argument("--connect", action="append", metavar="ENDPOINT", help="Zenoh endpoint to connect to")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT", type=_endpoint, help="Zenoh endpoint to connect to")
     p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh json5 config file (overrides the defaults)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--lookahead", type=float, default=None, metavar="SECONDS",
                    help="simulated look-ahead of each agent's integrator (default 0.05 s of wall "
                    "time; 0.02 s on the virtual clock)")
     def zenoh_args(p, listen_help="Zenoh listen endpoint"):
-        p.add_argument("--listen", action="append", metavar="ENDPOINT", help=listen_help)
-        p.add_argument("--connect", action="append", metavar="ENDPOINT",
+        p.add_argument("--listen", action="append", metavar="ENDPOINT", type=_endpoint, help=listen_help)
+        p.add_argument("--connect", action="append", metavar="ENDPOINT", type=_endpoint,
                        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (a router)")
         p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh json5 config file "
                        "(overrides the defaults: auth, TLS, access control...)")
@@ -161,7 +169,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tls-key", metavar="PEM", help="the router's TLS private key")
 
     p = sub.add_parser("router", help="a Zenoh router for agents on several hosts")
-    p.add_argument("--listen", action="append", required=True, metavar="ENDPOINT",
+    p.add_argument("--listen", action="append", required=True, metavar="ENDPOINT", type=_endpoint,
                    help="e.g. tcp/0.0.0.0:7447 (repeatable)")
     p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh json5 config file")
     return parser

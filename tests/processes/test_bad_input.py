@@ -3,6 +3,9 @@
 import socket
 import subprocess
 
+import pytest
+
+from ppcnet.transport.zenoh import TransportError, make_config
 from tests.conftest import CONFIGS
 from tests.processes.conftest import PPCNET
 
@@ -70,3 +73,19 @@ def test_yaml_error_in_launch(tmp_path):
     broken.write_text("name: [\n")
     proc = run("launch", str(broken))
     assert proc.returncode == 2 and proc.stderr.startswith(f"{broken}: line 2, column 1: YAML syntax error")
+
+
+def test_malformed_endpoints():
+    expected = ("argument {opt}: not a Zenoh endpoint; expected <protocol>/<address>, "
+                "e.g. tcp/127.0.0.1:7447 (got '{ep}')")
+    one_line(run("agent", PAPER, "--node", "1", "--run-name", "x", "--connect", "garbage"),
+             "ppcnet agent: " + expected.format(opt="--connect", ep="garbage"))
+    one_line(run("router", "--listen", "127.0.0.1:7447"),
+             "ppcnet router: " + expected.format(opt="--listen", ep="127.0.0.1:7447"))
+    one_line(run("run", PAPER, "--clock", "virtual", "--listen", "tcp"),
+             "ppcnet run: " + expected.format(opt="--listen", ep="tcp"))
+
+
+def test_make_config_names_a_malformed_endpoint():
+    with pytest.raises(TransportError, match=r"^--connect: not a Zenoh endpoint.*\(got 'x'\)$"):
+        make_config(connect=["tcp/127.0.0.1:7447", "x"])

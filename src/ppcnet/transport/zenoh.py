@@ -29,6 +29,17 @@ def _clean(exc: Exception) -> str:
     return re.sub(r"\s*at /\S+?\.rs:\d+\.?", "", text).strip()
 
 
+def check_endpoint(endpoint: str) -> str:
+    """``endpoint`` if Zenoh accepts it as one (``tcp/127.0.0.1:7447``...),
+    else TransportError naming it."""
+    try:
+        zenoh.Config().insert_json5("connect/endpoints", json.dumps([endpoint]))
+    except Exception:  # zenoh raises its own ZError
+        raise TransportError("not a Zenoh endpoint; expected <protocol>/<address>, "
+                             f"e.g. tcp/127.0.0.1:7447 (got {endpoint!r})") from None
+    return endpoint
+
+
 def make_config(listen: list[str] | None = None, connect: list[str] | None = None,
                 config_file: str | None = None, mode: str = "peer") -> zenoh.Config:
     """The defaults above, or ``config_file`` as written (its mode, auth, TLS,
@@ -47,6 +58,12 @@ def make_config(listen: list[str] | None = None, connect: list[str] | None = Non
         cfg.insert_json5("scouting/gossip/enabled", "false")
         if listen is None and mode != "client":
             listen = ["tcp/127.0.0.1:0"]
+    for option, endpoints in (("--listen", listen), ("--connect", connect)):
+        for endpoint in endpoints or ():
+            try:
+                check_endpoint(endpoint)
+            except TransportError as exc:
+                raise TransportError(f"{option}: {exc}") from None
     if listen is not None:
         cfg.insert_json5("listen/endpoints", json.dumps(listen))
     if connect:
