@@ -194,6 +194,7 @@ def cmd_agent(args) -> int:
     from .scenario import load
     _positive("--telemetry-rate", args.telemetry_rate)
     sc = load(args.scenario, args.overrides)
+    _grid_limit("--telemetry-rate", args.telemetry_rate, 1.0 / args.telemetry_rate, sc)
     opts = AgentOptions(sc, args.node, _run_name(args.run_name), args.connect, args.listen,
                         args.zenoh_config, _link(args), args.seed, args.telemetry_rate,
                         args.start_timeout, args.rejoin)
@@ -208,7 +209,9 @@ def cmd_monitor(args) -> int:
     from .metrics import format_summary
     from .runtime.processes import MonitorOptions, ProcessError, monitor_main
     from .scenario import load
+    _positive("--telemetry-rate", args.telemetry_rate)
     sc = load(args.scenario, args.overrides)
+    _grid_limit("--telemetry-rate", args.telemetry_rate, 1.0 / args.telemetry_rate, sc)
     run = _run_name(args.run_name)
     opts = MonitorOptions(sc, run, Path(args.out) if args.out else Path("runs") / run,
                           args.json, args.log, args.rrd, args.serve, args.connect, args.listen,
@@ -236,6 +239,7 @@ def cmd_launch(args) -> int:
     _positive("--telemetry-rate", args.telemetry_rate)
     _link(args)
     sc = load(args.scenario, args.overrides)
+    _grid_limit("--telemetry-rate", args.telemetry_rate, 1.0 / args.telemetry_rate, sc)
     child = ["--telemetry-rate", str(args.telemetry_rate), "--seed", str(args.seed)]
     if args.latency:
         child += ["--latency", args.latency]
@@ -245,7 +249,7 @@ def cmd_launch(args) -> int:
             mon += [flag, value]
     opts = LaunchOptions(args.scenario, args.overrides, sc, args.time_scale,
                          _run_name(args.run_name), Path(args.out) if args.out else None,
-                         args.serve, child, mon)
+                         args.serve, child, mon, outputs=(args.json, args.log, args.rrd))
     try:
         return launch_main(opts)
     except ProcessError as exc:
@@ -320,6 +324,18 @@ def _positive(name: str, value: float | None) -> None:
         raise UsageError(f"ppcnet: {name} must be > 0, got {value}")
 
 
+MAX_GRID_ROWS = 10_000_000      # rows of a sampled grid, all nodes together (~0.6 GB of float64)
+
+
+def _grid_limit(name: str, value: float, period: float, sc) -> None:
+    """A grid of step ``period`` (set by option ``name`` = ``value``) over
+    the horizon must fit in memory."""
+    rows = (sc.horizon / period + 1) * (len(sc.graph.ids) + 1)
+    if rows > MAX_GRID_ROWS:
+        raise UsageError(f"ppcnet: {name} gives {rows:.3g} grid rows over {sc.horizon:g} s for "
+                         f"{len(sc.graph.ids) + 1} nodes, at most {MAX_GRID_ROWS:.0e} (got {value:g})")
+
+
 def cmd_validate(args) -> int:
     from .scenario import load
     sc = load(args.scenario, args.overrides)
@@ -351,6 +367,12 @@ def cmd_simulate(args) -> int:
     _positive("--atol", args.atol)
     _positive("--grid", args.grid)
     sc = load(args.scenario, args.overrides)
+    _grid_limit("--grid", args.grid, args.grid, sc)
+    from .monitor import OutputError, prepare_outputs
+    try:
+        prepare_outputs((args.json, args.trace, args.rrd))
+    except OutputError as exc:
+        raise UsageError(str(exc)) from None
     wall0 = time.perf_counter()
     trace = simulate(sc, args.rtol or DEFAULT_RTOL, args.atol or DEFAULT_ATOL)
     cert = certify(sc)
@@ -367,10 +389,9 @@ def cmd_simulate(args) -> int:
     if args.rrd:
         from .viewer import RerunSink, log_reference
         try:
-            Path(args.rrd).parent.mkdir(parents=True, exist_ok=True)
             sink = RerunSink(sc, cert, rrd=args.rrd, recording_id=f"{sc.name}-reference")
-        except OSError as exc:
-            raise UsageError(f"{args.rrd}: cannot write: {exc.strerror or exc}") from None
+        except RuntimeError as exc:
+            raise UsageError(f"{args.rrd}: cannot write: {exc}") from None
         log_reference(sink, trace, smp)
         sink.close()
     if args.json != "-":
@@ -409,6 +430,7 @@ def cmd_run(args) -> int:
     if args.run_name is not None and not re.fullmatch(r"[A-Za-z0-9_-]+", args.run_name):
         raise UsageError(f"ppcnet: --run-name must match [A-Za-z0-9_-]+ (got {args.run_name!r})")
     sc = load(args.scenario, args.overrides)
+    _grid_limit("--telemetry-rate", args.telemetry_rate, 1.0 / args.telemetry_rate, sc)
     edges = {(q, i) for q, i, _ in sc.graph.edges}
     for q, i in edge_links:
         if (q, i) not in edges:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import threading
 from collections import Counter, defaultdict
 
@@ -22,6 +23,44 @@ from .messages import DecodeError, Telemetry, decode_broadcast, decode_reception
 from .metrics import summarize
 from .scenario import Scenario
 from .trace import Broadcast, Samples, Update
+
+
+class OutputError(ValueError):
+    """An output file that cannot be written: one line, naming the path."""
+
+
+def prepare_outputs(paths) -> None:
+    """Make each path's folder and check, before a run starts, that the file
+    can be written (opened for appending: an existing file is not truncated
+    here), so that no run's results are lost at its end for a bad path."""
+    created: list[str] = []
+    try:
+        for p in paths:
+            if p not in (None, "-"):
+                _check_writable(p, created)
+    except OutputError:
+        for p in created:           # leave nothing behind when refusing
+            os.remove(p)
+        raise
+
+
+def _check_writable(p: str, created: list[str]) -> None:
+    parent = os.path.dirname(p)
+    try:
+        if parent:
+            os.makedirs(parent, exist_ok=True)
+        existed = os.path.exists(p)
+        with open(p, "a"):
+            pass
+        if not existed:
+            created.append(p)
+    except (FileExistsError, NotADirectoryError):
+        blocker = parent
+        while blocker and not os.path.exists(blocker):
+            blocker = os.path.dirname(blocker)
+        raise OutputError(f"{p}: cannot write: {blocker or parent} is not a folder") from None
+    except OSError as exc:
+        raise OutputError(f"{p}: cannot write: {exc.strerror or exc}") from None
 
 
 class LineWriter:

@@ -156,6 +156,31 @@ def test_unwritable_output_is_one_line(capsys, tmp_path):
     assert code == 2 and err.startswith(f"{blocker / 'x.json'}: cannot write") and err.count("\n") == 1
 
 
+@pytest.mark.parametrize("argv", [
+    ["simulate", "--json"], ["simulate", "--trace"], ["simulate", "--rrd"],
+    ["run", "--clock", "virtual", "--json"], ["run", "--clock", "virtual", "--log"],
+    ["run", "--clock", "virtual", "--rrd"]])
+def test_an_unwritable_output_stops_before_the_run(capsys, tmp_path, argv):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    bad = blocker / "out"
+    code, out, err = run_cli(capsys, argv[0], str(CONFIGS / "paper.yaml"), *argv[1:], str(bad),
+                             "--out" if argv[0] == "run" else "--grid", str(tmp_path / "o")
+                             if argv[0] == "run" else "0.001")
+    assert (code, err) == (2, f"{bad}: cannot write: {blocker} is not a folder\n")
+    assert out == ""                                  # nothing ran
+    assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def test_a_grid_too_fine_for_memory_is_refused(capsys):
+    paper = str(CONFIGS / "paper.yaml")
+    code, _, err = run_cli(capsys, "simulate", paper, "--grid", "1e-9")
+    assert (code, err) == (2, "ppcnet: --grid gives 2.1e+11 grid rows over 30 s for 7 nodes, "
+                              "at most 1e+07 (got 1e-09)\n")
+    code, _, err = run_cli(capsys, "run", paper, "--clock", "virtual", "--telemetry-rate", "1e9")
+    assert code == 2 and err.startswith("ppcnet: --telemetry-rate gives 2.1e+11 grid rows")
+
+
 def test_the_installed_command_exits_2_without_traceback(tmp_path):
     path = write(tmp_path, setter(["followers", 3, "gain"], -1))
     proc = subprocess.run([sys.executable, "-m", "ppcnet", "simulate", str(path)],

@@ -89,3 +89,14 @@ def test_malformed_endpoints():
 def test_make_config_names_a_malformed_endpoint():
     with pytest.raises(TransportError, match=r"^--connect: not a Zenoh endpoint.*\(got 'x'\)$"):
         make_config(connect=["tcp/127.0.0.1:7447", "x"])
+
+
+def test_unwritable_outputs_of_monitor_and_launch(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    one_line(run("monitor", PAPER, "--run-name", "x", "--rrd", str(blocker / "r.rrd")),
+             f"ppcnet monitor: {blocker / 'r.rrd'}: cannot write: {blocker} is not a folder")
+    one_line(run("launch", PAPER, "--json", str(blocker / "s.json")),
+             f"ppcnet launch: {blocker / 's.json'}: cannot write: {blocker} is not a folder")
+    one_line(run("launch", PAPER, "--out", str(blocker / "o")),
+             f"ppcnet launch: {blocker / 'o' / 'summary.json'}: cannot write: {blocker} is not a folder")

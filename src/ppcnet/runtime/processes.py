@@ -44,7 +44,7 @@ import zenoh
 
 from ..certificate import certify
 from ..clock import ScaledWallClock
-from ..monitor import LineWriter, Monitor
+from ..monitor import LineWriter, Monitor, OutputError, prepare_outputs
 from ..node import FollowerCore
 from ..performance import rho
 from ..reference import law_of
@@ -333,8 +333,10 @@ def monitor_main(opts: MonitorOptions) -> dict:
     json_path = opts.json_path or str(out / "summary.json")
     log_path = opts.log_path or str(out / "events.jsonl")
     rrd_path = opts.rrd_path or str(out / "recording.rrd")
-    for p in (json_path, log_path, rrd_path):
-        Path(p).parent.mkdir(parents=True, exist_ok=True)
+    try:
+        prepare_outputs((json_path, log_path, rrd_path))
+    except OutputError as exc:
+        raise ProcessError(str(exc)) from None
     transport = open_transport(session_config(opts.connect, opts.listen, opts.zenoh_config))
     log = LineWriter(log_path)
     sink = RerunSink(sc, cert, rrd=rrd_path, serve_port=opts.serve_port, recording_id=opts.run,
@@ -547,6 +549,7 @@ class LaunchOptions:
     child_args: list[str] = field(default_factory=list)    # forwarded to agents (latency, seed...)
     monitor_args: list[str] = field(default_factory=list)  # forwarded to the monitor
     alive_timeout: float = 30.0
+    outputs: tuple = (None, None, None)   # the monitor's --json, --log, --rrd (None: in out_dir)
 
 
 def launch_main(opts: LaunchOptions) -> int:
@@ -554,7 +557,11 @@ def launch_main(opts: LaunchOptions) -> int:
     sc = opts.scenario
     run = opts.run or f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     out = opts.out_dir or Path("runs") / run
-    out.mkdir(parents=True, exist_ok=True)
+    try:     # checked here, before anything starts, as the monitor would
+        prepare_outputs([p or str(out / name) for p, name in
+                         zip(opts.outputs, ("summary.json", "events.jsonl", "recording.rrd"))])
+    except OutputError as exc:
+        raise ProcessError(str(exc)) from None
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     router_cfg = make_config([endpoint], None, None, mode="router")

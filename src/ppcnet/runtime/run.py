@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..certificate import certify
-from ..monitor import LineWriter, Monitor
+from ..monitor import LineWriter, Monitor, OutputError, prepare_outputs
 from ..scenario import Scenario
 from ..transport.latency import LatencyModel, LinkModel
 from .agent import Keys, build_agents
@@ -97,11 +97,10 @@ def execute(opts: RunOptions) -> dict:
     json_path = opts.json_path or str(out_dir / "summary.json")
     log_path = opts.log_path or str(out_dir / "events.jsonl")
     rrd_path = opts.rrd_path or str(out_dir / "recording.rrd")
-    for p in {json_path, log_path, rrd_path} - {"-"}:
-        try:
-            Path(p).parent.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise RunError(f"{p}: cannot create its folder: {exc.strerror}") from None
+    try:
+        prepare_outputs((json_path, log_path, rrd_path))
+    except OutputError as exc:
+        raise RunError(str(exc)) from None
     if opts.serve_port is not None:
         if opts.serve_port == 0:
             opts.serve_port = free_port()
