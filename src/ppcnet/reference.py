@@ -3,9 +3,9 @@ under the paper's idealised network (instantaneous, lossless delivery).
 
 Between communication events each follower flows independently on its held
 inputs (eq:sample_hold), so the network is advanced as a conservative
-discrete-event simulation: the follower whose integration lags furthest
-behind takes its next adaptive step (flow.py) until every node's next
-trigger instant is known up to the earliest one, t_l. At t_l the set S_l of
+discrete-event simulation: every follower whose next trigger is unknown
+takes adaptive steps (flow.py) until it finds one or passes the earliest
+known event, so that the earliest event of the network, t_l, is certain. At t_l the set S_l of
 nodes triggering there (within ``SIMULTANEOUS`` seconds) updates together
 (eq:sample_reset); every receiver computes ehat_i before and after applying
 all of S_l's samples, resets s_i (eq:s_reset) and restarts its flow exactly
@@ -84,22 +84,27 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
         leader_next = math.inf
 
     while True:
-        # advance the most lagging follower until the earliest event is certain
-        while True:
-            t_ev = leader_next
-            lag = None
-            for f in order:
-                if f.trigger < t_ev:
-                    t_ev = f.trigger
-                if f.trigger == math.inf and f.flow.t < horizon and (lag is None or f.flow.t < lag.flow.t):
-                    lag = f
-            if lag is None or lag.flow.t >= t_ev:
-                break
-            step = lag.flow.step(horizon)
-            lag.steps.append(step)
-            hit = first_crossing(step, lag.search_from, lag.zhat, lag.c_eff)
-            if hit is not None:
-                lag.trigger = hit
+        # advance every follower whose next trigger is unknown until it has one
+        # or has passed the earliest known event; then that event is certain
+        # (each follower's flow depends on its own receptions only, so the
+        # order in which they are advanced does not change any step)
+        t_ev = leader_next
+        for f in order:
+            if f.trigger < t_ev:
+                t_ev = f.trigger
+        for f in order:
+            if f.trigger != math.inf:
+                continue
+            flow, steps, zhat, c_eff, t_from = f.flow, f.steps, f.zhat, f.c_eff, f.search_from
+            while flow.t < t_ev and flow.t < horizon:
+                step = flow.step(horizon)
+                steps.append(step)
+                hit = first_crossing(step, t_from, zhat, c_eff)
+                if hit is not None:
+                    f.trigger = hit
+                    if hit < t_ev:
+                        t_ev = hit
+                    break
         if t_ev > horizon:
             break
 
