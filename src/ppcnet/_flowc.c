@@ -1,5 +1,5 @@
-/* The Dormand-Prince 5(4) step of flow.py, compiled: the hot loop of every
- * mode. It computes exactly what FollowerFlow._py_step computes (same
+/* The Dormand-Prince 5(4) step of flow.py and its trigger search, compiled:
+ * the hot loop of every mode. It computes exactly what FollowerFlow._py_step computes (same
  * tableau, same controller, same operation order where it matters) and is
  * tested against it; flow.py falls back to the Python version when this
  * module is not built.
@@ -117,8 +117,96 @@ static PyObject *step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     return Py_BuildValue("(dddddddl)", h, k[7], k[6], q[0], q[1], q[2], h_next, rejected);
 }
 
+/* flow.first_crossing, compiled: the same arithmetic in the same order as
+ * flow._py_first_crossing, roots.sign_change and roots.bracketed_root.
+ *
+ * first_crossing(step, t_from, zhat, c_eff) -> float or None
+ * step: the Step tuple (t0, h, z0, z1, f0, f1, q0, q1, q2, q3). */
+typedef struct {
+    double z0, h, q0, q1, q2, q3, zhat, c_eff;
+} dense_t;
+
+static double g_of(const dense_t *D, double th) {   /* |z(th) - zhat| - c_eff */
+    return fabs(D->z0 + D->h * th * (D->q0 + th * (D->q1 + th * (D->q2 + th * D->q3))) - D->zhat)
+           - D->c_eff;
+}
+
+static double dz_of(const dense_t *D, double th) {  /* dz/dth over h */
+    return D->q0 + th * (2.0 * D->q1 + th * (3.0 * D->q2 + th * 4.0 * D->q3));
+}
+
+static double sign_change(const dense_t *D, double a, double b, double df_a, double xtol) {
+    for (int i = 0; i < 60; i++) {
+        double m = 0.5 * (a + b);
+        if (dz_of(D, m) * df_a > 0.0)
+            a = m;
+        else
+            b = m;
+        if (b - a <= xtol) break;
+    }
+    return 0.5 * (a + b);
+}
+
+static double bracketed_root(const dense_t *D, double a, double b, double fa, double fb,
+                             double ftol, double xtol) {
+    int side = 0;
+    double fb_true = fb;
+    for (int i = 0; i < 80; i++) {
+        if (fb_true < ftol || b - a <= xtol) break;
+        double c = (a * fb - b * fa) / (fb - fa);
+        if (!(a < c && c < b)) c = 0.5 * (a + b);
+        double fc = g_of(D, c);
+        if (fc >= 0.0) {
+            b = c; fb = fc; fb_true = fc;
+            if (side == 1) fa *= 0.5;
+            side = 1;
+        } else {
+            a = c; fa = fc;
+            if (side == -1) fb *= 0.5;
+            side = -1;
+        }
+    }
+    return b;
+}
+
+static PyObject *first_crossing(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 4 || !PyTuple_Check(args[0]) || PyTuple_GET_SIZE(args[0]) != 10) {
+        PyErr_SetString(PyExc_TypeError, "first_crossing(step, t_from, zhat, c_eff)");
+        return NULL;
+    }
+    double v[10];
+    for (int i = 0; i < 10; i++) {
+        v[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(args[0], i));
+        if (v[i] == -1.0 && PyErr_Occurred()) return NULL;
+    }
+    double t_from = PyFloat_AsDouble(args[1]), zhat = PyFloat_AsDouble(args[2]),
+           c_eff = PyFloat_AsDouble(args[3]);
+    if (PyErr_Occurred()) return NULL;
+    double t0 = v[0], h = v[1];
+    dense_t D = {v[2], h, v[6], v[7], v[8], v[9], zhat, c_eff};
+    double lo = t_from > t0 ? (t_from - t0) / h : 0.0;
+    if (lo >= 1.0) Py_RETURN_NONE;
+    double g_hi = fabs(v[3] - zhat) - c_eff;
+    double d_hi = D.q0 + 2.0 * D.q1 + 3.0 * D.q2 + 4.0 * D.q3;
+    double d_lo = D.q0 + lo * (2.0 * D.q1 + lo * (3.0 * D.q2 + lo * 4.0 * D.q3));
+    if (g_hi < 0.0 && d_lo * d_hi > 0.0) Py_RETURN_NONE;
+    double g_lo = g_of(&D, lo);
+    if (g_lo >= 0.0) return PyFloat_FromDouble(t0 + lo * h);
+    double hi = 1.0;
+    if (g_hi < 0.0) {
+        if (d_lo * d_hi >= 0.0) Py_RETURN_NONE;
+        hi = sign_change(&D, lo, 1.0, d_lo, 1e-15);
+        g_hi = g_of(&D, hi);
+        if (g_hi < 0.0) Py_RETURN_NONE;
+    }
+    return PyFloat_FromDouble(
+        t0 + h * bracketed_root(&D, lo, hi, g_lo, g_hi, 1e-15 * (fabs(zhat) + c_eff), 1e-15));
+}
+
 static PyMethodDef methods[] = {
     {"step", (PyCFunction)(void (*)(void))step, METH_FASTCALL, "One Dormand-Prince 5(4) step."},
+    {"first_crossing", (PyCFunction)(void (*)(void))first_crossing, METH_FASTCALL,
+     "The first trigger crossing in a step's dense output, or None."},
     {NULL, NULL, 0, NULL},
 };
 

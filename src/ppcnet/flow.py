@@ -55,10 +55,12 @@ _P = (
 #: contact up to round-off fire, deterministically, in every mode.
 TRIGGER_RTOL = 1e-9
 
-try:  # the compiled step (setup.py); the Python step below computes the same
-    from ._flowc import step as _c_step
+try:  # the compiled kernel (setup.py); the Python code below computes the same
+    from . import _flowc
 except ImportError:  # pragma: no cover - exercised where no compiler is available
-    _c_step = None
+    _flowc = None
+_c_step = getattr(_flowc, "step", None)
+_c_first_crossing = getattr(_flowc, "first_crossing", None)
 
 DEFAULT_RTOL = 1e-9
 DEFAULT_ATOL = 1e-11
@@ -118,7 +120,7 @@ class FollowerFlow:
     """
 
     __slots__ = ("law", "rtol", "atol", "t", "z", "f", "r", "s_seg", "t_seg",
-                 "h_next", "n_steps", "n_rejected", "_a", "_c")
+                 "h_next", "n_steps", "n_rejected", "_a", "_c", "_k")
 
     def __init__(self, law: FollowerLaw, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
                  compiled: bool = True):
@@ -131,6 +133,7 @@ class FollowerFlow:
         self.n_rejected = 0
         self.h_next = 0.0
         self.t = self.z = self.f = self.r = self.s_seg = self.t_seg = 0.0
+        self._k = (self._a, law.rho_inf, law.decay, law.theta, law.gain, law.h, 0.0, 0.0, 0.0)
 
     # -- closed-loop quantities -------------------------------------------------
     def varrho(self, t: float) -> float:
@@ -167,6 +170,8 @@ class FollowerFlow:
     def reset(self, t: float, z: float, r: float, s: float) -> None:
         """Start a segment at t: held inputs r, correction term s (after eq:s_reset)."""
         self.t, self.z, self.r, self.s_seg, self.t_seg = t, z, r, s, t
+        law = self.law        # the compiled step's constants of this segment
+        self._k = (self._a, law.rho_inf, law.decay, law.theta, law.gain, law.h, r, s, t)
         self.f = self.rate(t, z)
         # a jump in the inputs restarts the transient: size the first step
         # from the local time constant rather than from the last segment.
@@ -202,11 +207,9 @@ class FollowerFlow:
         if self._c is None:
             return self._py_step(t_end)
         t, z, f0 = self.t, self.z, self.f
-        law = self.law
         try:
             h, z1, k7, q1, q2, q3, h_next, rejected = self._c(
-                t, z, f0, self.h_next, t_end, self.rtol, self.atol, 0.0, self._a, law.rho_inf,
-                law.decay, law.theta, law.gain, law.h, self.r, self.s_seg, self.t_seg)
+                t, z, f0, self.h_next, t_end, self.rtol, self.atol, 0.0, *self._k)
         except ArithmeticError:
             raise ValueError(f"step at t={t} with t_end={t_end}") from None
         self.h_next = h_next
@@ -261,10 +264,8 @@ class FollowerFlow:
         if self._c is None:
             sub = self._dense(step.t0, step.z0, step.f0, h, self._trial(step.t0, step.z0, step.f0, h))
         else:
-            law = self.law
             _, z1, k7, q1, q2, q3, _, _ = self._c(
-                step.t0, step.z0, step.f0, h, t, self.rtol, self.atol, 1.0, self._a, law.rho_inf,
-                law.decay, law.theta, law.gain, law.h, self.r, self.s_seg, self.t_seg)
+                step.t0, step.z0, step.f0, h, t, self.rtol, self.atol, 1.0, *self._k)
             sub = Step(step.t0, h, step.z0, z1, step.f0, k7, step.f0, q1, q2, q3)
         self.t, self.z, self.f = t, sub.z1, sub.f1
         return sub
@@ -279,7 +280,7 @@ class FollowerFlow:
         return Step(t, h, z, z1, f0, k7, f0, q1, q2, q3)
 
 
-def first_crossing(step: Step, t_from: float, zhat: float, c_eff: float) -> float | None:
+def _py_first_crossing(step: Step, t_from: float, zhat: float, c_eff: float) -> float | None:
     """First t in [t_from, step.t1] with |z(t) - zhat| >= c_eff on the dense
     output of ``step`` (eq:trigger_rule), or None.
 
@@ -317,3 +318,8 @@ def first_crossing(step: Step, t_from: float, zhat: float, c_eff: float) -> floa
         if g_hi < 0.0:
             return None
     return t0 + h * bracketed_root(g, lo, hi, g_lo, g_hi, 1e-15 * (abs(zhat) + c_eff), 1e-15)
+
+
+#: first_crossing(step, t_from, zhat, c_eff): compiled when the kernel is built
+#: (_flowc.c computes what _py_first_crossing computes), else the Python one.
+first_crossing = _c_first_crossing or _py_first_crossing

@@ -89,3 +89,28 @@ def test_the_compiled_step_computes_what_the_python_step_computes():
     assert a.n_rejected == b.n_rejected
     mid = sa.t0 + 0.4 * sa.h
     assert a.land(sa, mid) == pytest.approx(b.land(sb, mid), rel=1e-13, abs=1e-15)
+
+
+def test_the_compiled_trigger_search_finds_what_the_python_one_finds(paper_trace):
+    from ppcnet import flow as flow_mod
+    if flow_mod._c_first_crossing is None:
+        pytest.skip("the C kernel is not built here (no compiler at install)")
+    c_fc, py_fc = flow_mod._c_first_crossing, flow_mod._py_first_crossing
+    rng = np.random.default_rng(7)
+    hits = misses = 0
+    for steps in paper_trace.steps.values():
+        for step in steps[::7]:
+            # thresholds around the step's own drift: found inside, at an
+            # interior extremum, at its end, or not at all
+            for zhat, c in ((step.z0, abs(step.z1 - step.z0) * rng.uniform(0.2, 1.5) + 1e-15),
+                            (step.z0 + rng.normal(0, 1e-3), 1e-3),
+                            (step.z1, 0.01)):
+                t_from = step.t0 + step.h * rng.uniform(-0.5, 0.9)
+                a, b = c_fc(step, t_from, zhat, c), py_fc(step, t_from, zhat, c)
+                assert (a is None) == (b is None), (step, t_from, zhat, c)
+                if a is None:
+                    misses += 1
+                else:
+                    hits += 1
+                    assert a == b          # the same arithmetic in the same order
+    assert hits > 1000 and misses > 1000
