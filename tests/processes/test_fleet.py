@@ -167,11 +167,22 @@ def test_a_stalled_agent_is_noticed_within_the_lease(fleet_factory):
     assert summary["t_reached"] == 30.0
 
 
-def _interrupt_midway(cmd, out, sig, wall_at):
+def _last_event_t(path) -> float:
+    """Simulated time of the last complete line of an event log (-1: none yet)."""
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return -1.0
+    lines = data[:data.rfind(b"\n")].rsplit(b"\n", 1)
+    return json.loads(lines[-1])["t"] if lines[-1] else -1.0
+
+
+def _interrupt_midway(cmd, out, sig, t_sim):
+    """Start cmd, signal it once its event log has reached t_sim simulated."""
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    wait_for(lambda: (out / "events.jsonl").exists() and (out / "events.jsonl").stat().st_size > 0
-             or proc.poll() is not None, 60, "the run to produce events")
-    time.sleep(wall_at)  # a fixed point of the run's own wall time, not a guess at readiness
+    wait_for(lambda: _last_event_t(out / "events.jsonl") >= t_sim or proc.poll() is not None, 60,
+             f"the run's events to reach t = {t_sim} s")
+    assert proc.poll() is None, "the run ended before it could be interrupted"
     t0 = time.monotonic()
     proc.send_signal(sig)
     proc.wait(10)
@@ -186,10 +197,10 @@ def test_run_stops_cleanly_on_a_signal(tmp_path, sig):
     out = tmp_path / "run"
     code, elapsed = _interrupt_midway(
         [*PPCNET, "run", PAPER, "--time-scale", "2", "--set", "horizon=10", "--out", str(out),
-         "--no-progress", "--run-name", f"sig-run-{int(sig)}"], out, sig, 1.5)
+         "--no-progress", "--run-name", f"sig-run-{int(sig)}"], out, sig, 3.0)
     assert code == 130 and elapsed < 2.0, (code, elapsed)
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["complete"] is False and 1.0 < summary["t_reached"] < 9.0
+    assert summary["complete"] is False and 3.0 <= summary["t_reached"] < 9.5
     assert sum(1 for _ in RrdReader(str(out / "recording.rrd")).stream()) > 0
     assert pids_of(f"sig-run-{int(sig)}") == []
 
