@@ -1,9 +1,11 @@
 """10,000 malformed, oversized, forged and replayed packets during a process run."""
 
+import asyncio
 import time
 
 import zenoh
 
+from ppcnet.runtime.processes import Start
 from tests.processes.conftest import wait_for
 from tests.runtime.test_virtual import garbage_mix
 
@@ -35,3 +37,18 @@ def test_ten_thousand_bad_packets_are_counted_and_crash_nothing(fleet_factory):
     assert sum(summary["monitor_dropped"].values()) == 10_000
     for edge, row in summary["edges"].items():
         assert row["sent"] == row["received"] + row["in_flight"], edge
+
+
+def test_a_malformed_start_message_is_ignored_until_a_valid_one():
+    async def main():
+        start = Start(asyncio.get_running_loop())
+        for bad in (b"\xff\xfe", b"[]", b'{"epoch_unix": 1}', b'{"epoch_unix": NaN, "time_scale": 1}',
+                    b'{"epoch_unix": 5, "time_scale": 0}', b'{"epoch_unix": 5, "time_scale": -1}',
+                    b'{"epoch_unix": 5, "time_scale": Infinity}', b'{"epoch_unix": "x", "time_scale": 1}'):
+            start.on_sample("k", bad, 0.0)
+        await asyncio.sleep(0)         # run what the calls scheduled on the loop (nothing)
+        assert not start.future.done()
+        start.on_sample("k", b'{"epoch_unix": 5.5, "time_scale": 2}', 0.0)
+        return await asyncio.wait_for(start.future, 5)
+
+    assert asyncio.run(main()) == (5.5, 2.0)

@@ -120,6 +120,8 @@ class Start:
             epoch, scale = float(msg["epoch_unix"]), float(msg["time_scale"])
         except (ValueError, KeyError, TypeError):
             return
+        if not (math.isfinite(epoch) and math.isfinite(scale) and scale > 0):
+            return                 # a malformed start message: wait for a valid one
         self.loop.call_soon_threadsafe(self._set, (epoch, scale))
 
     def _set(self, value) -> None:
