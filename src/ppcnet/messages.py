@@ -137,17 +137,10 @@ def encode_telemetry(rows: list[Telemetry]) -> bytes:
                          lambda m: (m.t, m.z, m.zhat, m.ehat, m.s, m.rho, m.u, m.lag))
 
 
-def decode_telemetry(payload: bytes) -> list[Telemetry]:
-    node, rows = _decode_batch(payload, KIND_TELEMETRY, _TELEM_ROW)
-    out = [Telemetry(node, *r) for r in rows]
-    if not all(math.isfinite(m.t) and math.isfinite(m.z) and m.t >= 0 for m in out):
-        raise DecodeError("non_finite")
-    return out
-
-
-def decode_telemetry_array(payload: bytes):
-    """The same check as decode_telemetry, the rows as a (count, 8) float
-    array in Telemetry field order (t, z, zhat, ehat, s, rho, u, lag)."""
+def decode_telemetry(payload: bytes):
+    """Decode and check a telemetry batch: (node, rows) with the rows as a
+    (count, 8) float array in Telemetry field order (t, z, zhat, ehat, s,
+    rho, u, lag); raises DecodeError(reason) like decode_broadcast."""
     import numpy as np
     node, _ = _decode_batch(payload, KIND_TELEMETRY, _TELEM_ROW)
     rows = np.frombuffer(payload, dtype="<f8", offset=_BATCH.size).reshape(-1, 8)

@@ -19,7 +19,7 @@ import numpy as np
 
 from .certificate import Certificate
 from .graph import LEADER
-from .messages import DecodeError, Telemetry, decode_broadcast, decode_reception, decode_telemetry_array
+from .messages import DecodeError, Telemetry, decode_broadcast, decode_reception, decode_telemetry
 from .metrics import summarize
 from .scenario import Scenario
 from .trace import Broadcast, Samples, Update
@@ -195,7 +195,7 @@ class Monitor:
 
     def on_telemetry(self, key_node: int | None, payload: bytes) -> None:
         try:
-            node, rows = decode_telemetry_array(payload)
+            node, rows = decode_telemetry(payload)
         except DecodeError as exc:
             self.dropped["telemetry_" + exc.reason] += 1
             return

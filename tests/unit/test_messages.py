@@ -47,10 +47,16 @@ def test_malformed_broadcasts_name_their_reason(mutate, reason):
 
 def test_telemetry_and_reception_batches_roundtrip():
     rows = [Telemetry(4, 0.01 * k, 1.0 + k, 0.5, -0.1, 0.02, 0.3, -1.5, 1e-4) for k in range(17)]
-    assert decode_telemetry(encode_telemetry(rows)) == rows
+    node, array = decode_telemetry(encode_telemetry(rows))
+    assert node == 4 and array.tolist() == [[m.t, m.z, m.zhat, m.ehat, m.s, m.rho, m.u, m.lag]
+                                            for m in rows]
     recs = [ReceptionRecord(2, 1.0 + k, 0, k, 0.9, bool(k % 2), 0.1, -0.2, 0.0, 0.01, 1e-4, 0.02)
             for k in range(5)]
     assert decode_reception(encode_reception(recs)) == recs
     data = encode_telemetry(rows)
     with pytest.raises(DecodeError):
         decode_telemetry(data[:-8])
+    bad = [Telemetry(4, 0.01, math.nan, 0.5, -0.1, 0.02, 0.3, -1.5, 0.0)]
+    with pytest.raises(DecodeError) as exc:
+        decode_telemetry(encode_telemetry(bad))
+    assert exc.value.reason == "non_finite"
