@@ -31,20 +31,15 @@ class OutputError(ValueError):
 
 def prepare_outputs(paths) -> None:
     """Make each path's folder and check, before a run starts, that the file
-    can be written (opened for appending: an existing file is not truncated
-    here), so that no run's results are lost at its end for a bad path."""
-    created: list[str] = []
-    try:
-        for p in paths:
-            if p not in (None, "-"):
-                _check_writable(p, created)
-    except OutputError:
-        for p in created:           # leave nothing behind when refusing
-            os.remove(p)
-        raise
+    can be written, so that no run's results are lost at its end for a bad
+    path. An existing file is opened for appending (not truncated); a new
+    one is created and removed again, so no empty placeholder is left."""
+    for p in paths:
+        if p not in (None, "-"):
+            _check_writable(p)
 
 
-def _check_writable(p: str, created: list[str]) -> None:
+def _check_writable(p: str) -> None:
     parent = os.path.dirname(p)
     try:
         if parent:
@@ -53,7 +48,7 @@ def _check_writable(p: str, created: list[str]) -> None:
         with open(p, "a"):
             pass
         if not existed:
-            created.append(p)
+            os.remove(p)
     except (FileExistsError, NotADirectoryError):
         blocker = parent
         while blocker and not os.path.exists(blocker):

@@ -501,7 +501,7 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
                           "loss": opts.link.loss, "seed": opts.seed},
              "rejoins": {str(q): m["rejoined"] for q, m in done_msgs.items() if m.get("rejoined")}}
     if monitor.grid.count(0) == 0:
-        raise ProcessError(f"monitor: no telemetry arrived for run '{opts.run}'")
+        raise ProcessError(f"no telemetry arrived for run '{opts.run}'")
     summary = monitor.summary("processes", wall_time, extra,
                               in_flight=in_flight if len(in_flight) == len(nodes) else None)
     summary["lag"] = {"p99": max(lag_p99) if lag_p99 else None,
@@ -597,10 +597,10 @@ def launch_main(opts: LaunchOptions) -> int:
                 break
             dead = [k for k, p in procs.items() if p.poll() is not None]
             if dead:
-                raise ProcessError(f"launch: {', '.join(dead)} exited before the start "
+                raise ProcessError(f"{', '.join(dead)} exited before the start "
                                    f"(exit codes {[procs[k].returncode for k in dead]})")
             if time.monotonic() > deadline:
-                raise ProcessError(f"launch: not alive after {opts.alive_timeout:g} s: "
+                raise ProcessError(f"not alive after {opts.alive_timeout:g} s: "
                                    f"{', '.join(sorted(want - present))}")
             time.sleep(0.01)
         if not stop_requested[0]:
