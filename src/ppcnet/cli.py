@@ -471,7 +471,7 @@ def format_emulation(summary: dict) -> str:
         f"  network latency (wall): p50 {ms(lat['p50'])}, p99 {ms(lat['p99'])}, max {ms(lat['max'])}"
         + (f" (simulated p50 {ms(summary['latency_sim']['p50'])}, p99 {ms(summary['latency_sim']['p99'])})"
            if summary.get("latency_sim", {}).get("p50") is not None else "")
-        + f";  lag behind the wall clock: p99 {ms(lag['p99'])}, max {ms(lag['max'])}",
+        + f";  lag behind the wall clock (worst agent): p99 {ms(lag['p99'])}, max {ms(lag['max'])}",
         "  delivery per edge: " + ("every broadcast received (or held past the horizon)"
                                    if not short else f"MISSING on {short}"),
         f"  dropped packets: {summary['dropped_packets'] or 'none'}",

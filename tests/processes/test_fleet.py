@@ -31,6 +31,10 @@ def test_launch_matches_the_reference(launched, paper_trace):
     assert abs(summary["transmissions"]["total"] - ref) <= 0.02 * ref
     assert summary["faults"] == []
     assert summary["dropped_packets"] == {}
+    # every agent reported its own lag; the run's is the worst agent's
+    per_node = summary["lag"]["per_node"]
+    assert set(per_node) == {str(q) for q in range(7)}
+    assert summary["lag"]["max"] == max(v["max"] for v in per_node.values()) > 0
 
 
 def test_launch_delivers_every_broadcast(launched):

@@ -1,11 +1,13 @@
 """10,000 malformed, oversized, forged and replayed packets during a process run."""
 
 import asyncio
+import json
 import time
 
+import pytest
 import zenoh
 
-from ppcnet.runtime.processes import Start
+from ppcnet.runtime.processes import Start, parse_done
 from tests.processes.conftest import wait_for
 from tests.runtime.test_virtual import garbage_mix
 
@@ -52,3 +54,23 @@ def test_a_malformed_start_message_is_ignored_until_a_valid_one():
         return await asyncio.wait_for(start.future, 5)
 
     assert asyncio.run(main()) == (5.5, 2.0)
+
+
+def test_a_final_report_is_checked_field_by_field():
+    good = {"node": 3, "complete": True, "sent": 900, "telemetry": 3001, "records": 950,
+            "dropped": {"size": 2}, "lost_injected": 0, "in_flight": {"1": 0},
+            "lag": {"p99": 0.002, "max": 0.004}, "rejoined": None}
+    nodes = [0, 1, 2, 3]
+    assert parse_done(json.dumps(good).encode(), 3, nodes) == good
+    bad = [b"\xff", b"[]", b"{}",
+           *(json.dumps({**good, **change}).encode() for change in (
+               {"node": 2},                      # not the node of the key
+               {"node": 9}, {"complete": "yes"}, {"sent": -1}, {"sent": 1.5}, {"records": True},
+               {"dropped": {"size": "many"}}, {"dropped": "x"}, {"in_flight": {"a": 1}},
+               {"lag": {"p99": "slow"}}, {"lag": [1, 2]}, {"rejoined": 5}))]
+    for payload in bad:
+        with pytest.raises((ValueError, KeyError, TypeError)):
+            parse_done(payload, 3, nodes)
+    nan = json.dumps({**good, "lag": {"p99": float("nan"), "max": 1.0}}).encode()
+    with pytest.raises(ValueError):
+        parse_done(nan, 3, nodes)

@@ -64,7 +64,12 @@ def test_every_broadcast_is_received_by_every_out_neighbour(zenoh_run):
 
 def test_lag_and_latency_are_reported(zenoh_run):
     summary, _ = zenoh_run
-    assert summary["lag"]["p99"] is not None and summary["lag"]["max"] >= summary["lag"]["p99"] >= 0
+    lag = summary["lag"]
+    assert lag["p99"] is not None and lag["max"] >= lag["p99"] >= 0
+    per_node = lag["per_node"]
+    assert set(per_node) == {str(q) for q in range(7)}         # measured per agent
+    assert lag["p99"] == max(v["p99"] for v in per_node.values())
+    assert lag["max"] == max(v["max"] for v in per_node.values())
     lat = summary["latency"]
     assert 0 < lat["p50"] <= lat["p99"] <= lat["max"] < 1.0
 

@@ -166,16 +166,25 @@ async def run_inprocess(agents: dict[int, Agent], keys: Keys, transport, clock_s
             if have_tel >= want_tel and len(monitor.broadcasts) >= want_bc:
                 break
             await asyncio.sleep(0.01)
-    lags = np.array([lag for t in tasks.values() for lag in t.lags])
     return {
         "wall_time": run_wall,
         "t_reached": min(clock.now(), horizon) if not complete else horizon,
         "complete": complete,
-        "lag": _lag_stats(lags),
+        "lag": lag_summary({q: lag_stats(np.array(t.lags)) for q, t in tasks.items()}),
     }
 
 
-def _lag_stats(a: np.ndarray) -> dict:
+def lag_stats(a: np.ndarray) -> dict:
+    """p99 and max of one agent's lags (wall seconds)."""
     if a.size == 0:
         return {"p99": None, "max": None}
     return {"p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+
+def lag_summary(per_node: dict[int, dict]) -> dict:
+    """The run's lag: each agent's p99 and max, and at the top the worst
+    agent's (the same in one process and across processes)."""
+    known = [v for v in per_node.values() if v.get("p99") is not None and v.get("max") is not None]
+    return {"p99": max((v["p99"] for v in known), default=None),
+            "max": max((v["max"] for v in known), default=None),
+            "per_node": {str(q): per_node[q] for q in sorted(per_node)}}

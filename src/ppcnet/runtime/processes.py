@@ -52,7 +52,7 @@ from ..scenario import Scenario
 from ..transport.latency import LatencyModel, LinkModel
 from ..transport.zenoh import TransportError, ZenohTransport, make_config
 from .agent import Agent, Keys, build_agents
-from .inprocess import AgentTask, _lag_stats, on_loop, run_precise
+from .inprocess import AgentTask, lag_stats, lag_summary, on_loop, run_precise
 from .run import _clean
 
 #: liveliness lease (ms): how soon a stopped process is noticed
@@ -256,7 +256,7 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
                     "dropped": dict(agent.dropped),
                     "lost_injected": agent.lost_injected,
                     "in_flight": {str(q): n for q, n in agent.in_flight().items()},
-                    "lag": _lag_stats(np.array(task.lags)), "rejoined": rejoined}
+                    "lag": lag_stats(np.array(task.lags)), "rejoined": rejoined}
         transport.put(ctl(keys, f"done/{node}"), json.dumps(_clean(done_msg)).encode())
         return 0 if complete else 130
     finally:
@@ -307,6 +307,45 @@ def _rejoining_agent(sc: Scenario, node: int, latency, period, state: dict, now:
 
 
 # -- the monitor ------------------------------------------------------------------------
+
+def parse_done(payload: bytes, key_node: int | None, nodes) -> dict:
+    """An agent's final report (ctl/done/<node>), checked field by field
+    (raises ValueError, KeyError or TypeError): the monitor's summary is
+    built from it, so a malformed or forged one must not reach it."""
+    msg = json.loads(payload)
+    if not isinstance(msg, dict):
+        raise TypeError("not an object")
+
+    def count(x) -> int:
+        if isinstance(x, bool) or not isinstance(x, int) or x < 0:
+            raise ValueError(f"not a count: {x!r}")
+        return x
+
+    def seconds(x) -> float | None:
+        if x is None:
+            return None
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+            raise ValueError(f"not a number: {x!r}")
+        return float(x)
+
+    node = count(msg["node"])
+    if node != key_node or node not in nodes:
+        raise ValueError(f"node {node} on the key of {key_node}")
+    if not isinstance(msg["complete"], bool):
+        raise TypeError("complete")
+    lag = msg.get("lag") or {}
+    if not isinstance(lag, dict):
+        raise TypeError("lag")
+    rejoined = msg.get("rejoined") or None
+    if rejoined is not None and not isinstance(rejoined, dict):
+        raise TypeError("rejoined")
+    return {"node": node, "complete": msg["complete"],
+            **{k: count(msg.get(k, 0)) for k in ("sent", "telemetry", "records", "lost_injected")},
+            "dropped": {str(r): count(n) for r, n in dict(msg.get("dropped", {})).items()},
+            "in_flight": {str(int(q)): count(n) for q, n in dict(msg.get("in_flight", {})).items()},
+            "lag": {"p99": seconds(lag.get("p99")), "max": seconds(lag.get("max"))},
+            "rejoined": rejoined}
+
 
 @dataclass
 class MonitorOptions:
@@ -382,8 +421,8 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
 
     def on_done(key, payload, wall):
         try:
-            msg = json.loads(payload)
-            done_msgs[int(msg["node"])] = msg
+            msg = parse_done(payload, keys.node_of(key), nodes)
+            done_msgs[msg["node"]] = msg
         except (ValueError, KeyError, TypeError):
             monitor.dropped["ctl_malformed"] += 1
         changed.set()
@@ -485,14 +524,11 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
                                         and f["t_sim"] >= sc.horizon - 1e-9)]
     dropped = Counter()
     in_flight: dict[int, Counter] = {}
-    lag_p99, lag_max = [], []
+    lags: dict[int, dict] = {}
     for q, msg in done_msgs.items():
         dropped.update(msg.get("dropped", {}))
         in_flight[q] = Counter({int(k): v for k, v in msg.get("in_flight", {}).items()})
-        lag = msg.get("lag") or {}
-        if lag.get("p99") is not None and lag.get("max") is not None:
-            lag_p99.append(lag["p99"])
-            lag_max.append(lag["max"])
+        lags[q] = msg["lag"]
     extra = {"run": opts.run, "complete": complete,
              "t_reached": sc.horizon if complete else monitor.t_reached,
              "faults": faults, "dropped_packets": dict(dropped),
@@ -504,8 +540,7 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
         raise ProcessError(f"no telemetry arrived for run '{opts.run}'")
     summary = monitor.summary("processes", wall_time, extra,
                               in_flight=in_flight if len(in_flight) == len(nodes) else None)
-    summary["lag"] = {"p99": max(lag_p99) if lag_p99 else None,
-                      "max": max(lag_max) if lag_max else None}
+    summary["lag"] = lag_summary(lags)
     summary["latency_sim"] = {k: None if v is None else v * clock.time_scale
                               for k, v in summary["latency"].items()}
     return summary
