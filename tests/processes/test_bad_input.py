@@ -4,7 +4,9 @@ import socket
 import subprocess
 
 import pytest
+import zenoh
 
+from ppcnet.runtime.run import free_port
 from ppcnet.transport.zenoh import TransportError, make_config
 from tests.conftest import CONFIGS
 from tests.processes.conftest import PPCNET
@@ -100,3 +102,21 @@ def test_unwritable_outputs_of_monitor_and_launch(tmp_path):
              f"ppcnet launch: {blocker / 's.json'}: cannot write: {blocker} is not a folder")
     one_line(run("launch", PAPER, "--out", str(blocker / "o")),
              f"ppcnet launch: {blocker / 'o' / 'summary.json'}: cannot write: {blocker} is not a folder")
+
+
+@pytest.mark.parametrize("state", [b'{"epoch_unix": 1}', b'{"epoch_unix": 1, "time_scale": 0}',
+                                   b'{"epoch_unix": 1, "time_scale": 1, "t": 5, "z": 1, "s": 0}'])
+def test_a_malformed_rejoin_state_is_one_line(state):
+    port = free_port()
+    cfg = make_config(listen=[f"tcp/127.0.0.1:{port}"], mode="router")
+    with zenoh.open(cfg) as session:
+        queryable = session.declare_queryable("ppcnet/rj/state/3", lambda q: q.reply(q.key_expr, state))
+        try:
+            proc = run("agent", PAPER, "--node", "3", "--run-name", "rj", "--rejoin",
+                       "--connect", f"tcp/127.0.0.1:{port}", "--start-timeout", "5")
+        finally:
+            queryable.undeclare()
+    assert proc.returncode == 2 and proc.stderr.count("\n") == 1, proc.stderr
+    assert proc.stderr.startswith("ppcnet agent 3: --rejoin: the state the monitor of run 'rj' "
+                                  "gave for node 3 is malformed (")
+    assert "Traceback" not in proc.stderr

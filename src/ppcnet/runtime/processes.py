@@ -190,9 +190,15 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
     rejoined = None
     if opts.rejoin:
         state = _query_state(transport, keys, node, opts.start_timeout)
-        epoch, scale = state["epoch_unix"], state["time_scale"]
-        agent, rejoined = _rejoining_agent(sc, node, latency, period, state,
-                                           ScaledWallClock(scale, epoch_to_monotonic(epoch)).now())
+        try:
+            epoch, scale = float(state["epoch_unix"]), float(state["time_scale"])
+            if not (math.isfinite(epoch) and math.isfinite(scale) and scale > 0):
+                raise ValueError("epoch or time scale")
+            agent, rejoined = _rejoining_agent(
+                sc, node, latency, period, state, ScaledWallClock(scale, epoch_to_monotonic(epoch)).now())
+        except (KeyError, ValueError, TypeError, ArithmeticError) as exc:
+            raise ProcessError(f"--rejoin: the state the monitor of run '{keys.run}' gave for node "
+                               f"{node} is malformed ({type(exc).__name__}: {exc})") from None
     else:
         agent = build_agents(sc, latency, period, lookahead=0.05, nodes={node},
                              telemetry_wake_every=10)[node]
