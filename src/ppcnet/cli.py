@@ -278,6 +278,11 @@ def cmd_secure(args) -> int:
     for flag, path in zip(("--tls-ca", "--tls-cert", "--tls-key"), tls_args):
         if path and not Path(path).is_file():
             raise UsageError(f"{path}: no such file ({flag})")
+    if not 1 <= args.port <= 65535:
+        raise UsageError(f"ppcnet secure: --port must be 1-65535, got {args.port}")
+    if not re.fullmatch(r"[A-Za-z0-9.-]+|\[[0-9A-Fa-f:.]+\]", args.host):
+        raise UsageError(f"ppcnet secure: --host must be an address or host name, e.g. 127.0.0.1 "
+                         f"or [::1] (got {args.host!r})")
     try:
         files = write_secure_configs(sc, _run_name(args.run_name), Path(args.out), args.host,
                                      args.port, tls_args if all(tls_args) else None)

@@ -188,3 +188,16 @@ def test_the_installed_command_exits_2_without_traceback(tmp_path):
     assert proc.returncode == 2
     assert proc.stderr == f"{path}: followers[3].gain: must be > 0 (got -1)\n"
     assert "Traceback" not in proc.stderr + proc.stdout
+
+
+def test_secure_refuses_a_bad_port_or_host(capsys, tmp_path):
+    paper = str(CONFIGS / "paper.yaml")
+    base = ["secure", paper, "--run-name", "x", "--out", str(tmp_path / "s")]
+    code, _, err = run_cli(capsys, *base, "--port", "99999")
+    assert (code, err) == (2, "ppcnet secure: --port must be 1-65535, got 99999\n")
+    code, _, err = run_cli(capsys, *base, "--host", "bad host")
+    assert (code, err) == (2, "ppcnet secure: --host must be an address or host name, e.g. "
+                              "127.0.0.1 or [::1] (got 'bad host')\n")
+    assert not (tmp_path / "s").exists()
+    code, out, _ = run_cli(capsys, *base, "--host", "[::1]", "--port", "7448")
+    assert code == 0 and "router.json5" in out
