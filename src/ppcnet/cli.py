@@ -193,6 +193,7 @@ def cmd_agent(args) -> int:
     from .runtime.processes import AgentOptions, ProcessError, agent_main
     from .scenario import load
     _positive("--telemetry-rate", args.telemetry_rate)
+    _positive("--start-timeout", args.start_timeout)
     sc = load(args.scenario, args.overrides)
     _grid_limit("--telemetry-rate", args.telemetry_rate, 1.0 / args.telemetry_rate, sc)
     opts = AgentOptions(sc, args.node, _run_name(args.run_name), args.connect, args.listen,
@@ -210,6 +211,8 @@ def cmd_monitor(args) -> int:
     from .runtime.processes import MonitorOptions, ProcessError, monitor_main
     from .scenario import load
     _positive("--telemetry-rate", args.telemetry_rate)
+    _positive("--start-timeout", args.start_timeout)
+    _serve_port(args.serve)
     sc = load(args.scenario, args.overrides)
     _grid_limit("--telemetry-rate", args.telemetry_rate, 1.0 / args.telemetry_rate, sc)
     run = _run_name(args.run_name)
@@ -237,6 +240,7 @@ def cmd_launch(args) -> int:
     from .scenario import load
     _positive("--time-scale", args.time_scale)
     _positive("--telemetry-rate", args.telemetry_rate)
+    _serve_port(args.serve)
     _link(args)
     sc = load(args.scenario, args.overrides)
     _grid_limit("--telemetry-rate", args.telemetry_rate, 1.0 / args.telemetry_rate, sc)
@@ -260,6 +264,7 @@ def cmd_start(args) -> int:
     from .runtime.processes import ProcessError, start_main
     from .scenario import load
     _positive("--time-scale", args.time_scale)
+    _positive("--alive-timeout", args.alive_timeout)
     sc = load(args.scenario, args.overrides)
     try:
         return start_main(sc, _run_name(args.run_name), args.connect, args.zenoh_config,
@@ -327,6 +332,11 @@ def _json(obj) -> str:
 def _positive(name: str, value: float | None) -> None:
     if value is not None and not (math.isfinite(value) and value > 0):
         raise UsageError(f"ppcnet: {name} must be > 0, got {value}")
+
+
+def _serve_port(port: int | None) -> None:
+    if port is not None and not 0 <= port <= 65535:
+        raise UsageError(f"ppcnet: --serve must be a port 0-65535, got {port}")
 
 
 MAX_GRID_ROWS = 10_000_000      # rows of a sampled grid, all nodes together (~0.6 GB of float64)
@@ -417,8 +427,7 @@ def cmd_run(args) -> int:
     _positive("--telemetry-rate", args.telemetry_rate)
     if args.lookahead is not None and not args.lookahead >= 0:
         raise UsageError(f"ppcnet: --lookahead must be >= 0, got {args.lookahead}")
-    if args.serve is not None and not 0 <= args.serve <= 65535:
-        raise UsageError(f"ppcnet: --serve must be a port 0-65535, got {args.serve}")
+    _serve_port(args.serve)
     try:
         link = parse_link(args.latency) if args.latency else LinkModel()
     except ValueError as exc:

@@ -120,3 +120,21 @@ def test_a_malformed_rejoin_state_is_one_line(state):
     assert proc.stderr.startswith("ppcnet agent 3: --rejoin: the state the monitor of run 'rj' "
                                   "gave for node 3 is malformed (")
     assert "Traceback" not in proc.stderr
+
+
+def test_bad_ports_and_timeouts_of_the_process_commands():
+    one_line(run("launch", PAPER, "--serve", "70000"), "ppcnet: --serve must be a port 0-65535, got 70000")
+    one_line(run("monitor", PAPER, "--run-name", "x", "--serve", "-1"),
+             "ppcnet: --serve must be a port 0-65535, got -1")
+    one_line(run("agent", PAPER, "--node", "1", "--run-name", "x", "--start-timeout", "-1"),
+             "ppcnet: --start-timeout must be > 0, got -1.0")
+    one_line(run("start", PAPER, "--run-name", "x", "--alive-timeout", "nan"),
+             "ppcnet: --alive-timeout must be > 0, got nan")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        one_line(run("monitor", PAPER, "--run-name", "x", "--serve", str(port)),
+                 f"ppcnet monitor: --serve {port}: port already in use on 127.0.0.1")
+        one_line(run("launch", PAPER, "--serve", str(port)),
+                 f"ppcnet launch: --serve {port}: port already in use on 127.0.0.1")

@@ -53,7 +53,7 @@ from ..transport.latency import LatencyModel, LinkModel
 from ..transport.zenoh import TransportError, ZenohTransport, make_config
 from .agent import Agent, Keys, build_agents
 from .inprocess import AgentTask, lag_stats, lag_summary, on_loop, run_precise
-from .run import _clean
+from .run import RunError, _clean, check_port, free_port
 
 #: liveliness lease (ms): how soon a stopped process is noticed
 LEASE_MS = 1000
@@ -384,6 +384,13 @@ def monitor_main(opts: MonitorOptions) -> dict:
         prepare_outputs((json_path, log_path, rrd_path))
     except OutputError as exc:
         raise ProcessError(str(exc)) from None
+    if opts.serve_port is not None:
+        if opts.serve_port == 0:
+            opts.serve_port = free_port()
+        try:
+            check_port(opts.serve_port)
+        except RunError as exc:
+            raise ProcessError(str(exc)) from None
     transport = open_transport(session_config(opts.connect, opts.listen, opts.zenoh_config))
     log = LineWriter(log_path)
     sink = RerunSink(sc, cert, rrd=rrd_path, serve_port=opts.serve_port, recording_id=opts.run,
@@ -596,7 +603,6 @@ class LaunchOptions:
 
 
 def launch_main(opts: LaunchOptions) -> int:
-    from .run import free_port
     sc = opts.scenario
     run = opts.run or f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     out = opts.out_dir or Path("runs") / run
@@ -605,6 +611,11 @@ def launch_main(opts: LaunchOptions) -> int:
                          zip(opts.outputs, ("summary.json", "events.jsonl", "recording.rrd"))])
     except OutputError as exc:
         raise ProcessError(str(exc)) from None
+    if opts.serve_port:                  # checked here too: the monitor's error would come late
+        try:
+            check_port(opts.serve_port)
+        except RunError as exc:
+            raise ProcessError(str(exc)) from None
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     router_cfg = make_config([endpoint], None, None, mode="router")
