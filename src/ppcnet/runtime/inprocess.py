@@ -32,10 +32,15 @@ class AgentTask:
         self.clock = clock
         self.lags: list[float] = []
         self._waiter: asyncio.Future | None = None
-        self.errors = 0
+        self._early: list | None = [] if not math.isfinite(clock.epoch) else None
 
     def on_sample(self, key: str, payload: bytes, wall: float) -> None:
         """On the loop thread: a payload that Zenoh received at ``wall``."""
+        if self._early is not None:
+            # before this agent knows the run's epoch (its start message may
+            # come after another agent's first broadcast): timed once it does
+            self._early.append((key, payload, wall))
+            return
         self.agent.on_payload(self.keys.node_of(key), payload, self.clock.to_sim(wall), wall)
         w = self._waiter
         if w is not None and not w.done():
@@ -48,6 +53,9 @@ class AgentTask:
         loop = asyncio.get_running_loop()
         agent, clock = self.agent, self.clock
         self.publish(agent.start())
+        early, self._early = self._early or [], None
+        for key, payload, wall in early:       # the epoch is known now
+            self.on_sample(key, payload, wall)
         while True:
             t_next = agent.next_wake()
             if t_next == math.inf:

@@ -1,0 +1,38 @@
+"""AgentTask, the wall-clock driver of one agent, without a network."""
+
+import asyncio
+import math
+import time
+
+from ppcnet.clock import ScaledWallClock
+from ppcnet.messages import BroadcastMsg, encode_broadcast
+from ppcnet.runtime.agent import Keys, build_agents
+from ppcnet.runtime.inprocess import AgentTask
+from ppcnet.transport.latency import LatencyModel, LinkModel
+
+
+def test_a_sample_that_arrives_before_the_start_is_timed_on_the_run_s_clock(paper):
+    # Across processes a broadcast can reach an agent before that agent's own
+    # start message (which carries the epoch): it must be timed against the
+    # epoch once known, not at -inf (which applied it at t = 0 and made a lag of inf).
+    async def main():
+        agent = build_agents(paper, LatencyModel(LinkModel(), {}, seed=0), 0.01, lookahead=0.05,
+                             nodes={1}, telemetry_wake_every=10)[1]
+        clock = ScaledWallClock(1.0, epoch=math.inf)
+        task = AgentTask(agent, Keys("t"), lambda key, payload: None, clock)
+        wall = time.monotonic()
+        task.on_sample("ppcnet/t/bcast/0", encode_broadcast(BroadcastMsg(0, 1, 0.02, 0.0099, wall)),
+                       wall)
+        assert agent.records == 0 and not agent.in_flight()
+        clock.epoch = wall - 0.5              # the run began 0.5 s before that arrival
+        runner = asyncio.ensure_future(task.run())
+        await asyncio.sleep(0)                # the task runs up to its first wait
+        try:
+            assert agent.records == 1
+            rec = agent.core.receptions[-1]
+            assert rec.senders == (0,) and abs(rec.t - 0.5) < 1e-9
+            assert all(math.isfinite(lag) for lag in task.lags)
+        finally:
+            runner.cancel()
+
+    asyncio.run(main())
