@@ -195,7 +195,7 @@ def cmd_agent(args) -> int:
     _positive("--telemetry-rate", args.telemetry_rate)
     _positive("--start-timeout", args.start_timeout)
     sc = load(args.scenario, args.overrides)
-    _grid_limit("--telemetry-rate", args.telemetry_rate, 1.0 / args.telemetry_rate, sc)
+    _telemetry_grid(args.telemetry_rate, sc)
     opts = AgentOptions(sc, args.node, _run_name(args.run_name), args.connect, args.listen,
                         args.zenoh_config, _link(args), args.seed, args.telemetry_rate,
                         args.start_timeout, args.rejoin)
@@ -214,7 +214,7 @@ def cmd_monitor(args) -> int:
     _positive("--start-timeout", args.start_timeout)
     _serve_port(args.serve)
     sc = load(args.scenario, args.overrides)
-    _grid_limit("--telemetry-rate", args.telemetry_rate, 1.0 / args.telemetry_rate, sc)
+    _telemetry_grid(args.telemetry_rate, sc)
     run = _run_name(args.run_name)
     opts = MonitorOptions(sc, run, Path(args.out) if args.out else Path("runs") / run,
                           args.json, args.log, args.rrd, args.serve, args.connect, args.listen,
@@ -243,7 +243,7 @@ def cmd_launch(args) -> int:
     _serve_port(args.serve)
     _link(args)
     sc = load(args.scenario, args.overrides)
-    _grid_limit("--telemetry-rate", args.telemetry_rate, 1.0 / args.telemetry_rate, sc)
+    _telemetry_grid(args.telemetry_rate, sc)
     child = ["--telemetry-rate", str(args.telemetry_rate), "--seed", str(args.seed)]
     if args.latency:
         child += ["--latency", args.latency]
@@ -339,7 +339,7 @@ def _serve_port(port: int | None) -> None:
         raise UsageError(f"ppcnet: --serve must be a port 0-65535, got {port}")
 
 
-MAX_GRID_ROWS = 10_000_000      # rows of a sampled grid, all nodes together (~0.6 GB of float64)
+MAX_GRID_ROWS = 10_000_000      # rows of a grid, all nodes together (telemetry: 8 float64 each, 0.64 GB)
 
 
 def _grid_limit(name: str, value: float, period: float, sc) -> None:
@@ -349,6 +349,10 @@ def _grid_limit(name: str, value: float, period: float, sc) -> None:
     if rows > MAX_GRID_ROWS:
         raise UsageError(f"ppcnet: {name} gives {rows:.3g} grid rows over {sc.horizon:g} s for "
                          f"{len(sc.graph.ids) + 1} nodes, at most {MAX_GRID_ROWS:.0e} (got {value:g})")
+
+
+def _telemetry_grid(rate: float, sc) -> None:
+    _grid_limit("--telemetry-rate", rate, 1.0 / rate, sc)
 
 
 def cmd_validate(args) -> int:
@@ -444,7 +448,7 @@ def cmd_run(args) -> int:
     if args.run_name is not None and not re.fullmatch(r"[A-Za-z0-9_-]+", args.run_name):
         raise UsageError(f"ppcnet: --run-name must match [A-Za-z0-9_-]+ (got {args.run_name!r})")
     sc = load(args.scenario, args.overrides)
-    _grid_limit("--telemetry-rate", args.telemetry_rate, 1.0 / args.telemetry_rate, sc)
+    _telemetry_grid(args.telemetry_rate, sc)
     edges = {(q, i) for q, i, _ in sc.graph.edges}
     for q, i in edge_links:
         if (q, i) not in edges:
