@@ -139,7 +139,7 @@ def format_summary(summary: dict, cert: Certificate | None = None) -> str:
         f"{_fmt(gap['overall'])} s",
         "",
         f"  {'node':>4} {'tx':>6} {'min gap [s]':>12} {'tau_q [s]':>10} {'max s_i':>10} "
-        f"{'sbar_i':>10} {'adverse':>8}",
+        f"{'sbar_i':>10} {'s/sbar':>9} {'adverse':>8}",
     ]
     taus = {}
     if cert:
@@ -151,7 +151,9 @@ def format_summary(summary: dict, cert: Certificate | None = None) -> str:
         tau = taus.get(node)
         lines.append(f"  {node:>4} {count:>6} {_fmt(gap['per_node'][node]):>12} "
                      f"{_fmt(None if tau is None or math.isinf(tau) else tau):>10} "
-                     f"{_fmt(s):>10} {_fmt(sbar):>10} {'' if adv is None else adv:>8}")
+                     f"{_fmt(s):>10} {_fmt(sbar):>10} "
+                     f"{'-' if s is None or not sbar else f'{s / sbar:.4g}':>9} "
+                     f"{'' if adv is None else adv:>8}")
     mn = summary["max_normalized"]
     le = summary["leader_error"]
     if cert:

@@ -60,3 +60,21 @@ def test_certify_prints_a_table(capsys):
     assert main(["certify", str(CONFIGS / "paper.yaml")]) == 0
     out = capsys.readouterr().out
     assert "sigma_min(W) = 0.5176381" in out and "D = 4" in out and "tau_0 = 0.02 s" in out
+
+
+def test_the_table_shows_how_close_s_comes_to_its_bound(paper, paper_trace):
+    from ppcnet.certificate import certify
+    from ppcnet.metrics import format_summary, summarize
+    from ppcnet.trace import sample_reference
+    cert = certify(paper)
+    summary = summarize(paper, cert, sample_reference(paper_trace), paper_trace.broadcasts,
+                        paper_trace.updates, "reference", 0.0)
+    table = format_summary(summary, cert).splitlines()
+    assert any(line.split()[-2:] == ["s/sbar", "adverse"] for line in table if line.strip())
+    # node, tx, min gap, tau_q, max s_i, sbar_i, s/sbar, adverse
+    rows = {line.split()[0]: line.split() for line in table if line.strip()[:1].isdigit()}
+    col = 6
+    for i in ("1", "2"):         # the followers that hear the leader: a 0.1 % margin
+        ratio = summary["max_s"][i] / cert.sbar[int(i)]
+        assert 0.998 < ratio < 1.0 and rows[i][col] == f"{ratio:.4g}"
+    assert rows["0"][col] == "-"
