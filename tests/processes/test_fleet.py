@@ -85,8 +85,9 @@ def test_a_killed_follower_rejoins(fleet_factory):
     kinds = [(f["node"], f["kind"]) for f in summary["faults"]]
     assert kinds == [(3, "lost"), (3, "rejoined")]
     rejoin = summary["rejoins"]["3"]
-    # the new process needs a moment to start (about 0.3 s wall, 1.5 s simulated here)
-    assert 12.0 <= rejoin["t"] < 17.0
+    # the new process needs a moment to start: 0.4-0.5 s wall (2 s simulated at time
+    # scale 5) in the runs here; allow up to 1.6 s wall on a slower machine
+    assert 12.0 <= rejoin["t"] < 20.0
     # it resumes from the last telemetry 3 published before the kill: telemetry
     # leaves in batches of 10 rows at 100 Hz, so up to 0.1 s simulated (plus
     # 3's own lag) can still have been unsent when it died
