@@ -106,6 +106,9 @@ def build_parser() -> argparse.ArgumentParser:
     def injected_args(p):
         p.add_argument("--latency", metavar="DELAY[,JITTER[,LOSS]]", default=None,
                        help="injected on every edge, receiving side, in simulated seconds")
+        p.add_argument("--edge-latency", action="append", default=[],
+                       metavar="FROM-TO=DELAY[,JITTER[,LOSS]]",
+                       help="injected on one edge instead of --latency, e.g. 0-1=0.05 (repeatable)")
         p.add_argument("--seed", type=int, default=0, help="seed of the injected latency model")
         p.add_argument("--telemetry-rate", type=float, default=100.0, metavar="HZ",
                        help="telemetry per simulated second (100)")
@@ -183,6 +186,25 @@ def _link(args):
         raise UsageError(f"ppcnet: --latency {exc} (got {args.latency!r})") from None
 
 
+def _edge_links(args, sc) -> dict:
+    """--edge-latency FROM-TO=DELAY[,JITTER[,LOSS]] items, each an edge of sc."""
+    from .transport.latency import parse_link
+    edge_links = {}
+    for item in args.edge_latency:
+        m = re.fullmatch(r"(\d+)-(\d+)=(.+)", item)
+        try:
+            if not m:
+                raise ValueError("must be FROM-TO=DELAY[,JITTER[,LOSS]], e.g. 0-1=0.05")
+            edge_links[int(m.group(1)), int(m.group(2))] = parse_link(m.group(3))
+        except ValueError as exc:
+            raise UsageError(f"ppcnet: --edge-latency {exc} (got {item!r})") from None
+    edges = {(q, i) for q, i, _ in sc.graph.edges}
+    for q, i in edge_links:
+        if (q, i) not in edges:
+            raise UsageError(f"ppcnet: --edge-latency {q}-{i}: no such edge in {args.scenario}")
+    return edge_links
+
+
 def _run_name(name):
     if name is not None and not re.fullmatch(r"[A-Za-z0-9_-]+", name):
         raise UsageError(f"ppcnet: --run-name must match [A-Za-z0-9_-]+ (got {name!r})")
@@ -198,7 +220,7 @@ def cmd_agent(args) -> int:
     _telemetry_grid(args.telemetry_rate, sc)
     opts = AgentOptions(sc, args.node, _run_name(args.run_name), args.connect, args.listen,
                         args.zenoh_config, _link(args), args.seed, args.telemetry_rate,
-                        args.start_timeout, args.rejoin)
+                        args.start_timeout, args.rejoin, edge_links=_edge_links(args, sc))
     try:
         return agent_main(opts)
     except ProcessError as exc:
@@ -219,7 +241,7 @@ def cmd_monitor(args) -> int:
     opts = MonitorOptions(sc, run, Path(args.out) if args.out else Path("runs") / run,
                           args.json, args.log, args.rrd, args.serve, args.connect, args.listen,
                           args.zenoh_config, args.telemetry_rate, args.start_timeout,
-                          link=_link(args), seed=args.seed)
+                          link=_link(args), seed=args.seed, edge_links=_edge_links(args, sc))
     try:
         summary = monitor_main(opts)
     except ProcessError as exc:
@@ -244,9 +266,12 @@ def cmd_launch(args) -> int:
     _link(args)
     sc = load(args.scenario, args.overrides)
     _telemetry_grid(args.telemetry_rate, sc)
+    _edge_links(args, sc)
     child = ["--telemetry-rate", str(args.telemetry_rate), "--seed", str(args.seed)]
     if args.latency:
         child += ["--latency", args.latency]
+    for item in args.edge_latency:
+        child += ["--edge-latency", item]
     mon = list(child)
     for flag, value in (("--json", args.json), ("--log", args.log), ("--rrd", args.rrd)):
         if value:
@@ -425,34 +450,18 @@ def cmd_run(args) -> int:
     from .metrics import format_summary
     from .runtime.run import RunError, RunOptions, execute
     from .scenario import load
-    from .transport.latency import LinkModel, parse_link
 
     _positive("--time-scale", args.time_scale)
     _positive("--telemetry-rate", args.telemetry_rate)
     if args.lookahead is not None and not args.lookahead >= 0:
         raise UsageError(f"ppcnet: --lookahead must be >= 0, got {args.lookahead}")
     _serve_port(args.serve)
-    try:
-        link = parse_link(args.latency) if args.latency else LinkModel()
-    except ValueError as exc:
-        raise UsageError(f"ppcnet: --latency {exc} (got {args.latency!r})") from None
-    edge_links = {}
-    for item in args.edge_latency:
-        m = re.fullmatch(r"(\d+)-(\d+)=(.+)", item)
-        try:
-            if not m:
-                raise ValueError("must be FROM-TO=DELAY[,JITTER[,LOSS]], e.g. 0-1=0.05")
-            edge_links[int(m.group(1)), int(m.group(2))] = parse_link(m.group(3))
-        except ValueError as exc:
-            raise UsageError(f"ppcnet: --edge-latency {exc} (got {item!r})") from None
+    link = _link(args)
     if args.run_name is not None and not re.fullmatch(r"[A-Za-z0-9_-]+", args.run_name):
         raise UsageError(f"ppcnet: --run-name must match [A-Za-z0-9_-]+ (got {args.run_name!r})")
     sc = load(args.scenario, args.overrides)
     _telemetry_grid(args.telemetry_rate, sc)
-    edges = {(q, i) for q, i, _ in sc.graph.edges}
-    for q, i in edge_links:
-        if (q, i) not in edges:
-            raise UsageError(f"ppcnet: --edge-latency {q}-{i}: no such edge in {args.scenario}")
+    edge_links = _edge_links(args, sc)
     opts = RunOptions(sc, clock=args.clock, time_scale=args.time_scale, link=link,
                       edge_links=edge_links, seed=args.seed,
                       telemetry_rate=args.telemetry_rate, out_dir=Path(args.out) if args.out else None,

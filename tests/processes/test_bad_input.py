@@ -138,3 +138,10 @@ def test_bad_ports_and_timeouts_of_the_process_commands():
                  f"ppcnet monitor: --serve {port}: port already in use on 127.0.0.1")
         one_line(run("launch", PAPER, "--serve", str(port)),
                  f"ppcnet launch: --serve {port}: port already in use on 127.0.0.1")
+
+
+def test_bad_edge_latency_of_the_process_commands():
+    one_line(run("agent", PAPER, "--node", "1", "--run-name", "x", "--edge-latency", "5-1=0.1"),
+             f"ppcnet: --edge-latency 5-1: no such edge in {PAPER}")
+    one_line(run("launch", PAPER, "--edge-latency", "0-1"),
+             "ppcnet: --edge-latency must be FROM-TO=DELAY[,JITTER[,LOSS]], e.g. 0-1=0.05 (got '0-1')")

@@ -223,3 +223,22 @@ def test_monitor_stops_cleanly_on_sigterm(fleet_factory):
     lines = (fleet.out / "events.jsonl").read_text().splitlines()
     assert all(json.loads(line) for line in lines)
     assert sum(1 for _ in RrdReader(str(fleet.out / "recording.rrd")).stream()) > 0
+
+
+def test_launch_injects_latency_on_one_edge(tmp_path):
+    out = tmp_path / "edge"
+    proc = subprocess.run([*PPCNET, "launch", PAPER, "--time-scale", "5", "--set", "horizon=4",
+                           "--edge-latency", "0-1=0.05,0.01", "--out", str(out),
+                           "--run-name", "edge-latency-test"], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["injected"]["edges"] == {"0->1": [0.05, 0.01, 0.0]}
+    recs = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    recs = [r for r in recs if r["type"] == "reception" and r["seq"] > 0]
+    on_edge = [r["latency_injected"] for r in recs if (r["sender"], r["node"]) == (0, 1)]
+    elsewhere = {r["latency_injected"] for r in recs if (r["sender"], r["node"]) != (0, 1)}
+    assert len(on_edge) > 50 and all(0.05 <= x <= 0.06 for x in on_edge)
+    assert elsewhere == {0.0}
+    # the delay is in the simulated reception instants too
+    assert min(r["t"] - r["t_sent"] for r in recs if (r["sender"], r["node"]) == (0, 1)) >= 0.05

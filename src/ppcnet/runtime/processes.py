@@ -53,7 +53,7 @@ from ..transport.latency import LatencyModel, LinkModel
 from ..transport.zenoh import TransportError, ZenohTransport, make_config
 from .agent import Agent, Keys, build_agents
 from .inprocess import AgentTask, lag_stats, lag_summary, on_loop, run_precise
-from .run import RunError, _clean, check_port, free_port
+from .run import RunError, _clean, check_port, free_port, injected_summary
 
 #: liveliness lease (ms): how soon a stopped process is noticed
 LEASE_MS = 1000
@@ -162,6 +162,7 @@ class AgentOptions:
     telemetry_rate: float = 100.0
     start_timeout: float = 30.0
     rejoin: bool = False
+    edge_links: dict = field(default_factory=dict)     # (from, to) -> LinkModel, over `link`
 
 
 def agent_main(opts: AgentOptions) -> int:
@@ -186,7 +187,7 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
     loop = asyncio.get_running_loop()
     stop, start = _control(loop, transport, keys)
     period = 1.0 / opts.telemetry_rate
-    latency = LatencyModel(opts.link, seed=opts.seed)
+    latency = LatencyModel(opts.link, dict(opts.edge_links), seed=opts.seed)
     rejoined = None
     if opts.rejoin:
         state = _query_state(transport, keys, node, opts.start_timeout)
@@ -370,6 +371,7 @@ class MonitorOptions:
     grace: float = 2.0          # wall seconds past the horizon to wait for lost nodes
     link: LinkModel = field(default_factory=LinkModel)   # what the agents inject (reported)
     seed: int = 0
+    edge_links: dict = field(default_factory=dict)       # the same, per edge (reported)
 
 
 def monitor_main(opts: MonitorOptions) -> dict:
@@ -546,8 +548,7 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
              "t_reached": sc.horizon if complete else monitor.t_reached,
              "faults": faults, "dropped_packets": dict(dropped),
              "lost_injected": sum(m.get("lost_injected", 0) for m in done_msgs.values()),
-             "injected": {"delay": opts.link.delay, "jitter": opts.link.jitter,
-                          "loss": opts.link.loss, "seed": opts.seed},
+             "injected": injected_summary(opts.link, opts.edge_links, opts.seed),
              "rejoins": {str(q): m["rejoined"] for q, m in done_msgs.items() if m.get("rejoined")}}
     if monitor.grid.count(0) == 0:
         raise ProcessError(f"no telemetry arrived for run '{opts.run}'")

@@ -124,12 +124,8 @@ def execute(opts: RunOptions) -> dict:
     monitor = Monitor(sc, cert, period, sink=sink, log=log)
     keys = Keys(run_name)
     progress = Progress(sc.horizon, opts.progress)
-    extra: dict = {"run": run_name, "injected": {"delay": opts.link.delay,
-                                                 "jitter": opts.link.jitter,
-                                                 "loss": opts.link.loss, "seed": opts.seed}}
-    if opts.edge_links:
-        extra["injected"]["edges"] = {f"{q}->{i}": [m.delay, m.jitter, m.loss]
-                                      for (q, i), m in sorted(opts.edge_links.items())}
+    extra: dict = {"run": run_name,
+                   "injected": injected_summary(opts.link, opts.edge_links, opts.seed)}
     try:
         if opts.clock == "virtual":
             from .virtual import run_virtual
@@ -202,6 +198,16 @@ async def _run_wall(agents, keys, transport, scale, monitor, progress, sink):
     sink.start_background()
     return await run_inprocess(agents, keys, transport, scale, monitor, progress=progress,
                                stop=stop)
+
+
+def injected_summary(link, edge_links: dict, seed: int) -> dict:
+    """The summary's "injected": the global link model, the seed and, when
+    there are any, the per-edge models as "from->to": [delay, jitter, loss]."""
+    out = {"delay": link.delay, "jitter": link.jitter, "loss": link.loss, "seed": seed}
+    if edge_links:
+        out["edges"] = {f"{q}->{i}": [m.delay, m.jitter, m.loss]
+                        for (q, i), m in sorted(edge_links.items())}
+    return out
 
 
 def _clean(x):
