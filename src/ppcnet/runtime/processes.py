@@ -528,6 +528,9 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
             while (not all(arrived(q, m) for q, m in done_msgs.items())
                    and time.monotonic() < deadline):
                 await asyncio.sleep(0.01)
+        elif not stop.is_set():
+            print(f"ppcnet monitor: no start message for run '{opts.run}' within "
+                  f"{opts.start_timeout:g} s; the summary has what arrived", file=sys.stderr)
     finally:
         token.undeclare()
         queryable.undeclare()
@@ -581,10 +584,21 @@ class Presence:
         self._sub.undeclare()
 
 
-def announce_start(put, run: str, time_scale: float) -> dict:
-    """Publish the start barrier: the common epoch, START_MARGIN from now."""
+def announce_start(put, run: str, time_scale: float, every: float = 0.05) -> dict:
+    """Publish the start barrier: the common epoch, START_MARGIN from now.
+
+    The same message is published again every ``every`` seconds until the
+    epoch: once (one fleet run in about forty) a monitor whose liveliness
+    token was already seen never received the single start message, most
+    likely because its subscription to ctl/start reached the router later
+    than its token. Repeats are harmless: the first one starts."""
     start = {"epoch_unix": time.time() + START_MARGIN, "time_scale": time_scale}
-    put(ctl(Keys(run), "start"), json.dumps(start).encode())
+    payload = json.dumps(start).encode()
+    key = ctl(Keys(run), "start")
+    put(key, payload)
+    while time.time() + every < start["epoch_unix"]:
+        time.sleep(every)
+        put(key, payload)
     return start
 
 
