@@ -588,7 +588,7 @@ def announce_start(put, run: str, time_scale: float, every: float = 0.05) -> dic
     """Publish the start barrier: the common epoch, START_MARGIN from now.
 
     The same message is published again every ``every`` seconds until the
-    epoch: once (one fleet run in about forty) a monitor whose liveliness
+    epoch: once in several hundred fleet runs, a monitor whose liveliness
     token was already seen never received the single start message, most
     likely because its subscription to ctl/start reached the router later
     than its token. Repeats are harmless: the first one starts."""
