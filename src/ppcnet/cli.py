@@ -457,8 +457,7 @@ def cmd_run(args) -> int:
         raise UsageError(f"ppcnet: --lookahead must be >= 0, got {args.lookahead}")
     _serve_port(args.serve)
     link = _link(args)
-    if args.run_name is not None and not re.fullmatch(r"[A-Za-z0-9_-]+", args.run_name):
-        raise UsageError(f"ppcnet: --run-name must match [A-Za-z0-9_-]+ (got {args.run_name!r})")
+    _run_name(args.run_name)
     sc = load(args.scenario, args.overrides)
     _telemetry_grid(args.telemetry_rate, sc)
     edge_links = _edge_links(args, sc)

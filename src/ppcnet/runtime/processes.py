@@ -44,7 +44,7 @@ import zenoh
 
 from ..certificate import certify
 from ..clock import ScaledWallClock
-from ..monitor import LineWriter, Monitor, OutputError, prepare_outputs
+from ..monitor import LineWriter, Monitor
 from ..node import FollowerCore
 from ..performance import rho
 from ..reference import law_of
@@ -53,7 +53,7 @@ from ..transport.latency import LatencyModel, LinkModel
 from ..transport.zenoh import TransportError, ZenohTransport, make_config
 from .agent import Agent, Keys, build_agents
 from .inprocess import AgentTask, lag_stats, lag_summary, on_loop, run_precise
-from .run import RunError, _clean, check_port, free_port, injected_summary
+from .run import RunError, _clean, free_port, injected_summary, output_paths, serve_port
 
 #: liveliness lease (ms): how soon a stopped process is noticed
 LEASE_MS = 1000
@@ -379,20 +379,12 @@ def monitor_main(opts: MonitorOptions) -> dict:
     sc = opts.scenario
     cert = certify(sc)
     out = opts.out_dir
-    json_path = opts.json_path or str(out / "summary.json")
-    log_path = opts.log_path or str(out / "events.jsonl")
-    rrd_path = opts.rrd_path or str(out / "recording.rrd")
     try:
-        prepare_outputs((json_path, log_path, rrd_path))
-    except OutputError as exc:
+        json_path, log_path, rrd_path = output_paths(out, opts.json_path, opts.log_path,
+                                                     opts.rrd_path)
+        opts.serve_port = serve_port(opts.serve_port)
+    except RunError as exc:
         raise ProcessError(str(exc)) from None
-    if opts.serve_port is not None:
-        if opts.serve_port == 0:
-            opts.serve_port = free_port()
-        try:
-            check_port(opts.serve_port)
-        except RunError as exc:
-            raise ProcessError(str(exc)) from None
     transport = open_transport(session_config(opts.connect, opts.listen, opts.zenoh_config))
     log = LineWriter(log_path)
     sink = RerunSink(sc, cert, rrd=rrd_path, serve_port=opts.serve_port, recording_id=opts.run,
@@ -621,16 +613,12 @@ def launch_main(opts: LaunchOptions) -> int:
     sc = opts.scenario
     run = opts.run or f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
     out = opts.out_dir or Path("runs") / run
-    try:     # checked here, before anything starts, as the monitor would
-        prepare_outputs([p or str(out / name) for p, name in
-                         zip(opts.outputs, ("summary.json", "events.jsonl", "recording.rrd"))])
-    except OutputError as exc:
+    try:     # checked here, before anything starts, as the monitor would (its error would come late)
+        output_paths(out, *opts.outputs)
+        if opts.serve_port:          # 0 is left to the monitor to choose
+            serve_port(opts.serve_port)
+    except RunError as exc:
         raise ProcessError(str(exc)) from None
-    if opts.serve_port:                  # checked here too: the monitor's error would come late
-        try:
-            check_port(opts.serve_port)
-        except RunError as exc:
-            raise ProcessError(str(exc)) from None
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     router_cfg = make_config([endpoint], None, None, mode="router")

@@ -63,6 +63,32 @@ def check_port(port: int) -> None:
             raise RunError(f"--serve {port}: port already in use on 127.0.0.1") from None
 
 
+OUTPUT_FILES = ("summary.json", "events.jsonl", "recording.rrd")
+
+
+def output_paths(out_dir: Path, json_path: str | None, log_path: str | None,
+                 rrd_path: str | None) -> tuple[str, str, str]:
+    """The summary, event log and recording of a run (the given paths, else
+    OUTPUT_FILES in out_dir), each checked writable before anything starts."""
+    paths = tuple(p or str(out_dir / name)
+                  for p, name in zip((json_path, log_path, rrd_path), OUTPUT_FILES))
+    try:
+        prepare_outputs(paths)
+    except OutputError as exc:
+        raise RunError(str(exc)) from None
+    return paths
+
+
+def serve_port(port: int | None) -> int | None:
+    """--serve: None (no live server), 0 (a free port, chosen here) or a port
+    that must be free on 127.0.0.1 (RunError otherwise)."""
+    if port == 0:
+        return free_port()
+    if port is not None:
+        check_port(port)
+    return port
+
+
 class Progress:
     """A progress bar on simulated time, on stderr when it is a terminal."""
 
@@ -94,17 +120,9 @@ def execute(opts: RunOptions) -> dict:
     stamp = time.strftime("%Y%m%d-%H%M%S")
     run_name = opts.run_name or f"{sc.name}-{stamp}"
     out_dir = opts.out_dir or Path("runs") / run_name
-    json_path = opts.json_path or str(out_dir / "summary.json")
-    log_path = opts.log_path or str(out_dir / "events.jsonl")
-    rrd_path = opts.rrd_path or str(out_dir / "recording.rrd")
-    try:
-        prepare_outputs((json_path, log_path, rrd_path))
-    except OutputError as exc:
-        raise RunError(str(exc)) from None
-    if opts.serve_port is not None:
-        if opts.serve_port == 0:
-            opts.serve_port = free_port()
-        check_port(opts.serve_port)
+    json_path, log_path, rrd_path = output_paths(out_dir, opts.json_path, opts.log_path,
+                                                 opts.rrd_path)
+    opts.serve_port = serve_port(opts.serve_port)
 
     from ..viewer import RerunSink
     try:
