@@ -164,15 +164,23 @@ async def run_inprocess(agents: dict[int, Agent], keys: Keys, transport, clock_s
             stopper.cancel()
     run_wall = time.perf_counter() - wall0
 
-    # wait (with a deadline) for the monitor to have every record the agents published
-    if monitor is not None and complete:
-        want_tel = sum(a.telemetry_rows for a in agents.values())
-        want_bc = sum(a.sent for a in agents.values())
+    # wait (with a deadline) until every broadcast has reached each of its
+    # receivers (held past the horizon, if it came after the receiver's end:
+    # the sequence numbers say so, lost injected samples included) and the
+    # monitor has every record the agents published
+    if complete:
+        edges = [(i, q) for i, a in agents.items() for q in a.in_neighbours if q in agents]
+
+        def drained() -> bool:
+            if not all(agents[i].last_seq(q) >= agents[q].core.seq for i, q in edges):
+                return False
+            if monitor is None:
+                return True
+            return (monitor.grid.total() >= sum(a.telemetry_rows for a in agents.values())
+                    and len(monitor.broadcasts) >= sum(a.sent for a in agents.values())
+                    and len(monitor.receptions) >= sum(a.records for a in agents.values()))
         deadline = time.monotonic() + drain_timeout
-        while time.monotonic() < deadline:
-            have_tel = monitor.grid.total()
-            if have_tel >= want_tel and len(monitor.broadcasts) >= want_bc:
-                break
+        while not drained() and time.monotonic() < deadline:
             await asyncio.sleep(0.01)
     return {
         "wall_time": run_wall,
