@@ -154,6 +154,8 @@ def format_summary(summary: dict, cert: Certificate | None = None) -> str:
                      f"{_fmt(s):>10} {_fmt(sbar):>10} "
                      f"{'-' if s is None or not sbar else f'{s / sbar:.4g}':>9} "
                      f"{'' if adv is None else adv:>8}")
+    lines.append("  (tx: broadcasts after t=0; tau_q: certified bound on the min gap; s/sbar: max s_i "
+                 "over its bound eq:sbar; adverse: receptions that raised s_i, eq:s_reset)")
     mn = summary["max_normalized"]
     le = summary["leader_error"]
     if cert:

@@ -143,7 +143,7 @@ def test_exponent_notation_is_a_number(capsys, tmp_path):
 
 def test_bad_options_are_one_line(capsys):
     code, _, err = run_cli(capsys, "simulate", str(CONFIGS / "paper.yaml"), "--rtol", "-1")
-    assert (code, err) == (2, "ppcnet: --rtol must be > 0, got -1.0\n")
+    assert (code, err) == (2, "ppcnet: --rtol must be in (0, 1) (got -1)\n")
     code, _, err = run_cli(capsys, "frobnicate")
     assert code == 2 and err.count("\n") == 1 and "invalid choice" in err
 
@@ -194,7 +194,7 @@ def test_secure_refuses_a_bad_port_or_host(capsys, tmp_path):
     paper = str(CONFIGS / "paper.yaml")
     base = ["secure", paper, "--run-name", "x", "--out", str(tmp_path / "s")]
     code, _, err = run_cli(capsys, *base, "--port", "99999")
-    assert (code, err) == (2, "ppcnet secure: --port must be 1-65535, got 99999\n")
+    assert (code, err) == (2, "ppcnet: --port must be a port 1-65535 (got 99999)\n")
     code, _, err = run_cli(capsys, *base, "--host", "bad host")
     assert (code, err) == (2, "ppcnet secure: --host must be an address or host name, e.g. "
                               "127.0.0.1 or [::1] (got 'bad host')\n")

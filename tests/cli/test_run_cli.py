@@ -40,9 +40,10 @@ def test_bad_run_options_are_one_line(capsys, tmp_path):
     assert code == 2 and err == ("ppcnet: --latency must be DELAY[,JITTER[,LOSS]] with numbers, "
                                  "e.g. 0.02,0.005,0.01 (got 'fast')\n")
     code = main(["run", PAPER, "--latency", "0.1,0,1.5", "--out", str(tmp_path)])
-    assert code == 2 and "0 <= loss < 1" in capsys.readouterr().err
+    assert (code, capsys.readouterr().err) == (
+        2, "ppcnet: --latency LOSS must be a probability, 0 <= LOSS < 1 (got '0.1,0,1.5')\n")
     code = main(["run", PAPER, "--time-scale", "0", "--out", str(tmp_path)])
-    assert (code, capsys.readouterr().err) == (2, "ppcnet: --time-scale must be > 0, got 0.0\n")
+    assert (code, capsys.readouterr().err) == (2, "ppcnet: --time-scale must be > 0 (got 0)\n")
 
 
 def test_a_serve_port_in_use_is_one_line(capsys, tmp_path):

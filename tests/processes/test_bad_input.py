@@ -123,13 +123,13 @@ def test_a_malformed_rejoin_state_is_one_line(state):
 
 
 def test_bad_ports_and_timeouts_of_the_process_commands():
-    one_line(run("launch", PAPER, "--serve", "70000"), "ppcnet: --serve must be a port 0-65535, got 70000")
+    one_line(run("launch", PAPER, "--serve", "70000"), "ppcnet: --serve must be a port 0-65535 (got 70000)")
     one_line(run("monitor", PAPER, "--run-name", "x", "--serve", "-1"),
-             "ppcnet: --serve must be a port 0-65535, got -1")
+             "ppcnet: --serve must be a port 0-65535 (got -1)")
     one_line(run("agent", PAPER, "--node", "1", "--run-name", "x", "--start-timeout", "-1"),
-             "ppcnet: --start-timeout must be > 0, got -1.0")
+             "ppcnet: --start-timeout must be > 0 (got -1)")
     one_line(run("start", PAPER, "--run-name", "x", "--alive-timeout", "nan"),
-             "ppcnet: --alive-timeout must be > 0, got nan")
+             "ppcnet: --alive-timeout must be a finite number (got nan)")
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         s.listen()

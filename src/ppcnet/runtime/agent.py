@@ -72,6 +72,7 @@ class Agent:
         self._last_seq = {q: -1 for q in self.in_neighbours}
         self.dropped: Counter[str] = Counter()
         self.lost_injected = 0
+        self.lost_injected_from: Counter[int] = Counter()  # the same per in-neighbour
         self.sent = 0
         self.records = 0                                  # reception records emitted
         self.telemetry_rows = 0                           # telemetry rows emitted
@@ -104,6 +105,7 @@ class Agent:
         delay = draw(self.latency.link(msg.sender, self.node), self.rng)
         if delay is None:
             self.lost_injected += 1
+            self.lost_injected_from[msg.sender] += 1
             return
         latency_wall = math.nan if wall_recv is None else wall_recv - msg.t_wall
         heapq.heappush(self._pending, (t_recv + delay, next(self._n), msg, latency_wall, delay))

@@ -53,7 +53,7 @@ from ..transport.latency import LatencyModel, LinkModel
 from ..transport.zenoh import TransportError, ZenohTransport, make_config
 from .agent import Agent, Keys, build_agents
 from .inprocess import AgentTask, lag_stats, lag_summary, on_loop, run_precise
-from .run import RunError, _clean, free_port, injected_summary, output_paths, serve_port
+from .run import RunError, _clean, free_port, injected_summary, run_outputs, serve_port
 
 #: liveliness lease (ms): how soon a stopped process is noticed
 LEASE_MS = 1000
@@ -378,26 +378,43 @@ def monitor_main(opts: MonitorOptions) -> dict:
     from ..viewer import RerunSink
     sc = opts.scenario
     cert = certify(sc)
-    out = opts.out_dir
+    # every check (outputs, --serve, the Zenoh session) before the folder is made
     try:
-        json_path, log_path, rrd_path = output_paths(out, opts.json_path, opts.log_path,
-                                                     opts.rrd_path)
+        outputs = run_outputs(sc.name, opts.run, opts.out_dir,
+                              (opts.json_path, opts.log_path, opts.rrd_path))
         opts.serve_port = serve_port(opts.serve_port)
     except RunError as exc:
         raise ProcessError(str(exc)) from None
     transport = open_transport(session_config(opts.connect, opts.listen, opts.zenoh_config))
-    log = LineWriter(log_path)
-    sink = RerunSink(sc, cert, rrd=rrd_path, serve_port=opts.serve_port, recording_id=opts.run,
-                     telemetry_rate=opts.telemetry_rate)
+    log = None
+    try:
+        json_path, log_path, rrd_path = outputs.make()
+        log = LineWriter(log_path)
+        sink = RerunSink(sc, cert, rrd=rrd_path, serve_port=opts.serve_port, recording_id=opts.run,
+                         telemetry_rate=opts.telemetry_rate)
+    except (RunError, OSError, RuntimeError, ValueError) as exc:
+        if log is not None:
+            log.close()
+        transport.close()
+        outputs.discard()
+        if isinstance(exc, OSError):
+            raise ProcessError(f"{log_path}: cannot write: {exc.strerror or exc}") from None
+        raise ProcessError(str(exc)) from None
     if sink.url:
         print(f"live viewer: rerun --connect {sink.url}", flush=True)
     monitor = Monitor(sc, cert, 1.0 / opts.telemetry_rate, sink=sink, log=log)
+    failed = False
     try:
         summary = asyncio.run(_monitor(opts, transport, monitor, sink))
+    except ProcessError:
+        failed = True
+        raise
     finally:
         transport.close()
         sink.close()
         log.close()
+        if failed:
+            outputs.discard()       # no summary (nothing arrived): no run to keep
     Path(json_path).write_text(json.dumps(_clean(summary), indent=2) + "\n")
     summary["_paths"] = {"summary": json_path, "events": log_path, "rrd": rrd_path}
     return summary
@@ -611,10 +628,9 @@ class LaunchOptions:
 
 def launch_main(opts: LaunchOptions) -> int:
     sc = opts.scenario
-    run = opts.run or f"{sc.name}-{time.strftime('%Y%m%d-%H%M%S')}"
-    out = opts.out_dir or Path("runs") / run
-    try:     # checked here, before anything starts, as the monitor would (its error would come late)
-        output_paths(out, *opts.outputs)
+    # checked here, before anything starts, as the monitor would (its error would come late)
+    try:
+        outputs = run_outputs(sc.name, opts.run, opts.out_dir, opts.outputs)
         if opts.serve_port:          # 0 is left to the monitor to choose
             serve_port(opts.serve_port)
     except RunError as exc:
@@ -624,6 +640,16 @@ def launch_main(opts: LaunchOptions) -> int:
     router_cfg = make_config([endpoint], None, None, mode="router")
     router_cfg.insert_json5("transport/link/tx/lease", str(LEASE_MS))
     router = open_transport(router_cfg)
+    try:
+        # the folder (a new runs/<run> unless --out) and the monitor's files, claimed here;
+        # the monitor is handed all three paths
+        json_path, log_path, rrd_path = outputs.make()
+    except RunError as exc:
+        router.close()
+        raise ProcessError(str(exc)) from None
+    run = opts.run or outputs.name
+    out = outputs.out_dir
+    monitor_outputs = ["--json", json_path, "--log", log_path, "--rrd", rrd_path]
     base = [sys.executable, "-m", "ppcnet"]
     common = [opts.scenario_path, *sum((["--set", o] for o in opts.overrides), []),
               "--run-name", run, "--connect", endpoint]
@@ -635,10 +661,10 @@ def launch_main(opts: LaunchOptions) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     presence = Presence(router.session, run)
     present = presence.present
-    code = 1
+    code = 2                        # until the monitor says otherwise: a launch that failed
     try:
         procs["monitor"] = subprocess.Popen(
-            [*base, "monitor", *common, "--out", str(out), *opts.monitor_args,
+            [*base, "monitor", *common, "--out", str(out), *opts.monitor_args, *monitor_outputs,
              *(["--serve", str(opts.serve_port)] if opts.serve_port is not None else [])],
             start_new_session=True)
         for q in [0, *sc.graph.ids]:
@@ -683,6 +709,8 @@ def launch_main(opts: LaunchOptions) -> int:
         router.close()
         for s, h in old.items():
             signal.signal(s, h)
+        if code == 2:
+            outputs.discard()       # the monitor wrote no summary: no run to keep
 
 
 def _stop_all(router, run: str, procs: dict, timeout: float = 1.2) -> None:

@@ -6,6 +6,7 @@ simulated seconds; reported separately from the measured network latency.
 
 from __future__ import annotations
 
+import math
 import random
 from dataclasses import dataclass, field
 
@@ -17,8 +18,13 @@ class LinkModel:
     loss: float = 0.0       # probability that a sample is dropped
 
     def __post_init__(self):
-        if self.delay < 0 or self.jitter < 0 or not 0 <= self.loss < 1:
-            raise ValueError("need delay >= 0, jitter >= 0, 0 <= loss < 1")
+        for name, value in (("DELAY", self.delay), ("JITTER", self.jitter), ("LOSS", self.loss)):
+            if not math.isfinite(value):
+                raise ValueError(f"{name} must be a finite number")
+        if self.delay < 0 or self.jitter < 0:
+            raise ValueError(f"{'DELAY' if self.delay < 0 else 'JITTER'} must be >= 0 (simulated seconds)")
+        if not 0 <= self.loss < 1:
+            raise ValueError("LOSS must be a probability, 0 <= LOSS < 1")
 
     @property
     def is_zero(self) -> bool:
@@ -26,7 +32,9 @@ class LinkModel:
 
 
 def parse_link(text: str) -> LinkModel:
-    """'DELAY[,JITTER[,LOSS]]' in simulated seconds and a probability."""
+    """'DELAY[,JITTER[,LOSS]]' in simulated seconds and a probability, each
+    finite (ValueError naming the part otherwise: a NaN or infinite delay
+    would pass every comparison and break the agents' reception queues)."""
     parts = [p.strip() for p in text.split(",")]
     if not 1 <= len(parts) <= 3 or any(p == "" for p in parts):
         raise ValueError("must be DELAY[,JITTER[,LOSS]], e.g. 0.02,0.005,0.01")
