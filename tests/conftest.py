@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -21,3 +22,36 @@ def paper():
 @pytest.fixture(scope="session")
 def paper_trace(paper):
     return simulate(paper)
+
+
+#: what a test session may write into the checkout: caches and the build
+_MAY_WRITE = {".git", ".venv", "__pycache__", ".pytest_cache", ".hypothesis", ".ruff_cache", "build"}
+
+
+def _checkout_files() -> dict[str, tuple[int, int]]:
+    """Every file of the checkout but caches and the build, with its size and mtime."""
+    out = {}
+    for folder, dirs, files in os.walk(ROOT):
+        dirs[:] = [d for d in dirs if d not in _MAY_WRITE and not d.endswith(".egg-info")]
+        for name in files:
+            path = os.path.join(folder, name)
+            try:
+                st = os.lstat(path)
+            except OSError:
+                continue
+            out[os.path.relpath(path, ROOT)] = (st.st_size, st.st_mtime_ns)
+    return out
+
+
+@pytest.fixture(scope="session", autouse=True)
+def nothing_written_into_the_checkout():
+    """Tests write only into tmp_path: a file that a test session adds to or
+    changes in the checkout (a runs/ folder, an output in the working
+    directory...) fails the session here, at its end."""
+    before = _checkout_files()
+    yield
+    after = _checkout_files()
+    new = sorted(set(after) - set(before))
+    changed = sorted(p for p in set(after) & set(before) if after[p] != before[p])
+    assert not new and not changed, (f"tests wrote into the checkout {ROOT}: new {new[:10]}, "
+                                     f"changed {changed[:10]}")

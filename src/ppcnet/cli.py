@@ -46,6 +46,15 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message):  # one line, exit 2, like every other error
         raise UsageError(f"{self.prog}: {message}")
 
+    def _get_values(self, action, arg_strings):
+        # Python 3.11's argparse drops a '--' given as an option's value (--grid=--) and
+        # hands the option [] instead of a number: check '--' as the value it is
+        if action.nargs is None and action.option_strings and arg_strings == ["--"]:
+            value = self._get_value(action, "--")
+            self._check_value(action, value)
+            return value
+        return super()._get_values(action, arg_strings)
+
 
 def _number(option: str, rule: str, ok, integer: bool = False):
     """An argparse type: a finite number (an integer) for which ok() holds,

@@ -14,6 +14,16 @@ from tests.processes.conftest import PPCNET
 PAPER = str(CONFIGS / "paper.yaml")
 
 
+@pytest.fixture(autouse=True)
+def in_tmp_path(tmp_path, monkeypatch):
+    """Every command runs in tmp_path: whatever one writes by default (runs/...) lands there."""
+    monkeypatch.chdir(tmp_path)
+    yield
+    leftover = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*"))
+    made = [p for p in leftover if p.split("/")[0] in ("runs", "x")]
+    assert not made, f"a failed command left {made}"
+
+
 def run(*args, timeout=30):
     return subprocess.run([*PPCNET, *args], capture_output=True, text=True, timeout=timeout)
 

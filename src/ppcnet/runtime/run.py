@@ -123,10 +123,13 @@ class Outputs:
         """RunError (one line naming the path) for an output that cannot be
         written or that would overwrite an earlier run's; creates nothing."""
         claimed = set(self._claimed())
+        redraw = self._new_name is not None and self.fixed_dir is None
         for p in self.paths:
             if p in (None, "-"):
                 continue
             self._existed[p] = os.path.lexists(p)
+            if p in claimed and self._existed[p] and redraw:
+                continue            # a generated name that is taken: make() draws another
             if p in claimed and self._existed[p]:
                 raise RunError(f"{os.path.dirname(p) or '.'}: already holds a run's outputs "
                                f"({os.path.basename(p)}); choose another --out or --run-name")

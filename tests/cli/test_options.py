@@ -1,0 +1,144 @@
+"""Every numeric option of every command: checked as it is parsed, one line
+``ppcnet: --OPTION must be RULE (got VALUE)``, exit 2, before anything runs."""
+
+import pytest
+
+from ppcnet import flow
+from ppcnet.cli import main, version_text
+from tests.conftest import CONFIGS
+
+PAPER = str(CONFIGS / "paper.yaml")
+
+# (command and its required arguments) for the options each one takes
+BASE = {
+    "simulate": ["simulate", PAPER],
+    "run": ["run", PAPER, "--clock", "wall"],
+    "agent": ["agent", PAPER, "--node", "1", "--run-name", "x"],
+    "monitor": ["monitor", PAPER, "--run-name", "x"],
+    "launch": ["launch", PAPER],
+    "start": ["start", PAPER, "--run-name", "x"],
+    "secure": ["secure", PAPER, "--run-name", "x", "--out", "s"],
+}
+
+# option, value, the line, the commands that take it
+CASES = [
+    ("--time-scale", "-1", "ppcnet: --time-scale must be > 0 (got -1)", ["run", "launch", "start"]),
+    ("--time-scale", "nan", "ppcnet: --time-scale must be a finite number (got nan)",
+     ["run", "launch", "start"]),
+    ("--time-scale", "1e400", "ppcnet: --time-scale must be a finite number (got 1e400)",
+     ["run", "launch", "start"]),
+    ("--time-scale", "fast", "ppcnet: --time-scale must be a number (got 'fast')", ["run", "launch"]),
+    ("--telemetry-rate", "inf", "ppcnet: --telemetry-rate must be a finite number (got inf)",
+     ["run", "agent", "monitor", "launch"]),
+    ("--telemetry-rate", "0", "ppcnet: --telemetry-rate must be > 0 (got 0)",
+     ["run", "agent", "monitor", "launch"]),
+    ("--lookahead", "nan", "ppcnet: --lookahead must be a finite number (got nan)", ["run"]),
+    ("--lookahead", "0", "ppcnet: --lookahead must be > 0 (got 0)", ["run"]),
+    ("--grid", "inf", "ppcnet: --grid must be a finite number (got inf)", ["simulate"]),
+    ("--grid", "-0.1", "ppcnet: --grid must be > 0 (got -0.1)", ["simulate"]),
+    ("--rtol", "nan", "ppcnet: --rtol must be a finite number (got nan)", ["simulate"]),
+    ("--rtol", "1", "ppcnet: --rtol must be in (0, 1) (got 1)", ["simulate"]),
+    ("--atol", "inf", "ppcnet: --atol must be a finite number (got inf)", ["simulate"]),
+    ("--atol", "0", "ppcnet: --atol must be > 0 (got 0)", ["simulate"]),
+    ("--start-timeout", "inf", "ppcnet: --start-timeout must be a finite number (got inf)",
+     ["agent", "monitor"]),
+    ("--start-timeout", "-1", "ppcnet: --start-timeout must be > 0 (got -1)", ["agent", "monitor"]),
+    ("--alive-timeout", "nan", "ppcnet: --alive-timeout must be a finite number (got nan)", ["start"]),
+    ("--seed", "1.5", "ppcnet: --seed must be an integer (got '1.5')",
+     ["run", "agent", "monitor", "launch"]),
+    ("--seed", "nan", "ppcnet: --seed must be an integer (got 'nan')", ["run", "launch"]),
+    ("--seed", "-3", "ppcnet: --seed must be an integer >= 0 (got -3)", ["run", "launch"]),
+    ("--serve", "70000", "ppcnet: --serve must be a port 0-65535 (got 70000)",
+     ["run", "monitor", "launch"]),
+    ("--serve", "inf", "ppcnet: --serve must be an integer (got 'inf')", ["run", "monitor", "launch"]),
+    ("--port", "0", "ppcnet: --port must be a port 1-65535 (got 0)", ["secure"]),
+    ("--port", "nan", "ppcnet: --port must be an integer (got 'nan')", ["secure"]),
+    ("--latency", "nan", "ppcnet: --latency DELAY must be a finite number (got 'nan')",
+     ["run", "agent", "monitor", "launch"]),
+    ("--latency", "inf", "ppcnet: --latency DELAY must be a finite number (got 'inf')",
+     ["run", "agent", "monitor", "launch"]),
+    ("--latency", "0.01,inf", "ppcnet: --latency JITTER must be a finite number (got '0.01,inf')",
+     ["run", "launch"]),
+    ("--latency", "-0.01", "ppcnet: --latency DELAY must be >= 0 (simulated seconds) (got '-0.01')",
+     ["run", "agent", "monitor", "launch"]),
+    ("--latency", "0,0,1", "ppcnet: --latency LOSS must be a probability, 0 <= LOSS < 1 "
+     "(got '0,0,1')", ["run", "agent", "monitor", "launch"]),
+    ("--latency", "0,0,-0.5", "ppcnet: --latency LOSS must be a probability, 0 <= LOSS < 1 "
+     "(got '0,0,-0.5')", ["run", "launch"]),
+    ("--latency", "0,0,nan", "ppcnet: --latency LOSS must be a finite number (got '0,0,nan')",
+     ["run", "launch"]),
+    ("--edge-latency", "0-1=nan", "ppcnet: --edge-latency DELAY must be a finite number "
+     "(got '0-1=nan')", ["run", "agent", "monitor", "launch"]),
+    ("--edge-latency", "0-1=0,0,2", "ppcnet: --edge-latency LOSS must be a probability, "
+     "0 <= LOSS < 1 (got '0-1=0,0,2')", ["run", "agent", "monitor", "launch"]),
+    ("--node", "-1", "ppcnet: --node must be an integer >= 0 (got -1)", ["agent"]),
+]
+
+PARAMS = [(cmd, opt, value, line) for opt, value, line, cmds in CASES for cmd in cmds]
+
+
+@pytest.mark.parametrize("cmd, option, value, line", PARAMS,
+                         ids=[f"{c}{o}={v}" for c, o, v, _ in PARAMS])
+def test_each_bad_number_is_one_line_in_every_command(tmp_path, monkeypatch, capsys,
+                                                      cmd, option, value, line):
+    monkeypatch.chdir(tmp_path)
+    argv = [*BASE[cmd], f"{option}={value}"]
+    if option == "--node":
+        argv = [a for a in BASE[cmd] if a not in ("--node", "1")] + [option, value]
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert (out, err) == ("", line + "\n")
+    assert list(tmp_path.iterdir()) == []             # nothing made, nothing started
+
+
+def test_separate_values_work_the_same(capsys):
+    # --opt VALUE as well as --opt=VALUE; argparse takes "-1" as a value
+    assert main(["run", PAPER, "--time-scale", "-1"]) == 2
+    assert capsys.readouterr().err == "ppcnet: --time-scale must be > 0 (got -1)\n"
+
+
+def test_time_scale_is_for_the_wall_clock_only(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", PAPER, "--clock", "virtual", "--time-scale", "5"]) == 2
+    assert capsys.readouterr().err == ("ppcnet: --time-scale applies to the wall clock only; "
+                                       "--clock virtual runs as fast as it computes "
+                                       "(got --time-scale 5)\n")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_bare_ppcnet_lists_its_commands(capsys):
+    assert main([]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.startswith("usage: ppcnet [-h] [--version] COMMAND ...")
+    for cmd in ("validate", "certify", "simulate", "run", "agent", "monitor", "launch",
+                "start", "secure", "router", "example"):
+        assert f"\n    {cmd} " in err
+
+
+def test_help_shows_the_defaults(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["run", "--help"])
+    assert exit_.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())
+    for shown in ("telemetry per simulated second (default: 100.0)",
+                  "seed of the injected latency model (default: 0)",
+                  "(default: wall)", "(default: 1, real time; the wall clock only)",
+                  "(default: none)"):
+        assert shown in text
+    with pytest.raises(SystemExit):
+        main(["agent", "--help"])
+    assert "exit if no start arrives within S wall seconds (default: 30.0)" in " ".join(
+        capsys.readouterr().out.split())
+
+
+def test_version_says_whether_the_c_kernel_is_used(capsys, monkeypatch):
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0
+    out = capsys.readouterr().out
+    assert out == version_text() + "\n"
+    if flow._c_step is not None:
+        assert out.startswith("ppcnet 0.1.0 (C kernel ppcnet._flowc in use; Python ")
+    monkeypatch.setattr(flow, "_c_step", None)
+    assert version_text().startswith("ppcnet 0.1.0 (C kernel ppcnet._flowc not built: "
+                                     "pure-Python flow (same results, slower); Python ")
