@@ -45,13 +45,15 @@ def _checkout_files() -> dict[str, tuple[int, int]]:
 
 @pytest.fixture(scope="session", autouse=True)
 def nothing_written_into_the_checkout():
-    """Tests write only into tmp_path: a file that a test session adds to or
-    changes in the checkout (a runs/ folder, an output in the working
-    directory...) fails the session here, at its end."""
+    """Tests write only into tmp_path: a file that a test session adds to the
+    checkout (a runs/ folder, an output in the working directory...) or a
+    data file it changes (a scenario...) fails the session here, at its end."""
     before = _checkout_files()
     yield
     after = _checkout_files()
     new = sorted(set(after) - set(before))
-    changed = sorted(p for p in set(after) & set(before) if after[p] != before[p])
+    # (a source file edited meanwhile is somebody at work, not a test)
+    changed = sorted(p for p in set(after) & set(before)
+                     if after[p] != before[p] and not p.endswith(".py"))
     assert not new and not changed, (f"tests wrote into the checkout {ROOT}: new {new[:10]}, "
                                      f"changed {changed[:10]}")

@@ -307,6 +307,13 @@ def _edge_links(args, sc) -> dict:
     return edge_links
 
 
+def _no_stdout_json(args) -> None:
+    """monitor and launch write their summary to a file (stdout has the table)."""
+    if args.json == "-":
+        raise UsageError(f"ppcnet {args.command}: --json must be a file here; '-' (stdout) is for "
+                         "run and simulate (got '-')")
+
+
 def _run_name(name):
     if name is not None and not re.fullmatch(r"[A-Za-z0-9_-]+", name):
         raise UsageError(f"ppcnet: --run-name must match [A-Za-z0-9_-]+ (got {name!r})")
@@ -334,6 +341,7 @@ def cmd_monitor(args) -> int:
     from .runtime.processes import MonitorOptions, ProcessError, monitor_main
     from .scenario import load
     run = _run_name(args.run_name)
+    _no_stdout_json(args)
     sc = load(args.scenario, args.overrides)
     _telemetry_grid(args.telemetry_rate, sc)
     opts = MonitorOptions(sc, run, Path(args.out) if args.out else Path("runs") / run,
@@ -358,6 +366,7 @@ def cmd_launch(args) -> int:
     from .runtime.processes import LaunchOptions, ProcessError, launch_main
     from .scenario import load
     run = _run_name(args.run_name)
+    _no_stdout_json(args)
     sc = load(args.scenario, args.overrides)
     _telemetry_grid(args.telemetry_rate, sc)
     edge_links = _edge_links(args, sc)

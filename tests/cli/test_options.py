@@ -142,3 +142,12 @@ def test_version_says_whether_the_c_kernel_is_used(capsys, monkeypatch):
     monkeypatch.setattr(flow, "_c_step", None)
     assert version_text().startswith("ppcnet 0.1.0 (C kernel ppcnet._flowc not built: "
                                      "pure-Python flow (same results, slower); Python ")
+
+
+@pytest.mark.parametrize("cmd", ["monitor", "launch"])
+def test_monitor_and_launch_write_their_summary_to_a_file(tmp_path, monkeypatch, capsys, cmd):
+    monkeypatch.chdir(tmp_path)
+    assert main([*BASE[cmd], "--json", "-"]) == 2
+    assert capsys.readouterr().err == (f"ppcnet {cmd}: --json must be a file here; '-' (stdout) is "
+                                       "for run and simulate (got '-')\n")
+    assert list(tmp_path.iterdir()) == []             # before: a file named '-' after the run
