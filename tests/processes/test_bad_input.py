@@ -14,6 +14,16 @@ from tests.processes.conftest import PPCNET
 PAPER = str(CONFIGS / "paper.yaml")
 
 
+@pytest.fixture(autouse=True)
+def in_tmp_path(tmp_path, monkeypatch):
+    """Every command runs in tmp_path: whatever one writes by default (runs/...) lands there."""
+    monkeypatch.chdir(tmp_path)
+    yield
+    leftover = sorted(str(p.relative_to(tmp_path)) for p in tmp_path.rglob("*"))
+    made = [p for p in leftover if p.split("/")[0] in ("runs", "x")]
+    assert not made, f"a failed command left {made}"
+
+
 def run(*args, timeout=30):
     return subprocess.run([*PPCNET, *args], capture_output=True, text=True, timeout=timeout)
 
@@ -123,13 +133,13 @@ def test_a_malformed_rejoin_state_is_one_line(state):
 
 
 def test_bad_ports_and_timeouts_of_the_process_commands():
-    one_line(run("launch", PAPER, "--serve", "70000"), "ppcnet: --serve must be a port 0-65535, got 70000")
+    one_line(run("launch", PAPER, "--serve", "70000"), "ppcnet: --serve must be a port 0-65535 (got 70000)")
     one_line(run("monitor", PAPER, "--run-name", "x", "--serve", "-1"),
-             "ppcnet: --serve must be a port 0-65535, got -1")
+             "ppcnet: --serve must be a port 0-65535 (got -1)")
     one_line(run("agent", PAPER, "--node", "1", "--run-name", "x", "--start-timeout", "-1"),
-             "ppcnet: --start-timeout must be > 0, got -1.0")
+             "ppcnet: --start-timeout must be > 0 (got -1)")
     one_line(run("start", PAPER, "--run-name", "x", "--alive-timeout", "nan"),
-             "ppcnet: --alive-timeout must be > 0, got nan")
+             "ppcnet: --alive-timeout must be a finite number (got nan)")
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         s.listen()
