@@ -20,6 +20,13 @@ u8 kind, u32 node id, u16 count) followed by ``count`` fixed rows, the
 fields of ``Telemetry`` (8 x f64) and ``ReceptionRecord`` (f64 t, u32 sender,
 u64 seq, f64 t_sent, u8 adverse, 6 x f64). Telemetry is not control traffic
 and is never counted as a transmission.
+
+Every put carries a Zenoh encoding: ``zenoh/bytes`` with the schema
+``ppcnet.bcast.v1``, ``ppcnet.telemetry.v1`` or ``ppcnet.reception.v1``
+(the version is VERSION) for these structs, ``application/json`` for the
+``ctl/*`` messages and the monitor's ``state/<node>`` replies. The complete
+reference, for clients in other languages, is docs/wire.md (a test checks it
+against the constants here).
 """
 
 from __future__ import annotations
@@ -38,6 +45,21 @@ _RECEP_ROW = struct.Struct("<dIQdBdddddd")
 MAX_BATCH = 4096
 
 BROADCAST_SIZE = _BCAST.size
+
+#: Zenoh encodings (as strings, so that this module needs no zenoh import)
+ENCODING_BROADCAST = f"zenoh/bytes;ppcnet.bcast.v{VERSION}"
+ENCODING_TELEMETRY = f"zenoh/bytes;ppcnet.telemetry.v{VERSION}"
+ENCODING_RECEPTION = f"zenoh/bytes;ppcnet.reception.v{VERSION}"
+ENCODING_JSON = "application/json"
+_ENCODING_OF_KIND = {"bcast": ENCODING_BROADCAST, "telemetry": ENCODING_TELEMETRY,
+                     "event": ENCODING_RECEPTION}
+
+
+def encoding_of_key(key: str) -> str:
+    """The encoding of what is published on ``key``: by its kind chunk
+    (``.../<kind>/<node>``), JSON for everything else (``ctl/*``)."""
+    chunks = key.split("/")
+    return _ENCODING_OF_KIND.get(chunks[-2], ENCODING_JSON) if len(chunks) >= 2 else ENCODING_JSON
 MAX_NODE_ID = 2**32 - 1
 
 

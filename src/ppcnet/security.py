@@ -8,13 +8,18 @@
   and enforcing an access-control list: every participant may subscribe,
   query and receive everything of the run, but may publish only on its own
   keys (agent q: ``bcast/q``, ``telemetry/q``, ``event/q``, ``ctl/end/q``,
-  ``ctl/done/q``, token ``alive/q``; the monitor: token ``alive/monitor``;
-  ``control``: ``ctl/start``, ``ctl/stop``). A put outside them is dropped by
-  the router;
-* ``agent<q>.json5``, ``monitor.json5``, ``control.json5``: clients of that
-  router with their credentials (and the CA to check its certificate).
+  ``ctl/done/q``, token ``alive/q``; the monitor: token ``alive/monitor``
+  and the queryable ``state/*``; ``control``: ``ctl/start``, ``ctl/stop``
+  and the queryable ``ctl/start``); ``watcher`` may only listen. A put
+  outside them is dropped by the router, and nothing of the run reaches a
+  session without credentials (it cannot even connect);
+* ``agent<q>.json5``, ``monitor.json5``, ``control.json5``, ``watcher.json5``:
+  clients of that router with their credentials (and the CA to check its
+  certificate).
 
 The files are plain Zenoh configuration: pass them with ``--zenoh-config``.
+``ppcnet launch`` writes the same files for each run into a private
+temporary folder (mode 0700) and deletes them at the end.
 """
 
 from __future__ import annotations
@@ -28,8 +33,9 @@ from .scenario import Scenario
 
 ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
-LISTENING = ["declare_subscriber", "declare_liveliness_subscriber", "query", "liveliness_query",
-             "reply", "declare_queryable"]
+LISTENING = ["declare_subscriber", "declare_liveliness_subscriber", "query", "liveliness_query"]
+#: who may declare a queryable and reply on it
+ANSWERS = {"monitor": ["state/*"], "control": ["ctl/start"]}
 
 
 def own_keys(run: str, who: str) -> list[str]:
@@ -38,6 +44,8 @@ def own_keys(run: str, who: str) -> list[str]:
         return [f"{base}/alive/monitor"]
     if who == "control":
         return [f"{base}/ctl/start", f"{base}/ctl/stop"]
+    if who == "watcher":
+        return []
     q = who.removeprefix("agent")
     return [f"{base}/bcast/{q}", f"{base}/telemetry/{q}", f"{base}/event/{q}",
             f"{base}/ctl/end/{q}", f"{base}/ctl/done/{q}", f"{base}/alive/{q}"]
@@ -53,10 +61,19 @@ def access_control(run: str, participants: list[str]) -> dict:
     subjects = [{"id": "everyone"}]
     policies = [{"rules": ["receive", "listen"], "subjects": ["everyone"]}]
     for who in participants:
-        rules.append({"id": f"publish-{who}", "permission": "allow", "flows": ["ingress"],
-                      "messages": ["put", "liveliness_token"], "key_exprs": own_keys(run, who)})
-        subjects.append({"id": who, "usernames": [who]})
-        policies.append({"rules": [f"publish-{who}"], "subjects": [who]})
+        mine = []
+        if own_keys(run, who):
+            rules.append({"id": f"publish-{who}", "permission": "allow", "flows": ["ingress"],
+                          "messages": ["put", "liveliness_token"], "key_exprs": own_keys(run, who)})
+            mine.append(f"publish-{who}")
+        if who in ANSWERS:
+            rules.append({"id": f"answer-{who}", "permission": "allow", "flows": ["ingress"],
+                          "messages": ["declare_queryable", "reply"],
+                          "key_exprs": [f"ppcnet/{run}/{k}" for k in ANSWERS[who]]})
+            mine.append(f"answer-{who}")
+        if mine:
+            subjects.append({"id": who, "usernames": [who]})
+            policies.append({"rules": mine, "subjects": [who]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
 
@@ -66,7 +83,8 @@ def write_secure_configs(sc: Scenario, run: str, out: Path, host: str, port: int
     """Write the files described above; ``tls`` is (CA certificate, router
     certificate, router key) paths. Returns {name: path}."""
     out.mkdir(parents=True, exist_ok=True)
-    participants = [f"agent{q}" for q in [LEADER, *sc.graph.ids]] + ["monitor", "control"]
+    participants = [f"agent{q}" for q in [LEADER, *sc.graph.ids]] + ["monitor", "control",
+                                                                      "watcher"]
     passwords = {who: secrets.token_urlsafe(18) for who in participants}
     users = out / "users.txt"
     users.write_text("".join(f"{who}:{pw}\n" for who, pw in passwords.items()))

@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from ppcnet.runtime.processes import Presence, announce_start
+from ppcnet.runtime.processes import Presence, StartBarrier
 from ppcnet.runtime.run import free_port
 from ppcnet.transport.zenoh import make_config
 from tests.conftest import CONFIGS
@@ -62,6 +62,7 @@ class Fleet:
         assert "listening" in self.procs["router"].stdout.readline()
         self.session = zenoh.open(make_config(None, [self.endpoint], None, mode="client"))
         self.presence = Presence(self.session, run)
+        self.barrier = StartBarrier(self.session, run)
         common = [self.scenario, *self.overrides, "--run-name", run, "--connect", self.endpoint]
         self.common = common
         self.procs["monitor"] = subprocess.Popen(
@@ -79,7 +80,7 @@ class Fleet:
     def start(self, time_scale: float):
         wait_for(lambda: {"monitor", *map(str, self.nodes)} <= self.presence.present, 30,
                  "every process to be alive")
-        start = announce_start(self.session.put, self.run, time_scale)
+        start = self.barrier.announce(time_scale)
         self.epoch, self.scale = start["epoch_unix"], time_scale
         return start
 
@@ -94,6 +95,7 @@ class Fleet:
 
     def close(self):
         stop_processes(self.procs.values())
+        self.barrier.close()
         self.presence.close()
         self.session.close()
 

@@ -6,6 +6,7 @@ import signal
 import subprocess
 import time
 
+import pyarrow as pa
 import pytest
 from rerun.chunk import RrdReader
 
@@ -13,6 +14,26 @@ from tests.conftest import CONFIGS
 from tests.processes.conftest import PPCNET, pids_of, wait_for
 
 PAPER = str(CONFIGS / "paper.yaml")
+
+
+def fault_rows(rrd) -> list[tuple[str, str, float]]:
+    """(entity, text, sim_time s) of every row logged under /faults."""
+    rows = []
+    for chunk in RrdReader(str(rrd)).stream():
+        if not chunk.entity_path.startswith("/faults"):
+            continue
+        batch = chunk.to_record_batch()
+        times = batch.column("sim_time").cast(pa.int64()).to_pylist()
+        for text, t in zip(batch.column("TextLog:text").to_pylist(), times):
+            rows.append((chunk.entity_path, text[0], t / 1e9))
+    return sorted(rows, key=lambda r: r[2])
+
+
+def faults_as_logged(summary) -> list[tuple[str, str]]:
+    """The summary's faults as the sink logs them."""
+    what = {"lost": "lost liveliness", "rejoined": "rejoined"}
+    return [(f"/faults/node_{f['node']}", f"node {f['node']}: {what[f['kind']]}")
+            for f in summary["faults"]]
 
 
 @pytest.fixture(scope="module")
@@ -52,6 +73,15 @@ def test_launch_leaves_no_process_and_readable_files(launched):
     assert sum(1 for _ in RrdReader(str(out / "recording.rrd")).stream()) > 0
 
 
+def test_a_clean_launch_records_no_fault(launched):
+    # the tokens vanish at the end of a clean run, after each node's done message
+    # or before it (other keys, other threads): neither is a fault, in the
+    # summary or in the recording
+    _, summary, out = launched
+    assert summary["faults"] == []
+    assert fault_rows(out / "recording.rrd") == []
+
+
 def test_a_killed_follower_is_detected_and_the_run_completes(fleet_factory):
     fleet = fleet_factory("kill-test")
     fleet.start(time_scale=5)
@@ -70,6 +100,10 @@ def test_a_killed_follower_is_detected_and_the_run_completes(fleet_factory):
     assert all(n > 900 for n in others.values())
     assert summary["transmissions"]["per_node"]["3"] < 400
     assert summary["complete"] is False and code == 130
+    # the recording shows the same fault, at the same simulated time, and no other
+    [(entity, text, t)] = fault_rows(fleet.out / "recording.rrd")
+    assert (entity, text) == ("/faults/node_3", "node 3: lost liveliness")
+    assert abs(t - fault["t_sim"]) < 1e-6
 
 
 def test_a_killed_follower_rejoins(fleet_factory):
@@ -84,6 +118,7 @@ def test_a_killed_follower_rejoins(fleet_factory):
     code, out, err, summary = fleet.monitor_result()
     kinds = [(f["node"], f["kind"]) for f in summary["faults"]]
     assert kinds == [(3, "lost"), (3, "rejoined")]
+    assert [r[:2] for r in fault_rows(fleet.out / "recording.rrd")] == faults_as_logged(summary)
     rejoin = summary["rejoins"]["3"]
     # the new process needs a moment to start: 0.4-0.5 s wall (2 s simulated at time
     # scale 5) in the runs here; allow up to 1.6 s wall on a slower machine

@@ -7,7 +7,7 @@ import time
 import pytest
 import zenoh
 
-from ppcnet.runtime.processes import START_MARGIN, Start, announce_start, parse_done
+from ppcnet.runtime.processes import Start, parse_done
 from tests.processes.conftest import wait_for
 from tests.runtime.test_virtual import garbage_mix
 
@@ -74,11 +74,3 @@ def test_a_final_report_is_checked_field_by_field():
     nan = json.dumps({**good, "lag": {"p99": float("nan"), "max": 1.0}}).encode()
     with pytest.raises(ValueError):
         parse_done(nan, 3, nodes)
-
-
-def test_the_start_is_published_again_until_the_epoch():
-    puts = []
-    start = announce_start(lambda key, payload: puts.append((key, payload, time.time())), "rs", 2.0)
-    assert {(k, p) for k, p, _ in puts} == {("ppcnet/rs/ctl/start", json.dumps(start).encode())}
-    assert len(puts) >= START_MARGIN / 0.05 - 2            # every 50 ms until the epoch
-    assert puts[-1][2] <= start["epoch_unix"] <= puts[-1][2] + 0.1

@@ -31,9 +31,12 @@ import asyncio
 import json
 import math
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
+import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -44,11 +47,13 @@ import zenoh
 
 from ..certificate import certify
 from ..clock import ScaledWallClock
+from ..messages import ENCODING_JSON
 from ..monitor import LineWriter, Monitor
 from ..node import FollowerCore
 from ..performance import rho
 from ..reference import law_of
 from ..scenario import Scenario
+from ..security import write_secure_configs
 from ..transport.latency import LatencyModel, LinkModel
 from ..transport.zenoh import TransportError, ZenohTransport, make_config
 from .agent import Agent, Keys, build_agents
@@ -59,6 +64,13 @@ from .run import RunError, _clean, free_port, injected_summary, output_paths, se
 LEASE_MS = 1000
 #: the start epoch lies this far in the future when announced (s)
 START_MARGIN = 0.5
+#: a process's get on ctl/start waits this long (s) for an answer, then asks again
+FETCH_TIMEOUT = 5.0
+#: ... and asks again this soon (s) when no queryable answered at all
+FETCH_RETRY = 0.1
+#: a vanished token becomes a fault when no done message of its node follows
+#: within this many wall seconds (the two travel on different keys)
+LOSS_SETTLE = 0.3
 #: at the end, the longest wait (wall s) for samples and records still in transit
 DRAIN_TIMEOUT = 10.0
 #: the interpreter's GIL switch interval in agent processes (default 5 ms)
@@ -108,11 +120,22 @@ def epoch_to_monotonic(epoch_unix: float) -> float:
 
 
 class Start:
-    """Waits for the start message (thread-safe: set from a Zenoh thread)."""
+    """Waits for the start message (thread-safe: set from a Zenoh thread).
+
+    Two ways in, the first one wins: the message published on ``ctl/start``
+    (subscribed to before the liveliness token), and ``fetch``, a get on the
+    queryable that the launcher or ``ppcnet start`` declares on ``ctl/start``
+    (a StartBarrier), asked again until answered: a process whose
+    subscription reached the router too late for the publication is
+    answered by the queryable, which holds a query made before the start is
+    known and answers it when it is."""
 
     def __init__(self, loop: asyncio.AbstractEventLoop):
         self.loop = loop
         self.future: asyncio.Future = loop.create_future()
+        self._have = threading.Event()
+        self._cancel = zenoh.CancellationToken()
+        self._thread: threading.Thread | None = None
 
     def on_sample(self, key: str, payload: bytes, wall: float) -> None:
         try:
@@ -122,11 +145,34 @@ class Start:
             return
         if not (math.isfinite(epoch) and math.isfinite(scale) and scale > 0):
             return                 # a malformed start message: wait for a valid one
+        self._have.set()
         self.loop.call_soon_threadsafe(self._set, (epoch, scale))
 
     def _set(self, value) -> None:
         if not self.future.done():
             self.future.set_result(value)
+
+    def fetch(self, session: zenoh.Session, key: str, who) -> None:
+        """Ask the ``ctl/start`` queryable (``?who=<who>``) from a thread until
+        it answers, the message arrives, or close()."""
+        def ask() -> None:
+            while not (self._have.is_set() or self._cancel.is_cancelled):
+                try:
+                    for reply in session.get(f"{key}?who={who}", timeout=FETCH_TIMEOUT,
+                                             cancellation_token=self._cancel):
+                        if reply.ok is not None:
+                            self.on_sample(key, reply.ok.payload.to_bytes(), 0.0)
+                except Exception:  # noqa: BLE001 - the session is closing
+                    return
+                # no queryable yet (the get ends at once) or no answer in time: ask again
+                self._have.wait(FETCH_RETRY)
+        self._thread = threading.Thread(target=ask, name="ppcnet-start-fetch", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._cancel.cancel()
+        if self._thread is not None:
+            self._thread.join(2.0)
 
 
 def _control(loop, transport: ZenohTransport, keys: Keys) -> tuple[asyncio.Event, "Start"]:
@@ -228,6 +274,7 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
         if opts.rejoin:
             clock.time_scale, clock.epoch = scale, epoch_to_monotonic(epoch)
         else:
+            start.fetch(transport.session, ctl(keys, "start"), node)
             waiter = asyncio.ensure_future(stop.wait())
             done, _ = await asyncio.wait({start.future, waiter}, timeout=opts.start_timeout,
                                          return_when=asyncio.FIRST_COMPLETED)
@@ -267,6 +314,7 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
         transport.put(ctl(keys, f"done/{node}"), json.dumps(_clean(done_msg)).encode())
         return 0 if complete else 130
     finally:
+        start.close()
         token.undeclare()
 
 
@@ -426,10 +474,29 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
     for kind in ("bcast", "telemetry", "event"):
         transport.subscribe(f"{keys.prefix}/{keys.run}/{kind}/*", on_loop(loop, on_data))
 
+    # A vanished token is a fault unless its node has finished: a token deleted after
+    # the node's done message is a normal end. The done message and the DELETE travel
+    # on different keys (other threads here) and may arrive in either order, so a
+    # loss is only recorded (in the summary and on the sink's /faults alike) once it
+    # is known: when LOSS_SETTLE wall seconds pass without a done message, or at
+    # the end of the run for a loss at or after the horizon, or when the node rejoins.
+    pending: dict[int, tuple[dict, asyncio.TimerHandle | None]] = {}
+
+    def confirm(node: int) -> None:
+        entry, timer = pending.pop(node, (None, None))
+        if timer is not None:
+            timer.cancel()
+        if entry is not None and node not in done_msgs:
+            faults.append(entry)
+            sink.fault(node, entry["t_sim"], "lost liveliness")
+
     def on_done(key, payload, wall):
         try:
             msg = parse_done(payload, keys.node_of(key), nodes)
             done_msgs[msg["node"]] = msg
+            entry, timer = pending.pop(msg["node"], (None, None))
+            if timer is not None:
+                timer.cancel()
         except (ValueError, KeyError, TypeError):
             monitor.dropped["ctl_malformed"] += 1
         changed.set()
@@ -450,9 +517,10 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
             entry = {"node": node, "kind": "lost", "t_sim": t_sim,
                      "detected_after_s": wall - last_wall.get(node, wall),
                      "detected_at_unix": time.time() - (time.monotonic() - wall)}
-            faults.append(entry)
-            sink.fault(node, t_sim, "lost liveliness")
+            at_end = t_sim >= sc.horizon - 1e-9
+            pending[node] = (entry, None if at_end else loop.call_later(LOSS_SETTLE, confirm, node))
         elif kind == zenoh.SampleKind.PUT and node in lost:
+            confirm(node)               # back before the settle time: it was lost all the same
             lost.discard(node)
             faults.append({"node": node, "kind": "rejoined", "t_sim": t_sim,
                            "detected_after_s": 0.0,
@@ -478,9 +546,10 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
                  "z": last.z, "s": last.s, "seq": last_seq.get(node, 0),
                  "held": {str(q): v for q, v in held.items()},
                  "last_seq": {str(q): v for q, v in last_seq.items()}}
-        query.reply(query.key_expr, json.dumps(state).encode())
+        query.reply(query.key_expr, json.dumps(state).encode(), encoding=zenoh.Encoding(ENCODING_JSON))
     queryable = transport.session.declare_queryable(state_key(keys, "*"), on_query)
     token = transport.session.liveliness().declare_token(alive(keys, "monitor"))
+    start.fetch(transport.session, ctl(keys, "start"), "monitor")
     sink.start_background()
     wall0 = time.perf_counter()
     complete = False
@@ -524,14 +593,14 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
             print(f"ppcnet monitor: no start message for run '{opts.run}' within "
                   f"{opts.start_timeout:g} s; the summary has what arrived", file=sys.stderr)
     finally:
+        start.close()
         token.undeclare()
         queryable.undeclare()
         live_sub.undeclare()
     wall_time = time.perf_counter() - wall0
-    # a token that vanished because its node finished the horizon is no fault
-    faults = [f for f in faults if not (f["kind"] == "lost" and f["node"] in done_msgs
-                                        and done_msgs[f["node"]]["complete"]
-                                        and f["t_sim"] >= sc.horizon - 1e-9)]
+    for node in sorted(pending):         # losses still open at the end: no done message came
+        confirm(node)
+    faults.sort(key=lambda f: (f["detected_at_unix"], f["node"]))
     dropped = Counter()
     in_flight: dict[int, Counter] = {}
     lags: dict[int, dict] = {}
@@ -576,22 +645,60 @@ class Presence:
         self._sub.undeclare()
 
 
-def announce_start(put, run: str, time_scale: float, every: float = 0.05) -> dict:
-    """Publish the start barrier: the common epoch, START_MARGIN from now.
+class StartBarrier:
+    """The start barrier's owner (the launcher, ``ppcnet start``, a test): a
+    queryable on ``ppcnet/<run>/ctl/start``. A query that arrives before the
+    start is known is held and answered by ``announce``; later ones are
+    answered at once. ``answered`` holds the ``who`` of every process answered
+    (agents ask with their node id, the monitor with ``monitor``)."""
 
-    The same message is published again every ``every`` seconds until the
-    epoch: once in several hundred fleet runs, a monitor whose liveliness
-    token was already seen never received the single start message, most
-    likely because its subscription to ctl/start reached the router later
-    than its token. Repeats are harmless: the first one starts."""
-    start = {"epoch_unix": time.time() + START_MARGIN, "time_scale": time_scale}
-    payload = json.dumps(start).encode()
-    key = ctl(Keys(run), "start")
-    put(key, payload)
-    while time.time() + every < start["epoch_unix"]:
-        time.sleep(every)
-        put(key, payload)
-    return start
+    def __init__(self, session: zenoh.Session, run: str):
+        self.session, self.key = session, ctl(Keys(run), "start")
+        self.payload: bytes | None = None
+        self.answered: set[str] = set()
+        self._held: list[zenoh.Query] = []
+        self._lock = threading.Lock()
+        self._queryable = session.declare_queryable(self.key, self._on_query)
+
+    def _on_query(self, query: zenoh.Query) -> None:
+        with self._lock:
+            if self.payload is None:
+                self._held.append(query)
+                return
+        self._reply(query)
+
+    def _reply(self, query: zenoh.Query) -> None:
+        try:
+            query.reply(self.key, self.payload, encoding=zenoh.Encoding(ENCODING_JSON))
+            who = query.parameters.get("who")
+            if who:
+                self.answered.add(who)
+        except Exception:  # noqa: BLE001 - the asker gave up (timeout) or left
+            pass
+        finally:
+            query.drop()
+
+    def announce(self, time_scale: float) -> dict:
+        """Fix the start, START_MARGIN from now, answer every held query and
+        publish it once on ctl/start for the subscribers."""
+        start = {"epoch_unix": time.time() + START_MARGIN, "time_scale": time_scale}
+        with self._lock:
+            self.payload = json.dumps(start).encode()
+            held, self._held = self._held, []
+        for query in held:
+            self._reply(query)
+        self.session.put(self.key, self.payload, encoding=zenoh.Encoding(ENCODING_JSON))
+        return start
+
+    def close(self) -> None:
+        try:
+            self._queryable.undeclare()
+        except Exception:  # noqa: BLE001 - the session is already closed
+            pass
+        with self._lock:
+            held, self._held = self._held, []
+        for query in held:
+            query.drop()
 
 
 @dataclass
@@ -621,12 +728,21 @@ def launch_main(opts: LaunchOptions) -> int:
         raise ProcessError(str(exc)) from None
     port = free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
-    router_cfg = make_config([endpoint], None, None, mode="router")
-    router_cfg.insert_json5("transport/link/tx/lease", str(LEASE_MS))
-    router = open_transport(router_cfg)
+    # per-run credentials and access control (as `ppcnet secure` writes them), in a
+    # private folder (mode 0700) that lives as long as the launcher
+    secret = Path(tempfile.mkdtemp(prefix="ppcnet-launch-"))
+    try:
+        creds = write_secure_configs(sc, run, secret, "127.0.0.1", port)
+        router = open_transport(make_config(None, None, str(creds["router"]), mode="router"))
+    except BaseException:
+        shutil.rmtree(secret, ignore_errors=True)
+        raise
     base = [sys.executable, "-m", "ppcnet"]
     common = [opts.scenario_path, *sum((["--set", o] for o in opts.overrides), []),
-              "--run-name", run, "--connect", endpoint]
+              "--run-name", run]
+
+    def creds_of(who: str) -> list[str]:
+        return ["--zenoh-config", str(creds[who])]
     procs: dict[str, subprocess.Popen] = {}
     stop_requested = [False]
 
@@ -635,15 +751,16 @@ def launch_main(opts: LaunchOptions) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     presence = Presence(router.session, run)
     present = presence.present
+    barrier = StartBarrier(router.session, run)
     code = 1
     try:
         procs["monitor"] = subprocess.Popen(
-            [*base, "monitor", *common, "--out", str(out), *opts.monitor_args,
+            [*base, "monitor", *common, *creds_of("monitor"), "--out", str(out), *opts.monitor_args,
              *(["--serve", str(opts.serve_port)] if opts.serve_port is not None else [])],
             start_new_session=True)
         for q in [0, *sc.graph.ids]:
-            procs[str(q)] = subprocess.Popen([*base, "agent", *common, "--node", str(q),
-                                              *opts.child_args],
+            procs[str(q)] = subprocess.Popen([*base, "agent", *common, *creds_of(f"agent{q}"),
+                                              "--node", str(q), *opts.child_args],
                                              stdout=subprocess.DEVNULL, start_new_session=True)
         want = set(procs)
         deadline = time.monotonic() + opts.alive_timeout
@@ -659,11 +776,13 @@ def launch_main(opts: LaunchOptions) -> int:
                                    f"{', '.join(sorted(want - present))}")
             time.sleep(0.01)
         if not stop_requested[0]:
-            start = announce_start(router.put, run, opts.time_scale)
+            start = barrier.announce(opts.time_scale)
             pids = " ".join(f"{k}={p.pid}" for k, p in procs.items())
             print(f"ppcnet launch: run '{run}' via router {endpoint}; started at UNIX time "
                   f"{start['epoch_unix']:.3f}, time scale {opts.time_scale:g}; pids {pids}",
                   flush=True)
+            print(f"ppcnet launch: to watch from another process: --zenoh-config "
+                  f"{creds['watcher']} (read-only, deleted at the end of the run)", flush=True)
         monitor = procs["monitor"]
         while monitor.poll() is None:
             if stop_requested[0]:
@@ -679,8 +798,10 @@ def launch_main(opts: LaunchOptions) -> int:
         return 130 if stop_requested[0] and code == 0 else code
     finally:
         _stop_all(router, run, procs)
+        barrier.close()
         presence.close()
         router.close()
+        shutil.rmtree(secret, ignore_errors=True)
         for s, h in old.items():
             signal.signal(s, h)
 
@@ -738,6 +859,7 @@ def start_main(sc: Scenario, run: str, connect: list[str] | None, zenoh_config: 
     does, for fleets started by hand or on several hosts)."""
     transport = open_transport(session_config(connect, None, zenoh_config))
     presence = Presence(transport.session, run)
+    barrier = StartBarrier(transport.session, run)
     want = {"monitor", *map(str, [0, *sc.graph.ids])}
     try:
         deadline = time.monotonic() + alive_timeout
@@ -746,10 +868,15 @@ def start_main(sc: Scenario, run: str, connect: list[str] | None, zenoh_config: 
                 raise ProcessError(f"not alive after {alive_timeout:g} s in run '{run}': "
                                    f"{', '.join(sorted(want - presence.present))}")
             time.sleep(0.01)
-        start = announce_start(transport.put, run, time_scale)
+        start = barrier.announce(time_scale)
+        # stay (and answer) until everyone asked, or a moment past the epoch: a process
+        # that had the published message may not ask at all
+        while not want <= barrier.answered and time.time() < start["epoch_unix"] + 1.0:
+            time.sleep(0.01)
         print(f"ppcnet start: run '{run}' started at UNIX time {start['epoch_unix']:.3f}, "
               f"time scale {time_scale:g}", flush=True)
         return 0
     finally:
+        barrier.close()
         presence.close()
         transport.close()

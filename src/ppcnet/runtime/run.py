@@ -162,7 +162,10 @@ def execute(opts: RunOptions) -> dict:
             agents = build_agents(sc, latency, period, lookahead=lookahead,
                                   telemetry_wake_every=10)
             try:
-                transport = ZenohTransport(make_config(opts.listen, opts.connect, opts.zenoh_config))
+                # one process needs no listening endpoint: nothing outside can connect
+                # unless --listen (or a config file) asks for it
+                listen = opts.listen if opts.listen is not None or opts.zenoh_config else []
+                transport = ZenohTransport(make_config(listen, opts.connect, opts.zenoh_config))
             except TransportError as exc:
                 raise RunError(str(exc)) from None
             # Zenoh callbacks need the GIL promptly: ask the busy loop to yield it sooner

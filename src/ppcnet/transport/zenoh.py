@@ -7,6 +7,11 @@ Broadcasts are RELIABLE with congestion control BLOCK (the default DROP
 loses samples under load) and express (no batching). Subscriber callbacks run
 on Zenoh's threads: the payload is copied to bytes there and handed on with
 the monotonic reception time.
+
+Every put carries an encoding (docs/wire.md): the binary messages
+``zenoh/bytes`` with a schema naming the struct and its version
+(``ppcnet.bcast.v1``...), control messages and replies ``application/json``.
+``put`` picks it from the key's kind unless given one.
 """
 
 from __future__ import annotations
@@ -17,6 +22,8 @@ import time
 from collections.abc import Callable
 
 import zenoh
+
+from ..messages import encoding_of_key
 
 
 class TransportError(RuntimeError):
@@ -83,13 +90,19 @@ class ZenohTransport:
         self._pubs: dict[str, zenoh.Publisher] = {}
         self._subs: list = []
 
-    def put(self, key: str, payload: bytes) -> None:
+    def put(self, key: str, payload: bytes, encoding: str | None = None) -> None:
+        """Publish ``payload`` on ``key`` with ``encoding`` (a Zenoh encoding
+        string; default: the one of the key's kind, messages.encoding_of_key)."""
         pub = self._pubs.get(key)
         if pub is None:
             pub = self._pubs[key] = self.session.declare_publisher(
-                key, congestion_control=zenoh.CongestionControl.BLOCK,
+                key, encoding=zenoh.Encoding(encoding or encoding_of_key(key)),
+                congestion_control=zenoh.CongestionControl.BLOCK,
                 reliability=zenoh.Reliability.RELIABLE, express=True)
-        pub.put(payload)
+        if encoding is None:
+            pub.put(payload)
+        else:
+            pub.put(payload, encoding=zenoh.Encoding(encoding))
 
     def subscribe(self, key: str, callback: Callable[[str, bytes, float], None]) -> None:
         def on_sample(sample: zenoh.Sample) -> None:
