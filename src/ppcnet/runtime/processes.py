@@ -3,18 +3,27 @@
 Topology (``ppcnet launch``): the launcher opens a Zenoh session in router
 mode on ``tcp/127.0.0.1:<free port>``; the monitor and every agent are
 clients of it (clients are routed by a router; peers would need gossip).
-Across hosts the same works with ``ppcnet router`` (or any zenohd) and
-``--connect tcp/HOST:PORT``.
+The launcher writes per-run credentials and an access-control list
+(security.write_secure_configs, as ``ppcnet secure`` does) into a private
+temporary folder, deleted at the end: a session without credentials cannot
+connect, and each participant may publish only on its own keys; a read-only
+``watcher`` credential is printed for observers. Across hosts the same works
+with ``ppcnet router`` (or any zenohd) and ``--connect tcp/HOST:PORT`` or
+``ppcnet secure``'s files.
 
 Start: every process subscribes to ``ppcnet/<run>/ctl/start`` before it
 declares its liveliness token ``ppcnet/<run>/alive/<node>`` (the monitor's is
-``alive/monitor``). The launcher waits for all tokens, then publishes the
-start message: the common epoch as UNIX time, a little in the future, and
-the time scale. Each process maps it onto its own monotonic clock; nobody
+``alive/monitor``), then asks the ``ctl/start`` queryable (a get with
+``?who=<node>``, asked again until answered). The launcher (or ``ppcnet
+start``) declares that queryable (StartBarrier), waits for all tokens, then
+fixes the start message: the common epoch as UNIX time, a little in the
+future, and the time scale. It answers every held query with it and
+publishes it once. Each process maps it onto its own monotonic clock; nobody
 integrates before it. Agents that see no start within ``start_timeout`` exit
 with a message. At the horizon each agent publishes ``ctl/done/<node>`` with
 its counters (sent, dropped per reason, samples held past the horizon, lag)
-and exits; the monitor finishes when every node is done or lost.
+and exits; the monitor finishes when every node is done or lost. The keys
+and payloads are specified in docs/wire.md.
 
 Faults: the monitor's liveliness subscriber sees a token vanish (a killed
 process: within milliseconds; a stopped one: at lease expiry, 1 s with the

@@ -1,7 +1,9 @@
 """Eclipse Zenoh transport (see ../shared/notes/zenoh_rerun.md).
 
 Default: peer mode listening on 127.0.0.1 only, multicast scouting and gossip
-off, so nothing outside the run's explicit endpoints is found. A user json5
+off, so nothing outside the run's explicit endpoints is found (``listen=[]``:
+no listening endpoint at all, as ``ppcnet run`` does unless ``--listen``; the
+session still delivers its own puts to its own subscribers). A user json5
 config file, or ``--connect``/``--listen`` endpoints, override it.
 Broadcasts are RELIABLE with congestion control BLOCK (the default DROP
 loses samples under load) and express (no batching). Subscriber callbacks run

@@ -1,0 +1,155 @@
+"""A default run is closed to other processes: ``launch`` authenticates every
+session and enforces an access-control list (per-run credentials), ``run``
+listens nowhere. A watcher with the launch's read-only credentials sees the
+run, with the documented encodings, and cannot publish into it."""
+
+import json
+import os
+import subprocess
+import time
+from pathlib import Path
+
+import zenoh
+
+from ppcnet.messages import (ENCODING_BROADCAST, ENCODING_JSON, ENCODING_RECEPTION,
+                             ENCODING_TELEMETRY, BroadcastMsg, encode_broadcast)
+from ppcnet.runtime.run import free_port
+from ppcnet.transport.zenoh import make_config
+from tests.conftest import CONFIGS
+from tests.processes.conftest import PPCNET, stop_processes, wait_for
+
+PAPER = str(CONFIGS / "paper.yaml")
+FORGED = 5.0
+
+
+def forge(session, run, n=50):
+    """50 well-formed broadcasts of node 1 above its genuine sequence numbers."""
+    for k in range(n):
+        session.put(f"ppcnet/{run}/bcast/1",
+                    encode_broadcast(BroadcastMsg(1, 10**6 + k, 0.5 + 0.01 * k, FORGED)))
+
+
+def assert_no_forgery_accepted(out: Path):
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["complete"] is True
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    assert not [e for e in events if e.get("value") == FORGED]
+    # the followers applied exactly the genuine broadcasts
+    for edge, row in summary["edges"].items():
+        assert row["sent"] == row["received"] + row["in_flight"], edge
+    assert summary["dropped_packets"] == {}
+    return summary
+
+
+def test_a_default_launch_refuses_a_client_without_credentials(tmp_path):
+    out = tmp_path / "out"
+    run = "closed-launch"
+    proc = subprocess.Popen([*PPCNET, "launch", PAPER, "--time-scale", "2", "--set", "horizon=8",
+                             "--out", str(out), "--run-name", run],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sessions = []
+    try:
+        line = wait_for(lambda: proc.stdout.readline(), 60, "the launcher's start line")
+        endpoint = line.split("via router ")[1].split(";")[0]
+        assert endpoint.startswith("tcp/127.0.0.1:")
+        watch_line = proc.stdout.readline()
+        watcher_cfg = watch_line.split("--zenoh-config ")[1].split(" ")[0]
+        assert oct(os.stat(Path(watcher_cfg).parent).st_mode & 0o777) == "0o700"
+        assert oct(os.stat(watcher_cfg).st_mode & 0o777) == "0o600"
+
+        # a plain client, no credentials: the router does not let it in
+        try:
+            sessions.append(zenoh.open(make_config(None, [endpoint], None, mode="client")))
+        except zenoh.ZError as exc:
+            assert "Unable to connect" in str(exc)
+        else:  # pragma: no cover - if it ever got in, it must neither see nor inject anything
+            seen = []
+            sessions[-1].declare_subscriber("ppcnet/**", lambda s: seen.append(s))
+            forge(sessions[-1], run)
+            time.sleep(0.5)
+            assert seen == []
+
+        # the watcher: sees everything, with its encoding, and cannot publish
+        watcher = zenoh.open(zenoh.Config.from_file(watcher_cfg))
+        sessions.append(watcher)
+        encodings: dict[str, set[str]] = {}
+
+        def on(sample):
+            kind = "/".join(str(sample.key_expr).split("/")[2:-1])
+            encodings.setdefault(kind, set()).add(str(sample.encoding))
+        watcher.declare_subscriber(f"ppcnet/{run}/**", on)
+        wait_for(lambda: {"bcast", "telemetry", "event"} <= set(encodings), 30, "the run's samples")
+        # (from a session of its own: a session delivers its own puts to itself)
+        forger = zenoh.open(zenoh.Config.from_file(watcher_cfg))
+        sessions.append(forger)
+        forge(forger, run)
+        replies = list(watcher.get(f"ppcnet/{run}/state/3", timeout=10))
+        assert [str(r.ok.encoding) for r in replies] == [ENCODING_JSON]
+        assert json.loads(replies[0].ok.payload.to_bytes())["t"] >= 0
+        wait_for(lambda: "ctl/done" in encodings, 60, "the done messages")
+        out_text, err = proc.communicate(timeout=60)
+    finally:
+        for s in sessions:
+            s.close()
+        stop_processes([proc])
+    assert proc.returncode == 0, err
+    assert encodings["bcast"] == {ENCODING_BROADCAST}
+    assert encodings["telemetry"] == {ENCODING_TELEMETRY}
+    assert encodings["event"] == {ENCODING_RECEPTION}
+    assert encodings["ctl/end"] == encodings["ctl/done"] == {ENCODING_JSON}
+    summary = assert_no_forgery_accepted(out)
+    assert summary["transmissions"]["per_node"]["1"] > 100
+    # the credentials lived as long as the launcher
+    assert not Path(watcher_cfg).parent.exists()
+
+
+def listening_ports(pid: int) -> set[int]:
+    """TCP ports on which process ``pid`` has a listening socket (IPv4 and IPv6)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    ports = set()
+    for table in ("tcp", "tcp6"):
+        try:
+            lines = Path(f"/proc/{pid}/net/{table}").read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            f = line.split()
+            if f[3] == "0A" and f[9] in inodes:          # TCP_LISTEN
+                ports.add(int(f[1].rsplit(":", 1)[1], 16))
+    return ports
+
+
+def ports_while_running(args, out: Path) -> set[int]:
+    """Every listening port the run process had, polled until it exited."""
+    proc = subprocess.Popen([*PPCNET, "run", PAPER, "--time-scale", "4", "--set", "horizon=6",
+                             "--out", str(out), *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen = set()
+    try:
+        while proc.poll() is None:
+            try:
+                seen |= listening_ports(proc.pid)
+            except OSError:        # it exited between poll() and the reading
+                break
+            time.sleep(0.01)
+        proc.communicate(timeout=60)
+    finally:
+        stop_processes([proc])
+    assert proc.returncode == 0
+    return seen
+
+
+def test_a_default_run_listens_nowhere(tmp_path):
+    # the check itself: asked to listen, the run has that port open
+    port = free_port()
+    assert port in ports_while_running(["--listen", f"tcp/127.0.0.1:{port}"], tmp_path / "listen")
+    # by default nothing listens, so no other process can connect to it
+    assert ports_while_running([], tmp_path / "default") == set()
+    assert_no_forgery_accepted(tmp_path / "default")
