@@ -878,9 +878,10 @@ def start_main(sc: Scenario, run: str, connect: list[str] | None, zenoh_config: 
                                    f"{', '.join(sorted(want - presence.present))}")
             time.sleep(0.01)
         start = barrier.announce(time_scale)
-        # stay (and answer) until everyone asked, or a moment past the epoch: a process
-        # that had the published message may not ask at all
-        while not want <= barrier.answered and time.time() < start["epoch_unix"] + 1.0:
+        # answer late askers until the epoch (a process whose subscription missed the
+        # publication asks again every FETCH_RETRY s); a process that had the
+        # publication may not ask at all, so `answered` cannot tell when all have it
+        while time.time() < start["epoch_unix"]:
             time.sleep(0.01)
         print(f"ppcnet start: run '{run}' started at UNIX time {start['epoch_unix']:.3f}, "
               f"time scale {time_scale:g}", flush=True)
