@@ -12,6 +12,7 @@ from ppcnet.messages import ENCODING_JSON
 from ppcnet.runtime.processes import START_MARGIN, Start, StartBarrier
 from ppcnet.runtime.run import free_port
 from ppcnet.transport.zenoh import make_config
+from tests.runtime.test_wire_doc import json_example
 
 
 def _wait_start(client: zenoh.Session, run: str, who: str, subscribe: bool, timeout: float = 10):
@@ -60,6 +61,7 @@ def test_a_process_that_subscribes_after_the_start_still_starts():
             time.sleep(0.01)
         # the single publication, for those subscribed in time, JSON-encoded
         assert seen == [(json.dumps(start).encode(), ENCODING_JSON)]
+        assert set(start) == set(json_example("start"))            # as docs/wire.md says
         # a process that subscribes only now has missed it; the queryable answers it
         t0 = time.time()
         got = _wait_start(client, "late", "3", subscribe=True)

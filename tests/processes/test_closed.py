@@ -17,6 +17,7 @@ from ppcnet.runtime.run import free_port
 from ppcnet.transport.zenoh import make_config
 from tests.conftest import CONFIGS
 from tests.processes.conftest import PPCNET, stop_processes, wait_for
+from tests.runtime.test_wire_doc import json_example
 
 PAPER = str(CONFIGS / "paper.yaml")
 FORGED = 5.0
@@ -73,10 +74,13 @@ def test_a_default_launch_refuses_a_client_without_credentials(tmp_path):
         watcher = zenoh.open(zenoh.Config.from_file(watcher_cfg))
         sessions.append(watcher)
         encodings: dict[str, set[str]] = {}
+        control: dict[str, list[dict]] = {}
 
         def on(sample):
             kind = "/".join(str(sample.key_expr).split("/")[2:-1])
             encodings.setdefault(kind, set()).add(str(sample.encoding))
+            if kind.startswith("ctl/"):
+                control.setdefault(kind, []).append(json.loads(sample.payload.to_bytes()))
         watcher.declare_subscriber(f"ppcnet/{run}/**", on)
         wait_for(lambda: {"bcast", "telemetry", "event"} <= set(encodings), 30, "the run's samples")
         # (from a session of its own: a session delivers its own puts to itself)
@@ -85,8 +89,10 @@ def test_a_default_launch_refuses_a_client_without_credentials(tmp_path):
         forge(forger, run)
         replies = list(watcher.get(f"ppcnet/{run}/state/3", timeout=10))
         assert [str(r.ok.encoding) for r in replies] == [ENCODING_JSON]
-        assert json.loads(replies[0].ok.payload.to_bytes())["t"] >= 0
-        wait_for(lambda: "ctl/done" in encodings, 60, "the done messages")
+        state = json.loads(replies[0].ok.payload.to_bytes())
+        assert state["t"] >= 0
+        assert set(state) == set(json_example("state"))            # as docs/wire.md says
+        wait_for(lambda: len(control.get("ctl/done", ())) == 7, 60, "the done messages")
         out_text, err = proc.communicate(timeout=60)
     finally:
         for s in sessions:
@@ -97,6 +103,10 @@ def test_a_default_launch_refuses_a_client_without_credentials(tmp_path):
     assert encodings["telemetry"] == {ENCODING_TELEMETRY}
     assert encodings["event"] == {ENCODING_RECEPTION}
     assert encodings["ctl/end"] == encodings["ctl/done"] == {ENCODING_JSON}
+    # the control messages have the fields docs/wire.md gives
+    assert len(control["ctl/done"]) == len(control["ctl/end"]) == 7
+    assert all(set(m) == set(json_example("done")) for m in control["ctl/done"])
+    assert all(set(m) == set(json_example("end")) for m in control["ctl/end"])
     summary = assert_no_forgery_accepted(out)
     assert summary["transmissions"]["per_node"]["1"] > 100
     # the credentials lived as long as the launcher
