@@ -163,3 +163,28 @@ def test_a_default_run_listens_nowhere(tmp_path):
     # by default nothing listens, so no other process can connect to it
     assert ports_while_running([], tmp_path / "default") == set()
     assert_no_forgery_accepted(tmp_path / "default")
+
+
+def test_a_session_without_listen_endpoints_still_delivers_to_itself():
+    # what `run` opens by default: no listening endpoint, scouting off, yet its own
+    # subscribers get its own puts (with the encoding of the key's kind)
+    cfg = make_config([], None, None)
+    assert json.loads(cfg.get_json("listen/endpoints")) == []
+    assert json.loads(cfg.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(cfg.get_json("scouting/gossip/enabled")) is False
+    from ppcnet.transport.zenoh import ZenohTransport
+    transport = ZenohTransport(cfg)
+    got = []
+    try:
+        transport.subscribe("ppcnet/self/**", lambda k, p, w: got.append((k, p)))
+        encodings = []
+        sub = transport.session.declare_subscriber("ppcnet/self/**",
+                                                   lambda s: encodings.append(str(s.encoding)))
+        transport.put("ppcnet/self/bcast/1", b"b")
+        transport.put("ppcnet/self/ctl/done/1", b"{}")
+        wait_for(lambda: len(got) == 2 and len(encodings) == 2, 5, "the two samples")
+        assert sorted(got) == [("ppcnet/self/bcast/1", b"b"), ("ppcnet/self/ctl/done/1", b"{}")]
+        assert sorted(encodings) == sorted([ENCODING_BROADCAST, ENCODING_JSON])
+        sub.undeclare()
+    finally:
+        transport.close()
