@@ -411,6 +411,64 @@ def parse_done(payload: bytes, key_node: int | None, nodes) -> dict:
             "rejoined": rejoined}
 
 
+class FaultBook:
+    """The monitor's faults: lost and rejoined nodes, for the summary and the
+    sink's ``/faults`` alike.
+
+    A vanished liveliness token is a fault unless its node has finished: a
+    token deleted after the node's done message is a normal end. The done
+    message and the DELETE travel on different keys (other threads in the
+    monitor) and may arrive in either order, so a loss is recorded only once
+    it is known: when LOSS_SETTLE wall seconds pass without a done message
+    (``schedule(delay, fn)``, e.g. loop.call_later), at ``finish()`` for a
+    loss at or after the horizon, or when the node's token comes back."""
+
+    def __init__(self, sink, horizon: float, done_msgs: dict, schedule):
+        self.sink, self.horizon, self.done_msgs, self.schedule = sink, horizon, done_msgs, schedule
+        self.faults: list[dict] = []
+        self.lost: set[int] = set()           # gone and not (yet) back or done
+        self._pending: dict[int, tuple[dict, object]] = {}
+
+    def token_lost(self, node: int, t_sim: float, after_s: float, at_unix: float) -> None:
+        if node in self.done_msgs:
+            return                             # after its done message: a normal end
+        self.lost.add(node)
+        entry = {"node": node, "kind": "lost", "t_sim": t_sim, "detected_after_s": after_s,
+                 "detected_at_unix": at_unix}
+        at_end = t_sim >= self.horizon - 1e-9
+        timer = None if at_end else self.schedule(LOSS_SETTLE, self._confirm, node)
+        self._pending[node] = (entry, timer)
+
+    def token_back(self, node: int, t_sim: float, at_unix: float) -> None:
+        if node not in self.lost:
+            return
+        self._confirm(node)                    # back before the settle time: lost all the same
+        self.lost.discard(node)
+        self.faults.append({"node": node, "kind": "rejoined", "t_sim": t_sim,
+                            "detected_after_s": 0.0, "detected_at_unix": at_unix})
+        self.sink.fault(node, t_sim, "rejoined")
+
+    def done(self, node: int) -> None:
+        """Its done message arrived: a loss still pending was the node's end."""
+        entry, timer = self._pending.pop(node, (None, None))
+        if timer is not None:
+            timer.cancel()
+
+    def _confirm(self, node: int) -> None:
+        entry, timer = self._pending.pop(node, (None, None))
+        if timer is not None:
+            timer.cancel()
+        if entry is not None and node not in self.done_msgs:
+            self.faults.append(entry)
+            self.sink.fault(node, entry["t_sim"], "lost liveliness")
+
+    def finish(self) -> None:
+        """At the end: a loss still pending had no done message, a fault."""
+        for node in sorted(self._pending):
+            self._confirm(node)
+        self.faults.sort(key=lambda f: (f["detected_at_unix"], f["node"]))
+
+
 @dataclass
 class MonitorOptions:
     scenario: Scenario
@@ -470,8 +528,6 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
     epoch_unix = [None]
     last_wall: dict[int, float] = {}
     done_msgs: dict[int, dict] = {}
-    lost: set[int] = set()
-    faults: list[dict] = []
     changed = asyncio.Event()
 
     def on_data(key, payload, wall):
@@ -483,29 +539,14 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
     for kind in ("bcast", "telemetry", "event"):
         transport.subscribe(f"{keys.prefix}/{keys.run}/{kind}/*", on_loop(loop, on_data))
 
-    # A vanished token is a fault unless its node has finished: a token deleted after
-    # the node's done message is a normal end. The done message and the DELETE travel
-    # on different keys (other threads here) and may arrive in either order, so a
-    # loss is only recorded (in the summary and on the sink's /faults alike) once it
-    # is known: when LOSS_SETTLE wall seconds pass without a done message, or at
-    # the end of the run for a loss at or after the horizon, or when the node rejoins.
-    pending: dict[int, tuple[dict, asyncio.TimerHandle | None]] = {}
-
-    def confirm(node: int) -> None:
-        entry, timer = pending.pop(node, (None, None))
-        if timer is not None:
-            timer.cancel()
-        if entry is not None and node not in done_msgs:
-            faults.append(entry)
-            sink.fault(node, entry["t_sim"], "lost liveliness")
+    book = FaultBook(sink, sc.horizon, done_msgs, loop.call_later)
+    faults, lost = book.faults, book.lost
 
     def on_done(key, payload, wall):
         try:
             msg = parse_done(payload, keys.node_of(key), nodes)
             done_msgs[msg["node"]] = msg
-            entry, timer = pending.pop(msg["node"], (None, None))
-            if timer is not None:
-                timer.cancel()
+            book.done(msg["node"])
         except (ValueError, KeyError, TypeError):
             monitor.dropped["ctl_malformed"] += 1
         changed.set()
@@ -521,20 +562,11 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
             return
         node = int(who)
         t_sim = clock.now() if math.isfinite(clock.epoch) else 0.0
-        if kind == zenoh.SampleKind.DELETE and node not in done_msgs:
-            lost.add(node)
-            entry = {"node": node, "kind": "lost", "t_sim": t_sim,
-                     "detected_after_s": wall - last_wall.get(node, wall),
-                     "detected_at_unix": time.time() - (time.monotonic() - wall)}
-            at_end = t_sim >= sc.horizon - 1e-9
-            pending[node] = (entry, None if at_end else loop.call_later(LOSS_SETTLE, confirm, node))
-        elif kind == zenoh.SampleKind.PUT and node in lost:
-            confirm(node)               # back before the settle time: it was lost all the same
-            lost.discard(node)
-            faults.append({"node": node, "kind": "rejoined", "t_sim": t_sim,
-                           "detected_after_s": 0.0,
-                           "detected_at_unix": time.time() - (time.monotonic() - wall)})
-            sink.fault(node, t_sim, "rejoined")
+        at_unix = time.time() - (time.monotonic() - wall)
+        if kind == zenoh.SampleKind.DELETE:
+            book.token_lost(node, t_sim, wall - last_wall.get(node, wall), at_unix)
+        elif kind == zenoh.SampleKind.PUT:
+            book.token_back(node, t_sim, at_unix)
         changed.set()
 
     live_sub = transport.session.liveliness().declare_subscriber(alive(keys, "*"), on_alive)
@@ -607,9 +639,7 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
         queryable.undeclare()
         live_sub.undeclare()
     wall_time = time.perf_counter() - wall0
-    for node in sorted(pending):         # losses still open at the end: no done message came
-        confirm(node)
-    faults.sort(key=lambda f: (f["detected_at_unix"], f["node"]))
+    book.finish()
     dropped = Counter()
     in_flight: dict[int, Counter] = {}
     lags: dict[int, dict] = {}
