@@ -113,3 +113,23 @@ def test_without_a_barrier_the_waiter_gives_up_at_its_timeout():
     finally:
         client.close()
         router.close()
+
+
+def test_a_held_query_is_cancelled_when_the_waiter_gives_up():
+    # a barrier that never announces holds the query; the waiter's close() cancels it
+    router, client = _router_and_client()
+    barrier = StartBarrier(router, "never")
+    try:
+        t0 = time.monotonic()
+        try:
+            _wait_start(client, "never", "2", subscribe=False, timeout=0.5)
+        except TimeoutError:
+            pass
+        else:
+            raise AssertionError("started without a start")
+        assert len(barrier._held) >= 1
+        assert time.monotonic() - t0 < 1.5         # not the get's own 5 s timeout
+    finally:
+        barrier.close()
+        client.close()
+        router.close()

@@ -89,6 +89,7 @@ def test_a_killed_follower_is_detected_and_the_run_completes(fleet_factory):
     killed_at = time.time()
     os.kill(fleet.procs["3"].pid, signal.SIGKILL)
     code, out, err, summary = fleet.monitor_result()
+    assert len(summary["faults"]) == 1, summary["faults"]
     [fault] = summary["faults"]
     assert fault["node"] == 3 and fault["kind"] == "lost"
     assert fault["detected_at_unix"] - killed_at < 0.1
