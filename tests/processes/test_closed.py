@@ -87,7 +87,11 @@ def test_a_default_launch_refuses_a_client_without_credentials(tmp_path):
         forger = zenoh.open(zenoh.Config.from_file(watcher_cfg))
         sessions.append(forger)
         forge(forger, run)
-        replies = list(watcher.get(f"ppcnet/{run}/state/3", timeout=10))
+        def state_reply():
+            # an error reply until the monitor holds telemetry of node 3
+            replies = list(watcher.get(f"ppcnet/{run}/state/3", timeout=10))
+            return replies if replies and replies[0].ok is not None else None
+        replies = wait_for(state_reply, 30, "the monitor's state of node 3")
         assert [str(r.ok.encoding) for r in replies] == [ENCODING_JSON]
         state = json.loads(replies[0].ok.payload.to_bytes())
         assert state["t"] >= 0
