@@ -220,7 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--spawn", action="store_true", help="spawn a Rerun viewer (needs a display)")
     p.add_argument("--run-name", metavar="NAME", help="key scope ppcnet/NAME/... (default: the "
                    "folder's name)")
-    _zenoh_args(p, "Zenoh listen endpoint (default: tcp/127.0.0.1:0)")
+    _zenoh_args(p, "Zenoh listen endpoint, e.g. tcp/127.0.0.1:0 (default: none, so no other process can connect)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--lookahead", type=_positive("--lookahead"), default=None, metavar="SECONDS",
                    help="simulated look-ahead of each agent's integrator (default: 0.05 s of wall "
