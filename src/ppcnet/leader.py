@@ -4,7 +4,18 @@ crossings (eq:trigger_rule for q = 0).
 
 Expressions are parsed with :mod:`ast` and checked against a whitelist
 (numbers, t, pi, e, + - * / **, and the functions in ``FUNCTIONS``) before
-being compiled; nothing else can run.
+being compiled; nothing else can run. An expression is at most
+``MAX_LENGTH`` characters and ``MAX_DEPTH`` nodes deep, and it is evaluated
+in floating point only: every number is a float, so ``9**9**9`` is an
+overflow, not a big-integer computation.
+
+Both evaluations follow IEEE arithmetic and agree on what is an error:
+the array function (numpy, all constants ``np.float64``) never raises and
+gives inf or nan; the scalar function (``math``, for speed) falls back to
+the array function at the point where Python raises (``1/0``, ``0**-1``,
+``exp(1000)``, ``sqrt(-1)``), so it gives the same inf or nan and never
+raises either. A validated trajectory is finite on its whole grid; where
+it is used (``estimate``) a non-finite value is the error.
 """
 
 from __future__ import annotations
@@ -19,17 +30,49 @@ from .roots import bracketed_root, sign_change
 
 FUNCTIONS = ("sin", "cos", "tan", "exp", "log", "sqrt", "tanh", "atan", "abs", "min", "max")
 CONSTANTS = {"pi": math.pi, "e": math.e}
+#: the longest expression accepted, in characters
+MAX_LENGTH = 1000
+#: the deepest nesting of operations accepted (``-(-(-t))`` is 4 deep)
+MAX_DEPTH = 100
+
+
+def _min(a, b):
+    """min that propagates nan either side, like np.minimum."""
+    return a if a <= b else b if b < a else math.nan
+
+
+def _max(a, b):
+    return a if a >= b else b if b > a else math.nan
+
 
 _SCALAR_NS = {name: getattr(math, name) for name in FUNCTIONS if hasattr(math, name)}
-_SCALAR_NS.update(abs=abs, min=min, max=max, **CONSTANTS)
+_SCALAR_NS.update(abs=abs, min=_min, max=_max, _pow=math.pow, **CONSTANTS)
 _ARRAY_NS = {"sin": np.sin, "cos": np.cos, "tan": np.tan, "exp": np.exp, "log": np.log,
              "sqrt": np.sqrt, "tanh": np.tanh, "atan": np.arctan, "abs": np.abs,
-             "min": np.minimum, "max": np.maximum, **CONSTANTS}
+             "min": np.minimum, "max": np.maximum, "_pow": np.power,
+             **{k: np.float64(v) for k, v in CONSTANTS.items()}}
 _BINOPS = (ast.Add, ast.Sub, ast.Mult, ast.Div, ast.Pow)
 
 
 class ExpressionError(ValueError):
     pass
+
+
+def _depth(tree: ast.AST) -> int:
+    """The nesting depth of the expression nodes in ``tree``, found without
+    recursion (so that a deep tree cannot exhaust the stack here)."""
+    deepest = 0
+    todo = [(tree, 0)]
+    while todo:
+        node, depth = todo.pop()
+        if isinstance(node, ast.expr):
+            depth += 1
+            if depth > deepest:
+                deepest = depth
+                if deepest > MAX_DEPTH:
+                    break
+        todo.extend((child, depth) for child in ast.iter_child_nodes(node))
+    return deepest
 
 
 def _check(node: ast.AST) -> None:
@@ -60,31 +103,76 @@ def _check(node: ast.AST) -> None:
         raise ExpressionError(f"'{ast.unparse(node)}' is not allowed")
 
 
+class _Floats(ast.NodeTransformer):
+    """Every number becomes a float named ``_k<i>`` (bound per evaluation:
+    a Python float for the scalar function, ``np.float64`` for the array
+    one) and every ``a ** b`` becomes ``_pow(a, b)`` (``math.pow``, which
+    raises instead of returning a complex number, or ``np.power``)."""
+
+    def __init__(self):
+        self.numbers: list[float] = []
+
+    def visit_Constant(self, node: ast.Constant) -> ast.AST:
+        try:
+            value = float(node.value)
+        except OverflowError:            # an integer literal beyond the float range
+            value = math.inf
+        self.numbers.append(value)
+        return ast.copy_location(ast.Name(f"_k{len(self.numbers) - 1}", ast.Load()), node)
+
+    def visit_BinOp(self, node: ast.BinOp) -> ast.AST:
+        self.generic_visit(node)
+        if isinstance(node.op, ast.Pow):
+            return ast.copy_location(
+                ast.Call(ast.Name("_pow", ast.Load()), [node.left, node.right], []), node)
+        return node
+
+
 def compile_expression(text: str):
-    """Parse and whitelist ``text``; returns (scalar function, array function)."""
+    """Parse and whitelist ``text``; returns (scalar function, array function).
+
+    Neither function raises: see the module docstring."""
     if not isinstance(text, str) or not text.strip():
         raise ExpressionError("must be a non-empty expression in t")
+    if len(text) > MAX_LENGTH:
+        raise ExpressionError(f"is {len(text)} characters long, at most {MAX_LENGTH}")
+    too_deep = f"is nested more than {MAX_DEPTH} deep"
     try:
         tree = ast.parse(text.strip().replace("^", "**"), mode="eval")
     except SyntaxError as exc:
         raise ExpressionError(f"syntax error: {exc.msg}") from None
+    except (RecursionError, MemoryError):
+        raise ExpressionError(too_deep) from None
+    except ValueError as exc:          # e.g. a null byte
+        raise ExpressionError(f"syntax error: {exc}") from None
+    if _depth(tree) > MAX_DEPTH:
+        raise ExpressionError(too_deep)
     _check(tree)
+    floats = _Floats()
+    body = floats.visit(tree.body)
     lam = ast.Expression(ast.Lambda(
         args=ast.arguments(posonlyargs=[], args=[ast.arg("t")], kwonlyargs=[], kw_defaults=[],
                            defaults=[]),
-        body=tree.body))
+        body=body))
     code = compile(ast.fix_missing_locations(lam), "<trajectory>", "eval")
+    names = {f"_k{i}": v for i, v in enumerate(floats.numbers)}
     # the AST is whitelisted above: only numbers, t, pi, e and FUNCTIONS can appear
-    scalar_fn = eval(code, {"__builtins__": {}, **_SCALAR_NS})  # noqa: S307
-    array_fn = eval(code, {"__builtins__": {}, **_ARRAY_NS})  # noqa: S307
-
-    def scalar(t: float) -> float:
-        return float(scalar_fn(t))
+    scalar_fn = eval(code, {"__builtins__": {}, **_SCALAR_NS, **names})  # noqa: S307
+    array_fn = eval(code, {"__builtins__": {}, **_ARRAY_NS,  # noqa: S307
+                           **{k: np.float64(v) for k, v in names.items()}})
 
     def array(t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
         with np.errstate(all="ignore"):
             v = array_fn(t)
         return np.broadcast_to(np.asarray(v, dtype=float), np.shape(t)).copy()
+
+    def scalar(t: float) -> float:
+        try:
+            return float(scalar_fn(t))
+        except (ArithmeticError, ValueError, TypeError):
+            # 1/0, 0**-1, exp(1000), sqrt(-1)...: the IEEE value numpy gives
+            return float(array(t))
 
     return scalar, array
 
@@ -112,20 +200,69 @@ class LeaderTrajectory:
         return self._array(t)  # type: ignore[attr-defined]
 
 
+#: rate refinement (see ``estimate``): rounds, cells per round, and the
+#: relative growth below which the estimate has converged
+REFINE_ROUNDS = 4
+REFINE_CELLS = 300
+REFINE_GROWTH = 1e-3
+
+
+def _quotients(t: np.ndarray, z: np.ndarray) -> np.ndarray:
+    dt = np.diff(t)
+    with np.errstate(all="ignore"):
+        q = np.abs(np.diff(z)) / dt
+    return np.where(dt > 0, q, 0.0)
+
+
 def estimate(text: str, horizon: float, n: int = 200_001):
     """Dense estimate of (min, max, max |dz/dt|, finite) of z_0 on [0, horizon].
 
     The rate is taken from difference quotients on the grid (exactly 0 for a
-    constant), which resolves
-    any trajectory whose features are wider than horizon / n.
+    constant), which resolves any trajectory whose features are wider than
+    horizon / n. It is then refined around the steepest cell: the three
+    cells there are cut into ``REFINE_CELLS``, up to ``REFINE_ROUNDS``
+    times, following the steepest new cell. The estimate of a trajectory
+    that is continuously differentiable (Assumption ass:leader) stops
+    growing after a round or two; if it still grows by more than
+    ``REFINE_GROWTH`` after the last round (cells 10^8 times narrower than
+    the grid's), the rate is unbounded, as for ``sqrt(t)`` at t = 0, a pole
+    of ``tan(t)`` or a jump, and ``ExpressionError`` says so. Such a
+    trajectory has no vbar_0: the crossing search (``next_crossing``) and
+    the leader's dwell time tau_0 = c_0 / vbar_0 (eq:leader_dwell) would
+    rest on a rate the trajectory exceeds.
     """
     _, array = compile_expression(text)
     t = np.linspace(0.0, horizon, n)
     z = array(t)
-    finite = bool(np.all(np.isfinite(z)))
-    if not finite:
+    if not bool(np.all(np.isfinite(z))):
         return math.nan, math.nan, math.nan, False
-    rate = float(np.max(np.abs(np.diff(z) / np.diff(t)))) if n > 1 and horizon > 0 else 0.0
+    if n < 2 or not horizon > 0:
+        return float(z.min()), float(z.max()), 0.0, True
+    q = _quotients(t, z)
+    k = int(np.argmax(q))
+    rate = float(q[k])
+    lo, hi = t[max(k - 1, 0)], t[min(k + 2, n - 1)]
+    for _ in range(REFINE_ROUNDS):
+        if not math.isfinite(rate):
+            break
+        tt = np.linspace(lo, hi, REFINE_CELLS + 1)
+        zz = array(tt)
+        if not bool(np.all(np.isfinite(zz))):
+            return math.nan, math.nan, math.nan, False
+        qq = _quotients(tt, zz)
+        j = int(np.argmax(qq))
+        new = float(qq[j])
+        lo, hi = tt[max(j - 1, 0)], tt[min(j + 2, REFINE_CELLS)]
+        if not new > rate * (1.0 + REFINE_GROWTH):
+            rate = max(rate, new)
+            break
+        rate = new
+    else:
+        rate = math.inf
+    if not math.isfinite(rate):
+        where = float(t[int(np.argmin(np.abs(t - 0.5 * (lo + hi))))])
+        raise ExpressionError(f"has an unbounded rate |dz_0/dt| near t = {where:.4g}, but "
+                              "Assumption ass:leader needs a bounded one")
     return float(z.min()), float(z.max()), rate, True
 
 
@@ -138,6 +275,10 @@ def next_crossing(traj: LeaderTrajectory, t_from: float, zhat: float, c_eff: flo
     checked at load in scenario.py). In each interval the maximum of
     |z_0 - zhat| lies at an end or at an extremum of z_0 (a sign change of
     dz_0/dt, located by bisection), so tangential contacts are found too.
+
+    z_0 is evaluated on [0, t_end] only, where it was validated: the
+    derivative probe is a central difference inside, one-sided at 0 and at
+    t_end (``sqrt(t + 1e-6)`` is not defined at t = -1e-6).
     """
     v = traj.max_rate
     if v <= 0.0:
@@ -150,9 +291,9 @@ def next_crossing(traj: LeaderTrajectory, t_from: float, zhat: float, c_eff: flo
         return abs(f(t) - zhat)
 
     def d(t: float) -> float:
-        return f(t + delta) - f(t - delta)
+        return f(min(t + delta, t_end)) - f(max(t - delta, 0.0))
 
-    width = 0.25 * c_eff / v
+    width = max(0.25 * c_eff / v, 4.0 * math.ulp(span))   # a + width > a on [0, t_end]
     a = t_from
     da = d(a)
     while a < t_end:
