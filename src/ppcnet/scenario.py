@@ -24,6 +24,10 @@ LEADER_FIELDS = ("trajectory", "threshold", "bounds", "max_rate")
 EDGE_FIELDS = ("from", "to", "weight")
 TOP_FIELDS = ("name", "horizon", "leader", "defaults", "followers", "edges")
 NAME_RE = re.compile(r"[a-z0-9_-]+")
+#: the most leader broadcasts vbar_0 * horizon / c_0 (eq:leader_dwell) a
+#: scenario may allow: a larger rate bound would make every simulation and
+#: run walk 4e7 crossing-search steps or more (leader.next_crossing)
+MAX_LEADER_EVENTS = 1e7
 
 
 class ScenarioError(ValueError):
@@ -37,15 +41,28 @@ class ScenarioError(ValueError):
         super().__init__(text)
 
 
+#: a shown value longer than this is cut (a 1000-character trajectory, a huge integer)
+SHOW_MAX = 120
+
+
 def _show(value: Any) -> str:
+    try:
+        text = _show_full(value)
+    except (RecursionError, ValueError):      # nested too deep; an int too long for str()
+        return "..."
+    return text if len(text) <= SHOW_MAX else text[:SHOW_MAX - 3] + "..."
+
+
+def _show_full(value: Any) -> str:
     if isinstance(value, str):
         return repr(value)
-    if isinstance(value, float) and value == int(value) and abs(value) < 1e15:
+    if isinstance(value, float) and math.isfinite(value) and value == int(value) \
+            and abs(value) < 1e15:
         return repr(value)
     if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_show(v) for v in value) + "]"
+        return "[" + ", ".join(_show_full(v) for v in value) + "]"
     if isinstance(value, dict):
-        return "{" + ", ".join(f"{k}: {_show(v)}" for k, v in value.items()) + "}"
+        return "{" + ", ".join(f"{k}: {_show_full(v)}" for k, v in value.items()) + "}"
     return str(value)
 
 
@@ -98,15 +115,76 @@ class Scenario:
 
 # -- loading ------------------------------------------------------------------------
 
+class DuplicateKeyError(yaml.YAMLError):
+    """A mapping names one key twice (YAML would keep the last silently)."""
+
+    def __init__(self, path: str, mark, first):
+        super().__init__(f"{path}: duplicate key")
+        self.path, self.mark, self.first = path, mark, first
+
+    def describe(self) -> str:
+        return (f"duplicate key at line {self.mark.line + 1}, column {self.mark.column + 1} "
+                f"(first at line {self.first.line + 1})")
+
+
+_MERGE = "tag:yaml.org,2002:merge"
+
+
 class _Loader(yaml.SafeLoader):
     """YAML's safe loader, reading ``1e6`` and ``2E-3`` as numbers: PyYAML
     follows YAML 1.1, where a float needs a dot, so ``horizon: 1e6`` would
-    otherwise arrive as the string '1e6'."""
+    otherwise arrive as the string '1e6'. A key given twice in one mapping
+    is an error (``DuplicateKeyError``, naming the field), and an integer
+    too long to convert is a YAML error at its line."""
+
+    def construct_document(self, node):
+        self._check_duplicates(node)
+        return super().construct_document(node)
+
+    def _check_duplicates(self, root) -> None:
+        # iterative (a deep document cannot exhaust the stack here) and
+        # visiting each node once (anchors may share or nest nodes)
+        todo = [(root, "")]
+        done: set[int] = set()
+        found: list[DuplicateKeyError] = []
+        while todo:
+            node, path = todo.pop()
+            if id(node) in done:
+                continue
+            done.add(id(node))
+            if isinstance(node, yaml.MappingNode):
+                first: dict = {}
+                for key_node, value_node in node.value:
+                    if key_node.tag == _MERGE:         # << merges are meant to be overridden
+                        todo.append((value_node, path))
+                        continue
+                    sub = f"{path}.?" if path else "?"
+                    if isinstance(key_node, yaml.ScalarNode):
+                        key = self.construct_object(key_node)
+                        sub = f"{path}.{key}" if path else str(key)
+                        if key in first:
+                            found.append(DuplicateKeyError(sub, key_node.start_mark, first[key]))
+                        else:
+                            first[key] = key_node.start_mark
+                    todo.append((value_node, sub))
+            elif isinstance(node, yaml.SequenceNode):
+                todo.extend((item, f"{path}[{k}]") for k, item in enumerate(node.value))
+        if found:                                   # the first in the file
+            raise min(found, key=lambda exc: exc.mark.index)
+
+    def construct_yaml_int(self, node):
+        try:
+            return super().construct_yaml_int(node)
+        except ValueError:                 # more digits than int() converts (4300)
+            raise yaml.constructor.ConstructorError(
+                None, None, "an integer with too many digits", node.start_mark) from None
 
 
+_Loader.add_constructor("tag:yaml.org,2002:int", _Loader.construct_yaml_int)
 _Loader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(r"""^[-+]?(?:
       [0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+
     | \.[0-9_]+[eE][-+]?[0-9]+)$""", re.X), list("-+0123456789."))
+
 
 def load(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scenario:
     """Read, override (``path=value`` strings) and validate a scenario file."""
@@ -121,6 +199,10 @@ def load(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scena
         raise ScenarioError(name, "", f"cannot read: {exc}") from None
     try:
         raw = yaml.load(text, Loader=_Loader)
+    except DuplicateKeyError as exc:
+        raise ScenarioError(name, exc.path, exc.describe()) from None
+    except (RecursionError, MemoryError):
+        raise ScenarioError(name, "", "YAML nested too deeply") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
@@ -156,6 +238,11 @@ def apply_override(file: str, raw: Any, item: str) -> Any:
         raise ScenarioError(file, "--set", "must be PATH=VALUE, e.g. followers[0].gain=2", item)
     try:
         value = yaml.load(value_text, Loader=_Loader)
+    except DuplicateKeyError as exc:
+        raise ScenarioError(file, f"--set {key.strip()}", f"duplicate key '{exc.path}' in the value",
+                            item) from None
+    except (RecursionError, MemoryError):
+        raise ScenarioError(file, f"--set {key.strip()}", "value nested too deeply", item) from None
     except yaml.YAMLError:
         value = value_text
     node = raw
@@ -177,11 +264,17 @@ def apply_override(file: str, raw: Any, item: str) -> Any:
 
 
 def _number(file: str, path: str, value: Any, *, positive=False, nonneg=False) -> float:
+    """A finite float. nan, inf and anything that overflows to inf (``1e400``,
+    ``.inf``, a 400-digit integer) are "not a number" like the string 'nan':
+    one message for every value that is not a usable number."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ScenarioError(file, path, "must be a number", value)
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:
+        v = math.inf
     if not math.isfinite(v):
-        raise ScenarioError(file, path, "must be finite", value)
+        raise ScenarioError(file, path, "must be a number", value)
     if positive and not v > 0:
         raise ScenarioError(file, path, "must be > 0", value)
     if nonneg and v < 0:
@@ -206,9 +299,15 @@ def _required(file: str, path: str, mapping: dict, key: str) -> Any:
     return mapping[key]
 
 
+#: the largest node id: broadcasts carry the sender as a uint32 (messages.py)
+MAX_NODE_ID = 2**32 - 1
+
+
 def _node_id(file: str, path: str, value: Any, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise ScenarioError(file, path, f"must be an integer >= {minimum}", value)
+    if value > MAX_NODE_ID:
+        raise ScenarioError(file, path, f"must be an integer <= {MAX_NODE_ID}", value)
     return value
 
 
@@ -225,7 +324,14 @@ def from_dict(raw: Any, file: str = "<memory>") -> Scenario:
     lraw = _mapping(file, "leader", _required(file, "", top, "leader"), LEADER_FIELDS)
     text = _required(file, "leader", lraw, "trajectory")
     if isinstance(text, (int, float)) and not isinstance(text, bool):
-        text = repr(float(text))
+        try:
+            number = float(text)
+        except OverflowError:
+            number = math.inf
+        if not math.isfinite(number):
+            raise ScenarioError(file, "leader.trajectory", f"is not finite on [0, {horizon:g}]",
+                                text)
+        text = repr(number)
     if not isinstance(text, str):
         raise ScenarioError(file, "leader.trajectory", "must be an expression in t", text)
     try:
@@ -260,6 +366,16 @@ def from_dict(raw: Any, file: str = "<memory>") -> Scenario:
                                 f"is below the trajectory's estimated rate {rate:.6g}", max_rate)
     else:
         vbar0 = rate
+    # eq:leader_dwell: the leader broadcasts at most once per c_0 / vbar_0, and
+    # the crossing search (leader.next_crossing) walks four steps per c_0
+    walk = vbar0 * horizon / c0
+    if walk > MAX_LEADER_EVENTS:
+        where, got = ("leader.max_rate", max_rate) if max_rate is not None else \
+            ("leader.trajectory", text)
+        raise ScenarioError(
+            file, where, f"vbar_0 = {vbar0:.6g} allows up to vbar_0 * horizon / c_0 = {walk:.3g} leader "
+            f"broadcasts (eq:leader_dwell), at most {MAX_LEADER_EVENTS:.0e}",
+            got)
     leader = LeaderTrajectory(text, b_lo, b_hi, vbar0, bounds is None, max_rate is None)
 
     # followers
