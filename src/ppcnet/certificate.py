@@ -74,7 +74,8 @@ class Certificate:
     def leader_bound(self, rho: np.ndarray) -> np.ndarray:
         """eq:leader_result: ||rho(t) + Delta + sbar||_2 / sigma_min(W); rho is (N, T)."""
         extra = np.array([f.delta + f.sbar for f in self.followers])[:, None]
-        return np.linalg.norm(rho + extra, axis=0) / self.sigma_min
+        with np.errstate(all="ignore"):         # sigma_min = 0: no bound (inf)
+            return np.linalg.norm(rho + extra, axis=0) / self.sigma_min
 
     def to_dict(self) -> dict:
         return {
@@ -113,7 +114,7 @@ def _dbar_sup(h, k, ebar, d0, rho0, rho_inf, decay, theta) -> float:
         return top
     lo, hi = math.log(top) - 700.0, math.log(top)
     lo = max(lo, math.log(5e-324) + 1.0)
-    if not ok(math.exp(lo)):
+    if not lo < hi or not ok(math.exp(lo)):    # top is subnormal, or no d is admissible
         return 0.0
     for _ in range(200):
         mid = 0.5 * (lo + hi)
@@ -121,10 +122,18 @@ def _dbar_sup(h, k, ebar, d0, rho0, rho_inf, decay, theta) -> float:
             lo = mid
         else:
             hi = mid
-    return math.exp(lo)
+    return min(math.exp(lo), top)
 
 
 def certify(sc: Scenario) -> Certificate:
+    """The constants of thm:main for ``sc``. Extreme but valid numbers may
+    overflow some of them to inf (or leave nan): numpy's floating-point
+    warnings are silenced, the table shows what resulted."""
+    with np.errstate(all="ignore"):
+        return _certify(sc)
+
+
+def _certify(sc: Scenario) -> Certificate:
     z_init = sc.initial_state()
     follower_z = [z_init[i] for i in sc.graph.ids]
     z_low = min(sc.leader.z_min, *follower_z)
@@ -158,7 +167,8 @@ def certify(sc: Scenario) -> Certificate:
         terms = 0.0
         for q in q_in:
             x = f.theta * taus[q]
-            terms += 1.0 if math.isinf(x) else 1.0 / -math.expm1(-x)
+            # tau_q = 0 (vbar_q overflows) bounds nothing: sbar_i = inf
+            terms += 1.0 if math.isinf(x) else 1.0 / -math.expm1(-x) if x > 0 else math.inf
         sbar = sc.delta[fid] * terms
         ebar, d0, sup, dbar, beta, vbar, tau = partial[fid]
         out.append(FollowerConstants(fid, float(h[fid]), sc.delta[fid], e0[fid], ebar, d0, sup,
