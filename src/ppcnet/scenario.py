@@ -45,25 +45,49 @@ class ScenarioError(ValueError):
 SHOW_MAX = 120
 
 
+class _Full(Exception):
+    pass
+
+
 def _show(value: Any) -> str:
+    parts: list[str] = []
+    size = 0
+
+    def put(text: str) -> None:
+        nonlocal size
+        parts.append(text)
+        size += len(text)
+        if size > SHOW_MAX:        # stop early: YAML aliases can nest a billion elements
+            raise _Full
+
+    def show(v: Any) -> None:
+        if isinstance(v, str):
+            put(repr(v))
+        elif isinstance(v, float) and math.isfinite(v) and v == int(v) and abs(v) < 1e15:
+            put(repr(v))
+        elif isinstance(v, (list, tuple)):
+            put("[")
+            for k, item in enumerate(v):
+                put(", " if k else "")
+                show(item)
+            put("]")
+        elif isinstance(v, dict):
+            put("{")
+            for k, (key, item) in enumerate(v.items()):
+                put(f"{', ' if k else ''}{key}: ")
+                show(item)
+            put("}")
+        else:
+            put(str(v))
+
     try:
-        text = _show_full(value)
+        show(value)
+    except _Full:
+        pass
     except (RecursionError, ValueError):      # nested too deep; an int too long for str()
         return "..."
+    text = "".join(parts)
     return text if len(text) <= SHOW_MAX else text[:SHOW_MAX - 3] + "..."
-
-
-def _show_full(value: Any) -> str:
-    if isinstance(value, str):
-        return repr(value)
-    if isinstance(value, float) and math.isfinite(value) and value == int(value) \
-            and abs(value) < 1e15:
-        return repr(value)
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_show_full(v) for v in value) + "]"
-    if isinstance(value, dict):
-        return "{" + ", ".join(f"{k}: {_show_full(v)}" for k, v in value.items()) + "}"
-    return str(value)
 
 
 @dataclass(frozen=True)
@@ -128,6 +152,7 @@ class DuplicateKeyError(yaml.YAMLError):
 
 
 _MERGE = "tag:yaml.org,2002:merge"
+MAX_FLOW_NESTING = 100
 
 
 class _Loader(yaml.SafeLoader):
@@ -171,6 +196,14 @@ class _Loader(yaml.SafeLoader):
                 todo.extend((item, f"{path}[{k}]") for k, item in enumerate(node.value))
         if found:                                   # the first in the file
             raise min(found, key=lambda exc: exc.mark.index)
+
+    def fetch_flow_collection_start(self, TokenClass):
+        # PyYAML's scanner is quadratic in the flow nesting ('[' * 10000 takes
+        # 16 s before its recursion fails)
+        if self.flow_level >= MAX_FLOW_NESTING:
+            raise yaml.scanner.ScannerError(
+                None, None, f"[ and {{ nested more than {MAX_FLOW_NESTING} deep", self.get_mark())
+        super().fetch_flow_collection_start(TokenClass)
 
     def construct_yaml_int(self, node):
         try:

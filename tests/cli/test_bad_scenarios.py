@@ -201,11 +201,28 @@ def test_a_merge_key_may_be_overridden(capsys, tmp_path):
     assert load(path).follower[1].gain == 2.0
 
 
-def test_yaml_nested_too_deeply_is_one_line(capsys, tmp_path):
+def test_yaml_nested_too_deeply_is_one_quick_line(capsys, tmp_path):
     path = tmp_path / "deep.yaml"
-    path.write_text("name: " + "[" * 5000 + "]" * 5000 + "\n")
+    path.write_text("name: " + "[" * 50000 + "]" * 50000 + "\n")    # quadratic in PyYAML
+    t0 = time.perf_counter()
+    code, _, err = run_cli(capsys, "validate", str(path))
+    assert time.perf_counter() - t0 < 1.0
+    assert (code, err) == (2, f"{path}: line 1, column 107: YAML syntax error: [ and {{ nested "
+                              "more than 100 deep\n")
+    path.write_text("name:\n" + "- " * 5000 + "x\n")
     code, _, err = run_cli(capsys, "validate", str(path))
     assert (code, err) == (2, f"{path}: YAML nested too deeply\n")
-    code, _, err = run_cli(capsys, "validate", PAPER_PATH, "--set", "name=" + "[" * 5000)
-    assert (code, err) == (2, f"{PAPER_PATH}: --set name: value nested too deeply (got 'name="
-                              + "[" * 111 + "...)\n")
+
+
+def test_a_billion_laughs_value_is_shown_quickly(capsys):
+    # nine levels of nine aliases: 9^9 leaves if the message printed them all
+    lines = ['&a ["lol","lol","lol","lol","lol","lol","lol","lol","lol"]']
+    for prev, cur in zip("abcdefgh", "bcdefghi"):
+        lines.append(f"&{cur} [" + ",".join([f"*{prev}"] * 9) + "]")
+    t0 = time.perf_counter()
+    code, _, err = run_cli(capsys, "validate", PAPER_PATH, "--set",
+                           "followers[0].z0=[" + ", ".join(lines) + "]")
+    assert time.perf_counter() - t0 < 1.0
+    lol = "[" + ", ".join(["'lol'"] * 9) + "]"
+    shown = ("[" + lol + ", [" + lol + ", " + lol)[:117] + "..."
+    assert (code, err) == (2, f"{PAPER_PATH}: followers[0].z0: must be a number (got {shown})\n")
