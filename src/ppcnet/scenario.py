@@ -187,9 +187,13 @@ class _Loader(yaml.SafeLoader):
                     if isinstance(key_node, yaml.ScalarNode):
                         key = self.construct_object(key_node)
                         sub = f"{path}.{key}" if path else str(key)
-                        if key in first:
+                        try:
+                            seen = key in first
+                        except TypeError:              # unhashable: construction says so
+                            seen = False
+                        if seen:
                             found.append(DuplicateKeyError(sub, key_node.start_mark, first[key]))
-                        else:
+                        elif key.__hash__ is not None:
                             first[key] = key_node.start_mark
                     todo.append((value_node, sub))
             elif isinstance(node, yaml.SequenceNode):
