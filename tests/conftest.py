@@ -2,16 +2,26 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 import pytest
+from hypothesis.configuration import set_hypothesis_home_dir
 
 from ppcnet.reference import simulate
 from ppcnet.scenario import load
 
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
+
+# hypothesis keeps its example database in a temporary folder, not in .hypothesis/
+# of the checkout (set before any test asks for it; removed at exit)
+_HYPOTHESIS_HOME = tempfile.mkdtemp(prefix="ppcnet-hypothesis-")
+set_hypothesis_home_dir(_HYPOTHESIS_HOME)
+atexit.register(shutil.rmtree, _HYPOTHESIS_HOME, ignore_errors=True)
 
 
 @pytest.fixture(scope="session")
@@ -24,8 +34,10 @@ def paper_trace(paper):
     return simulate(paper)
 
 
-#: what a test session may write into the checkout: caches and the build
-_MAY_WRITE = {".git", ".venv", "__pycache__", ".pytest_cache", ".hypothesis", ".ruff_cache", "build"}
+#: what a test session may write into the checkout: the bootstrap's venv, byte code and
+#: the build (pytest's cache is off: -p no:cacheprovider in pyproject.toml; ruff's is
+#: off in test_lint)
+_MAY_WRITE = {".git", ".venv", "__pycache__", "build"}
 
 
 def _checkout_files() -> dict[str, tuple[int, int]]:
