@@ -249,7 +249,7 @@ def cmd_monitor(args) -> int:
     print(format_summary(summary, certify(sc)))
     print(format_emulation(summary))
     faults = summary.get("faults") or []
-    for f in faults:
+    for f in (f for f in faults if f["kind"] != "barrier"):    # those: in format_summary
         print(f"  fault: node {f['node']} {f['kind']} at t = {f['t_sim']:.4g} s "
               f"(detected {f['detected_after_s'] * 1e3:.1f} ms after its last message)")
     paths = summary["_paths"]

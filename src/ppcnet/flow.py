@@ -175,7 +175,8 @@ class FollowerFlow:
         self.f = self.rate(t, z)
         # a jump in the inputs restarts the transient: size the first step
         # from the local time constant rather than from the last segment.
-        h0 = 0.1 / self.stiffness(t, z)
+        k = self.stiffness(t, z)
+        h0 = 0.1 / k if k > 0.0 else math.inf    # k = 0: varrho^2 overflowed (a huge s)
         if self.h_next <= 0.0 or h0 < self.h_next:
             self.h_next = h0
 
@@ -261,14 +262,36 @@ class FollowerFlow:
         if h <= 0.0:
             self.t, self.z, self.f = step.t0, step.z0, step.f0
             return Step(step.t0, 0.0, step.z0, step.z0, step.f0, step.f0, step.f0, 0.0, 0.0, 0.0)
-        if self._c is None:
-            sub = self._dense(step.t0, step.z0, step.f0, h, self._trial(step.t0, step.z0, step.f0, h))
-        else:
-            _, z1, k7, q1, q2, q3, _, _ = self._c(
-                step.t0, step.z0, step.f0, h, t, self.rtol, self.atol, 1.0, *self._k)
-            sub = Step(step.t0, h, step.z0, z1, step.f0, k7, step.f0, q1, q2, q3)
+        try:
+            if self._c is None:
+                sub = self._dense(step.t0, step.z0, step.f0, h,
+                                  self._trial(step.t0, step.z0, step.f0, h))
+            else:
+                _, z1, k7, q1, q2, q3, _, _ = self._c(
+                    step.t0, step.z0, step.f0, h, t, self.rtol, self.atol, 1.0, *self._k)
+                sub = Step(step.t0, h, step.z0, z1, step.f0, k7, step.f0, q1, q2, q3)
+        except ArithmeticError:
+            sub = self._land_adaptive(step, t)
         self.t, self.z, self.f = t, sub.z1, sub.f1
         return sub
+
+    def _land_adaptive(self, step: Step, t: float) -> Step:
+        """land() where its one sub-step has a trial stage outside (-1, 1)
+        (possible, in round-off, with |xi| very near 1; an accepted step
+        never leaves the domain, since rejected stages shrink it): z(t) by
+        error-controlled steps from step.t0 instead, which reject such
+        stages like every step, so z(t) is inside the barrier whenever the
+        flow is. Returns step's dense output cut at t (exactly the same
+        polynomial on [step.t0, t]) ending at that z(t)."""
+        saved = self.h_next
+        self.t, self.z, self.f = step.t0, step.z0, step.f0
+        self.h_next = t - step.t0
+        while self.t < t:
+            self.step(t)
+        self.h_next = saved
+        lam = (t - step.t0) / step.h
+        return Step(step.t0, t - step.t0, step.z0, self.z, step.f0, self.f, step.q0,
+                    lam * step.q1, lam * lam * step.q2, lam * lam * lam * step.q3)
 
     @staticmethod
     def _dense(t: float, z: float, f0: float, h: float, stages) -> Step:

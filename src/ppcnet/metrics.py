@@ -131,7 +131,8 @@ def format_summary(summary: dict, cert: Certificate | None = None) -> str:
     tx = summary["transmissions"]
     gap = summary["min_inter_event"]
     v = summary["violations"]
-    held = all(n == 0 for n in v.values())
+    barrier = summary.get("barrier_faults", {}).get("total", 0)   # emulations only
+    held = all(n == 0 for n in v.values()) and not barrier
     lines = [
         f"scenario '{summary['scenario']}'  mode {summary['mode']}  horizon {summary['horizon']:g} s"
         f"  wall {summary['wall_time']:.3f} s",
@@ -167,9 +168,16 @@ def format_summary(summary: dict, cert: Certificate | None = None) -> str:
         f"max |e_i|/(rho_i+Delta_i+s_i) = {mn['continuous']:.6f}",
         f"  ||z - 1 z_0||: max {le['max']:.6g}, final {le['final']:.6g}",
         f"  audit: eq:sampled_local {v['sampled']}, eq:actual_local {v['continuous']}, "
-        f"s_i <= sbar_i {v['s_bound']}, eq:leader_result {v['leader_bound']} violations -> "
+        f"s_i <= sbar_i {v['s_bound']}, eq:leader_result {v['leader_bound']} violations"
+        + (f", {barrier} broken barriers" if barrier else "") + " -> "
         + ("all bounds held" if held else "BOUNDS VIOLATED"),
     ]
+    broken = [f for f in summary.get("faults", []) if f["kind"] == "barrier"]
+    for f in broken[:10]:
+        lines.append(f"  barrier broken: node {f['node']} at t = {f['t_sim']:.6g} s, xi = "
+                     f"{f['xi']:.6g} ({f['at']}); s_i raised to {f['s_raised']:.6g} (|xi| = 0.9)")
+    if barrier > 10:
+        lines.append(f"  ... and {barrier - 10} more broken barriers (summary: faults)")
     return "\n".join(lines)
 
 

@@ -25,6 +25,10 @@ from .scenario import Scenario
 from .trace import Broadcast, Samples, Update
 
 
+#: barrier faults listed per node in a summary (all are counted)
+MAX_LISTED_FAULTS = 100
+
+
 class OutputError(ValueError):
     """An output file that cannot be written: one line, naming the path."""
 
@@ -149,6 +153,8 @@ class Monitor:
         self.clock = None        # a ScaledWallClock, when the run has one
         self.trigger_errors: list[float] = []
         self.t_reached = 0.0
+        self.faults: list[dict] = []         # barrier faults reported by the agents (listed)
+        self.fault_totals: dict[int, int] = {}   # ... and their number per node
 
     # -- inputs (payloads as they arrive on a run's keys) --------------------------------
     def on_broadcast(self, key_node: int | None, payload: bytes) -> None:
@@ -223,6 +229,22 @@ class Monitor:
         if self.sink:
             self.sink.receptions(rows)
 
+    def add_faults(self, node: int, faults: list[dict], total: int | None = None) -> None:
+        """The barrier faults agent ``node`` reported (Agent.faults(), checked),
+        of ``total`` in all (the first MAX_LISTED_FAULTS are listed): kept for
+        the summary, written to the event log and put on the viewer's /faults
+        timeline at their simulated time."""
+        total = len(faults) if total is None else total
+        self.fault_totals[node] = self.fault_totals.get(node, 0) + total
+        for fault in faults[:MAX_LISTED_FAULTS]:
+            self.faults.append(fault)
+            if self.log:
+                self.log.write({"type": "fault", **fault})
+            if self.sink:
+                self.sink.fault(node, fault["t_sim"],
+                                f"barrier broken, xi = {fault['xi']:.6g}; s raised to "
+                                f"{fault['s_raised']:.6g} (|xi| = 0.9)")
+
     # -- results ---------------------------------------------------------------------------
     def samples(self) -> tuple[Samples, int]:
         """Signals on the telemetry grid instants every node reported; returns
@@ -279,6 +301,11 @@ class Monitor:
         out["monitor_dropped"] = dict(self.dropped)
         if extra:
             out.update(extra)
+        # every fault on one timeline: the driver's (outages, rejoins) and the barrier faults
+        out["faults"] = sorted([*out.get("faults", []), *self.faults], key=lambda f: f["t_sim"])
+        totals = self.fault_totals
+        out["barrier_faults"] = {"total": sum(totals.values()),
+                                 "per_node": {str(q): totals[q] for q in sorted(totals) if totals[q]}}
         return out
 
 

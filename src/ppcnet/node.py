@@ -11,6 +11,11 @@ A core never reads a clock, sleeps or does I/O. Its driver calls
 * ``next_deadline()``: the exact instant of the next own trigger if nothing
   arrives before it (``inf`` if none before the horizon).
 
+A sample that breaks the barrier (|ehat_i| >= rho_i + s_i after eq:s_reset:
+a forged value, losses beyond any budget, a rejoin from a stale state) never
+raises: the core records a ``BarrierFault`` and applies the one recovery of
+performance.recovered_s (s_i raised until |xi_i| = 0.9), outside the paper.
+
 The same core runs under the virtual clock, the scaled wall clock, in one
 process or many.
 """
@@ -20,9 +25,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .flow import DEFAULT_ATOL, DEFAULT_RTOL, FollowerFlow, FollowerLaw, Step, effective_threshold, first_crossing
+from .flow import (DEFAULT_ATOL, DEFAULT_RTOL, BarrierError, FollowerFlow, FollowerLaw, Step,
+                   effective_threshold, first_crossing)
 from .leader import LeaderTrajectory, next_crossing
-from .performance import control, rho, s_reset
+from .performance import control, recovered_s, rho, s_reset
 from .trace import Broadcast, Update
 
 
@@ -34,6 +40,26 @@ class Sample:
     value: float
     seq: int = 0
     t_sent: float = 0.0
+
+
+@dataclass(frozen=True, slots=True)
+class BarrierFault:
+    """Follower ``node`` found |xi| = |ehat| / (rho_i(t) + s) >= 1 at ``t``
+    (``at``: "reception", after eq:s_reset, or "start", a core started
+    there, as a rejoin can be) and went on with s_i = ``s_raised``
+    (performance.recovered_s)."""
+
+    t: float
+    node: int
+    xi: float
+    ehat: float
+    s: float
+    s_raised: float
+    at: str
+
+    def to_dict(self) -> dict:
+        return {"kind": "barrier", "node": self.node, "t_sim": self.t, "xi": self.xi,
+                "ehat": self.ehat, "s": self.s, "s_raised": self.s_raised, "at": self.at}
 
 
 class LeaderCore:
@@ -86,7 +112,9 @@ class FollowerCore:
                  lookahead: float = math.inf, t0: float = 0.0, s0: float = 0.0, seq0: int = 0):
         """A core starting at t0 (0 for a run's start; later for a rejoin) in
         state z0 with correction term s0, holding ``initial_samples``; its
-        first broadcast, at t0, carries sequence number seq0."""
+        first broadcast, at t0, carries sequence number seq0. If the barrier
+        does not hold at t0 (a rejoin from a stale state), s0 is raised as
+        after a reception that breaks it (a BarrierFault at "start")."""
         self.node = node
         self.lookahead = lookahead
         self.law = law
@@ -96,7 +124,8 @@ class FollowerCore:
         self.held = {q: initial_samples[q] for q in self.weights}
         self.horizon = horizon
         self.flow = FollowerFlow(law, rtol, atol)
-        self.flow.reset(t0, z0, self._r(), s0)
+        self.faults: list[BarrierFault] = []
+        self._restart(t0, z0, self._r(), s0, "start")
         self.zhat = z0
         self.seq = seq0
         self.t = t0                           # the core has been advanced to here
@@ -163,8 +192,8 @@ class FollowerCore:
                 senders.append(sample.sender)
         r = self._r()
         ehat_after = self.law.h * z - r
-        s_after = s_reset(s_before, ehat_before, ehat_after, self.delta)
-        flow.reset(now, z, r, s_after)
+        s_after = self._restart(now, z, r, s_reset(s_before, ehat_before, ehat_after, self.delta),
+                                "reception")
         self._steps = []
         self._scan = 0
         self._search_from = now
@@ -198,6 +227,25 @@ class FollowerCore:
         return {"z": z, "zhat": self.zhat, "ehat": ehat, "s": s, "rho": rho_i, "u": u}
 
     # -- internals -----------------------------------------------------------------------
+    def _restart(self, now: float, z: float, r: float, s: float, at: str) -> float:
+        """Start the flow at now with correction term s; if the barrier is
+        broken there, record a BarrierFault and start it with s raised by
+        performance.recovered_s instead. Returns the s the flow runs with.
+
+        The barrier test is the flow's own (FollowerFlow.rate refuses to
+        start outside (-1, 1)): nothing is computed on the normal path."""
+        try:
+            self.flow.reset(now, z, r, s)
+            return s
+        except BarrierError as exc:
+            law = self.law
+            ehat = law.h * z - r
+            s_raised = recovered_s(ehat, rho(now, law.rho0, law.rho_inf, law.decay))
+            self.faults.append(BarrierFault(now, self.node, float(exc.args[0]), ehat, s,
+                                            s_raised, at))
+            self.flow.reset(now, z, r, s_raised)
+            return s_raised
+
     def _step_at(self, t: float) -> Step:
         for step in self._steps:
             if step.t0 <= t <= step.t1:

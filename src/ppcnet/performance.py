@@ -52,3 +52,36 @@ def s_reset(s_before: float, ehat_before: float, ehat_after: float, delta: float
 def control(ehat: float, varrho: float, gain: float) -> float:
     """eq:consensus_dynamics: u = -(k / varrho) phi_T(ehat / varrho)."""
     return -(gain / varrho) * phi_t(ehat / varrho)
+
+
+#: |xi_i| = |ehat_i| / (rho_i + s_i) right after a barrier recovery (recovered_s).
+RECOVERY_XI = 0.9
+
+
+def recovered_s(ehat: float, rho_now: float) -> float:
+    """The correction term after a barrier recovery: s_i = |ehat_i| / 0.9 - rho_i(now),
+    so that |xi_i| = |ehat_i| / (rho_i + s_i) = RECOVERY_XI.
+
+    Outside the paper. thm:main excludes a broken barrier: with lossless
+    delivery every aggregate update moves ehat_i by at most Delta_i
+    (eq:Delta), eq:s_reset raises s_i by Delta_i whenever |ehat_i| grows, so
+    |ehat_i| < rho_i + s_i holds after every reception, and the flow keeps
+    it between receptions. A sample can still break it in an emulation:
+    a forged value, losses beyond any budget (a jump of several c_j), or a
+    rejoin from a stale state. The control law eq:consensus_dynamics is
+    undefined there (phi_T has a pole at |xi| = 1), so the node cannot go
+    on as the paper says. The one recovery, the same in every driver
+    (FollowerCore, hence the virtual clock, one process, the process fleet
+    and a rejoin): keep the samples (the sampled error is what it is) and
+    raise s_i, which only widens the envelope rho_i + s_i and then decays
+    back to rho_i by eq:s_flow, until |xi_i| = 0.9.
+
+    Why 0.9: s_i must rise above |ehat_i| - rho_i (|xi_i| < 1 strictly); at
+    0.9 the restart is well inside: phi_T(0.9) = 7.7, where phi_T(0.99) =
+    133 and phi_T(0.999) = 1900 (the input, and the stiffness of the flow,
+    grow without bound towards the barrier), with a 10 % margin left for
+    the next jumps; a smaller |xi| would widen the envelope, and delay the
+    return to the prescribed performance, more than the restart needs. It is
+    the value a rejoin has always used.
+    """
+    return abs(ehat) / RECOVERY_XI - rho_now

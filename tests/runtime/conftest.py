@@ -13,6 +13,8 @@ def virtual_run(sc, link=LinkModel(), seed=0, injections=(), period=0.01):
     monitor = Monitor(sc, certify(sc), period)
     stats = run_virtual(agents, Keys("test"), monitor, injections=list(injections))
     in_flight = {q: a.in_flight() for q, a in agents.items()}
+    for q, a in agents.items():                  # as runtime.run.execute does
+        monitor.add_faults(q, a.faults())
     return agents, monitor, monitor.summary("virtual", stats["wall_time"], in_flight=in_flight)
 
 

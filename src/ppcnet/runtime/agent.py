@@ -5,7 +5,9 @@ woken at instants it asks for; it returns what to publish. It decodes and
 validates broadcasts (malformed, forged or replayed ones are counted by
 reason and dropped), holds received samples for the injected delay, applies
 them to the core in time order, and emits telemetry on its simulated grid and
-a reception record per applied sample.
+a reception record per applied sample. A sample that breaks the barrier
+is applied too: the core records the fault and recovers (node.py), and the
+driver hands ``faults()`` to the monitor at the end.
 """
 
 from __future__ import annotations
@@ -137,6 +139,11 @@ class Agent:
         for q, seq in last_seq.items():
             if q in self._last_seq:
                 self._last_seq[q] = seq
+
+    def faults(self) -> list[dict]:
+        """The barrier faults of this node's core (node.BarrierFault.to_dict),
+        in time order: each a broken barrier it recovered from."""
+        return [f.to_dict() for f in getattr(self.core, "faults", ())]
 
     def in_flight(self) -> Counter[int]:
         """Accepted samples not applied yet, per sender (held past the horizon)."""

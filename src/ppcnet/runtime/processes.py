@@ -44,9 +44,8 @@ import zenoh
 
 from ..certificate import certify
 from ..clock import ScaledWallClock
-from ..monitor import LineWriter, Monitor
+from ..monitor import MAX_LISTED_FAULTS, LineWriter, Monitor
 from ..node import FollowerCore
-from ..performance import rho
 from ..reference import law_of
 from ..scenario import Scenario
 from ..transport.latency import LatencyModel, LinkModel
@@ -263,7 +262,9 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
                     "dropped": dict(agent.dropped),
                     "lost_injected": agent.lost_injected,
                     "in_flight": {str(q): n for q, n in agent.in_flight().items()},
-                    "lag": lag_stats(np.array(task.lags)), "rejoined": rejoined}
+                    "lag": lag_stats(np.array(task.lags)), "rejoined": rejoined,
+                    "faults": agent.faults()[:MAX_LISTED_FAULTS],
+                    "barrier_faults": len(agent.faults())}
         transport.put(ctl(keys, f"done/{node}"), json.dumps(_clean(done_msg)).encode())
         return 0 if complete else 130
     finally:
@@ -293,24 +294,21 @@ def _rejoining_agent(sc: Scenario, node: int, latency, period, state: dict, now:
     """A follower resuming from its last published telemetry at simulated
     time ``now``: z as last reported, s decayed from it by eq:s_flow, the
     in-neighbours' last broadcasts as its held samples. If the barrier no
-    longer holds there (the network moved on during the outage), s is raised
-    until |xi| = 0.9, and the summary says so."""
+    longer holds there (the network moved on during the outage), the core
+    starts with s raised until |xi| = 0.9 (performance.recovered_s, the
+    recovery of every broken barrier), records the barrier fault, and the
+    summary says so."""
     f = sc.follower[node]
     weights = sc.graph.in_weights(node)
     held = {q: float(state["held"][str(q)]) for q in weights}
     z, t_last = float(state["z"]), float(state["t"])
     s = float(state["s"]) * math.exp(-f.theta * max(0.0, now - t_last))
-    law = law_of(sc, node)
-    ehat = law.h * z - sum(w * held[q] for q, w in weights.items())
-    rho_now = rho(now, f.rho0, f.rho_inf, f.decay)
-    bumped = abs(ehat) >= 0.9 * (rho_now + s)
-    if bumped:
-        s = abs(ehat) / 0.9 - rho_now
-    core = FollowerCore(node, law, f.threshold, sc.delta[node], weights, z, held, sc.horizon,
-                        lookahead=0.05, t0=now, s0=s, seq0=int(state["seq"]) + 1)
+    core = FollowerCore(node, law_of(sc, node), f.threshold, sc.delta[node], weights, z, held,
+                        sc.horizon, lookahead=0.05, t0=now, s0=s, seq0=int(state["seq"]) + 1)
     agent = Agent(sc, node, core, latency, period, telemetry_wake_every=10)
     agent.resume(now, {int(q): int(v) for q, v in state.get("last_seq", {}).items()})
-    return agent, {"t": now, "from_t": t_last, "z": z, "s": s, "s_raised_for_barrier": bumped}
+    return agent, {"t": now, "from_t": t_last, "z": z, "s": core.flow.s_seg,
+                   "s_raised_for_barrier": bool(core.faults)}
 
 
 # -- the monitor ------------------------------------------------------------------------
@@ -346,12 +344,33 @@ def parse_done(payload: bytes, key_node: int | None, nodes) -> dict:
     rejoined = msg.get("rejoined") or None
     if rejoined is not None and not isinstance(rejoined, dict):
         raise TypeError("rejoined")
+    faults = msg.get("faults") or []
+    if not isinstance(faults, list) or len(faults) > MAX_LISTED_FAULTS:
+        raise TypeError("faults")
+    faults = [barrier_fault(f, node) for f in faults]
     return {"node": node, "complete": msg["complete"],
             **{k: count(msg.get(k, 0)) for k in ("sent", "telemetry", "records", "lost_injected")},
+            "faults": faults, "barrier_faults": max(count(msg.get("barrier_faults", 0)), len(faults)),
             "dropped": {str(r): count(n) for r, n in dict(msg.get("dropped", {})).items()},
             "in_flight": {str(int(q)): count(n) for q, n in dict(msg.get("in_flight", {})).items()},
             "lag": {"p99": seconds(lag.get("p99")), "max": seconds(lag.get("max"))},
             "rejoined": rejoined}
+
+
+def barrier_fault(f, node: int) -> dict:
+    """One barrier fault of a final report (node.BarrierFault.to_dict), checked."""
+    if not isinstance(f, dict) or f.get("kind") != "barrier" or f.get("node") != node:
+        raise ValueError(f"not a barrier fault of node {node}: {f!r}")
+    if f.get("at") not in ("reception", "start"):
+        raise ValueError(f"at: {f.get('at')!r}")
+    out = {"kind": "barrier", "node": node}
+    for k in ("t_sim", "xi", "ehat", "s", "s_raised"):
+        x = f.get(k)
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+            raise ValueError(f"{k}: not a number: {x!r}")
+        out[k] = float(x)
+    out["at"] = f["at"]
+    return out
 
 
 @dataclass
@@ -536,6 +555,7 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
     in_flight: dict[int, Counter] = {}
     lags: dict[int, dict] = {}
     for q, msg in done_msgs.items():
+        monitor.add_faults(q, msg["faults"], msg["barrier_faults"])
         dropped.update(msg.get("dropped", {}))
         in_flight[q] = Counter({int(k): v for k, v in msg.get("in_flight", {}).items()})
         lags[q] = msg["lag"]

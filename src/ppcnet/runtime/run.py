@@ -180,6 +180,8 @@ def execute(opts: RunOptions) -> dict:
         for a in agents.values():
             dropped.update(a.dropped)
         in_flight = {q: a.in_flight() for q, a in agents.items()}
+        for q, a in agents.items():          # broken barriers the agents recovered from
+            monitor.add_faults(q, a.faults())
         extra.update({"complete": stats["complete"], "t_reached": stats["t_reached"],
                       "dropped_packets": dict(dropped),
                       "lost_injected": sum(a.lost_injected for a in agents.values())})
