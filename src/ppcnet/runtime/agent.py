@@ -2,8 +2,8 @@
 
 Still sans-IO: an ``Agent`` is handed payloads with their reception time and
 woken at instants it asks for; it returns what to publish. It decodes and
-validates broadcasts (malformed, forged or replayed ones are counted by
-reason and dropped), holds received samples for the injected delay, applies
+validates broadcasts (malformed, forged, replayed or implausible ones are
+counted by reason and dropped), holds received samples for the injected delay, applies
 them to the core in time order, and emits telemetry on its simulated grid and
 a reception record per applied sample. A sample that breaks the barrier
 is applied too: the core records the fault and recovers (node.py), and the
@@ -53,9 +53,27 @@ class Keys:
         return int(last) if last.isdigit() else None
 
 
+def plausible_range(scenario: Scenario) -> tuple[float, float]:
+    """The values a broadcast may carry: [z_low - D - 1, z_high + D + 1].
+
+    Every state stays in [z_low, z_high] (eq:interval_invariance, D = z_high
+    - z_low); the margin of D + 1 on each side leaves room for what losses
+    or a rejoin can do. A value beyond it can only be forged, and would be
+    a barrier fault that no recovery makes tractable: with s_i raised to
+    |ehat_i| / 0.9 and decaying at theta_i, z_i must chase the value at a
+    speed of about theta_i |ehat_i|, so the flow grows stiff as |ehat_i|^2
+    (52,000 steps for a forged 300 in the paper's scenario; 3000 does not
+    finish)."""
+    from ..certificate import certify
+    cert = certify(scenario)
+    margin = cert.D + 1.0
+    return cert.z_low - margin, cert.z_high + margin
+
+
 class Agent:
     def __init__(self, scenario: Scenario, node: int, core: LeaderCore | FollowerCore,
-                 latency: LatencyModel, telemetry_period: float, telemetry_wake_every: int = 1):
+                 latency: LatencyModel, telemetry_period: float, telemetry_wake_every: int = 1,
+                 value_range: tuple[float, float] | None = None):
         self.scenario = scenario
         self.node = node
         self.core = core
@@ -72,6 +90,7 @@ class Agent:
         self._pending: list = []                          # (t_release, n, msg, latency_wall, injected)
         self._n = itertools.count()
         self._last_seq = {q: -1 for q in self.in_neighbours}
+        self.value_range = value_range or plausible_range(scenario)
         self.dropped: Counter[str] = Counter()
         self.lost_injected = 0
         self.sent = 0
@@ -101,6 +120,10 @@ class Agent:
             return
         if msg.seq <= self._last_seq[msg.sender]:
             self.dropped["replayed"] += 1
+            return
+        lo, hi = self.value_range
+        if not lo <= msg.value <= hi:
+            self.dropped["out_of_range"] += 1     # and its sequence number is not taken
             return
         self._last_seq[msg.sender] = msg.seq
         delay = draw(self.latency.link(msg.sender, self.node), self.rng)
@@ -232,5 +255,6 @@ def build_agents(scenario: Scenario, latency: LatencyModel, telemetry_period: fl
                  nodes=None, telemetry_wake_every: int = 1) -> dict[int, Agent]:
     kw = {k: v for k, v in (("rtol", rtol), ("atol", atol)) if v is not None}
     cores = build_cores(scenario, lookahead=lookahead, **kw)
-    return {q: Agent(scenario, q, core, latency, telemetry_period, telemetry_wake_every)
+    values = plausible_range(scenario)
+    return {q: Agent(scenario, q, core, latency, telemetry_period, telemetry_wake_every, values)
             for q, core in cores.items() if nodes is None or q in nodes}
