@@ -58,9 +58,10 @@ def test_a_rejoin_outside_the_barrier_starts_with_the_shared_recovery(paper):
     f = paper.follower[3]
     s = 0.02 * math.exp(-f.theta * 2.5)
     rho_now = rho(now, f.rho0, f.rho_inf, f.decay)
+    ehat = 1.0 * -0.95 - 1.0 * -0.05                       # h_3 z_3 - a_31 zhat_1
     [fault] = agent.faults()
-    assert fault == {"kind": "barrier", "node": 3, "t_sim": now, "xi": -0.9 / (rho_now + s),
-                     "ehat": -0.95 + 0.05, "s": s, "s_raised": 0.9 / 0.9 - rho_now,
+    assert fault == {"kind": "barrier", "node": 3, "t_sim": now, "xi": ehat / (rho_now + s),
+                     "ehat": ehat, "s": s, "s_raised": abs(ehat) / 0.9 - rho_now,
                      "at": "start"}
     assert rejoined["s_raised_for_barrier"] is True and rejoined["s"] == fault["s_raised"]
     # and its final report carries it, as parse_done checks it

@@ -82,9 +82,15 @@ def test_a_killed_follower_rejoins(fleet_factory):
     wait_for(lambda: time.time() >= fleet.sim_to_unix(12.0), 10, "t = 12 s simulated")
     fleet.procs["3b"] = fleet.agent(3, "--rejoin")
     code, out, err, summary = fleet.monitor_result()
-    kinds = [(f["node"], f["kind"]) for f in summary["faults"]]
+    kinds = [(f["node"], f["kind"]) for f in summary["faults"] if f["kind"] != "barrier"]
     assert kinds == [(3, "lost"), (3, "rejoined")]
     rejoin = summary["rejoins"]["3"]
+    # the leader moved on during the outage: 3 restarts outside its barrier, with
+    # the recovery of every broken barrier (s_3 raised until |xi| = 0.9), and says so
+    [barrier] = [f for f in summary["faults"] if f["kind"] == "barrier"]
+    assert barrier["node"] == 3 and barrier["at"] == "start" and barrier["t_sim"] == rejoin["t"]
+    assert rejoin["s_raised_for_barrier"] is True and rejoin["s"] == barrier["s_raised"]
+    assert summary["barrier_faults"] == {"total": 1, "per_node": {"3": 1}}
     # the new process needs a moment to start: 0.4-0.5 s wall (2 s simulated at time
     # scale 5) in the runs here; allow up to 1.6 s wall on a slower machine
     assert 12.0 <= rejoin["t"] < 20.0

@@ -59,7 +59,9 @@ def test_a_malformed_start_message_is_ignored_until_a_valid_one():
 def test_a_final_report_is_checked_field_by_field():
     good = {"node": 3, "complete": True, "sent": 900, "telemetry": 3001, "records": 950,
             "dropped": {"size": 2}, "lost_injected": 0, "in_flight": {"1": 0},
-            "lag": {"p99": 0.002, "max": 0.004}, "rejoined": None}
+            "lag": {"p99": 0.002, "max": 0.004}, "rejoined": None,
+            "faults": [{"kind": "barrier", "node": 3, "t_sim": 5.0, "xi": -24.8, "ehat": -4.36,
+                        "s": 0.05, "s_raised": 4.72, "at": "reception"}], "barrier_faults": 1}
     nodes = [0, 1, 2, 3]
     assert parse_done(json.dumps(good).encode(), 3, nodes) == good
     bad = [b"\xff", b"[]", b"{}",
@@ -67,7 +69,8 @@ def test_a_final_report_is_checked_field_by_field():
                {"node": 2},                      # not the node of the key
                {"node": 9}, {"complete": "yes"}, {"sent": -1}, {"sent": 1.5}, {"records": True},
                {"dropped": {"size": "many"}}, {"dropped": "x"}, {"in_flight": {"a": 1}},
-               {"lag": {"p99": "slow"}}, {"lag": [1, 2]}, {"rejoined": 5}))]
+               {"lag": {"p99": "slow"}}, {"lag": [1, 2]}, {"rejoined": 5}, {"faults": "x"},
+               {"faults": [{"kind": "barrier", "node": 2}]}, {"barrier_faults": -1}))]
     for payload in bad:
         with pytest.raises((ValueError, KeyError, TypeError)):
             parse_done(payload, 3, nodes)
