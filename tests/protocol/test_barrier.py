@@ -123,3 +123,12 @@ def test_landing_falls_back_to_adaptive_steps_when_its_sub_step_leaves_the_domai
     assert abs(b.ehat(b.z)) < b.varrho(mid)
     b.reset(mid, b.z, 2.01, 0.0)                            # and the flow goes on from there
     b.step(30.0)
+
+
+def test_a_huge_correction_term_does_not_divide_by_zero(paper):
+    # varrho^2 overflows to inf, so the stiffness that sizes the first step is 0
+    flow = FollowerFlow(law_of(paper, 3))
+    flow.reset(1.0, 1e199, 0.0, 1e200)
+    assert flow.h_next > 0.0
+    step = flow.step(30.0)
+    assert step.t1 > 1.0 and abs(flow.ehat(flow.z)) < flow.varrho(flow.t)
