@@ -86,11 +86,16 @@ def test_a_killed_follower_rejoins(fleet_factory):
     assert kinds == [(3, "lost"), (3, "rejoined")]
     rejoin = summary["rejoins"]["3"]
     # the leader moved on during the outage: 3 restarts outside its barrier, with
-    # the recovery of every broken barrier (s_3 raised until |xi| = 0.9), and says so
-    [barrier] = [f for f in summary["faults"] if f["kind"] == "barrier"]
-    assert barrier["node"] == 3 and barrier["at"] == "start" and barrier["t_sim"] == rejoin["t"]
-    assert rejoin["s_raised_for_barrier"] is True and rejoin["s"] == barrier["s_raised"]
-    assert summary["barrier_faults"] == {"total": 1, "per_node": {"3": 1}}
+    # the recovery of every broken barrier (s_3 raised until |xi| = 0.9), and says so.
+    # (Samples node 1 sent between the monitor's answer and 3's subscription are
+    # lost to 3: the next one it gets can jump by more than Delta_3, and break the
+    # barrier again, at a reception.)
+    barrier = [f for f in summary["faults"] if f["kind"] == "barrier"]
+    assert barrier[0]["node"] == 3 and barrier[0]["at"] == "start"
+    assert barrier[0]["t_sim"] == rejoin["t"]
+    assert all(f["node"] == 3 and f["at"] == "reception" for f in barrier[1:]), barrier
+    assert rejoin["s_raised_for_barrier"] is True and rejoin["s"] == barrier[0]["s_raised"]
+    assert summary["barrier_faults"] == {"total": len(barrier), "per_node": {"3": len(barrier)}}
     # the new process needs a moment to start: 0.4-0.5 s wall (2 s simulated at time
     # scale 5) in the runs here; allow up to 1.6 s wall on a slower machine
     assert 12.0 <= rejoin["t"] < 20.0
