@@ -104,3 +104,27 @@ def test_implausible_forged_values_are_dropped_before_they_break_anything(tmp_pa
     assert summary["dropped_packets"]["out_of_range"] == 6
     faults = check_barrier_faults(sc, summary, t_first=5.0)
     assert all(abs(f["ehat"]) > 5 for f in faults)        # 7.0's, not a dropped one's
+
+
+def test_losses_beyond_any_budget_break_barriers_and_the_run_goes_on(paper, tmp_path, capsys):
+    """60 % injected loss: a sample that arrives after lost ones jumps by several
+    c_j, more than the Delta_i that eq:s_reset adds (this crashed the run before)."""
+    from ppcnet.cli import main
+    assert main(["run", str(CONFIGS / "paper.yaml"), "--clock", "virtual", "--latency", "0,0,0.6",
+                 "--seed", "1", "--out", str(tmp_path), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    faults = summary["faults"]
+    n = summary["barrier_faults"]["total"]
+    assert n == len(faults) > 0 and {f["kind"] for f in faults} == {"barrier"}
+    assert sum(summary["barrier_faults"]["per_node"].values()) == n
+    for f in faults:
+        fc = paper.follower[f["node"]]
+        rho_t = rho(f["t_sim"], fc.rho0, fc.rho_inf, fc.decay)
+        assert f["at"] == "reception" and abs(f["xi"]) >= 1.0
+        assert f["s_raised"] == abs(f["ehat"]) / RECOVERY_XI - rho_t
+    assert summary["complete"] is True and summary["t_reached"] == 30.0
+    assert f"{n} broken barriers -> BOUNDS VIOLATED" in out
+    f = faults[0]
+    assert (f"barrier broken: node {f['node']} at t = {f['t_sim']:.6g} s, xi = {f['xi']:.6g} "
+            f"(reception); s_i raised to {f['s_raised']:.6g} (|xi| = 0.9)") in out
