@@ -7,6 +7,12 @@ for the sampled error and s_i, also just before and after every reception:
 eq:sampled_local |ehat_i| < rho_i + s_i, eq:actual_local
 |e_i| < rho_i + Delta_i + s_i, eq:s_result s_i <= sbar_i, and over instants
 for eq:leader_result.
+
+A reception that broke the barrier (an emulation's barrier fault, node.py)
+restarts the flow with s_i raised until |xi_i| = 0.9; its record carries that
+s_i, so the audit sees the jump after the recovery. The fault itself is in
+the summary's ``faults`` and ``barrier_faults`` (counted by the monitor), and
+``format_summary`` counts it as a violation.
 """
 
 from __future__ import annotations
