@@ -85,17 +85,6 @@ def test_a_killed_follower_rejoins(fleet_factory):
     kinds = [(f["node"], f["kind"]) for f in summary["faults"] if f["kind"] != "barrier"]
     assert kinds == [(3, "lost"), (3, "rejoined")]
     rejoin = summary["rejoins"]["3"]
-    # the leader moved on during the outage: 3 restarts outside its barrier, with
-    # the recovery of every broken barrier (s_3 raised until |xi| = 0.9), and says so.
-    # (Samples node 1 sent between the monitor's answer and 3's subscription are
-    # lost to 3: the next one it gets can jump by more than Delta_3, and break the
-    # barrier again, at a reception.)
-    barrier = [f for f in summary["faults"] if f["kind"] == "barrier"]
-    assert barrier[0]["node"] == 3 and barrier[0]["at"] == "start"
-    assert barrier[0]["t_sim"] == rejoin["t"]
-    assert all(f["node"] == 3 and f["at"] == "reception" for f in barrier[1:]), barrier
-    assert rejoin["s_raised_for_barrier"] is True and rejoin["s"] == barrier[0]["s_raised"]
-    assert summary["barrier_faults"] == {"total": len(barrier), "per_node": {"3": len(barrier)}}
     # the new process needs a moment to start: 0.4-0.5 s wall (2 s simulated at time
     # scale 5) in the runs here; allow up to 1.6 s wall on a slower machine
     assert 12.0 <= rejoin["t"] < 20.0
@@ -103,6 +92,18 @@ def test_a_killed_follower_rejoins(fleet_factory):
     # leaves in batches of 10 rows at 100 Hz, so up to 0.1 s simulated (plus
     # 3's own lag) can still have been unsent when it died
     assert 9.8 <= rejoin["from_t"] <= 10.6
+    # the leader moved on during the outage: 3 restarts outside its barrier (at
+    # 12 <= t < 20, z_3 = z_0(10) is far from z_1(t)), with the recovery of every
+    # broken barrier (s_3 raised until |xi| = 0.9), and says so. (Samples node 1
+    # sent between the monitor's answer and 3's subscription are lost to 3: the
+    # next one it gets can jump by more than Delta_3, and break it again, at a
+    # reception.)
+    barrier = [f for f in summary["faults"] if f["kind"] == "barrier"]
+    assert barrier and barrier[0]["node"] == 3 and barrier[0]["at"] == "start", barrier
+    assert barrier[0]["t_sim"] == rejoin["t"]
+    assert all(f["node"] == 3 and f["at"] == "reception" for f in barrier[1:]), barrier
+    assert rejoin["s_raised_for_barrier"] is True and rejoin["s"] == barrier[0]["s_raised"]
+    assert summary["barrier_faults"] == {"total": len(barrier), "per_node": {"3": len(barrier)}}
     assert summary["complete"] is True and code == 0
     # after the rejoin, follower 3 broadcasts again and its samples are applied
     ups = [json.loads(line) for line in (fleet.out / "events.jsonl").read_text().splitlines()]
