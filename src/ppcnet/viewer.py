@@ -195,7 +195,7 @@ class RerunSink:
             self._col("latency/reception_ms", lat_t, lat_v)
 
     def fault(self, node: int, t_sim: float, what: str) -> None:
-        """An outage or a rejoin, on the timeline at once."""
+        """A fault (an outage, a rejoin, a broken barrier) on the timeline at once."""
         with self._flush_lock:
             self.rec.set_time(TIMELINE, duration=np.timedelta64(round(t_sim * 1e9), "ns"))
             self.rec.log(f"faults/node_{node}", rr.TextLog(f"node {node}: {what}",

@@ -31,9 +31,12 @@ def fault_rows(rrd) -> list[tuple[str, str, float]]:
 
 def faults_as_logged(summary) -> list[tuple[str, str]]:
     """The summary's faults as the sink logs them."""
-    what = {"lost": "lost liveliness", "rejoined": "rejoined"}
-    return [(f"/faults/node_{f['node']}", f"node {f['node']}: {what[f['kind']]}")
-            for f in summary["faults"]]
+    def text(f):
+        if f["kind"] == "barrier":
+            return (f"barrier broken, xi = {f['xi']:.6g}; s raised to {f['s_raised']:.6g} "
+                    "(|xi| = 0.9)")
+        return {"lost": "lost liveliness", "rejoined": "rejoined"}[f["kind"]]
+    return [(f"/faults/node_{f['node']}", f"node {f['node']}: {text(f)}") for f in summary["faults"]]
 
 
 @pytest.fixture(scope="module")
