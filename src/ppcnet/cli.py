@@ -329,9 +329,10 @@ def cmd_agent(args) -> int:
     opts = AgentOptions(sc, args.node, run, args.connect, args.listen,
                         args.zenoh_config, _link(args), args.seed, args.telemetry_rate,
                         args.start_timeout, args.rejoin, edge_links=_edge_links(args, sc))
+    from .flow import StepError
     try:
         return agent_main(opts)
-    except ProcessError as exc:
+    except (ProcessError, StepError) as exc:
         raise UsageError(f"ppcnet agent {args.node}: {exc}") from None
 
 
@@ -555,7 +556,7 @@ def cmd_certify(args) -> int:
 
 def cmd_simulate(args) -> int:
     from .certificate import certify
-    from .flow import DEFAULT_ATOL, DEFAULT_RTOL
+    from .flow import DEFAULT_ATOL, DEFAULT_RTOL, StepError
     from .metrics import format_summary, signals, summarize
     from .reference import simulate
     from .runtime.run import Outputs, RunError
@@ -570,7 +571,10 @@ def cmd_simulate(args) -> int:
     except RunError as exc:
         raise UsageError(str(exc)) from None
     wall0 = time.perf_counter()
-    trace = simulate(sc, args.rtol or DEFAULT_RTOL, args.atol or DEFAULT_ATOL)
+    try:
+        trace = simulate(sc, args.rtol or DEFAULT_RTOL, args.atol or DEFAULT_ATOL)
+    except StepError as exc:
+        raise UsageError(f"{sc.source}: {exc}") from None
     cert = certify(sc)
     smp = sample_reference(trace, args.grid)
     summary = summarize(sc, cert, smp, trace.broadcasts, trace.updates, "reference",

@@ -70,6 +70,17 @@ def effective_threshold(c: float) -> float:
     return c * (1.0 - TRIGGER_RTOL)
 
 
+class StepError(ArithmeticError):
+    """The integrator cannot take a step from ``t``: its step size underflowed,
+    which happens only when the flow is too stiff for floating point (gains,
+    decays or theta of order 1e300, say). Reported as one line, not a crash."""
+
+    def __init__(self, t: float, t_end: float):
+        self.t, self.t_end = t, t_end
+        super().__init__(f"the integrator cannot step from t = {t:.6g} s towards {t_end:.6g} s "
+                         "(the step size underflows: the dynamics are too stiff for these numbers)")
+
+
 class BarrierError(ArithmeticError):
     """A trial stage would leave the barrier domain (-1, 1)."""
 
@@ -212,7 +223,7 @@ class FollowerFlow:
             h, z1, k7, q1, q2, q3, h_next, rejected = self._c(
                 t, z, f0, self.h_next, t_end, self.rtol, self.atol, 0.0, *self._k)
         except ArithmeticError:
-            raise ValueError(f"step at t={t} with t_end={t_end}") from None
+            raise StepError(t, t_end) from None
         self.h_next = h_next
         self.n_rejected += rejected
         t1 = t + h
@@ -226,7 +237,7 @@ class FollowerFlow:
         t, z, f0 = self.t, self.z, self.f
         h = min(self.h_next, t_end - t)
         if h <= 0.0:
-            raise ValueError(f"step at t={t} with t_end={t_end}")
+            raise StepError(t, t_end)
         while True:
             try:
                 z1, k2, k3, k4, k5, k6, k7 = self._trial(t, z, f0, h)

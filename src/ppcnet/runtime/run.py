@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..certificate import certify
+from ..flow import StepError
 from ..monitor import LineWriter, Monitor
 from ..scenario import Scenario
 from ..transport.latency import LatencyModel, LinkModel
@@ -335,6 +336,7 @@ def execute(opts: RunOptions) -> dict:
     progress = Progress(sc.horizon, opts.progress)
     extra: dict = {"run": run_name,
                    "injected": injected_summary(opts.link, opts.edge_links, opts.seed)}
+    failed = None
     try:
         if opts.clock == "virtual":
             from .virtual import run_virtual
@@ -381,11 +383,16 @@ def execute(opts: RunOptions) -> dict:
         if mode == "virtual":
             summary["latency"] = {"p50": None, "p99": None, "max": None}
             summary["lag"] = {"p99": None, "max": None}
+    except StepError as exc:
+        failed = exc
     finally:
         if transport is not None:
             transport.close()
         sink.close()
         log.close()
+    if failed is not None:      # nothing to audit: the run could not be computed
+        outputs.discard()
+        raise RunError(f"{sc.source}: {failed}") from None
     text = json.dumps(_clean(summary), indent=2) + "\n"
     if json_path == "-":
         sys.stdout.write(text)
