@@ -3,7 +3,6 @@
 
 import json
 import threading
-import time
 
 import pytest
 import zenoh
@@ -21,10 +20,16 @@ def _garbage(port, run, stop):
         pubs = {k: session.declare_publisher(f"ppcnet/{run}/bcast/{k}",
                                              congestion_control=zenoh.CongestionControl.BLOCK)
                 for k in (1, 2)}
-        # wait for the run's subscribers (a condition, with a deadline)
-        deadline = time.monotonic() + 10
-        while not pubs[1].matching_status.matching and time.monotonic() < deadline:
-            time.sleep(0.01)
+        # wait until every subscriber of the run is declared (a condition, with a
+        # deadline): the run declares them all before its leader's first broadcast,
+        # and Zenoh delivers declarations and samples of one session in order, so
+        # once that broadcast is here, bcast/1 and bcast/2 have all their receivers
+        # (matching_status alone is true with the first of them: once, the
+        # receivers of bcast/2 were not declared yet and all its garbage was lost)
+        started = threading.Event()
+        sub = session.declare_subscriber(f"ppcnet/{run}/bcast/0", lambda sample: started.set())
+        started.wait(10)
+        sub.undeclare()
         for _ in range(GARBAGE_ROUNDS):
             pubs[1].put(b"\x00garbage")                                       # size
             pubs[2].put(encode_broadcast(BroadcastMsg(1, 10**9, 1.0, 5.0)))   # sender != key
