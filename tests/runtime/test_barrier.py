@@ -4,7 +4,6 @@ summary says complete. (tests/processes/test_barrier.py: the process fleet.)"""
 
 import json
 import threading
-import time
 
 import zenoh
 
@@ -60,7 +59,7 @@ def test_fifty_forged_samples_on_the_virtual_clock(paper, tmp_path):
 
 def test_a_forged_sample_over_real_zenoh_in_one_process(tmp_path):
     """`ppcnet run` on the wall clock, listening (explicitly) on 127.0.0.1;
-    a client of it publishes forged samples once the run's subscribers match."""
+    a client of it publishes forged samples once the run has started."""
     sc = load(CONFIGS / "paper.yaml", ["horizon=6"])
     port = free_port()
     run = "bz"
@@ -70,9 +69,13 @@ def test_a_forged_sample_over_real_zenoh_in_one_process(tmp_path):
         with zenoh.open(make_config(listen=[], connect=[f"tcp/127.0.0.1:{port}"])) as session:
             pub = session.declare_publisher(f"ppcnet/{run}/bcast/1",
                                             congestion_control=zenoh.CongestionControl.BLOCK)
-            deadline = time.monotonic() + 20
-            while not pub.matching_status.matching and time.monotonic() < deadline:
-                time.sleep(0.01)
+            # once the leader's first broadcast is here, every subscriber of the run
+            # is declared (it declares them all first; one session's declarations and
+            # samples arrive in order): both receivers of bcast/1 get the forgeries
+            started = threading.Event()
+            sub = session.declare_subscriber(f"ppcnet/{run}/bcast/0", lambda s: started.set())
+            started.wait(20)
+            sub.undeclare()
             for k in range(50):
                 pub.put(forged(10**6 + k))
             stop.wait(30)
