@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import threading
 from collections import Counter, defaultdict
 
@@ -27,39 +26,6 @@ from .trace import Broadcast, Samples, Update
 
 #: barrier faults listed per node in a summary (all are counted)
 MAX_LISTED_FAULTS = 100
-
-
-class OutputError(ValueError):
-    """An output file that cannot be written: one line, naming the path."""
-
-
-def prepare_outputs(paths) -> None:
-    """Make each path's folder and check, before a run starts, that the file
-    can be written, so that no run's results are lost at its end for a bad
-    path. An existing file is opened for appending (not truncated); a new
-    one is created and removed again, so no empty placeholder is left."""
-    for p in paths:
-        if p not in (None, "-"):
-            _check_writable(p)
-
-
-def _check_writable(p: str) -> None:
-    parent = os.path.dirname(p)
-    try:
-        if parent:
-            os.makedirs(parent, exist_ok=True)
-        existed = os.path.exists(p)
-        with open(p, "a"):
-            pass
-        if not existed:
-            os.remove(p)
-    except (FileExistsError, NotADirectoryError):
-        blocker = parent
-        while blocker and not os.path.exists(blocker):
-            blocker = os.path.dirname(blocker)
-        raise OutputError(f"{p}: cannot write: {blocker or parent} is not a folder") from None
-    except OSError as exc:
-        raise OutputError(f"{p}: cannot write: {exc.strerror or exc}") from None
 
 
 class LineWriter:
