@@ -32,13 +32,13 @@ def payload(seq, t, value):
 
 def test_the_same_sequence_number_twice_is_one_sample_and_one_replay(agent3):
     agent3.on_payload(1, payload(5, 0.1, 2.001), 0.1)
-    assert agent3.dropped == {} and len(agent3._pending) == 1
+    assert agent3.dropped == {} and agent3.in_flight() == {1: 1}
     assert agent3.last_seq(1) == 5
     # the same (sender, seq) again, even with another value: a replay
     agent3.on_payload(1, payload(5, 0.1, 2.001), 0.1)
     agent3.on_payload(1, payload(5, 0.1, 1.999), 0.11)
     assert agent3.dropped == {"replayed": 2}
-    assert len(agent3._pending) == 1
+    assert agent3.in_flight() == {1: 1}
     records = [m for m in agent3.wake(0.2) if isinstance(m, ReceptionRecord)]
     assert [(r.sender, r.seq, r.t) for r in records] == [(1, 5, 0.1)]
     assert agent3.core.held[1] == 2.001
@@ -46,10 +46,10 @@ def test_the_same_sequence_number_twice_is_one_sample_and_one_replay(agent3):
     agent3.on_payload(1, payload(5, 0.1, 2.001), 0.3)
     agent3.on_payload(1, payload(4, 0.09, 2.0), 0.3)
     assert agent3.dropped == {"replayed": 4}
-    assert agent3._pending == []
+    assert agent3.in_flight() == {}
     # and the next one is accepted
     agent3.on_payload(1, payload(6, 0.35, 2.002), 0.35)
-    assert agent3.dropped == {"replayed": 4} and len(agent3._pending) == 1
+    assert agent3.dropped == {"replayed": 4} and agent3.in_flight() == {1: 1}
 
 
 def test_held_samples_are_applied_at_their_release_time(tmp_path):
