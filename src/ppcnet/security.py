@@ -29,34 +29,40 @@ import secrets
 from pathlib import Path
 
 from .graph import LEADER
+from .keys import Keys
 from .scenario import Scenario
 
 ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
 LISTENING = ["declare_subscriber", "declare_liveliness_subscriber", "query", "liveliness_query"]
-#: who may declare a queryable and reply on it
-ANSWERS = {"monitor": ["state/*"], "control": ["ctl/start"]}
+
+
+def answers(run: str, who: str) -> list[str]:
+    """The keys on which ``who`` may declare a queryable and reply."""
+    keys = Keys(run)
+    return {"monitor": [keys.state("*")], "control": [keys.ctl("start")]}.get(who, [])
 
 
 def own_keys(run: str, who: str) -> list[str]:
-    base = f"ppcnet/{run}"
+    """The keys ``who`` may publish on (and declare its token on)."""
+    keys = Keys(run)
     if who == "monitor":
-        return [f"{base}/alive/monitor"]
+        return [keys.alive("monitor")]
     if who == "control":
-        return [f"{base}/ctl/start", f"{base}/ctl/stop"]
+        return [keys.ctl("start"), keys.ctl("stop")]
     if who == "watcher":
         return []
     q = who.removeprefix("agent")
-    return [f"{base}/bcast/{q}", f"{base}/telemetry/{q}", f"{base}/event/{q}",
-            f"{base}/ctl/end/{q}", f"{base}/ctl/done/{q}", f"{base}/alive/{q}"]
+    return [keys.bcast(q), keys.telemetry(q), keys.event(q), keys.ctl(f"end/{q}"),
+            keys.ctl(f"done/{q}"), keys.alive(q)]
 
 
 def access_control(run: str, participants: list[str]) -> dict:
     rules = [
         {"id": "receive", "permission": "allow", "flows": ["egress"], "messages": ALL_MESSAGES,
-         "key_exprs": [f"ppcnet/{run}/**"]},
+         "key_exprs": [Keys(run).all()]},
         {"id": "listen", "permission": "allow", "flows": ["ingress"], "messages": LISTENING,
-         "key_exprs": [f"ppcnet/{run}/**"]},
+         "key_exprs": [Keys(run).all()]},
     ]
     subjects = [{"id": "everyone"}]
     policies = [{"rules": ["receive", "listen"], "subjects": ["everyone"]}]
@@ -66,10 +72,10 @@ def access_control(run: str, participants: list[str]) -> dict:
             rules.append({"id": f"publish-{who}", "permission": "allow", "flows": ["ingress"],
                           "messages": ["put", "liveliness_token"], "key_exprs": own_keys(run, who)})
             mine.append(f"publish-{who}")
-        if who in ANSWERS:
+        if answers(run, who):
             rules.append({"id": f"answer-{who}", "permission": "allow", "flows": ["ingress"],
                           "messages": ["declare_queryable", "reply"],
-                          "key_exprs": [f"ppcnet/{run}/{k}" for k in ANSWERS[who]]})
+                          "key_exprs": answers(run, who)})
             mine.append(f"answer-{who}")
         if mine:
             subjects.append({"id": who, "usernames": [who]})

@@ -2,7 +2,8 @@ import pytest
 
 from ppcnet.certificate import certify
 from ppcnet.monitor import Monitor
-from ppcnet.runtime.agent import Keys, build_agents
+from ppcnet.keys import Keys
+from ppcnet.runtime.agent import build_agents
 from ppcnet.runtime.virtual import run_virtual
 from ppcnet.transport.latency import LatencyModel, LinkModel
 

@@ -6,7 +6,8 @@ import time
 
 from ppcnet.clock import ScaledWallClock
 from ppcnet.messages import BroadcastMsg, encode_broadcast
-from ppcnet.runtime.agent import Keys, build_agents
+from ppcnet.keys import Keys
+from ppcnet.runtime.agent import build_agents
 from ppcnet.runtime.inprocess import AgentTask
 from ppcnet.transport.latency import LatencyModel, LinkModel
 

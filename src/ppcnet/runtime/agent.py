@@ -16,41 +16,13 @@ import heapq
 import itertools
 import math
 from collections import Counter
-from dataclasses import dataclass
 
+from ..keys import Keys
 from ..messages import (BroadcastMsg, DecodeError, ReceptionRecord, Telemetry, decode_broadcast,
                         encode_broadcast, encode_reception, encode_telemetry)
 from ..node import FollowerCore, LeaderCore, Sample, build_cores
 from ..scenario import Scenario
 from ..transport.latency import LatencyModel, draw
-
-
-@dataclass(frozen=True)
-class Keys:
-    """Zenoh key expressions of one run: ``ppcnet/<run>/<kind>/<node>``."""
-
-    run: str
-    prefix: str = "ppcnet"
-
-    def _k(self, kind: str, node: int | str) -> str:
-        return f"{self.prefix}/{self.run}/{kind}/{node}"
-
-    def bcast(self, node: int | str) -> str:
-        return self._k("bcast", node)
-
-    def telemetry(self, node: int | str) -> str:
-        return self._k("telemetry", node)
-
-    def event(self, node: int | str) -> str:
-        return self._k("event", node)
-
-    def everything(self) -> str:
-        return f"{self.prefix}/{self.run}/*/*"
-
-    def node_of(self, key: str) -> int | None:
-        """The node id that ends ``key``, or None."""
-        last = key.rsplit("/", 1)[-1]
-        return int(last) if last.isdigit() else None
 
 
 def plausible_range(scenario: Scenario) -> tuple[float, float]:

@@ -21,7 +21,8 @@ from collections.abc import Callable
 import numpy as np
 
 from ..clock import ScaledWallClock
-from .agent import Agent, Keys, Outbox
+from ..keys import Keys
+from .agent import Agent, Outbox
 
 
 class AgentTask:

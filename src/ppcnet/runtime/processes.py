@@ -64,7 +64,8 @@ from ..scenario import Scenario
 from ..security import write_secure_configs
 from ..transport.latency import LatencyModel, LinkModel
 from ..transport.zenoh import TransportError, ZenohTransport, make_config
-from .agent import Agent, Keys, build_agents
+from ..keys import Keys
+from .agent import Agent, build_agents
 from .inprocess import AgentTask, lag_stats, lag_summary, on_loop, run_precise
 from .run import RunError, _clean, free_port, injected_summary, run_outputs, serve_port
 
@@ -87,18 +88,6 @@ SWITCH_INTERVAL = 5e-4
 
 class ProcessError(RuntimeError):
     """One line, exit 2."""
-
-
-def ctl(keys: Keys, what: str) -> str:
-    return f"{keys.prefix}/{keys.run}/ctl/{what}"
-
-
-def alive(keys: Keys, who) -> str:
-    return f"{keys.prefix}/{keys.run}/alive/{who}"
-
-
-def state_key(keys: Keys, node) -> str:
-    return f"{keys.prefix}/{keys.run}/state/{node}"
 
 
 def session_config(connect: list[str] | None, listen: list[str] | None,
@@ -187,9 +176,9 @@ def _control(loop, transport: ZenohTransport, keys: Keys) -> tuple[asyncio.Event
     """The stop event (SIGINT, SIGTERM or ctl/stop) and the start barrier."""
     stop = asyncio.Event()
     _install_stop(loop, stop)
-    transport.subscribe(ctl(keys, "stop"), on_loop(loop, lambda k, p, w: stop.set()))
+    transport.subscribe(keys.ctl("stop"), on_loop(loop, lambda k, p, w: stop.set()))
     start = Start(loop)
-    transport.subscribe(ctl(keys, "start"), start.on_sample)
+    transport.subscribe(keys.ctl("start"), start.on_sample)
     return stop, start
 
 
@@ -272,17 +261,17 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
             last_seq_of[keys.node_of(key)] = int(json.loads(payload)["seq"])
         except (ValueError, KeyError, TypeError):
             pass
-    transport.subscribe(ctl(keys, "end/*"), on_loop(loop, on_end))
+    transport.subscribe(keys.ctl("end/*"), on_loop(loop, on_end))
 
     def all_in() -> bool:
         return all(q in last_seq_of and agent.last_seq(q) >= last_seq_of[q]
                    for q in agent.in_neighbours)
-    token = transport.session.liveliness().declare_token(alive(keys, node))
+    token = transport.session.liveliness().declare_token(keys.alive(node))
     try:
         if opts.rejoin:
             clock.time_scale, clock.epoch = scale, epoch_to_monotonic(epoch)
         else:
-            start.fetch(transport.session, ctl(keys, "start"), node)
+            start.fetch(transport.session, keys.ctl("start"), node)
             waiter = asyncio.ensure_future(stop.wait())
             done, _ = await asyncio.wait({start.future, waiter}, timeout=opts.start_timeout,
                                          return_when=asyncio.FIRST_COMPLETED)
@@ -305,7 +294,7 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
         stopper.cancel()
         if runner.done() and not runner.cancelled() and runner.exception():
             raise runner.exception()
-        transport.put(ctl(keys, f"end/{node}"), json.dumps({"seq": agent.core.seq}).encode())
+        transport.put(keys.ctl(f"end/{node}"), json.dumps({"seq": agent.core.seq}).encode())
         if complete:
             # samples still arriving from in-neighbours are counted as held past the horizon
             # (a condition; the deadline only bounds a wait for a crashed in-neighbour)
@@ -321,7 +310,7 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
                     "lag": lag_stats(np.array(task.lags)), "rejoined": rejoined,
                     "faults": agent.faults()[:MAX_LISTED_FAULTS],
                     "barrier_faults": len(agent.faults())}
-        transport.put(ctl(keys, f"done/{node}"), json.dumps(_clean(done_msg)).encode())
+        transport.put(keys.ctl(f"done/{node}"), json.dumps(_clean(done_msg)).encode())
         return 0 if complete else 130
     finally:
         start.close()
@@ -337,7 +326,7 @@ def _set_lookahead(agent: Agent, lookahead: float) -> None:
 def _query_state(transport: ZenohTransport, keys: Keys, node: int, timeout: float) -> dict:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
-        for reply in transport.session.get(state_key(keys, node), timeout=2.0):
+        for reply in transport.session.get(keys.state(node), timeout=2.0):
             try:
                 return json.loads(reply.ok.payload.to_bytes())
             except Exception:  # noqa: BLE001 - an error reply; ask again
@@ -572,8 +561,8 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
             last_wall[node] = wall
         monitor.on_payload(key, payload)
 
-    for kind in ("bcast", "telemetry", "event"):
-        transport.subscribe(f"{keys.prefix}/{keys.run}/{kind}/*", on_loop(loop, on_data))
+    for key in (keys.bcast("*"), keys.telemetry("*"), keys.event("*")):
+        transport.subscribe(key, on_loop(loop, on_data))
 
     book = FaultBook(sink, sc.horizon, done_msgs, loop.call_later)
     faults, lost = book.faults, book.lost
@@ -586,7 +575,7 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
         except (ValueError, KeyError, TypeError):
             monitor.dropped["ctl_malformed"] += 1
         changed.set()
-    transport.subscribe(ctl(keys, "done/*"), on_loop(loop, on_done))
+    transport.subscribe(keys.ctl("done/*"), on_loop(loop, on_done))
 
     def on_alive(sample: zenoh.Sample):
         wall = time.monotonic()
@@ -605,7 +594,7 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
             book.token_back(node, t_sim, at_unix)
         changed.set()
 
-    live_sub = transport.session.liveliness().declare_subscriber(alive(keys, "*"), on_alive)
+    live_sub = transport.session.liveliness().declare_subscriber(keys.alive("*"), on_alive)
 
     def on_query(query: zenoh.Query):
         """The last telemetry of a node, for ``ppcnet agent --rejoin``."""
@@ -624,9 +613,9 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
                  "held": {str(q): v for q, v in held.items()},
                  "last_seq": {str(q): v for q, v in last_seq.items()}}
         query.reply(query.key_expr, json.dumps(state).encode(), encoding=zenoh.Encoding(ENCODING_JSON))
-    queryable = transport.session.declare_queryable(state_key(keys, "*"), on_query)
-    token = transport.session.liveliness().declare_token(alive(keys, "monitor"))
-    start.fetch(transport.session, ctl(keys, "start"), "monitor")
+    queryable = transport.session.declare_queryable(keys.state("*"), on_query)
+    token = transport.session.liveliness().declare_token(keys.alive("monitor"))
+    start.fetch(transport.session, keys.ctl("start"), "monitor")
     sink.start_background()
     wall0 = time.perf_counter()
     complete = False
@@ -714,7 +703,7 @@ class Presence:
                 self.present.add(who)
             else:
                 self.present.discard(who)
-        self._sub = session.liveliness().declare_subscriber(alive(Keys(run), "*"), on,
+        self._sub = session.liveliness().declare_subscriber(Keys(run).alive("*"), on,
                                                             history=True)
 
     def close(self) -> None:
@@ -729,7 +718,7 @@ class StartBarrier:
     (agents ask with their node id, the monitor with ``monitor``)."""
 
     def __init__(self, session: zenoh.Session, run: str):
-        self.session, self.key = session, ctl(Keys(run), "start")
+        self.session, self.key = session, Keys(run).ctl("start")
         self.payload: bytes | None = None
         self.answered: set[str] = set()
         self._held: list[zenoh.Query] = []
@@ -900,7 +889,7 @@ def _stop_all(router, run: str, procs: dict, timeout: float = 1.2) -> None:
     if not alive_procs:
         return
     try:
-        router.put(ctl(Keys(run), "stop"), b"{}")
+        router.put(Keys(run).ctl("stop"), b"{}")
     except Exception:  # noqa: BLE001 - the router may be closing
         pass
     for p in alive_procs:

@@ -21,7 +21,8 @@ from ..flow import StepError
 from ..monitor import LineWriter, Monitor
 from ..scenario import Scenario
 from ..transport.latency import LatencyModel, LinkModel
-from .agent import Keys, build_agents
+from ..keys import Keys
+from .agent import build_agents
 
 
 @dataclass

@@ -15,7 +15,8 @@ from collections import defaultdict
 from collections.abc import Callable
 
 from ..clock import VirtualClock
-from .agent import Agent, Keys, Outbox
+from ..keys import Keys
+from .agent import Agent, Outbox
 
 
 class MemoryBus:
