@@ -1,5 +1,6 @@
 """The monitor: a pure consumer of a run's broadcasts, telemetry and
-reception records. Nothing in a run depends on it.
+reception records. The protocol never waits on it; only a rejoining agent
+asks it (the fleet's queryable ``state/<node>``) for its last telemetry.
 
 It rebuilds the paper's signals on the common telemetry grid and hands them
 to the same metric code as ``ppcnet simulate`` (metrics.py), adds what only

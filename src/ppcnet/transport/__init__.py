@@ -1,2 +1,3 @@
-"""Transports: real Zenoh (zenoh.py) and in-process memory (memory.py), with
-the injected latency model (latency.py) applied on the receiving side."""
+"""Transports: real Zenoh (zenoh.py) and the injected latency model
+(latency.py), applied on the receiving side. The virtual clock's in-process
+bus is ``runtime.virtual.MemoryBus``."""
