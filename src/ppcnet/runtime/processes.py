@@ -324,13 +324,20 @@ def _set_lookahead(agent: Agent, lookahead: float) -> None:
 
 
 def _query_state(transport: ZenohTransport, keys: Keys, node: int, timeout: float) -> dict:
+    """Ask the monitor for ``node``'s last telemetry until it answers or
+    ``timeout`` wall seconds pass. Each get waits 0.25 s at first, then twice
+    as long each time up to 2 s: a query that goes unanswered (a session just
+    opened) costs a quarter of a second, not the whole 2 s, while a monitor
+    slow to answer is still given time."""
     deadline = time.monotonic() + timeout
+    wait = 0.25
     while time.monotonic() < deadline:
-        for reply in transport.session.get(keys.state(node), timeout=2.0):
+        for reply in transport.session.get(keys.state(node), timeout=wait):
             try:
                 return json.loads(reply.ok.payload.to_bytes())
             except Exception:  # noqa: BLE001 - an error reply; ask again
                 continue
+        wait = min(2.0, 2 * wait)
         time.sleep(0.1)
     raise ProcessError(f"--rejoin: no monitor of run '{keys.run}' answered for node {node} "
                        f"within {timeout:g} s")
