@@ -604,7 +604,15 @@ async def _monitor(opts: MonitorOptions, transport: ZenohTransport, monitor: Mon
     live_sub = transport.session.liveliness().declare_subscriber(keys.alive("*"), on_alive)
 
     def on_query(query: zenoh.Query):
-        """The last telemetry of a node, for ``ppcnet agent --rejoin``."""
+        """The last telemetry of a node, for ``ppcnet agent --rejoin``; the
+        query is finalized at once (drop), as StartBarrier does, rather than
+        whenever the object is collected: the asker's get ends only then."""
+        try:
+            _answer_state(query)
+        finally:
+            query.drop()
+
+    def _answer_state(query: zenoh.Query):
         node = keys.node_of(str(query.key_expr))
         last = monitor.grid.last(node) if node in monitor.grid.row_of else None
         if last is None or epoch_unix[0] is None:

@@ -133,8 +133,7 @@ class Outputs:
             if p in claimed and self._existed[p] and redraw:
                 continue            # a generated name that is taken: make() draws another
             if p in claimed and self._existed[p]:
-                raise RunError(f"{os.path.dirname(p) or '.'}: already holds a run's outputs "
-                               f"({os.path.basename(p)}); choose another --out or --run-name")
+                raise _taken(p)
             _check_writable(p)
         return self
 
@@ -155,8 +154,7 @@ class Outputs:
                     pass
             except FileExistsError:
                 self.discard()
-                raise RunError(f"{os.path.dirname(p) or '.'}: already holds a run's outputs "
-                               f"({os.path.basename(p)}); choose another --out or --run-name") from None
+                raise _taken(p) from None
             except OSError as exc:
                 self.discard()
                 raise RunError(f"{p}: cannot write: {exc.strerror or exc}") from None
@@ -206,6 +204,12 @@ class Outputs:
 
 class _Collision(Exception):
     pass
+
+
+def _taken(p: str) -> RunError:
+    """The error for a default output file that an earlier run left."""
+    return RunError(f"{os.path.dirname(p) or '.'}: already holds a run's outputs "
+                    f"({os.path.basename(p)}); choose another --out or --run-name")
 
 
 def _check_writable(p: str) -> None:
