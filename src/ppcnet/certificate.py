@@ -184,28 +184,3 @@ def _certify(sc: Scenario) -> Certificate:
                        sc.leader.bounds_estimated, sc.leader.rate_estimated)
 
 
-def format_table(cert: Certificate) -> str:
-    est = lambda flag: " (estimated)" if flag else ""  # noqa: E731
-    lines = [
-        f"certificate for scenario '{cert.scenario}' (thm:main)",
-        f"  z_low = {cert.z_low:.6g}, z_high = {cert.z_high:.6g}, D = {cert.D:.6g}"
-        f"{est(cert.bounds_estimated)}",
-        f"  leader: vbar_0 = {cert.vbar0:.6g}{est(cert.rate_estimated)}, tau_0 = {cert.tau0:.6g} s",
-        f"  sigma_min(W) = {cert.sigma_min:.7f}",
-        "",
-        f"  {'i':>3} {'h_i':>6} {'Delta_i':>9} {'e_i(0)':>9} {'ebar_i':>8} {'d0_i':>8} "
-        f"{'dbar_i':>11} {'beta_i':>12} {'vbar_i':>10} {'tau_i':>10} {'sbar_i':>10}",
-    ]
-    for f in cert.followers:
-        lines.append(
-            f"  {f.id:>3} {f.h:>6.3g} {f.delta:>9.4g} {f.e0:>9.4g} {f.ebar:>8.4g} {f.d0:>8.4g} "
-            f"{f.dbar:>11.4e} {f.beta:>12.9f} {f.vbar:>10.4e} "
-            f"{f.tau:>10.4e} {f.sbar:>10.4e}")
-    # dbar_i and the supremum dbar_sup differ by DBAR_MARGIN by construction: one column,
-    # and a line saying so (printed side by side they were identical to 5 digits)
-    lines += [f"  dbar_i is {DBAR_MARGIN:g} (relative) below the supremum of eq:d_condition "
-              "(a strict inequality; the supremum is 'dbar_sup' in --json)",
-              "",
-              f"  eq:leader_result: ||z - 1 z_0|| <= {cert.leader_bound_0:.6g} at t = 0, "
-              f"-> {cert.leader_bound_inf:.6g} as t -> inf"]
-    return "\n".join(lines)

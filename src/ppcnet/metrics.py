@@ -12,7 +12,7 @@ A reception that broke the barrier (an emulation's barrier fault, node.py)
 restarts the flow with s_i raised until |xi_i| = 0.9; its record carries that
 s_i, so the audit sees the jump after the recovery. The fault itself is in
 the summary's ``faults`` and ``barrier_faults`` (counted by the monitor), and
-``format_summary`` counts it as a violation.
+``report.format_summary`` counts it as a violation.
 """
 
 from __future__ import annotations
@@ -133,63 +133,3 @@ def _max(a: np.ndarray) -> float:
     return math.nan if np.isnan(a).any() else float(a.max())
 
 
-def format_summary(summary: dict, cert: Certificate | None = None) -> str:
-    tx = summary["transmissions"]
-    gap = summary["min_inter_event"]
-    v = summary["violations"]
-    barrier = summary.get("barrier_faults", {}).get("total", 0)   # emulations only
-    held = all(n == 0 for n in v.values()) and not barrier
-    lines = [
-        f"scenario '{summary['scenario']}'  mode {summary['mode']}  horizon {summary['horizon']:g} s"
-        f"  wall {summary['wall_time']:.3f} s",
-        f"  transmissions after t=0: {tx['total']}   min inter-event time: "
-        f"{_fmt(gap['overall'])} s",
-        "",
-        f"  {'node':>4} {'tx':>6} {'min gap [s]':>12} {'tau_q [s]':>10} {'max s_i':>10} "
-        f"{'sbar_i':>10} {'s/sbar':>9} {'adverse':>8}",
-    ]
-    taus = {}
-    if cert:
-        taus = {"0": cert.tau0, **{str(f.id): f.tau for f in cert.followers}}
-    for node, count in tx["per_node"].items():
-        s = summary["max_s"].get(node)
-        sbar = cert.sbar.get(int(node)) if cert and node != "0" else None
-        adv = summary["adverse_receptions"].get(node)
-        tau = taus.get(node)
-        lines.append(f"  {node:>4} {count:>6} {_fmt(gap['per_node'][node]):>12} "
-                     f"{_fmt(None if tau is None or math.isinf(tau) else tau):>10} "
-                     f"{_fmt(s):>10} {_fmt(sbar):>10} "
-                     f"{'-' if s is None or not sbar else f'{s / sbar:.4g}':>9} "
-                     f"{'' if adv is None else adv:>8}")
-    lines.append("  (tx: broadcasts after t=0; tau_q: certified bound on the min gap; s/sbar: max s_i "
-                 "over its bound eq:sbar; adverse: receptions that raised s_i, eq:s_reset)")
-    mn = summary["max_normalized"]
-    le = summary["leader_error"]
-    if cert:
-        short = [q for q, g in gap["per_node"].items()
-                 if g is not None and taus.get(q) is not None and g < taus[q]]
-        lines.append("  certified dwell times tau_q (eq:follower_dwell, eq:leader_dwell): "
-                     + ("every gap >= tau_q" if not short else f"gaps below tau_q at nodes {short}"))
-    lines += [
-        "",
-        f"  max |ehat_i|/(rho_i+s_i) = {mn['sampled']:.6f}   "
-        f"max |e_i|/(rho_i+Delta_i+s_i) = {mn['continuous']:.6f}",
-        f"  ||z - 1 z_0||: max {le['max']:.6g}, final {le['final']:.6g}",
-        f"  audit: eq:sampled_local {v['sampled']}, eq:actual_local {v['continuous']}, "
-        f"s_i <= sbar_i {v['s_bound']}, eq:leader_result {v['leader_bound']} violations"
-        + (f", {barrier} broken barriers" if barrier else "") + " -> "
-        + ("all bounds held" if held else "BOUNDS VIOLATED"),
-    ]
-    broken = [f for f in summary.get("faults", []) if f["kind"] == "barrier"]
-    for f in broken[:10]:
-        lines.append(f"  barrier broken: node {f['node']} at t = {f['t_sim']:.6g} s, xi = "
-                     f"{f['xi']:.6g} ({f['at']}); s_i raised to {f['s_raised']:.6g} (|xi| = 0.9)")
-    if barrier > 10:
-        lines.append(f"  ... and {barrier - 10} more broken barriers (summary: faults)")
-    return "\n".join(lines)
-
-
-def _fmt(x) -> str:
-    if x is None:
-        return "-"
-    return f"{x:.6g}"

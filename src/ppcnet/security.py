@@ -31,6 +31,7 @@ from pathlib import Path
 from .graph import LEADER
 from .keys import Keys
 from .scenario import Scenario
+from .transport.zenoh import LEASE_MS
 
 ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]
@@ -102,7 +103,7 @@ def write_secure_configs(sc: Scenario, run: str, out: Path, host: str, port: int
         "listen": {"endpoints": [f"{proto}/{host}:{port}"]},
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
         "transport": {"auth": {"usrpwd": {"dictionary_file": str(users.resolve())}},
-                      "link": {"tx": {"lease": 1000}}},
+                      "link": {"tx": {"lease": LEASE_MS}}},
         "access_control": access_control(run, participants),
     }
     if tls:
@@ -116,7 +117,7 @@ def write_secure_configs(sc: Scenario, run: str, out: Path, host: str, port: int
             "mode": "client",
             "connect": {"endpoints": [f"{proto}/{connect_host}:{port}"]},
             "transport": {"auth": {"usrpwd": {"user": who, "password": passwords[who]}},
-                          "link": {"tx": {"lease": 1000}}},
+                          "link": {"tx": {"lease": LEASE_MS}}},
         }
         if tls:
             client["transport"]["link"]["tls"] = {"root_ca_certificate": ca}

@@ -64,7 +64,8 @@ def test_certify_prints_a_table(capsys):
 
 def test_the_table_shows_how_close_s_comes_to_its_bound(paper, paper_trace):
     from ppcnet.certificate import certify
-    from ppcnet.metrics import format_summary, summarize
+    from ppcnet.metrics import summarize
+    from ppcnet.report import format_summary
     from ppcnet.trace import sample_reference
     cert = certify(paper)
     summary = summarize(paper, cert, sample_reference(paper_trace), paper_trace.broadcasts,

@@ -7,7 +7,7 @@ import socket
 import pytest
 
 from ppcnet.cli import main
-from ppcnet.runtime import run as run_module
+from ppcnet.runtime import outputs as run_module
 from tests.conftest import CONFIGS
 
 PAPER = str(CONFIGS / "paper.yaml")

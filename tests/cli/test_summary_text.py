@@ -3,7 +3,8 @@ latency on the virtual clock, the table's legend, certify's dbar_i."""
 
 import json
 
-from ppcnet.cli import format_emulation, main
+from ppcnet.cli import main
+from ppcnet.report import format_emulation
 from tests.conftest import CONFIGS
 
 PAPER = str(CONFIGS / "paper.yaml")

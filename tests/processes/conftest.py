@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from ppcnet.runtime.processes import Presence, StartBarrier
-from ppcnet.runtime.run import free_port
+from ppcnet.runtime.session import Presence, StartBarrier
+from ppcnet.runtime.outputs import free_port
 from ppcnet.transport.zenoh import make_config
 from tests.conftest import CONFIGS
 

@@ -6,7 +6,7 @@ import subprocess
 import pytest
 import zenoh
 
-from ppcnet.runtime.run import free_port
+from ppcnet.runtime.outputs import free_port
 from ppcnet.transport.zenoh import TransportError, make_config
 from tests.conftest import CONFIGS
 from tests.processes.conftest import PPCNET

@@ -10,7 +10,8 @@ import zenoh
 
 from ppcnet.messages import BroadcastMsg, encode_broadcast
 from ppcnet.performance import rho
-from ppcnet.runtime.processes import _rejoining_agent, parse_done
+from ppcnet.runtime.agent_process import _rejoining_agent
+from ppcnet.runtime.monitor_process import parse_done
 from ppcnet.transport.latency import LatencyModel, LinkModel
 from ppcnet.transport.zenoh import make_config
 from tests.processes.conftest import wait_for

@@ -13,7 +13,7 @@ import zenoh
 
 from ppcnet.messages import (ENCODING_BROADCAST, ENCODING_JSON, ENCODING_RECEPTION,
                              ENCODING_TELEMETRY, BroadcastMsg, encode_broadcast)
-from ppcnet.runtime.run import free_port
+from ppcnet.runtime.outputs import free_port
 from ppcnet.transport.zenoh import make_config
 from tests.conftest import CONFIGS
 from tests.processes.conftest import PPCNET, stop_processes, wait_for

@@ -9,8 +9,8 @@ import pytest
 import zenoh
 
 from ppcnet.messages import BroadcastMsg, encode_broadcast
-from ppcnet.runtime.processes import Presence
-from ppcnet.runtime.run import free_port
+from ppcnet.runtime.session import Presence
+from ppcnet.runtime.outputs import free_port
 from tests.conftest import CONFIGS
 from tests.processes.conftest import PPCNET, stop_processes, wait_for
 

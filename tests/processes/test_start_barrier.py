@@ -9,8 +9,8 @@ import time
 import zenoh
 
 from ppcnet.messages import ENCODING_JSON
-from ppcnet.runtime.processes import START_MARGIN, Start, StartBarrier
-from ppcnet.runtime.run import free_port
+from ppcnet.runtime.session import START_MARGIN, Start, StartBarrier
+from ppcnet.runtime.outputs import free_port
 from ppcnet.transport.zenoh import make_config
 from tests.runtime.test_wire_doc import json_example
 

@@ -12,7 +12,8 @@ import pytest
 
 from ppcnet.messages import BroadcastMsg, ReceptionRecord, encode_broadcast
 from ppcnet.runtime.agent import build_agents
-from ppcnet.runtime.run import RunOptions, execute
+from ppcnet.options import Injected, OutputOptions, RunOptions
+from ppcnet.runtime.run import execute
 from ppcnet.scenario import load
 from ppcnet.transport.latency import LatencyModel, LinkModel
 from tests.conftest import CONFIGS
@@ -69,8 +70,9 @@ def test_held_samples_are_applied_at_their_release_time(tmp_path):
     late, and this test would see it.
     """
     sc = load(CONFIGS / "paper.yaml", ["horizon=10"])
-    summary = execute(RunOptions(scenario=sc, clock="virtual", link=LinkModel(0.01, 0.05),
-                                 seed=1, out_dir=tmp_path / "run", progress=False))
+    summary = execute(RunOptions(scenario=sc, clock="virtual",
+                                 injected=Injected.of(LinkModel(0.01, 0.05), seed=1),
+                                 outputs=OutputOptions(tmp_path / "run"), progress=False))
     with open(summary["_paths"]["events"]) as f:
         lines = [json.loads(line) for line in f]
     sent = {(b["node"], b["seq"]): b["t"] for b in lines if b["type"] == "broadcast"}

@@ -8,7 +8,7 @@ from ppcnet.clock import ScaledWallClock
 from ppcnet.messages import BroadcastMsg, encode_broadcast
 from ppcnet.keys import Keys
 from ppcnet.runtime.agent import build_agents
-from ppcnet.runtime.inprocess import AgentTask
+from ppcnet.runtime.wall import AgentTask
 from ppcnet.transport.latency import LatencyModel, LinkModel
 
 

@@ -9,7 +9,9 @@ import zenoh
 
 from ppcnet.messages import BroadcastMsg, encode_broadcast
 from ppcnet.performance import RECOVERY_XI, rho
-from ppcnet.runtime.run import RunOptions, execute, free_port
+from ppcnet.options import OutputOptions, RunOptions, ZenohOptions
+from ppcnet.runtime.outputs import free_port
+from ppcnet.runtime.run import execute
 from ppcnet.scenario import load
 from ppcnet.transport.zenoh import make_config
 from tests.conftest import CONFIGS
@@ -42,8 +44,8 @@ def check_barrier_faults(sc, summary, t_first=None):
 
 def test_fifty_forged_samples_on_the_virtual_clock(paper, tmp_path):
     inj = [(5.0 + 0.01 * k, "ppcnet/bc/bcast/1", forged(10**6 + k)) for k in range(50)]
-    summary = execute(RunOptions(paper, clock="virtual", run_name="bc", out_dir=tmp_path,
-                                 injections=inj, progress=False))
+    summary = execute(RunOptions(paper, clock="virtual", run_name="bc", outputs=OutputOptions(tmp_path),
+                                 injections=tuple(inj), progress=False))
     faults = check_barrier_faults(paper, summary, t_first=5.0)
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert saved["complete"] is True and saved["faults"] == faults
@@ -83,8 +85,9 @@ def test_a_forged_sample_over_real_zenoh_in_one_process(tmp_path):
     thread = threading.Thread(target=forge, daemon=True)
     thread.start()
     try:
-        summary = execute(RunOptions(sc, time_scale=5.0, out_dir=tmp_path, run_name=run,
-                                     listen=[f"tcp/127.0.0.1:{port}"], progress=False))
+        summary = execute(RunOptions(sc, time_scale=5.0, outputs=OutputOptions(tmp_path), run_name=run,
+                                     zenoh=ZenohOptions(listen=(f"tcp/127.0.0.1:{port}",)),
+                                     progress=False))
     finally:
         stop.set()
         thread.join(10)
@@ -101,8 +104,8 @@ def test_implausible_forged_values_are_dropped_before_they_break_anything(tmp_pa
     sc = load(CONFIGS / "paper.yaml", ["horizon=8"])
     inj = [(5.0, "ppcnet/bc/bcast/1", forged(10**6 + k, value=v))
            for k, v in enumerate([1e6, -7.000001, 1e300, 7.0])]
-    summary = execute(RunOptions(sc, clock="virtual", run_name="bc", out_dir=tmp_path,
-                                 injections=inj, progress=False))
+    summary = execute(RunOptions(sc, clock="virtual", run_name="bc", outputs=OutputOptions(tmp_path),
+                                 injections=tuple(inj), progress=False))
     # 3 values x 2 followers; (node 1's genuine samples after the forged 7.0 count as replayed)
     assert summary["dropped_packets"]["out_of_range"] == 6
     faults = check_barrier_faults(sc, summary, t_first=5.0)

@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 from ppcnet import messages
-from ppcnet.runtime.processes import Start, parse_done
+from ppcnet.runtime.monitor_process import parse_done
+from ppcnet.runtime.session import Start
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "wire.md"
 TYPES = {"u8": "B", "u16": "H", "u32": "I", "u64": "Q", "f64": "d"}

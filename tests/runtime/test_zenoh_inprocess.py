@@ -8,7 +8,9 @@ import pytest
 import zenoh
 
 from ppcnet.messages import BroadcastMsg, encode_broadcast
-from ppcnet.runtime.run import RunOptions, execute, free_port
+from ppcnet.options import OutputOptions, RunOptions, ZenohOptions
+from ppcnet.runtime.outputs import free_port
+from ppcnet.runtime.run import execute
 from ppcnet.transport.zenoh import make_config
 
 GARBAGE_ROUNDS = 300
@@ -45,8 +47,9 @@ def zenoh_run(paper, tmp_path_factory):
     thread = threading.Thread(target=_garbage, args=(port, run, stop), daemon=True)
     thread.start()
     try:
-        summary = execute(RunOptions(paper, time_scale=10.0, out_dir=out, run_name=run,
-                                     listen=[f"tcp/127.0.0.1:{port}"], progress=False))
+        summary = execute(RunOptions(paper, time_scale=10.0, outputs=OutputOptions(out), run_name=run,
+                                     zenoh=ZenohOptions(listen=(f"tcp/127.0.0.1:{port}",)),
+                                     progress=False))
     finally:
         stop.set()
         thread.join(10)

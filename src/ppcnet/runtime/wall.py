@@ -24,6 +24,10 @@ from ..clock import ScaledWallClock
 from ..keys import Keys
 from .agent import Agent, Outbox
 
+#: the interpreter's GIL switch interval during a wall-clock run (default 5 ms):
+#: Zenoh callbacks need the GIL promptly, so a busy loop is asked to yield it sooner
+SWITCH_INTERVAL = 5e-4
+
 
 class AgentTask:
     def __init__(self, agent: Agent, keys: Keys, put, clock: ScaledWallClock, batch: int = 10):

@@ -1,0 +1,193 @@
+"""Every human-readable text of a run, and its JSON form.
+
+``format_table`` (the certificate), ``format_summary`` (the audit table
+under every mode), ``format_emulation`` (an emulation's own lines: the run,
+the injected model, delivery, dropped packets), ``wrote`` (the files line);
+``json_safe``/``json_text`` turn a summary into strict JSON (non-finite
+numbers become null). Nothing here computes a figure: each reads a summary
+(metrics.summarize, monitor.Monitor.summary) or a Certificate.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+
+from .certificate import DBAR_MARGIN, Certificate
+
+
+def json_safe(x):
+    """``x`` with every non-finite float replaced by None and dict keys as
+    strings, for strict JSON."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    if isinstance(x, dict):
+        return {str(k): json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [json_safe(v) for v in x]
+    return x
+
+
+def json_text(obj) -> str:
+    """``obj`` as indented strict JSON, one trailing newline."""
+    return json.dumps(json_safe(obj), indent=2) + "\n"
+
+
+def format_table(cert: Certificate) -> str:
+    est = lambda flag: " (estimated)" if flag else ""  # noqa: E731
+    lines = [
+        f"certificate for scenario '{cert.scenario}' (thm:main)",
+        f"  z_low = {cert.z_low:.6g}, z_high = {cert.z_high:.6g}, D = {cert.D:.6g}"
+        f"{est(cert.bounds_estimated)}",
+        f"  leader: vbar_0 = {cert.vbar0:.6g}{est(cert.rate_estimated)}, tau_0 = {cert.tau0:.6g} s",
+        f"  sigma_min(W) = {cert.sigma_min:.7f}",
+        "",
+        f"  {'i':>3} {'h_i':>6} {'Delta_i':>9} {'e_i(0)':>9} {'ebar_i':>8} {'d0_i':>8} "
+        f"{'dbar_i':>11} {'beta_i':>12} {'vbar_i':>10} {'tau_i':>10} {'sbar_i':>10}",
+    ]
+    for f in cert.followers:
+        lines.append(
+            f"  {f.id:>3} {f.h:>6.3g} {f.delta:>9.4g} {f.e0:>9.4g} {f.ebar:>8.4g} {f.d0:>8.4g} "
+            f"{f.dbar:>11.4e} {f.beta:>12.9f} {f.vbar:>10.4e} "
+            f"{f.tau:>10.4e} {f.sbar:>10.4e}")
+    # dbar_i and the supremum dbar_sup differ by DBAR_MARGIN by construction: one column,
+    # and a line saying so (printed side by side they were identical to 5 digits)
+    lines += [f"  dbar_i is {DBAR_MARGIN:g} (relative) below the supremum of eq:d_condition "
+              "(a strict inequality; the supremum is 'dbar_sup' in --json)",
+              "",
+              f"  eq:leader_result: ||z - 1 z_0|| <= {cert.leader_bound_0:.6g} at t = 0, "
+              f"-> {cert.leader_bound_inf:.6g} as t -> inf"]
+    return "\n".join(lines)
+
+
+
+def format_summary(summary: dict, cert: Certificate | None = None) -> str:
+    tx = summary["transmissions"]
+    gap = summary["min_inter_event"]
+    v = summary["violations"]
+    barrier = summary.get("barrier_faults", {}).get("total", 0)   # emulations only
+    held = all(n == 0 for n in v.values()) and not barrier
+    lines = [
+        f"scenario '{summary['scenario']}'  mode {summary['mode']}  horizon {summary['horizon']:g} s"
+        f"  wall {summary['wall_time']:.3f} s",
+        f"  transmissions after t=0: {tx['total']}   min inter-event time: "
+        f"{_fmt(gap['overall'])} s",
+        "",
+        f"  {'node':>4} {'tx':>6} {'min gap [s]':>12} {'tau_q [s]':>10} {'max s_i':>10} "
+        f"{'sbar_i':>10} {'s/sbar':>9} {'adverse':>8}",
+    ]
+    taus = {}
+    if cert:
+        taus = {"0": cert.tau0, **{str(f.id): f.tau for f in cert.followers}}
+    for node, count in tx["per_node"].items():
+        s = summary["max_s"].get(node)
+        sbar = cert.sbar.get(int(node)) if cert and node != "0" else None
+        adv = summary["adverse_receptions"].get(node)
+        tau = taus.get(node)
+        lines.append(f"  {node:>4} {count:>6} {_fmt(gap['per_node'][node]):>12} "
+                     f"{_fmt(None if tau is None or math.isinf(tau) else tau):>10} "
+                     f"{_fmt(s):>10} {_fmt(sbar):>10} "
+                     f"{'-' if s is None or not sbar else f'{s / sbar:.4g}':>9} "
+                     f"{'' if adv is None else adv:>8}")
+    lines.append("  (tx: broadcasts after t=0; tau_q: certified bound on the min gap; s/sbar: max s_i "
+                 "over its bound eq:sbar; adverse: receptions that raised s_i, eq:s_reset)")
+    mn = summary["max_normalized"]
+    le = summary["leader_error"]
+    if cert:
+        short = [q for q, g in gap["per_node"].items()
+                 if g is not None and taus.get(q) is not None and g < taus[q]]
+        lines.append("  certified dwell times tau_q (eq:follower_dwell, eq:leader_dwell): "
+                     + ("every gap >= tau_q" if not short else f"gaps below tau_q at nodes {short}"))
+    lines += [
+        "",
+        f"  max |ehat_i|/(rho_i+s_i) = {mn['sampled']:.6f}   "
+        f"max |e_i|/(rho_i+Delta_i+s_i) = {mn['continuous']:.6f}",
+        f"  ||z - 1 z_0||: max {le['max']:.6g}, final {le['final']:.6g}",
+        f"  audit: eq:sampled_local {v['sampled']}, eq:actual_local {v['continuous']}, "
+        f"s_i <= sbar_i {v['s_bound']}, eq:leader_result {v['leader_bound']} violations"
+        + (f", {barrier} broken barriers" if barrier else "") + " -> "
+        + ("all bounds held" if held else "BOUNDS VIOLATED"),
+    ]
+    broken = [f for f in summary.get("faults", []) if f["kind"] == "barrier"]
+    for f in broken[:10]:
+        lines.append(f"  barrier broken: node {f['node']} at t = {f['t_sim']:.6g} s, xi = "
+                     f"{f['xi']:.6g} ({f['at']}); s_i raised to {f['s_raised']:.6g} (|xi| = 0.9)")
+    if barrier > 10:
+        lines.append(f"  ... and {barrier - 10} more broken barriers (summary: faults)")
+    return "\n".join(lines)
+
+
+def _fmt(x) -> str:
+    if x is None:
+        return "-"
+    return f"{x:.6g}"
+
+
+
+def _ms(x) -> str:
+    return "-" if x is None else f"{x * 1e3:.3f} ms"
+
+
+def format_emulation(summary: dict) -> str:
+    """The emulation's own lines under the summary table: the run, the
+    injected model and what it lost, the measured latency (wall clock only),
+    per-edge delivery and the packets dropped as malformed.
+
+    Words used in one sense only: *lost* samples were drawn away by the
+    injected loss model; *missing* ones were sent but neither received, nor
+    held past the horizon, nor lost; *dropped* packets were rejected on
+    arrival (malformed, forged, replayed)."""
+    lat, lag = summary["latency"], summary["lag"]
+    inj = summary["injected"]
+    edges = summary["edges"]
+    lost = summary.get("lost_injected", 0)
+    per_edge_loss = all("lost_injected" in v for v in edges.values())
+    missing = {}
+    for e, v in edges.items():
+        n = v["sent"] - v["received"] - v.get("in_flight", 0) - v.get("lost_injected", 0)
+        if n:
+            missing[e] = n
+    held = sum(v.get("in_flight", 0) for v in edges.values())
+    received = sum(v["received"] for v in edges.values())
+    model = (f"delay {inj['delay']:g} s, jitter {inj['jitter']:g} s, loss {inj['loss']:g}"
+             + "".join(f"; {e}: delay {d:g} s, jitter {j:g} s, loss {p:g}"
+                       for e, (d, j, p) in inj.get("edges", {}).items()))
+    lines = [
+        f"  run '{summary['run']}': complete {summary['complete']}, reached t = "
+        f"{summary['t_reached']:.6g} s",
+        f"  injected per edge: {model} (seed {inj['seed']}); {lost} samples lost by it",
+    ]
+    if summary.get("mode") != "virtual":     # on the virtual clock nothing is measured
+        sim = summary.get("latency_sim", {})
+        lines.append(
+            f"  network latency (wall): p50 {_ms(lat['p50'])}, p99 {_ms(lat['p99'])}, "
+            f"max {_ms(lat['max'])}"
+            + (f" (simulated p50 {_ms(sim['p50'])}, p99 {_ms(sim['p99'])})"
+               if sim.get("p50") is not None else "")
+            + f";  lag behind the wall clock (worst agent): p99 {_ms(lag['p99'])}, "
+            f"max {_ms(lag['max'])}")
+    if not missing:
+        delivery = f"every broadcast received ({received}), held past the horizon ({held})"
+        delivery += f" or lost by the injected loss ({lost})"
+    elif not per_edge_loss and lost and sum(missing.values()) == lost:
+        delivery = (f"every broadcast received ({received}) or held past the horizon ({held}), "
+                    f"but for {lost} lost by the injected loss (counted per receiver, not per edge)")
+    else:
+        beyond = "" if per_edge_loss else f", {lost} of them possibly lost by the injected loss"
+        delivery = (f"{sum(missing.values())} MISSING (sent, but neither received, held past the "
+                    f"horizon nor lost by the injected loss{beyond}): "
+                    + ", ".join(f"{e} {n}" for e, n in missing.items()))
+    dropped = summary["dropped_packets"]
+    lines += [
+        f"  delivery per edge: {delivery}",
+        "  dropped packets (malformed, forged or replayed, rejected on arrival): "
+        + (", ".join(f"{k} {n}" for k, n in sorted(dropped.items())) if dropped else "none"),
+    ]
+    return "\n".join(lines)
+
+
+def wrote(paths) -> str:
+    """The 'wrote ...' line after a command's output files (stdout ones left out)."""
+    files = [str(p) for p in paths if p not in (None, "-")]
+    return f"  wrote {', '.join(files)}" if files else ""
+

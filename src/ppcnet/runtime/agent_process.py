@@ -1,0 +1,198 @@
+"""``ppcnet agent``: one node as its own OS process.
+
+The agent subscribes to its in-neighbours' broadcasts and to the run's
+control keys, declares its liveliness token, waits for the start barrier
+(runtime/session.py) and then runs its Agent as one AgentTask on the scaled
+wall clock (runtime/wall.py). At the horizon it announces its last sequence
+number (``ctl/end/<node>``), waits until every in-neighbour's last sample is
+here, and publishes its final report (``ctl/done/<node>``, checked by the
+monitor's parse_done).
+
+``--rejoin``: a follower that was lost asks the monitor (queryable
+``ppcnet/<run>/state/<node>``) for its last telemetry and the run's epoch,
+and resumes from it (``_rejoining_agent``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import sys
+import time
+
+import numpy as np
+
+from ..clock import ScaledWallClock
+from ..keys import Keys
+from ..monitor import MAX_LISTED_FAULTS
+from ..node import FollowerCore
+from ..options import AgentOptions
+from ..reference import law_of
+from ..report import json_safe
+from ..scenario import Scenario
+from ..transport.zenoh import ZenohTransport
+from .agent import Agent, build_agents
+from .session import ProcessError, control, epoch_to_monotonic, open_transport, session_config
+from .wall import SWITCH_INTERVAL, AgentTask, lag_stats, on_loop, run_precise
+
+#: at the end, the longest wait (wall s) for samples and records still in transit
+DRAIN_TIMEOUT = 10.0
+
+
+def agent_main(opts: AgentOptions) -> int:
+    sc = opts.scenario
+    if opts.node != 0 and opts.node not in sc.follower:
+        raise ProcessError(f"--node {opts.node}: no such node in {sc.source} "
+                           f"(nodes: 0, {', '.join(map(str, sc.graph.ids))})")
+    if opts.rejoin and opts.node == 0:
+        raise ProcessError("--rejoin: only a follower can rejoin (the leader's state is z_0(t))")
+    z = opts.zenoh
+    transport = open_transport(session_config(z.connect, z.listen, z.config))
+    # Zenoh callbacks need the GIL promptly: ask a busy loop to yield it sooner
+    sys.setswitchinterval(SWITCH_INTERVAL)
+    try:
+        return run_precise(_agent(opts, transport))
+    finally:
+        transport.close()
+
+
+async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
+    sc, node = opts.scenario, opts.node
+    keys = Keys(opts.run)
+    loop = asyncio.get_running_loop()
+    stop, start = control(loop, transport, keys)
+    period = 1.0 / opts.telemetry_rate
+    latency = opts.injected.latency_model()
+    rejoined = None
+    if opts.rejoin:
+        state = _query_state(transport, keys, node, opts.start_timeout)
+        try:
+            epoch, scale = float(state["epoch_unix"]), float(state["time_scale"])
+            if not (math.isfinite(epoch) and math.isfinite(scale) and scale > 0):
+                raise ValueError("epoch or time scale")
+            agent, rejoined = _rejoining_agent(
+                sc, node, latency, period, state, ScaledWallClock(scale, epoch_to_monotonic(epoch)).now())
+        except (KeyError, ValueError, TypeError, ArithmeticError) as exc:
+            raise ProcessError(f"--rejoin: the state the monitor of run '{keys.run}' gave for node "
+                               f"{node} is malformed ({type(exc).__name__}: {exc})") from None
+    else:
+        agent = build_agents(sc, latency, period, lookahead=0.05, nodes={node},
+                             telemetry_wake_every=10)[node]
+    clock = ScaledWallClock(1.0, epoch=math.inf)
+    task = AgentTask(agent, keys, transport.put, clock)
+
+    for q in agent.in_neighbours:
+        transport.subscribe(keys.bcast(q), on_loop(loop, task.on_sample))
+    # in-neighbours announce the end of their broadcasts with their last sequence
+    # number (ctl/end/<q>); once each one's last sample is here, nothing is in
+    # flight. (The marker may overtake the sample: another subscriber, another thread.)
+    last_seq_of: dict[int, int] = {}
+
+    def on_end(key, payload, wall):
+        try:
+            last_seq_of[keys.node_of(key)] = int(json.loads(payload)["seq"])
+        except (ValueError, KeyError, TypeError):
+            pass
+    transport.subscribe(keys.ctl("end/*"), on_loop(loop, on_end))
+
+    def all_in() -> bool:
+        return all(q in last_seq_of and agent.last_seq(q) >= last_seq_of[q]
+                   for q in agent.in_neighbours)
+    token = transport.session.liveliness().declare_token(keys.alive(node))
+    try:
+        if opts.rejoin:
+            clock.time_scale, clock.epoch = scale, epoch_to_monotonic(epoch)
+        else:
+            start.fetch(transport.session, keys.ctl("start"), node)
+            waiter = asyncio.ensure_future(stop.wait())
+            done, _ = await asyncio.wait({start.future, waiter}, timeout=opts.start_timeout,
+                                         return_when=asyncio.FIRST_COMPLETED)
+            waiter.cancel()
+            if stop.is_set():
+                return 130
+            if start.future not in done:
+                print(f"ppcnet agent {node}: no start from the launcher within "
+                      f"{opts.start_timeout:g} s (run '{opts.run}'); is everyone connected?",
+                      file=sys.stderr)
+                return 2
+            epoch, scale = start.future.result()
+            clock.time_scale, clock.epoch = scale, epoch_to_monotonic(epoch)
+        _set_lookahead(agent, 0.05 * clock.time_scale)
+        runner = asyncio.ensure_future(task.run())
+        stopper = asyncio.ensure_future(stop.wait())
+        await asyncio.wait({runner, stopper}, return_when=asyncio.FIRST_COMPLETED)
+        complete = runner.done() and not stop.is_set()
+        runner.cancel()
+        stopper.cancel()
+        if runner.done() and not runner.cancelled() and runner.exception():
+            raise runner.exception()
+        transport.put(keys.ctl(f"end/{node}"), json.dumps({"seq": agent.core.seq}).encode())
+        if complete:
+            # samples still arriving from in-neighbours are counted as held past the horizon
+            # (a condition; the deadline only bounds a wait for a crashed in-neighbour)
+            deadline = time.monotonic() + DRAIN_TIMEOUT
+            while not all_in() and time.monotonic() < deadline:
+                await asyncio.sleep(0.005)
+        task.outbox.flush()
+        done_msg = {"node": node, "complete": complete, "sent": agent.sent,
+                    "telemetry": agent.telemetry_rows, "records": agent.records,
+                    "dropped": dict(agent.dropped),
+                    "lost_injected": agent.lost_injected,
+                    "in_flight": {str(q): n for q, n in agent.in_flight().items()},
+                    "lag": lag_stats(np.array(task.lags)), "rejoined": rejoined,
+                    "faults": agent.faults()[:MAX_LISTED_FAULTS],
+                    "barrier_faults": len(agent.faults())}
+        transport.put(keys.ctl(f"done/{node}"), json.dumps(json_safe(done_msg)).encode())
+        return 0 if complete else 130
+    finally:
+        start.close()
+        token.undeclare()
+
+
+def _set_lookahead(agent: Agent, lookahead: float) -> None:
+    core = agent.core
+    if isinstance(core, FollowerCore):
+        core.lookahead = lookahead
+
+
+def _query_state(transport: ZenohTransport, keys: Keys, node: int, timeout: float) -> dict:
+    """Ask the monitor for ``node``'s last telemetry until it answers or
+    ``timeout`` wall seconds pass. Each get waits 0.25 s at first, then twice
+    as long each time up to 2 s: a query that goes unanswered (a session just
+    opened) costs a quarter of a second, not the whole 2 s, while a monitor
+    slow to answer is still given time."""
+    deadline = time.monotonic() + timeout
+    wait = 0.25
+    while time.monotonic() < deadline:
+        for reply in transport.session.get(keys.state(node), timeout=wait):
+            try:
+                return json.loads(reply.ok.payload.to_bytes())
+            except Exception:  # noqa: BLE001 - an error reply; ask again
+                continue
+        wait = min(2.0, 2 * wait)
+        time.sleep(0.1)
+    raise ProcessError(f"--rejoin: no monitor of run '{keys.run}' answered for node {node} "
+                       f"within {timeout:g} s")
+
+
+def _rejoining_agent(sc: Scenario, node: int, latency, period, state: dict, now: float):
+    """A follower resuming from its last published telemetry at simulated
+    time ``now``: z as last reported, s decayed from it by eq:s_flow, the
+    in-neighbours' last broadcasts as its held samples. If the barrier no
+    longer holds there (the network moved on during the outage), the core
+    starts with s raised until |xi| = 0.9 (performance.recovered_s, the
+    recovery of every broken barrier), records the barrier fault, and the
+    summary says so."""
+    f = sc.follower[node]
+    weights = sc.graph.in_weights(node)
+    held = {q: float(state["held"][str(q)]) for q in weights}
+    z, t_last = float(state["z"]), float(state["t"])
+    s = float(state["s"]) * math.exp(-f.theta * max(0.0, now - t_last))
+    core = FollowerCore(node, law_of(sc, node), f.threshold, sc.delta[node], weights, z, held,
+                        sc.horizon, lookahead=0.05, t0=now, s0=s, seq0=int(state["seq"]) + 1)
+    agent = Agent(sc, node, core, latency, period, telemetry_wake_every=10)
+    agent.resume(now, {int(q): int(v) for q, v in state.get("last_seq", {}).items()})
+    return agent, {"t": now, "from_t": t_last, "z": z, "s": core.flow.s_seg,
+                   "s_raised_for_barrier": bool(core.faults)}
+

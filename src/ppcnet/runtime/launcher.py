@@ -1,0 +1,213 @@
+"""``ppcnet launch`` (the monitor and one process per node on 127.0.0.1),
+``ppcnet router`` and ``ppcnet start``.
+
+Topology (``ppcnet launch``): the launcher opens a Zenoh session in router
+mode on ``tcp/127.0.0.1:<free port>``; the monitor and every agent are
+clients of it (clients are routed by a router; peers would need gossip).
+The launcher writes per-run credentials and an access-control list
+(security.write_secure_configs, as ``ppcnet secure`` does) into a private
+temporary folder, deleted at the end: a session without credentials cannot
+connect, and each participant may publish only on its own keys; a read-only
+``watcher`` credential is printed for observers. Across hosts the same works
+with ``ppcnet router`` (or any zenohd) and ``--connect tcp/HOST:PORT`` or
+``ppcnet secure``'s files, and ``ppcnet start`` as the start barrier's owner.
+
+The launcher claims the run's folder and files before anything starts,
+waits for every liveliness token (Presence), announces the start
+(StartBarrier), and ends with the monitor; SIGINT/SIGTERM stop everyone
+(``ctl/stop``, then SIGTERM, then SIGKILL).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from ..keys import Keys
+from ..options import LaunchOptions
+from ..scenario import Scenario
+from ..security import write_secure_configs
+from ..transport.zenoh import make_config
+from .outputs import RunError, free_port, run_outputs, serve_port
+from .session import ProcessError, Presence, StartBarrier, open_transport, session_config
+
+def launch_main(opts: LaunchOptions) -> int:
+    sc = opts.scenario
+    # checked here, before anything starts, as the monitor would (its error would come late)
+    try:
+        outputs = run_outputs(sc.name, opts.run, opts.outputs.out_dir, opts.outputs.files)
+        if opts.outputs.serve:       # 0 is left to the monitor to choose
+            serve_port(opts.outputs.serve)
+    except RunError as exc:
+        raise ProcessError(str(exc)) from None
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    try:
+        # the folder (a new runs/<run> unless --out) and the monitor's files, claimed here;
+        # the monitor is handed all three paths
+        json_path, log_path, rrd_path = outputs.make()
+    except RunError as exc:
+        raise ProcessError(str(exc)) from None
+    run = opts.run or outputs.name
+    out = outputs.out_dir
+    monitor_outputs = ["--json", json_path, "--log", log_path, "--rrd", rrd_path]
+    # per-run credentials and access control (as `ppcnet secure` writes them), in a
+    # private folder (mode 0700) that lives as long as the launcher
+    secret = Path(tempfile.mkdtemp(prefix="ppcnet-launch-"))
+    try:
+        creds = write_secure_configs(sc, run, secret, "127.0.0.1", port)
+        router = open_transport(make_config(None, None, str(creds["router"]), mode="router"))
+    except BaseException:
+        shutil.rmtree(secret, ignore_errors=True)
+        outputs.discard()
+        raise
+    base = [sys.executable, "-m", "ppcnet"]
+    common = [opts.scenario_path, *sum((["--set", o] for o in opts.overrides), []),
+              "--run-name", run]
+    # what every agent injects (and the monitor reports), as flags that parse to the same
+    child_args = ["--telemetry-rate", repr(opts.telemetry_rate), *opts.injected.to_argv()]
+
+    def creds_of(who: str) -> list[str]:
+        return ["--zenoh-config", str(creds[who])]
+    procs: dict[str, subprocess.Popen] = {}
+    stop_requested = [False]
+
+    def on_signal(signum, frame):
+        stop_requested[0] = True
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    presence = Presence(router.session, run)
+    present = presence.present
+    barrier = StartBarrier(router.session, run)
+    code = 2                        # until the monitor says otherwise: a launch that failed
+    try:
+        procs["monitor"] = subprocess.Popen(
+            [*base, "monitor", *common, *creds_of("monitor"), "--out", str(out), *child_args,
+             *monitor_outputs,
+             *(["--serve", str(opts.outputs.serve)] if opts.outputs.serve is not None else [])],
+            start_new_session=True)
+        for q in [0, *sc.graph.ids]:
+            procs[str(q)] = subprocess.Popen([*base, "agent", *common, *creds_of(f"agent{q}"),
+                                              "--node", str(q), *child_args],
+                                             stdout=subprocess.DEVNULL, start_new_session=True)
+        want = set(procs)
+        deadline = time.monotonic() + opts.alive_timeout
+        while not want <= present:
+            if stop_requested[0]:
+                break
+            dead = [k for k, p in procs.items() if p.poll() is not None]
+            if dead:
+                raise ProcessError(f"{', '.join(dead)} exited before the start "
+                                   f"(exit codes {[procs[k].returncode for k in dead]})")
+            if time.monotonic() > deadline:
+                raise ProcessError(f"not alive after {opts.alive_timeout:g} s: "
+                                   f"{', '.join(sorted(want - present))}")
+            time.sleep(0.01)
+        if not stop_requested[0]:
+            start = barrier.announce(opts.time_scale)
+            pids = " ".join(f"{k}={p.pid}" for k, p in procs.items())
+            print(f"ppcnet launch: run '{run}' via router {endpoint}; started at UNIX time "
+                  f"{start['epoch_unix']:.3f}, time scale {opts.time_scale:g}; pids {pids}",
+                  flush=True)
+            print(f"ppcnet launch: to watch from another process: --zenoh-config "
+                  f"{creds['watcher']} (read-only, deleted at the end of the run)", flush=True)
+        monitor = procs["monitor"]
+        while monitor.poll() is None:
+            if stop_requested[0]:
+                _stop_all(router, run, procs)
+                break
+            time.sleep(0.02)
+        code = monitor.wait()
+        # agents finish at the horizon; give stragglers a moment, then stop them
+        deadline = time.monotonic() + 2.0
+        while any(p.poll() is None for p in procs.values()) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        _stop_all(router, run, procs)
+        return 130 if stop_requested[0] and code == 0 else code
+    finally:
+        _stop_all(router, run, procs)
+        barrier.close()
+        presence.close()
+        router.close()
+        shutil.rmtree(secret, ignore_errors=True)
+        for s, h in old.items():
+            signal.signal(s, h)
+        if code == 2:
+            outputs.discard()       # the monitor wrote no summary: no run to keep
+
+
+def _stop_all(router, run: str, procs: dict, timeout: float = 1.2) -> None:
+    """Ask everyone to stop (ctl/stop and SIGTERM), then SIGKILL after timeout."""
+    alive_procs = [p for p in procs.values() if p.poll() is None]
+    if not alive_procs:
+        return
+    try:
+        router.put(Keys(run).ctl("stop"), b"{}")
+    except Exception:  # noqa: BLE001 - the router may be closing
+        pass
+    for p in alive_procs:
+        try:
+            os.kill(p.pid, signal.SIGTERM)
+        except ProcessLookupError:
+            pass
+    deadline = time.monotonic() + timeout
+    for p in alive_procs:
+        try:
+            p.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+
+
+def router_main(listen: list[str], zenoh_config: str | None) -> int:
+    transport = open_transport(session_config(None, listen, zenoh_config, mode="router"))
+    print(f"ppcnet router: listening on {', '.join(listen)}", flush=True)
+    stop = [False]
+
+    def on_signal(signum, frame):
+        stop[0] = True
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, on_signal)
+    try:
+        while not stop[0]:
+            time.sleep(0.1)
+    finally:
+        transport.close()
+    return 0
+
+
+def start_main(sc: Scenario, run: str, connect: list[str] | None, zenoh_config: str | None,
+               time_scale: float, alive_timeout: float) -> int:
+    """``ppcnet start``: wait for the monitor and every node of ``sc`` to be
+    alive in run ``run``, then publish the start barrier (as the launcher
+    does, for fleets started by hand or on several hosts)."""
+    transport = open_transport(session_config(connect, None, zenoh_config))
+    presence = Presence(transport.session, run)
+    barrier = StartBarrier(transport.session, run)
+    want = {"monitor", *map(str, [0, *sc.graph.ids])}
+    try:
+        deadline = time.monotonic() + alive_timeout
+        while not want <= presence.present:
+            if time.monotonic() > deadline:
+                raise ProcessError(f"not alive after {alive_timeout:g} s in run '{run}': "
+                                   f"{', '.join(sorted(want - presence.present))}")
+            time.sleep(0.01)
+        start = barrier.announce(time_scale)
+        # answer late askers until the epoch (a process whose subscription missed the
+        # publication asks again every FETCH_RETRY s); a process that had the
+        # publication may not ask at all, so `answered` cannot tell when all have it
+        while time.time() < start["epoch_unix"]:
+            time.sleep(0.01)
+        print(f"ppcnet start: run '{run}' started at UNIX time {start['epoch_unix']:.3f}, "
+              f"time scale {time_scale:g}", flush=True)
+        return 0
+    finally:
+        barrier.close()
+        presence.close()
+        transport.close()
+

@@ -1,0 +1,372 @@
+"""``ppcnet monitor``: the monitor as its own process.
+
+A ``MonitorProcess`` subscribes to every broadcast, telemetry batch and
+reception record of the run and feeds them to the Monitor (monitor.py),
+watches the liveliness tokens (a vanished token is a fault: FaultBook),
+collects each agent's final report (``ctl/done/<node>``, checked by
+parse_done) and answers rejoin queries on ``ppcnet/<run>/state/<node>``.
+Its handlers are methods taking what Zenoh delivers, so they are tested
+without processes. It finishes when every node is done, or lost once the
+horizon and a grace period have passed.
+
+Faults: the liveliness subscriber sees a token vanish (a killed process:
+within milliseconds; a stopped one: at lease expiry, 1 s) and records the
+outage; the others go on holding the lost node's last sample.
+SIGINT/SIGTERM stop it cleanly; its outputs then say ``"complete": false``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import sys
+import time
+from collections import Counter
+
+import zenoh
+
+from ..certificate import certify
+from ..clock import ScaledWallClock
+from ..keys import Keys
+from ..messages import ENCODING_JSON
+from ..monitor import MAX_LISTED_FAULTS, Monitor
+from ..options import MonitorOptions
+from ..transport.zenoh import ZenohTransport
+from .agent_process import DRAIN_TIMEOUT
+from .outputs import RunError, RunOutputs
+from .session import ProcessError, control, epoch_to_monotonic, open_transport, session_config
+from .wall import lag_summary, on_loop
+
+#: a vanished token becomes a fault when no done message of its node follows
+#: within this many wall seconds (the two travel on different keys)
+LOSS_SETTLE = 0.3
+
+
+def parse_done(payload: bytes, key_node: int | None, nodes) -> dict:
+    """An agent's final report (ctl/done/<node>), checked field by field
+    (raises ValueError, KeyError or TypeError): the monitor's summary is
+    built from it, so a malformed or forged one must not reach it."""
+    msg = json.loads(payload)
+    if not isinstance(msg, dict):
+        raise TypeError("not an object")
+
+    def count(x) -> int:
+        if isinstance(x, bool) or not isinstance(x, int) or x < 0:
+            raise ValueError(f"not a count: {x!r}")
+        return x
+
+    def seconds(x) -> float | None:
+        if x is None:
+            return None
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+            raise ValueError(f"not a number: {x!r}")
+        return float(x)
+
+    node = count(msg["node"])
+    if node != key_node or node not in nodes:
+        raise ValueError(f"node {node} on the key of {key_node}")
+    if not isinstance(msg["complete"], bool):
+        raise TypeError("complete")
+    lag = msg.get("lag") or {}
+    if not isinstance(lag, dict):
+        raise TypeError("lag")
+    rejoined = msg.get("rejoined") or None
+    if rejoined is not None and not isinstance(rejoined, dict):
+        raise TypeError("rejoined")
+    faults = msg.get("faults") or []
+    if not isinstance(faults, list) or len(faults) > MAX_LISTED_FAULTS:
+        raise TypeError("faults")
+    faults = [barrier_fault(f, node) for f in faults]
+    return {"node": node, "complete": msg["complete"],
+            **{k: count(msg.get(k, 0)) for k in ("sent", "telemetry", "records", "lost_injected")},
+            "faults": faults, "barrier_faults": max(count(msg.get("barrier_faults", 0)), len(faults)),
+            "dropped": {str(r): count(n) for r, n in dict(msg.get("dropped", {})).items()},
+            "in_flight": {str(int(q)): count(n) for q, n in dict(msg.get("in_flight", {})).items()},
+            "lag": {"p99": seconds(lag.get("p99")), "max": seconds(lag.get("max"))},
+            "rejoined": rejoined}
+
+
+def barrier_fault(f, node: int) -> dict:
+    """One barrier fault of a final report (node.BarrierFault.to_dict), checked."""
+    if not isinstance(f, dict) or f.get("kind") != "barrier" or f.get("node") != node:
+        raise ValueError(f"not a barrier fault of node {node}: {f!r}")
+    if f.get("at") not in ("reception", "start"):
+        raise ValueError(f"at: {f.get('at')!r}")
+    out = {"kind": "barrier", "node": node}
+    for k in ("t_sim", "xi", "ehat", "s", "s_raised"):
+        x = f.get(k)
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+            raise ValueError(f"{k}: not a number: {x!r}")
+        out[k] = float(x)
+    out["at"] = f["at"]
+    return out
+
+
+class FaultBook:
+    """The monitor's faults: lost and rejoined nodes, for the summary and the
+    sink's ``/faults`` alike.
+
+    A vanished liveliness token is a fault unless its node has finished: a
+    token deleted after the node's done message is a normal end. The done
+    message and the DELETE travel on different keys (other threads in the
+    monitor) and may arrive in either order, so a loss is recorded only once
+    it is known: when LOSS_SETTLE wall seconds pass without a done message
+    (``schedule(delay, fn)``, e.g. loop.call_later), at ``finish()`` for a
+    loss at or after the horizon, or when the node's token comes back."""
+
+    def __init__(self, sink, horizon: float, done_msgs: dict, schedule):
+        self.sink, self.horizon, self.done_msgs, self.schedule = sink, horizon, done_msgs, schedule
+        self.faults: list[dict] = []
+        self.lost: set[int] = set()           # gone and not (yet) back or done
+        self._pending: dict[int, tuple[dict, object]] = {}
+
+    def token_lost(self, node: int, t_sim: float, after_s: float, at_unix: float) -> None:
+        if node in self.done_msgs:
+            return                             # after its done message: a normal end
+        self.lost.add(node)
+        entry = {"node": node, "kind": "lost", "t_sim": t_sim, "detected_after_s": after_s,
+                 "detected_at_unix": at_unix}
+        at_end = t_sim >= self.horizon - 1e-9
+        timer = None if at_end else self.schedule(LOSS_SETTLE, self._confirm, node)
+        self._pending[node] = (entry, timer)
+
+    def token_back(self, node: int, t_sim: float, at_unix: float) -> None:
+        if node not in self.lost:
+            return
+        self._confirm(node)                    # back before the settle time: lost all the same
+        self.lost.discard(node)
+        self.faults.append({"node": node, "kind": "rejoined", "t_sim": t_sim,
+                            "detected_after_s": 0.0, "detected_at_unix": at_unix})
+        self.sink.fault(node, t_sim, "rejoined")
+
+    def done(self, node: int) -> None:
+        """Its done message arrived: a loss still pending was the node's end."""
+        entry, timer = self._pending.pop(node, (None, None))
+        if timer is not None:
+            timer.cancel()
+
+    def _confirm(self, node: int) -> None:
+        entry, timer = self._pending.pop(node, (None, None))
+        if timer is not None:
+            timer.cancel()
+        if entry is not None and node not in self.done_msgs:
+            self.faults.append(entry)
+            self.sink.fault(node, entry["t_sim"], "lost liveliness")
+
+    def finish(self) -> None:
+        """At the end: a loss still pending had no done message, a fault."""
+        for node in sorted(self._pending):
+            self._confirm(node)
+        self.faults.sort(key=lambda f: (f["detected_at_unix"], f["node"]))
+
+
+
+def monitor_main(opts: MonitorOptions) -> dict:
+    sc = opts.scenario
+    cert = certify(sc)
+    # every check (outputs, --serve, the Zenoh session) before the folder is made
+    try:
+        outputs = RunOutputs(sc, cert, opts.run, opts.outputs, opts.telemetry_rate)
+    except RunError as exc:
+        raise ProcessError(str(exc)) from None
+    z = opts.zenoh
+    transport = open_transport(session_config(z.connect, z.listen, z.config))
+    try:
+        monitor = outputs.open()
+    except RunError as exc:
+        transport.close()
+        raise ProcessError(str(exc)) from None
+    try:
+        summary = asyncio.run(MonitorProcess(opts, transport, monitor).run())
+    except ProcessError:
+        outputs.close()
+        outputs.discard()       # no summary (nothing arrived): no run to keep
+        raise
+    finally:
+        transport.close()
+        outputs.close()
+    return outputs.finish(summary)
+
+
+class MonitorProcess:
+    """The monitor of run ``opts.run`` on ``transport``: ``run()`` declares
+    its subscriptions, token and queryable, waits for the start and then for
+    every node's end, and returns the summary."""
+
+    def __init__(self, opts: MonitorOptions, transport: ZenohTransport, monitor: Monitor):
+        self.opts, self.transport, self.monitor = opts, transport, monitor
+        self.sc = opts.scenario
+        self.keys = Keys(opts.run)
+        self.nodes = [0, *self.sc.graph.ids]
+        self.clock: ScaledWallClock | None = None     # once the start is known
+        self.epoch_unix: float | None = None
+        self.last_wall: dict[int, float] = {}         # each node's last message (monotonic)
+        self.done_msgs: dict[int, dict] = {}
+        self.changed: asyncio.Event | None = None
+        self.book: FaultBook | None = None
+
+    # -- handlers (on the loop's thread, but on_alive and on_query) -------------------------
+    def on_data(self, key: str, payload: bytes, wall: float) -> None:
+        node = self.keys.node_of(key)
+        if node is not None:
+            self.last_wall[node] = wall
+        self.monitor.on_payload(key, payload)
+
+    def on_done(self, key: str, payload: bytes, wall: float) -> None:
+        try:
+            msg = parse_done(payload, self.keys.node_of(key), self.nodes)
+            self.done_msgs[msg["node"]] = msg
+            self.book.done(msg["node"])
+        except (ValueError, KeyError, TypeError):
+            self.monitor.dropped["ctl_malformed"] += 1
+        self.changed.set()
+
+    def on_alive_change(self, key: str, kind: zenoh.SampleKind, wall: float) -> None:
+        """A liveliness token of ``key`` appeared (PUT) or vanished (DELETE) at ``wall``."""
+        who = key.rsplit("/", 1)[-1]
+        if not who.isdigit():
+            return
+        node = int(who)
+        t_sim = self.clock.now() if self.clock is not None else 0.0
+        at_unix = time.time() - (time.monotonic() - wall)
+        if kind == zenoh.SampleKind.DELETE:
+            self.book.token_lost(node, t_sim, wall - self.last_wall.get(node, wall), at_unix)
+        elif kind == zenoh.SampleKind.PUT:
+            self.book.token_back(node, t_sim, at_unix)
+        self.changed.set()
+
+    def state_of(self, node: int | None) -> dict | None:
+        """What a rejoining agent needs (``ppcnet agent --rejoin``): the run's
+        epoch and time scale, the node's last telemetry, every node's last
+        broadcast and sequence number; None before any telemetry of it."""
+        monitor = self.monitor
+        last = monitor.grid.last(node) if node in monitor.grid.row_of else None
+        if last is None or self.epoch_unix is None:
+            return None
+        held = {}
+        last_seq = {}
+        for b in monitor.broadcasts:
+            held[b.node] = b.value
+            last_seq[b.node] = b.seq
+        return {"epoch_unix": self.epoch_unix, "time_scale": self.clock.time_scale, "t": last.t,
+                "z": last.z, "s": last.s, "seq": last_seq.get(node, 0),
+                "held": {str(q): v for q, v in held.items()},
+                "last_seq": {str(q): v for q, v in last_seq.items()}}
+
+    def on_query(self, query: zenoh.Query) -> None:
+        """A rejoin query (on a Zenoh thread), answered with state_of; the
+        query is finalized at once (drop), as StartBarrier does, rather than
+        whenever the object is collected: the asker's get ends only then."""
+        try:
+            state = self.state_of(self.keys.node_of(str(query.key_expr)))
+            if state is None:
+                query.reply_err(b"no telemetry for that node yet")
+            else:
+                query.reply(query.key_expr, json.dumps(state).encode(),
+                            encoding=zenoh.Encoding(ENCODING_JSON))
+        finally:
+            query.drop()
+
+    def arrived(self, q: int, msg: dict) -> bool:
+        """Has everything node q announced in its done message arrived? (a
+        rejoined node's counts cover its second life only, hence >=)"""
+        monitor = self.monitor
+        records = sum(1 for r in monitor.receptions if r.node == q)
+        sent = sum(1 for b in monitor.broadcasts if b.node == q)
+        return (monitor.grid.count(q) >= msg.get("telemetry", 0)
+                and records >= msg.get("records", 0) and sent >= msg.get("sent", 0))
+
+    # -- the run -------------------------------------------------------------------------
+    async def run(self) -> dict:
+        opts, transport, keys, monitor = self.opts, self.transport, self.keys, self.monitor
+        loop = asyncio.get_running_loop()
+        self.changed = asyncio.Event()
+        self.book = FaultBook(monitor.sink, self.sc.horizon, self.done_msgs, loop.call_later)
+        stop, start = control(loop, transport, keys)
+        for key in (keys.bcast("*"), keys.telemetry("*"), keys.event("*")):
+            transport.subscribe(key, on_loop(loop, self.on_data))
+        transport.subscribe(keys.ctl("done/*"), on_loop(loop, self.on_done))
+
+        def on_alive(sample: zenoh.Sample) -> None:
+            loop.call_soon_threadsafe(self.on_alive_change, str(sample.key_expr), sample.kind,
+                                      time.monotonic())
+        session = transport.session
+        live_sub = session.liveliness().declare_subscriber(keys.alive("*"), on_alive)
+        queryable = session.declare_queryable(keys.state("*"), self.on_query)
+        token = session.liveliness().declare_token(keys.alive("monitor"))
+        start.fetch(session, keys.ctl("start"), "monitor")
+        monitor.sink.start_background()
+        wall0 = time.perf_counter()
+        complete = False
+        try:
+            waiter = asyncio.ensure_future(stop.wait())
+            done, _ = await asyncio.wait({start.future, waiter}, timeout=opts.start_timeout,
+                                         return_when=asyncio.FIRST_COMPLETED)
+            waiter.cancel()
+            if start.future in done:
+                self.epoch_unix, scale = start.future.result()
+                self.clock = monitor.clock = ScaledWallClock(scale, epoch_to_monotonic(self.epoch_unix))
+                wall0 = time.perf_counter()
+                complete = await self._until_the_end(stop)
+            elif not stop.is_set():
+                print(f"ppcnet monitor: no start message for run '{opts.run}' within "
+                      f"{opts.start_timeout:g} s; the summary has what arrived", file=sys.stderr)
+        finally:
+            start.close()
+            token.undeclare()
+            queryable.undeclare()
+            live_sub.undeclare()
+        return self.summary(complete, time.perf_counter() - wall0)
+
+    async def _until_the_end(self, stop: asyncio.Event) -> bool:
+        """Wait until every node is done (or lost, past the horizon and the
+        grace period), then for what each announced; whether the run completed."""
+        nodes, done_msgs, lost, changed = self.nodes, self.done_msgs, self.book.lost, self.changed
+        end_wall = self.clock.to_wall(self.sc.horizon) + self.opts.grace
+        while not stop.is_set():
+            if all(q in done_msgs for q in nodes):
+                break
+            if time.monotonic() > end_wall and all(q in done_msgs or q in lost for q in nodes):
+                break
+            changed.clear()
+            try:
+                await asyncio.wait_for(changed.wait(), timeout=0.2)
+            except asyncio.TimeoutError:
+                pass
+        complete = (not stop.is_set() and all(q in done_msgs and done_msgs[q]["complete"]
+                                              for q in nodes))
+        # an agent's last batches travel ahead of its done message, but on other
+        # keys, whose callbacks may run later here: wait for what each announced
+        deadline = time.monotonic() + DRAIN_TIMEOUT
+        while (not all(self.arrived(q, m) for q, m in done_msgs.items())
+               and time.monotonic() < deadline):
+            await asyncio.sleep(0.01)
+        return complete
+
+    def summary(self, complete: bool, wall_time: float) -> dict:
+        opts, monitor, done_msgs, sc = self.opts, self.monitor, self.done_msgs, self.sc
+        self.book.finish()
+        dropped = Counter()
+        in_flight: dict[int, Counter] = {}
+        lags: dict[int, dict] = {}
+        for q, msg in done_msgs.items():
+            monitor.add_faults(q, msg["faults"], msg["barrier_faults"])
+            dropped.update(msg.get("dropped", {}))
+            in_flight[q] = Counter({int(k): v for k, v in msg.get("in_flight", {}).items()})
+            lags[q] = msg["lag"]
+        extra = {"run": opts.run, "complete": complete,
+                 "t_reached": sc.horizon if complete else monitor.t_reached,
+                 "faults": self.book.faults, "dropped_packets": dict(dropped),
+                 "lost_injected": sum(m.get("lost_injected", 0) for m in done_msgs.values()),
+                 "injected": opts.injected.summary(),
+                 "rejoins": {str(q): m["rejoined"] for q, m in done_msgs.items() if m.get("rejoined")}}
+        if monitor.grid.count(0) == 0:
+            raise ProcessError(f"no telemetry arrived for run '{opts.run}'")
+        summary = monitor.summary("processes", wall_time, extra,
+                                  in_flight=in_flight if len(in_flight) == len(self.nodes) else None)
+        summary["lag"] = lag_summary(lags)
+        scale = self.clock.time_scale if self.clock is not None else 1.0
+        summary["latency_sim"] = {k: None if v is None else v * scale
+                                  for k, v in summary["latency"].items()}
+        return summary
