@@ -5,6 +5,8 @@ import math
 import time
 
 from ppcnet.clock import ScaledWallClock
+from ppcnet.reference import simulate
+from ppcnet.scenario import load
 from ppcnet.messages import BroadcastMsg, encode_broadcast
 from ppcnet.keys import Keys
 from ppcnet.runtime.agent import build_agents
@@ -19,13 +21,13 @@ def test_a_sample_that_arrives_before_the_start_is_timed_on_the_run_s_clock(pape
     async def main():
         agent = build_agents(paper, LatencyModel(LinkModel(), {}, seed=0), 0.01, lookahead=0.05,
                              nodes={1}, telemetry_wake_every=10)[1]
-        clock = ScaledWallClock(1.0, epoch=math.inf)
+        clock = ScaledWallClock(1.0)           # not started: the epoch is not known yet
         task = AgentTask(agent, Keys("t"), lambda key, payload: None, clock)
         wall = time.monotonic()
         task.on_sample("ppcnet/t/bcast/0", encode_broadcast(BroadcastMsg(0, 1, 0.02, 0.0099, wall)),
                        wall)
         assert agent.records == 0 and not agent.in_flight()
-        clock.epoch = wall - 0.5              # the run began 0.5 s before that arrival
+        clock.start(wall - 0.5)               # the run began 0.5 s before that arrival
         runner = asyncio.ensure_future(task.run())
         await asyncio.sleep(0)                # the task runs up to its first wait
         try:
@@ -37,3 +39,28 @@ def test_a_sample_that_arrives_before_the_start_is_timed_on_the_run_s_clock(pape
             runner.cancel()
 
     asyncio.run(main())
+
+
+def test_the_task_takes_every_time_from_its_clock(paper):
+    # A wall source 10^6 s ahead of time.monotonic: a task that read the system
+    # clock itself (or handed the clock's instants to loop.call_at) would wait
+    # for days or fire everything at once; on its own clock it runs the leader
+    # over 3 s at 10x and sends exactly the reference's broadcasts.
+    sc = load(paper.source, ["horizon=3"])
+
+    def wall():
+        return time.monotonic() + 1e6
+
+    async def main():
+        agent = build_agents(sc, LatencyModel(LinkModel(), {}, seed=0), 0.01, lookahead=0.5,
+                             nodes={0}, telemetry_wake_every=10)[0]
+        clock = ScaledWallClock(10.0, wall=wall)
+        clock.start()
+        task = AgentTask(agent, Keys("t"), lambda key, payload: None, clock)
+        await asyncio.wait_for(task.run(), timeout=30)
+        return agent, task
+
+    agent, task = asyncio.run(main())
+    ref = [b for b in simulate(sc).broadcasts if b.node == 0 and b.t > 0]
+    assert agent.core.seq == len(ref) == ref[-1].seq
+    assert task.lags and all(0 <= lag < 1 for lag in task.lags)    # wall seconds late

@@ -79,7 +79,7 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
     else:
         agent = build_agents(sc, latency, period, lookahead=0.05, nodes={node},
                              telemetry_wake_every=10)[node]
-    clock = ScaledWallClock(1.0, epoch=math.inf)
+    clock = ScaledWallClock()              # started once the run's epoch is known
     task = AgentTask(agent, keys, transport.put, clock)
 
     for q in agent.in_neighbours:
@@ -102,7 +102,7 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
     token = transport.session.liveliness().declare_token(keys.alive(node))
     try:
         if opts.rejoin:
-            clock.time_scale, clock.epoch = scale, epoch_to_monotonic(epoch)
+            clock.start(epoch_to_monotonic(epoch), scale)
         else:
             start.fetch(transport.session, keys.ctl("start"), node)
             waiter = asyncio.ensure_future(stop.wait())
@@ -117,7 +117,7 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
                       file=sys.stderr)
                 return 2
             epoch, scale = start.future.result()
-            clock.time_scale, clock.epoch = scale, epoch_to_monotonic(epoch)
+            clock.start(epoch_to_monotonic(epoch), scale)
         _set_lookahead(agent, 0.05 * clock.time_scale)
         runner = asyncio.ensure_future(task.run())
         stopper = asyncio.ensure_future(stop.wait())
@@ -131,8 +131,8 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
         if complete:
             # samples still arriving from in-neighbours are counted as held past the horizon
             # (a condition; the deadline only bounds a wait for a crashed in-neighbour)
-            deadline = time.monotonic() + DRAIN_TIMEOUT
-            while not all_in() and time.monotonic() < deadline:
+            deadline = clock.wall() + DRAIN_TIMEOUT
+            while not all_in() and clock.wall() < deadline:
                 await asyncio.sleep(0.005)
         task.outbox.flush()
         done_msg = {"node": node, "complete": complete, "sent": agent.sent,

@@ -11,36 +11,12 @@ from __future__ import annotations
 
 import math
 import time
-from collections import defaultdict
 from collections.abc import Callable
 
 from ..clock import VirtualClock
 from ..keys import Keys
+from ..transport.memory import MemoryBus
 from .agent import Agent, Outbox
-
-
-class MemoryBus:
-    """Publish/subscribe inside one process, synchronous; a subscription key
-    may use ``*`` for exactly one chunk, as in Zenoh."""
-
-    def __init__(self) -> None:
-        self._exact: dict[str, list[Callable[[str, bytes], None]]] = defaultdict(list)
-        self._patterns: list[tuple[list[str], Callable[[str, bytes], None]]] = []
-
-    def subscribe(self, key: str, callback: Callable[[str, bytes], None]) -> None:
-        if "*" in key:
-            self._patterns.append((key.split("/"), callback))
-        else:
-            self._exact[key].append(callback)
-
-    def put(self, key: str, payload: bytes) -> None:
-        for cb in self._exact.get(key, ()):
-            cb(key, payload)
-        if self._patterns:
-            chunks = key.split("/")
-            for pattern, cb in self._patterns:
-                if len(pattern) == len(chunks) and all(p in ("*", c) for p, c in zip(pattern, chunks)):
-                    cb(key, payload)
 
 
 def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
@@ -50,7 +26,7 @@ def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
     (t, key, payload) puts made by an outsider at simulated time t."""
     wall0 = time.perf_counter()
     clock = VirtualClock()
-    bus = MemoryBus()
+    bus = MemoryBus(clock)
     scheduled: dict[int, float] = {}
     version: dict[int, int] = {q: 0 for q in agents}
 
@@ -61,20 +37,20 @@ def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
         version[q] += 1
         v = version[q]
         scheduled[q] = t
-        clock.call_at(max(t, clock.now), lambda: wake(q, v))
+        clock.call_at(max(t, clock.now()), lambda: wake(q, v))
 
     def wake(q: int, v: int) -> None:
         if v != version[q]:
             return                   # superseded
         scheduled.pop(q, None)
-        outbox[q].send(agents[q].wake(clock.now))
+        outbox[q].send(agents[q].wake(clock.now()))
         reschedule(q)
         if progress:
-            progress(clock.now)
+            progress(clock.now())
 
     def deliver(q: int):
-        def cb(key: str, payload: bytes) -> None:
-            agents[q].on_payload(keys.node_of(key), payload, clock.now)
+        def cb(key: str, payload: bytes, now: float) -> None:
+            agents[q].on_payload(keys.node_of(key), payload, now)
             reschedule(q)
         return cb
 
@@ -93,4 +69,4 @@ def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
     clock.run()
     for box in outbox.values():
         box.flush()
-    return {"wall_time": time.perf_counter() - wall0, "t_reached": clock.now}
+    return {"wall_time": time.perf_counter() - wall0, "t_reached": clock.now()}

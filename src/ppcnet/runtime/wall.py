@@ -30,6 +30,11 @@ SWITCH_INTERVAL = 5e-4
 
 
 class AgentTask:
+    """One agent on the scaled wall clock: sleeps until the agent's next wake
+    instant or a sample, whichever comes first. Every time it reads comes
+    from ``clock``; samples that arrive before the clock has started (this
+    process has not yet heard the run's epoch) are kept and timed once it has."""
+
     def __init__(self, agent: Agent, keys: Keys, put, clock: ScaledWallClock, batch: int = 10):
         self.agent = agent
         self.keys = keys
@@ -37,7 +42,7 @@ class AgentTask:
         self.clock = clock
         self.lags: list[float] = []
         self._waiter: asyncio.Future | None = None
-        self._early: list | None = [] if not math.isfinite(clock.epoch) else None
+        self._early: list | None = [] if not clock.started else None
 
     def on_sample(self, key: str, payload: bytes, wall: float) -> None:
         """On the loop thread: a payload that Zenoh received at ``wall``."""
@@ -52,7 +57,7 @@ class AgentTask:
             w.set_result(None)
 
     def publish(self, messages: list) -> None:
-        self.outbox.send(messages, time.monotonic())
+        self.outbox.send(messages, self.clock.wall())
 
     async def run(self) -> None:
         loop = asyncio.get_running_loop()
@@ -67,15 +72,17 @@ class AgentTask:
                 self.outbox.flush()
                 return
             target = clock.to_wall(t_next)
-            if target > time.monotonic():
+            wait = target - clock.wall()
+            if wait > 0:
+                # the loop keeps its own time: the clock says how long to wait, not when
                 self._waiter = fut = loop.create_future()
-                handle = loop.call_at(target, _resolve, fut)
+                handle = loop.call_later(wait, _resolve, fut)
                 try:
                     await fut
                 finally:
                     handle.cancel()
                     self._waiter = None
-            wall = time.monotonic()
+            wall = clock.wall()
             now = min(clock.to_sim(wall), agent.horizon)
             if now >= t_next:
                 lag = wall - target
@@ -130,7 +137,7 @@ async def run_inprocess(agents: dict[int, Agent], keys: Keys, transport, clock_s
     run statistics. ``stop`` ends the run early (complete=False)."""
     loop = asyncio.get_running_loop()
     # the epoch is set once everything is subscribed
-    clock = ScaledWallClock(clock_scale, epoch=math.inf)
+    clock = ScaledWallClock(clock_scale)
     tasks = {q: AgentTask(a, keys, transport.put, clock) for q, a in agents.items()}
 
     for i, agent in agents.items():
@@ -140,7 +147,7 @@ async def run_inprocess(agents: dict[int, Agent], keys: Keys, transport, clock_s
         transport.subscribe(keys.everything(), on_loop(loop, monitor.on_payload))
 
     wall0 = time.perf_counter()
-    clock.epoch = time.monotonic()
+    clock.start()
     if monitor is not None:
         monitor.clock = clock
     runners = [asyncio.ensure_future(t.run()) for t in tasks.values()]
@@ -184,8 +191,8 @@ async def run_inprocess(agents: dict[int, Agent], keys: Keys, transport, clock_s
             return (monitor.grid.total() >= sum(a.telemetry_rows for a in agents.values())
                     and len(monitor.broadcasts) >= sum(a.sent for a in agents.values())
                     and len(monitor.receptions) >= sum(a.records for a in agents.values()))
-        deadline = time.monotonic() + drain_timeout
-        while not drained() and time.monotonic() < deadline:
+        deadline = clock.wall() + drain_timeout
+        while not drained() and clock.wall() < deadline:
             await asyncio.sleep(0.01)
     return {
         "wall_time": run_wall,

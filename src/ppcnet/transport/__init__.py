@@ -1,3 +1,4 @@
-"""Transports: real Zenoh (zenoh.py) and the injected latency model
-(latency.py), applied on the receiving side. The virtual clock's in-process
-bus is ``runtime.virtual.MemoryBus``."""
+"""Transports, one interface (``put(key, payload)``, ``subscribe(key,
+callback(key, payload, t_received))``): real Zenoh (zenoh.py) and the
+in-process bus of the virtual clock (memory.py); the injected latency model
+(latency.py) is applied on the receiving side over either."""
