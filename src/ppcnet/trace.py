@@ -17,7 +17,7 @@ import numpy as np
 
 from .flow import Step
 from .graph import LEADER
-from .performance import s_decay
+from .performance import is_adverse, s_decay
 from .scenario import Scenario
 
 
@@ -45,7 +45,14 @@ class Update:
 
     @property
     def adverse(self) -> bool:
-        return self.s_after > self.s_before
+        """The verdict of eq:s_reset on this update: |ehat^+| > |ehat^-|
+        (performance.is_adverse), the one meaning of "adverse" everywhere
+        (the summaries' counts, reception records, the event log). On an
+        adverse update s_after = s_before + Delta_i. A barrier recovery
+        (node.BarrierFault, outside the paper) raises s_after above what
+        eq:s_reset gives, adverse or not; it is counted as a fault, not here.
+        """
+        return is_adverse(self.ehat_before, self.ehat_after)
 
 
 @dataclass
