@@ -8,8 +8,19 @@ A core never reads a clock, sleeps or does I/O. Its driver calls
 * ``receive(samples, now)`` (followers): integrate to ``now``, apply all the
   samples received at that instant together (eq:sample_reset), evaluate the
   adverse-reception rule and reset s_i (eq:s_reset), restart the flow;
-* ``next_deadline()``: the exact instant of the next own trigger if nothing
-  arrives before it (``inf`` if none before the horizon).
+* ``next_deadline()``: when to advance the core next if nothing arrives
+  before: the exact instant of its next own trigger, or, when none lies
+  within its look-ahead, the end of the integrated look-ahead (advanced
+  there, it only integrates further); ``inf`` if none before the horizon.
+
+``FollowerCore.resume`` builds a follower continuing a run from a reported
+state (a rejoin): its correction term decayed by eq:s_flow up to ``now``.
+
+The protocol steps that the reference simulator (reference.py) also takes,
+with its own event scheduler, are the functions at the end of this module
+(``held_input``, ``search_step``, ``trigger_sample``, ``apply_samples``,
+``restart``): one implementation of eq:sample_hold, eq:trigger_rule,
+eq:sample_reset and eq:s_reset, called by both.
 
 A sample that breaks the barrier (|ehat_i| >= rho_i + s_i after eq:s_reset:
 a forged value, losses beyond any budget, a rejoin from a stale state) never
@@ -28,8 +39,17 @@ from dataclasses import dataclass
 from .flow import (DEFAULT_ATOL, DEFAULT_RTOL, BarrierError, FollowerFlow, FollowerLaw, Step,
                    effective_threshold, first_crossing)
 from .leader import LeaderTrajectory, next_crossing
-from .performance import control, recovered_s, rho, s_reset
+from .performance import control, recovered_s, rho, s_decay, s_reset
 from .trace import Broadcast, Update
+
+
+def law_of(scenario, fid: int) -> FollowerLaw:
+    """The constants of follower ``fid``'s closed loop in ``scenario``
+    (h_i = sum_j a_ij + b_i over its in-neighbours)."""
+    f = scenario.follower[fid]
+    h = sum(scenario.graph.in_weights(fid).values())
+    return FollowerLaw(gain=f.gain, h=h, rho0=f.rho0, rho_inf=f.rho_inf, decay=f.decay,
+                       theta=f.theta)
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,6 +108,10 @@ class LeaderCore:
     def next_deadline(self) -> float:
         return self._deadline
 
+    def set_lookahead(self, lookahead: float) -> None:
+        """Nothing: the leader's triggers are found on its closed-form
+        trajectory, without integrating (FollowerCore.set_lookahead)."""
+
     def advance(self, now: float) -> list[Broadcast]:
         out = []
         while self._deadline <= now:
@@ -136,8 +160,34 @@ class FollowerCore:
         self._exact = False                   # _deadline is a trigger, not a look-ahead end
         self.receptions: list[Update] = []
 
+    @classmethod
+    def resume(cls, scenario, node: int, z: float, s_reported: float, t_reported: float,
+               held: dict[int, float], seq_reported: int, now: float,
+               lookahead: float = math.inf, rtol: float = DEFAULT_RTOL,
+               atol: float = DEFAULT_ATOL) -> FollowerCore:
+        """Follower ``node`` of ``scenario`` continuing a run at simulated time
+        ``now`` (a rejoin) from the state it last reported at ``t_reported``:
+        state ``z``, correction term ``s_reported`` decayed by eq:s_flow over
+        max(0, now - t_reported) (performance.s_decay), ``held`` the samples
+        it holds ({in-neighbour: value}, one for each), and ``seq_reported``
+        its last sequence number, so that its first broadcast, at ``now``,
+        carries seq_reported + 1. If the barrier does not hold at ``now`` (the
+        network moved on during the outage), the core starts with s raised
+        (performance.recovered_s) and records one BarrierFault at "start"."""
+        f = scenario.follower[node]
+        s0 = s_decay(s_reported, max(0.0, now - t_reported), f.theta)
+        return cls(node, law_of(scenario, node), f.threshold, scenario.delta[node],
+                   scenario.graph.in_weights(node), z, held, scenario.horizon, rtol, atol,
+                   lookahead, t0=now, s0=s0, seq0=seq_reported + 1)
+
+    def set_lookahead(self, lookahead: float) -> None:
+        """Integrate at most ``lookahead`` simulated seconds past the last step
+        when searching for the next trigger (next_deadline); from the next
+        search on (a deadline already found stands)."""
+        self.lookahead = lookahead
+
     def _r(self) -> float:
-        return sum(w * self.held[q] for q, w in self.weights.items())
+        return held_input(self.weights, self.held)
 
     # -- the driver's interface ------------------------------------------------------
     def start(self) -> list[Broadcast]:
@@ -160,9 +210,8 @@ class FollowerCore:
             self._deadline = None
             if not self._exact:
                 continue
-            step = self._steps[self._scan]
             self.seq += 1
-            self.zhat = step.z_at(t)
+            self.zhat = trigger_sample(self._steps[self._scan], t)
             out.append(Broadcast(t, self.node, self.zhat, self.seq))
             self._search_from = t
         if now > self.t:
@@ -182,24 +231,17 @@ class FollowerCore:
             samples = [samples]
         out = self.advance(now)
         z = self.state(now, exact=True)
-        flow = self.flow
-        ehat_before = self.law.h * z - flow.r
-        s_before = flow.s_at(now)
         senders = []
         for sample in samples:
             if sample.sender in self.held:
                 self.held[sample.sender] = sample.value
                 senders.append(sample.sender)
-        r = self._r()
-        ehat_after = self.law.h * z - r
-        s_after = self._restart(now, z, r, s_reset(s_before, ehat_before, ehat_after, self.delta),
-                                "reception")
+        self.receptions.append(apply_samples(self.flow, self.node, now, z, self._r(), senders,
+                                             self.delta, self.faults))
         self._steps = []
         self._scan = 0
         self._search_from = now
         self._deadline = None
-        self.receptions.append(Update(now, self.node, tuple(senders), ehat_before, ehat_after,
-                                      s_before, s_after))
         return out
 
     # -- state for telemetry -----------------------------------------------------------
@@ -228,23 +270,8 @@ class FollowerCore:
 
     # -- internals -----------------------------------------------------------------------
     def _restart(self, now: float, z: float, r: float, s: float, at: str) -> float:
-        """Start the flow at now with correction term s; if the barrier is
-        broken there, record a BarrierFault and start it with s raised by
-        performance.recovered_s instead. Returns the s the flow runs with.
-
-        The barrier test is the flow's own (FollowerFlow.rate refuses to
-        start outside (-1, 1)): nothing is computed on the normal path."""
-        try:
-            self.flow.reset(now, z, r, s)
-            return s
-        except BarrierError as exc:
-            law = self.law
-            ehat = law.h * z - r
-            s_raised = recovered_s(ehat, rho(now, law.rho0, law.rho_inf, law.decay))
-            self.faults.append(BarrierFault(now, self.node, float(exc.args[0]), ehat, s,
-                                            s_raised, at))
-            self.flow.reset(now, z, r, s_raised)
-            return s_raised
+        """restart() of this core's flow, recording faults in self.faults."""
+        return restart(self.flow, self.node, now, z, r, s, at, self.faults)
 
     def _step_at(self, t: float) -> Step:
         for step in self._steps:
@@ -265,8 +292,7 @@ class FollowerCore:
         flow = self.flow
         stop = flow.t + self.lookahead
         while flow.t < self.horizon:
-            steps.append(flow.step(self.horizon))
-            hit = first_crossing(steps[-1], self._search_from, self.zhat, self.c_eff)
+            hit = search_step(flow, steps, self._search_from, self.zhat, self.c_eff, self.horizon)
             if hit is not None:
                 self._scan = len(steps) - 1
                 return hit, True
@@ -279,8 +305,6 @@ class FollowerCore:
 def build_cores(scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
                 lookahead: float = math.inf):
     """One core per node of ``scenario``: {0: LeaderCore, i: FollowerCore}."""
-    from .reference import law_of
-
     sc = scenario
     z_init = sc.initial_state()
     cores: dict[int, LeaderCore | FollowerCore] = {
@@ -291,3 +315,71 @@ def build_cores(scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL
                                   weights, z_init[fid], {q: z_init[q] for q in weights},
                                   sc.horizon, rtol, atol, lookahead)
     return cores
+
+
+# -- the protocol steps shared with the reference simulator (reference.py) --------------
+
+def held_input(weights: dict[int, float], held: dict[int, float]) -> float:
+    """r_i = sum_j a_ij zhat_j + b_i zhat_0 over the held samples (eq:sample_hold),
+    in the order of ``weights``."""
+    return sum(w * held[q] for q, w in weights.items())
+
+
+def search_step(flow: FollowerFlow, steps: list[Step], t_from: float, zhat: float,
+                c_eff: float, horizon: float) -> float | None:
+    """One adaptive step of ``flow`` (appended to ``steps``) and the first
+    instant in it, from ``t_from`` on, where |z_i - zhat_i| reaches the
+    threshold (eq:trigger_rule, flow.first_crossing), or None."""
+    step = flow.step(horizon)
+    steps.append(step)
+    return first_crossing(step, t_from, zhat, c_eff)
+
+
+def trigger_sample(step: Step, t: float) -> float:
+    """The state broadcast at a trigger at ``t`` inside ``step``: its dense
+    output at t, the sample zhat_i from then on (eq:sample_reset)."""
+    return step.z_at(t)
+
+
+def restart(flow: FollowerFlow, node: int, t: float, z: float, r: float, s: float, at: str,
+            faults: list[BarrierFault] | None) -> float:
+    """Start ``flow`` at t in state z with held input r and correction term s;
+    returns the s it runs with.
+
+    If the barrier is broken there (|ehat_i| >= rho_i + s), with ``faults`` a
+    list: record a BarrierFault (``at``: "reception" or "start") in it and
+    start with s raised by performance.recovered_s instead (the one
+    recovery, outside the paper). With ``faults`` None (the reference, where
+    thm:main excludes it) the BarrierError propagates. The barrier test is
+    the flow's own (FollowerFlow.rate refuses to start outside (-1, 1)):
+    nothing is computed on the normal path."""
+    if faults is None:
+        flow.reset(t, z, r, s)
+        return s
+    try:
+        flow.reset(t, z, r, s)
+        return s
+    except BarrierError as exc:
+        law = flow.law
+        ehat = law.h * z - r
+        s_raised = recovered_s(ehat, rho(t, law.rho0, law.rho_inf, law.decay))
+        faults.append(BarrierFault(t, node, float(exc.args[0]), ehat, s, s_raised, at))
+        flow.reset(t, z, r, s_raised)
+        return s_raised
+
+
+def apply_samples(flow: FollowerFlow, node: int, t: float, z: float, r: float, senders,
+                  delta: float, faults: list[BarrierFault] | None) -> Update:
+    """The aggregate update of follower ``node`` at t (eq:sample_reset): its
+    flow, at state z(t), held input r_i before the samples of ``senders``
+    were applied; ``r`` is r_i after. ehat_i before and after on the held
+    samples, s_i^- = s_i(t) by eq:s_flow, s_i^+ by eq:s_reset (Delta_i =
+    ``delta``), and the flow restarted at t (restart(), which may raise s_i
+    further on a broken barrier). Returns the Update record."""
+    h = flow.law.h
+    ehat_before = h * z - flow.r
+    ehat_after = h * z - r
+    s_before = flow.s_at(t)
+    s_after = restart(flow, node, t, z, r, s_reset(s_before, ehat_before, ehat_after, delta),
+                      "reception", faults)
+    return Update(t, node, tuple(senders), ehat_before, ehat_after, s_before, s_after)

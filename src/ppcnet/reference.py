@@ -12,8 +12,16 @@ all of S_l's samples, resets s_i (eq:s_reset) and restarts its flow exactly
 at t_l. The t = 0 broadcast of every node initialises the samples and is
 not counted as a transmission.
 
-This module does not use the node cores of node.py: the two implementations
-share only the single-follower integrator and check each other.
+The event scheduler is this module's own (the fast path, written for whole
+networks at once): it does not use the node cores of node.py, whose drivers
+schedule one node at a time. The protocol steps it takes are node.py's, the
+same functions FollowerCore calls: the held input r_i (held_input), one
+adaptive step with its trigger search (search_step), the sample at a trigger
+(trigger_sample) and the aggregate update with eq:s_reset and the restart
+of the flow (apply_samples); with the single-follower integrator (flow.py)
+they are the whole protocol, so the cores and this scheduler check each
+other's scheduling. A broken barrier, which thm:main excludes here, raises
+flow.BarrierError instead of being recovered as in the cores.
 """
 
 from __future__ import annotations
@@ -21,22 +29,17 @@ from __future__ import annotations
 import math
 import time
 
-from .flow import DEFAULT_ATOL, DEFAULT_RTOL, FollowerFlow, FollowerLaw, Step, effective_threshold, first_crossing
+from .flow import DEFAULT_ATOL, DEFAULT_RTOL, FollowerFlow, Step, effective_threshold, first_crossing
 from .graph import LEADER
 from .leader import next_crossing
-from .performance import s_reset
+from .node import apply_samples, held_input, law_of, search_step, trigger_sample
 from .scenario import Scenario
-from .trace import Broadcast, Trace, Update
+from .trace import Broadcast, Trace
+
+__all__ = ["SIMULTANEOUS", "law_of", "simulate"]   # law_of lives in node.py
 
 #: Trigger instants closer than this to the earliest one form one event (S_l).
 SIMULTANEOUS = 1e-12
-
-
-def law_of(scenario: Scenario, fid: int) -> FollowerLaw:
-    f = scenario.follower[fid]
-    h = sum(scenario.graph.in_weights(fid).values())
-    return FollowerLaw(gain=f.gain, h=h, rho0=f.rho0, rho_inf=f.rho_inf, decay=f.decay,
-                       theta=f.theta)
 
 
 class _Follower:
@@ -71,8 +74,7 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
     for fid in sc.graph.ids:
         weights = sc.graph.in_weights(fid)
         flow = FollowerFlow(law_of(sc, fid), rtol, atol)
-        r = sum(w * held[q] for q, w in weights.items())
-        flow.reset(0.0, z_init[fid], r, 0.0)
+        flow.reset(0.0, z_init[fid], held_input(weights, held), 0.0)
         fol[fid] = _Follower(fid, flow, z_init[fid], effective_threshold(sc.follower[fid].threshold),
                              weights, sc.delta[fid])
     order = list(fol.values())
@@ -97,9 +99,7 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
                 continue
             flow, steps, zhat, c_eff, t_from = f.flow, f.steps, f.zhat, f.c_eff, f.search_from
             while flow.t < t_ev and flow.t < horizon:
-                step = flow.step(horizon)
-                steps.append(step)
-                hit = first_crossing(step, t_from, zhat, c_eff)
+                hit = search_step(flow, steps, t_from, zhat, c_eff, horizon)
                 if hit is not None:
                     f.trigger = hit
                     if hit < t_ev:
@@ -119,7 +119,7 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
             fired.append(LEADER)
         for f in order:
             if f.trigger <= cutoff:
-                value = f.steps[-1].z_at(f.trigger)  # the trigger lies in the last step
+                value = trigger_sample(f.steps[-1], f.trigger)  # the trigger lies in the last step
                 f.seq += 1
                 f.zhat = value
                 held[f.id] = value
@@ -139,17 +139,11 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
             if steps:
                 sub = flow.land(steps[-1], t_ev)
                 steps[-1] = sub
-            z = flow.z
-            ehat_before = flow.law.h * z - flow.r
-            r = sum(w * held[q] for q, w in f.weights.items())
-            ehat_after = flow.law.h * z - r
-            s_before = flow.s_at(t_ev)
-            s_after = s_reset(s_before, ehat_before, ehat_after, f.delta)
-            flow.reset(t_ev, z, r, s_after)
             f.trigger = math.inf
             f.search_from = t_ev
-            trace.updates.append(Update(t_ev, i, tuple(q for q in fired if i in out[q]),
-                                        ehat_before, ehat_after, s_before, s_after))
+            trace.updates.append(apply_samples(
+                flow, i, t_ev, flow.z, held_input(f.weights, held),
+                [q for q in fired if i in out[q]], f.delta, None))
 
         # the new samples move every broadcaster's own trigger reference
         for q in fired:

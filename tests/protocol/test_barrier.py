@@ -7,9 +7,8 @@ import math
 import pytest
 
 from ppcnet.flow import BarrierError, FollowerFlow
-from ppcnet.node import BarrierFault, FollowerCore, Sample
+from ppcnet.node import BarrierFault, FollowerCore, Sample, law_of
 from ppcnet.performance import RECOVERY_XI, recovered_s, rho, s_reset
-from ppcnet.reference import law_of
 
 
 def core_3(paper, **kw):
@@ -31,6 +30,9 @@ def test_a_forged_sample_is_a_fault_with_s_raised_to_xi_09_and_the_core_goes_on(
     rho_now = rho(now, law.rho0, law.rho_inf, law.decay)
     s_protocol = s_reset(s_before, rec.ehat_before, rec.ehat_after, paper.delta[3])
     assert abs(rec.ehat_after - (z - 5.0)) < 1e-9
+    # a barrier breaks only on an adverse update (otherwise |ehat^+| <= |ehat^-|
+    # < varrho^-): both meanings of "adverse" agree on every fault
+    assert rec.adverse and abs(rec.ehat_after) > abs(rec.ehat_before)
     [fault] = core.faults
     assert fault == BarrierFault(now, 3, ehat / (rho_now + s_protocol), ehat, s_protocol,
                                  abs(ehat) / 0.9 - rho_now, "reception")

@@ -4,8 +4,7 @@ import math
 
 import pytest
 
-from ppcnet.node import FollowerCore, LeaderCore, Sample, build_cores
-from ppcnet.reference import law_of
+from ppcnet.node import FollowerCore, LeaderCore, Sample, build_cores, law_of
 
 
 def drive(sc, lookahead=0.0):
