@@ -35,22 +35,44 @@ def driven(paper):
     return drive(paper)
 
 
-def test_cores_reproduce_the_reference_event_sequence(paper, paper_trace, driven):
+def test_cores_reproduce_every_reference_broadcast_in_order(paper_trace, driven):
+    """All of them (6960 on the paper), in the same order, each within 1e-6 s
+    (2.9e-7 s measured) and 1e-6 in value (1e-14 measured: every value is a
+    threshold crossing). Not bit for bit: FollowerFlow.reset keeps the step
+    size controller's proposal across a reception, and the cores integrate
+    further past an instant than the reference's scheduler does, so the
+    steps after a reception differ within the tolerance (see
+    tests/crosscheck/test_virtual_events.py)."""
     log, _ = driven
     ref = [b for b in paper_trace.broadcasts if b.t > 0]
-    assert abs(len(log) - len(ref)) <= 0.005 * len(ref)
-    for a, b in zip(log[:100], ref[:100]):
-        assert a.node == b.node
-        assert abs(a.t - b.t) < 1e-6
-        assert abs(a.value - b.value) < 1e-6
+    assert len(log) == len(ref) > 6000
+    assert [(b.node, b.seq) for b in log] == [(b.node, b.seq) for b in ref]
+    assert max(abs(a.t - b.t) for a, b in zip(log, ref)) < 1e-6
+    assert max(abs(a.value - b.value) for a, b in zip(log, ref)) < 1e-6
+    assert all(a.t <= b.t for a, b in zip(log, log[1:]))
 
 
-def test_each_follower_counts_match_the_reference(paper, paper_trace, driven):
+def test_each_node_broadcasts_as_often_as_in_the_reference(paper, paper_trace, driven):
     log, _ = driven
     for q in [0, *paper.graph.ids]:
-        mine = sum(1 for b in log if b.node == q)
-        ref = sum(1 for b in paper_trace.broadcasts if b.node == q and b.t > 0)
-        assert abs(mine - ref) <= max(2, 0.01 * ref)
+        mine = [b.seq for b in log if b.node == q]
+        ref = [b.seq for b in paper_trace.broadcasts if b.node == q and b.t > 0]
+        assert mine == ref == list(range(1, len(ref) + 1)), q
+
+
+def test_cores_apply_every_reference_update_alike(paper, paper_trace, driven):
+    """Every aggregate update, at every follower, in order: the same senders,
+    the same eq:s_reset verdict, the same instant and s_i within 1e-6."""
+    _, cores = driven
+    for i in paper.graph.ids:
+        ref = [u for u in paper_trace.updates if u.node == i]
+        mine = cores[i].receptions
+        assert len(mine) == len(ref) > 900, i
+        assert [(u.senders, u.adverse) for u in mine] == [(u.senders, u.adverse) for u in ref]
+        for a, b in zip(mine, ref):
+            assert abs(a.t - b.t) < 1e-6
+            assert abs(a.ehat_after - b.ehat_after) < 1e-6
+            assert abs(a.s_after - b.s_after) < 1e-6
 
 
 def test_a_broadcast_is_exactly_a_threshold_drift(driven, paper):
