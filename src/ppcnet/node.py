@@ -226,7 +226,9 @@ class FollowerCore:
         return out
 
     def receive(self, samples, now: float) -> list[Broadcast]:
-        """Apply every sample received at ``now`` as one aggregate update."""
+        """Apply every sample received at ``now`` as one aggregate update
+        (eq:sample_reset, eq:s_reset: apply_samples); samples from nodes that
+        are not in-neighbours are ignored."""
         if isinstance(samples, Sample):
             samples = [samples]
         out = self.advance(now)
@@ -353,13 +355,12 @@ def restart(flow: FollowerFlow, node: int, t: float, z: float, r: float, s: floa
     thm:main excludes it) the BarrierError propagates. The barrier test is
     the flow's own (FollowerFlow.rate refuses to start outside (-1, 1)):
     nothing is computed on the normal path."""
-    if faults is None:
-        flow.reset(t, z, r, s)
-        return s
     try:
         flow.reset(t, z, r, s)
         return s
     except BarrierError as exc:
+        if faults is None:
+            raise
         law = flow.law
         ehat = law.h * z - r
         s_raised = recovered_s(ehat, rho(t, law.rho0, law.rho_inf, law.decay))
@@ -370,12 +371,14 @@ def restart(flow: FollowerFlow, node: int, t: float, z: float, r: float, s: floa
 
 def apply_samples(flow: FollowerFlow, node: int, t: float, z: float, r: float, senders,
                   delta: float, faults: list[BarrierFault] | None) -> Update:
-    """The aggregate update of follower ``node`` at t (eq:sample_reset): its
-    flow, at state z(t), held input r_i before the samples of ``senders``
-    were applied; ``r`` is r_i after. ehat_i before and after on the held
-    samples, s_i^- = s_i(t) by eq:s_flow, s_i^+ by eq:s_reset (Delta_i =
-    ``delta``), and the flow restarted at t (restart(), which may raise s_i
-    further on a broken barrier). Returns the Update record."""
+    """The aggregate update of follower ``node`` at t (eq:sample_reset).
+
+    ``flow`` has been landed at t, in state ``z``, and still holds r_i from
+    before the samples of ``senders``; ``r`` is r_i with all of them applied.
+    ehat_i before and after on the held samples, s_i^- = s_i(t) by eq:s_flow,
+    s_i^+ by eq:s_reset (Delta_i = ``delta``), and the flow restarted at t
+    with it (restart(): ``faults`` None raises on a broken barrier, a list
+    records the fault and raises s_i further). Returns the Update record."""
     h = flow.law.h
     ehat_before = h * z - flow.r
     ehat_after = h * z - r

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from ppcnet.flow import BarrierError, FollowerFlow
-from ppcnet.node import BarrierFault, FollowerCore, Sample, law_of
+from ppcnet.node import BarrierFault, FollowerCore, Sample, apply_samples, law_of
 from ppcnet.performance import RECOVERY_XI, recovered_s, rho, s_reset
 
 
@@ -134,3 +134,26 @@ def test_a_huge_correction_term_does_not_divide_by_zero(paper):
     assert flow.h_next > 0.0
     step = flow.step(30.0)
     assert step.t1 > 1.0 and abs(flow.ehat(flow.z)) < flow.varrho(flow.t)
+
+
+def test_the_shared_update_raises_for_the_reference_and_recovers_for_the_cores(paper):
+    """node.apply_samples, the one aggregate update of FollowerCore.receive and
+    reference.simulate: with faults None (the reference, where thm:main
+    excludes a broken barrier) it raises; with a list it records the fault."""
+    law = law_of(paper, 3)
+    flows = [FollowerFlow(law), FollowerFlow(law)]
+    for f in flows:
+        f.reset(0.0, 1.5, 2.0, 0.0)
+    with pytest.raises(BarrierError):
+        apply_samples(flows[0], 3, 0.0, 1.5, 5.0, [1], paper.delta[3], None)
+    faults = []
+    u = apply_samples(flows[1], 3, 0.0, 1.5, 5.0, [1], paper.delta[3], faults)
+    [fault] = faults
+    assert (u.ehat_before, u.ehat_after, u.s_before) == (-0.5, -3.5, 0.0) and u.adverse
+    assert fault.s == paper.delta[3] and u.s_after == fault.s_raised == flows[1].s_seg
+    # inside the barrier both are the same eq:s_reset
+    for f in flows:
+        f.reset(0.0, 1.5, 2.0, 0.0)
+    a = apply_samples(flows[0], 3, 0.0, 1.5, 2.01, [1], paper.delta[3], None)
+    b = apply_samples(flows[1], 3, 0.0, 1.5, 2.01, [1], paper.delta[3], [])
+    assert a == b and a.s_after == paper.delta[3]
