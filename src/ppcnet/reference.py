@@ -36,7 +36,7 @@ from .node import apply_samples, held_input, law_of, search_step, trigger_sample
 from .scenario import Scenario
 from .trace import Broadcast, Trace
 
-__all__ = ["SIMULTANEOUS", "law_of", "simulate"]   # law_of lives in node.py
+__all__ = ["SIMULTANEOUS", "simulate"]
 
 #: Trigger instants closer than this to the earliest one form one event (S_l).
 SIMULTANEOUS = 1e-12

@@ -28,7 +28,6 @@ from ..keys import Keys
 from ..monitor import MAX_LISTED_FAULTS
 from ..node import FollowerCore
 from ..options import AgentOptions
-from ..reference import law_of
 from ..report import json_safe
 from ..scenario import Scenario
 from ..transport.zenoh import ZenohTransport
@@ -118,7 +117,7 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
                 return 2
             epoch, scale = start.future.result()
             clock.start(epoch_to_monotonic(epoch), scale)
-        _set_lookahead(agent, 0.05 * clock.time_scale)
+        agent.core.set_lookahead(0.05 * clock.time_scale)
         runner = asyncio.ensure_future(task.run())
         stopper = asyncio.ensure_future(stop.wait())
         await asyncio.wait({runner, stopper}, return_when=asyncio.FIRST_COMPLETED)
@@ -150,12 +149,6 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
         token.undeclare()
 
 
-def _set_lookahead(agent: Agent, lookahead: float) -> None:
-    core = agent.core
-    if isinstance(core, FollowerCore):
-        core.lookahead = lookahead
-
-
 def _query_state(transport: ZenohTransport, keys: Keys, node: int, timeout: float) -> dict:
     """Ask the monitor for ``node``'s last telemetry until it answers or
     ``timeout`` wall seconds pass. Each get waits 0.25 s at first, then twice
@@ -177,22 +170,18 @@ def _query_state(transport: ZenohTransport, keys: Keys, node: int, timeout: floa
 
 
 def _rejoining_agent(sc: Scenario, node: int, latency, period, state: dict, now: float):
-    """A follower resuming from its last published telemetry at simulated
-    time ``now``: z as last reported, s decayed from it by eq:s_flow, the
-    in-neighbours' last broadcasts as its held samples. If the barrier no
-    longer holds there (the network moved on during the outage), the core
-    starts with s raised until |xi| = 0.9 (performance.recovered_s, the
-    recovery of every broken barrier), records the barrier fault, and the
-    summary says so."""
-    f = sc.follower[node]
+    """A follower resuming at simulated time ``now`` from the state the
+    monitor gave (its last telemetry, every node's last broadcast and
+    sequence number): FollowerCore.resume does the protocol's part (s
+    decayed by eq:s_flow, a barrier broken meanwhile recovered and
+    recorded); here the JSON is read (KeyError, ValueError, TypeError when
+    malformed) and the Agent made around the core."""
     weights = sc.graph.in_weights(node)
     held = {q: float(state["held"][str(q)]) for q in weights}
     z, t_last = float(state["z"]), float(state["t"])
-    s = float(state["s"]) * math.exp(-f.theta * max(0.0, now - t_last))
-    core = FollowerCore(node, law_of(sc, node), f.threshold, sc.delta[node], weights, z, held,
-                        sc.horizon, lookahead=0.05, t0=now, s0=s, seq0=int(state["seq"]) + 1)
+    core = FollowerCore.resume(sc, node, z, float(state["s"]), t_last, held, int(state["seq"]),
+                               now, lookahead=0.05)
     agent = Agent(sc, node, core, latency, period, telemetry_wake_every=10)
     agent.resume(now, {int(q): int(v) for q, v in state.get("last_seq", {}).items()})
     return agent, {"t": now, "from_t": t_last, "z": z, "s": core.flow.s_seg,
                    "s_raised_for_barrier": bool(core.faults)}
-
