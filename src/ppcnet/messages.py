@@ -1,7 +1,9 @@
 """Wire formats: fixed little-endian structs with a version byte, validated
 on decode.
 
-Broadcast (``ppcnet/<run>/bcast/<node>``, the only control traffic), 39 bytes::
+Broadcast (``ppcnet/<run>/bcast/<node>``, the only control traffic): a
+trace.Broadcast, the record every mode keeps, and the sender's wall stamp,
+39 bytes::
 
     offset size type  field
     0      1    u8    version (= 1)
@@ -34,6 +36,8 @@ from __future__ import annotations
 import math
 import struct
 from dataclasses import dataclass
+
+from .trace import Broadcast
 
 VERSION = 1
 KIND_BROADCAST, KIND_TELEMETRY, KIND_RECEPTION = 1, 2, 3
@@ -72,15 +76,6 @@ class DecodeError(ValueError):
 
 
 @dataclass(frozen=True, slots=True)
-class BroadcastMsg:
-    sender: int
-    seq: int
-    t_sim: float
-    value: float
-    t_wall: float = 0.0
-
-
-@dataclass(frozen=True, slots=True)
 class Telemetry:
     node: int
     t: float
@@ -111,8 +106,10 @@ class ReceptionRecord:
     latency_injected: float  # injected delay, simulated seconds
 
 
-def encode_broadcast(m: BroadcastMsg) -> bytes:
-    return _BCAST.pack(VERSION, KIND_BROADCAST, m.sender, m.seq, m.t_sim, m.value, m.t_wall, 0)
+def encode_broadcast(b: Broadcast, t_wall: float = 0.0) -> bytes:
+    """Node b.node's broadcast b (the trace's own record, trace.Broadcast), sent at
+    monotonic wall time ``t_wall`` (0: not stamped)."""
+    return _BCAST.pack(VERSION, KIND_BROADCAST, b.node, b.seq, b.t, b.value, t_wall, 0)
 
 
 def _header(payload: bytes, kind: int, size: int) -> None:
@@ -124,14 +121,14 @@ def _header(payload: bytes, kind: int, size: int) -> None:
         raise DecodeError("kind")
 
 
-def decode_broadcast(payload: bytes) -> BroadcastMsg:
+def decode_broadcast(payload: bytes) -> tuple[Broadcast, float]:
     """Decode and check a broadcast; raises DecodeError(reason) with reason in
     size (too short), oversized, version, kind, non_finite."""
     _header(payload, KIND_BROADCAST, _BCAST.size)
     _, _, sender, seq, t_sim, value, t_wall, _ = _BCAST.unpack(payload)
     if not (math.isfinite(t_sim) and math.isfinite(value) and math.isfinite(t_wall)) or t_sim < 0:
         raise DecodeError("non_finite")
-    return BroadcastMsg(sender, seq, t_sim, value, t_wall)
+    return Broadcast(t_sim, sender, value, seq), t_wall
 
 
 def _encode_batch(kind: int, node: int, rows: list, row: struct.Struct, fields) -> bytes:

@@ -126,25 +126,24 @@ class Monitor:
     # -- inputs (payloads as they arrive on a run's keys) --------------------------------
     def on_broadcast(self, key_node: int | None, payload: bytes) -> None:
         try:
-            m = decode_broadcast(payload)
+            b, t_wall = decode_broadcast(payload)
         except DecodeError as exc:
             self.dropped[exc.reason] += 1
             return
-        if m.sender != key_node or m.sender not in self.grid.row_of:
-            self.dropped["sender_mismatch" if m.sender != key_node else "unknown_node"] += 1
+        if b.node != key_node or b.node not in self.grid.row_of:
+            self.dropped["sender_mismatch" if b.node != key_node else "unknown_node"] += 1
             return
-        if m.seq <= self._last_seq.get(m.sender, -1):
+        if b.seq <= self._last_seq.get(b.node, -1):
             self.dropped["replayed"] += 1
             return
-        self._last_seq[m.sender] = m.seq
-        if self.clock is not None and m.t_sim > 0.0 and m.t_wall > 0.0:
+        self._last_seq[b.node] = b.seq
+        if self.clock is not None and b.t > 0.0 and t_wall > 0.0:
             # publication time minus the exact crossing instant on the wall clock
-            self.trigger_errors.append(m.t_wall - self.clock.to_wall(m.t_sim))
-        b = Broadcast(m.t_sim, m.sender, m.value, m.seq)
+            self.trigger_errors.append(t_wall - self.clock.to_wall(b.t))
         self.broadcasts.append(b)
         if self.log:
-            self.log.write({"type": "broadcast", "t": m.t_sim, "node": m.sender, "seq": m.seq,
-                            "value": m.value})
+            self.log.write({"type": "broadcast", "t": b.t, "node": b.node, "seq": b.seq,
+                            "value": b.value})
         if self.sink:
             self.sink.broadcast(b)
 

@@ -8,7 +8,8 @@ import time
 
 import zenoh
 
-from ppcnet.messages import BroadcastMsg, encode_broadcast
+from ppcnet.trace import Broadcast
+from ppcnet.messages import encode_broadcast
 from ppcnet.performance import rho
 from ppcnet.runtime.agent_process import _rejoining_agent
 from ppcnet.runtime.monitor_process import parse_done
@@ -32,7 +33,7 @@ def test_fifty_forged_samples_on_bcast_1_of_a_fleet(fleet_factory):
                                         congestion_control=zenoh.CongestionControl.BLOCK,
                                         reliability=zenoh.Reliability.RELIABLE)
         for k in range(50):
-            pub.put(encode_broadcast(BroadcastMsg(1, 10**6 + k, 2.0, 5.0)))
+            pub.put(encode_broadcast(Broadcast(2.0, 1, 5.0, 10**6 + k)))
         pub.undeclare()
     code, out, err, summary = fleet.monitor_result()
     assert code == 0 and summary["complete"] is True and summary["t_reached"] == 8.0, err

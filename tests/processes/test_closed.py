@@ -11,8 +11,9 @@ from pathlib import Path
 
 import zenoh
 
+from ppcnet.trace import Broadcast
 from ppcnet.messages import (ENCODING_BROADCAST, ENCODING_JSON, ENCODING_RECEPTION,
-                             ENCODING_TELEMETRY, BroadcastMsg, encode_broadcast)
+                             ENCODING_TELEMETRY, encode_broadcast)
 from ppcnet.runtime.outputs import free_port
 from ppcnet.transport.zenoh import make_config
 from tests.conftest import CONFIGS
@@ -27,7 +28,7 @@ def forge(session, run, n=50):
     """50 well-formed broadcasts of node 1 above its genuine sequence numbers."""
     for k in range(n):
         session.put(f"ppcnet/{run}/bcast/1",
-                    encode_broadcast(BroadcastMsg(1, 10**6 + k, 0.5 + 0.01 * k, FORGED)))
+                    encode_broadcast(Broadcast(0.5 + 0.01 * k, 1, FORGED, 10**6 + k)))
 
 
 def assert_no_forgery_accepted(out: Path):

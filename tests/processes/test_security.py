@@ -8,7 +8,8 @@ import subprocess
 import pytest
 import zenoh
 
-from ppcnet.messages import BroadcastMsg, encode_broadcast
+from ppcnet.trace import Broadcast
+from ppcnet.messages import encode_broadcast
 from ppcnet.runtime.session import Presence
 from ppcnet.runtime.outputs import free_port
 from tests.conftest import CONFIGS
@@ -73,7 +74,7 @@ def test_a_tls_authenticated_run_with_access_control(secure_run):
                                 str(conf / "control.json5")], capture_output=True, text=True, timeout=60)
         assert start.returncode == 0, start.stderr
         for _ in range(50):
-            forger.put(f"ppcnet/{run}/bcast/2", encode_broadcast(BroadcastMsg(2, 10**9, 0.5, 123.0)))
+            forger.put(f"ppcnet/{run}/bcast/2", encode_broadcast(Broadcast(0.5, 2, 123.0, 10**9)))
             forger.put(f"ppcnet/{run}/bcast/1", b"x")              # its own key: routed
         out, err = monitor.communicate(timeout=60)
     finally:

@@ -10,7 +10,8 @@ from collections import defaultdict
 
 import pytest
 
-from ppcnet.messages import BroadcastMsg, ReceptionRecord, encode_broadcast
+from ppcnet.trace import Broadcast
+from ppcnet.messages import ReceptionRecord, encode_broadcast
 from ppcnet.runtime.agent import build_agents
 from ppcnet.options import Injected, OutputOptions, RunOptions
 from ppcnet.runtime.run import execute
@@ -28,7 +29,7 @@ def agent3(paper):
 
 
 def payload(seq, t, value):
-    return encode_broadcast(BroadcastMsg(1, seq, t, value, 0.0))
+    return encode_broadcast(Broadcast(t, 1, value, seq), 0.0)
 
 
 def test_the_same_sequence_number_twice_is_one_sample_and_one_replay(agent3):

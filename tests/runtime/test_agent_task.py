@@ -7,7 +7,8 @@ import time
 from ppcnet.clock import ScaledWallClock
 from ppcnet.reference import simulate
 from ppcnet.scenario import load
-from ppcnet.messages import BroadcastMsg, encode_broadcast
+from ppcnet.trace import Broadcast
+from ppcnet.messages import encode_broadcast
 from ppcnet.keys import Keys
 from ppcnet.runtime.agent import build_agents
 from ppcnet.runtime.wall import AgentTask
@@ -24,7 +25,7 @@ def test_a_sample_that_arrives_before_the_start_is_timed_on_the_run_s_clock(pape
         clock = ScaledWallClock(1.0)           # not started: the epoch is not known yet
         task = AgentTask(agent, Keys("t"), lambda key, payload: None, clock)
         wall = time.monotonic()
-        task.on_sample("ppcnet/t/bcast/0", encode_broadcast(BroadcastMsg(0, 1, 0.02, 0.0099, wall)),
+        task.on_sample("ppcnet/t/bcast/0", encode_broadcast(Broadcast(0.02, 0, 0.0099, 1), wall),
                        wall)
         assert agent.records == 0 and not agent.in_flight()
         clock.start(wall - 0.5)               # the run began 0.5 s before that arrival

@@ -7,7 +7,8 @@ import threading
 
 import zenoh
 
-from ppcnet.messages import BroadcastMsg, encode_broadcast
+from ppcnet.trace import Broadcast
+from ppcnet.messages import encode_broadcast
 from ppcnet.performance import RECOVERY_XI, rho
 from ppcnet.options import OutputOptions, RunOptions, ZenohOptions
 from ppcnet.runtime.outputs import free_port
@@ -21,7 +22,7 @@ from tests.runtime.test_rrd import rows_per_entity
 def forged(seq: int, t: float = 5.0, value: float = 5.0) -> bytes:
     """The finding's broadcast: well formed, sender 1, a sequence number
     above the genuine ones, value 5.0."""
-    return encode_broadcast(BroadcastMsg(1, seq, t, value))
+    return encode_broadcast(Broadcast(t, 1, value, seq))
 
 
 def check_barrier_faults(sc, summary, t_first=None):

@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from ppcnet.certificate import certify
-from ppcnet.messages import BroadcastMsg, encode_broadcast
+from ppcnet.messages import encode_broadcast
 from ppcnet.metrics import summarize
-from ppcnet.trace import sample_reference
+from ppcnet.trace import Broadcast, sample_reference
 from ppcnet.transport.latency import LinkModel
 from tests.runtime.conftest import virtual_run
 
@@ -91,7 +91,7 @@ def test_twenty_ms_delay_is_audited_truthfully(paper):
 
 def garbage_mix(key1, key2, n, t0=0.05, dt=0.0025):
     """n payloads of seven kinds: malformed, oversized, forged, replayed."""
-    good = encode_broadcast(BroadcastMsg(1, 10**9, 5.0, 123.0))     # a plausible forged sample
+    good = encode_broadcast(Broadcast(5.0, 1, 123.0, 10**9))     # a plausible forged sample
     kinds = [
         (key1, b"garbage", "size"),
         (key1, good + b"\0" * 100, "oversized"),
@@ -99,7 +99,7 @@ def garbage_mix(key1, key2, n, t0=0.05, dt=0.0025):
         (key1, good[:1] + b"\x07" + good[2:], "kind"),
         (key1, good[:22] + struct.pack("<d", math.inf) + good[30:], "non_finite"),
         (key2, good, "sender_mismatch"),
-        (key1, encode_broadcast(BroadcastMsg(1, 0, 0.0, 9.0)), "replayed"),
+        (key1, encode_broadcast(Broadcast(0.0, 1, 9.0, 0)), "replayed"),
     ]
     out = []
     for k in range(n):

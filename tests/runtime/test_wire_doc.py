@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 
 from ppcnet import messages
+from ppcnet.trace import Broadcast
 from ppcnet.runtime.monitor_process import parse_done
 from ppcnet.runtime.session import Start
 
@@ -93,7 +94,7 @@ def test_a_message_packed_from_the_document_decodes(name):
     for (off, _, t, _), v in zip(tables[name][1], values):
         struct.pack_into("<" + TYPES[t], buf, off, v)
     if name == "broadcast":
-        assert messages.decode_broadcast(bytes(buf)) == messages.BroadcastMsg(7, 42, 1.5, -0.25, 3.0)
+        assert messages.decode_broadcast(bytes(buf)) == (Broadcast(1.5, 7, -0.25, 42), 3.0)
         return
     kind = messages.KIND_TELEMETRY if name == "telemetry_row" else messages.KIND_RECEPTION
     header = bytearray(tables["batch_header"][0])

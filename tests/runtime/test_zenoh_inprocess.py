@@ -7,7 +7,8 @@ import threading
 import pytest
 import zenoh
 
-from ppcnet.messages import BroadcastMsg, encode_broadcast
+from ppcnet.trace import Broadcast
+from ppcnet.messages import encode_broadcast
 from ppcnet.options import OutputOptions, RunOptions, ZenohOptions
 from ppcnet.runtime.outputs import free_port
 from ppcnet.runtime.run import execute
@@ -34,7 +35,7 @@ def _garbage(port, run, stop):
         sub.undeclare()
         for _ in range(GARBAGE_ROUNDS):
             pubs[1].put(b"\x00garbage")                                       # size
-            pubs[2].put(encode_broadcast(BroadcastMsg(1, 10**9, 1.0, 5.0)))   # sender != key
+            pubs[2].put(encode_broadcast(Broadcast(1.0, 1, 5.0, 10**9)))   # sender != key
         stop.wait(30)
 
 

@@ -4,7 +4,8 @@ import struct
 from hypothesis import given
 from hypothesis import strategies as st
 
-from ppcnet.messages import (BROADCAST_SIZE, BroadcastMsg, DecodeError, ReceptionRecord, Telemetry,
+from ppcnet.trace import Broadcast
+from ppcnet.messages import (BROADCAST_SIZE, DecodeError, ReceptionRecord, Telemetry,
                              decode_broadcast, decode_reception, decode_telemetry,
                              encode_broadcast, encode_reception, encode_telemetry)
 import pytest
@@ -15,10 +16,10 @@ times = st.floats(min_value=0, max_value=1e9, allow_nan=False)
 
 @given(st.integers(0, 2**32 - 1), st.integers(0, 2**64 - 1), times, finite, finite)
 def test_broadcast_roundtrip(sender, seq, t, value, wall):
-    m = BroadcastMsg(sender, seq, t, value, wall)
-    data = encode_broadcast(m)
+    b = Broadcast(t, sender, value, seq)
+    data = encode_broadcast(b, wall)
     assert len(data) == BROADCAST_SIZE == 39
-    assert decode_broadcast(data) == m
+    assert decode_broadcast(data) == (b, wall)
 
 
 @given(st.binary(max_size=200))
@@ -39,7 +40,7 @@ def test_random_bytes_never_crash_the_decoders(data):
     (lambda d: d[:14] + struct.pack("<d", -1.0) + d[22:], "non_finite"),
 ])
 def test_malformed_broadcasts_name_their_reason(mutate, reason):
-    data = encode_broadcast(BroadcastMsg(3, 7, 1.5, 0.25, 10.0))
+    data = encode_broadcast(Broadcast(1.5, 3, 0.25, 7), 10.0)
     with pytest.raises(DecodeError) as exc:
         decode_broadcast(mutate(data))
     assert exc.value.reason == reason

@@ -18,10 +18,11 @@ import math
 from collections import Counter
 
 from ..keys import Keys
-from ..messages import (BroadcastMsg, DecodeError, ReceptionRecord, Telemetry, decode_broadcast,
+from ..messages import (DecodeError, ReceptionRecord, Telemetry, decode_broadcast,
                         encode_broadcast, encode_reception, encode_telemetry)
 from ..node import FollowerCore, LeaderCore, Sample, build_cores
 from ..scenario import Scenario
+from ..trace import Broadcast
 from ..transport.latency import LatencyModel, draw
 
 
@@ -71,40 +72,39 @@ class Agent:
         self.telemetry_rows = 0                           # telemetry rows emitted
 
     # -- inputs ----------------------------------------------------------------------
-    def start(self) -> list[BroadcastMsg]:
-        out = [BroadcastMsg(b.node, b.seq, b.t, b.value) for b in self.core.start()]
-        self.sent += len(out)
-        return out
+    def start(self) -> list[Broadcast]:
+        return self._broadcasts(self.core.start())
 
     def on_payload(self, key_node: int | None, payload: bytes, t_recv: float,
                    wall_recv: float | None = None) -> None:
         """A payload arrived on ``.../bcast/<key_node>`` at simulated time
         t_recv (monotonic wall time wall_recv, for the latency record)."""
         try:
-            msg = decode_broadcast(payload)
+            msg, t_wall = decode_broadcast(payload)
         except DecodeError as exc:
             self.dropped[exc.reason] += 1
             return
-        if msg.sender != key_node:
+        sender = msg.node
+        if sender != key_node:
             self.dropped["sender_mismatch"] += 1
             return
-        if msg.sender not in self.in_neighbours:
+        if sender not in self.in_neighbours:
             self.dropped["not_in_neighbour"] += 1
             return
-        if msg.seq <= self._last_seq[msg.sender]:
+        if msg.seq <= self._last_seq[sender]:
             self.dropped["replayed"] += 1
             return
         lo, hi = self.value_range
         if not lo <= msg.value <= hi:
             self.dropped["out_of_range"] += 1     # and its sequence number is not taken
             return
-        self._last_seq[msg.sender] = msg.seq
-        delay = draw(self.latency.link(msg.sender, self.node), self.rng)
+        self._last_seq[sender] = msg.seq
+        delay = draw(self.latency.link(sender, self.node), self.rng)
         if delay is None:
             self.lost_injected += 1
-            self.lost_injected_from[msg.sender] += 1
+            self.lost_injected_from[sender] += 1
             return
-        latency_wall = math.nan if wall_recv is None else wall_recv - msg.t_wall
+        latency_wall = math.nan if wall_recv is None else wall_recv - t_wall
         heapq.heappush(self._pending, (t_recv + delay, next(self._n), msg, latency_wall, delay))
 
     # -- scheduling ------------------------------------------------------------------
@@ -144,11 +144,11 @@ class Agent:
 
     def in_flight(self) -> Counter[int]:
         """Accepted samples not applied yet, per sender (held past the horizon)."""
-        return Counter(m.sender for _, _, m, _, _ in self._pending)
+        return Counter(m.node for _, _, m, _, _ in self._pending)
 
     def wake(self, now: float, lag: float = 0.0) -> list:
         """Process everything due up to ``now`` in time order; returns the
-        messages to publish: BroadcastMsg, Telemetry, ReceptionRecord."""
+        messages to publish: Broadcast, Telemetry, ReceptionRecord."""
         out: list = []
         core = self.core
         pending = self._pending
@@ -165,11 +165,11 @@ class Agent:
                 # a sample applied late (its instant already passed here) takes the present
                 t_apply = max(t_rel, core.t)
                 out += self._broadcasts(core.receive(
-                    [Sample(m.sender, m.value, m.seq, m.t_sim) for _, _, m, _, _ in batch], t_apply))
+                    [Sample(m.node, m.value, m.seq, m.t) for _, _, m, _, _ in batch], t_apply))
                 rec = core.receptions[-1]
                 for _, _, m, lw, inj in batch:
                     self.records += 1
-                    out.append(ReceptionRecord(self.node, t_apply, m.sender, m.seq, m.t_sim,
+                    out.append(ReceptionRecord(self.node, t_apply, m.node, m.seq, m.t,
                                                rec.adverse, rec.ehat_before, rec.ehat_after,
                                                rec.s_before, rec.s_after, lw, inj))
             else:
@@ -180,9 +180,9 @@ class Agent:
         out += self._broadcasts(core.advance(min(now, self.horizon)))
         return out
 
-    def _broadcasts(self, bs) -> list[BroadcastMsg]:
+    def _broadcasts(self, bs: list[Broadcast]) -> list[Broadcast]:
         self.sent += len(bs)
-        return [BroadcastMsg(b.node, b.seq, b.t, b.value) for b in bs]
+        return bs
 
     def telemetry(self, t: float, lag: float = 0.0) -> Telemetry:
         core = self.core
@@ -205,9 +205,8 @@ class Outbox:
 
     def send(self, messages: list, t_wall: float = 0.0) -> None:
         for m in messages:
-            if isinstance(m, BroadcastMsg):
-                self.put(self.keys.bcast(self.node), encode_broadcast(
-                    BroadcastMsg(m.sender, m.seq, m.t_sim, m.value, t_wall)))
+            if isinstance(m, Broadcast):
+                self.put(self.keys.bcast(self.node), encode_broadcast(m, t_wall))
             elif isinstance(m, Telemetry):
                 self._tel.append(m)
             elif isinstance(m, ReceptionRecord):
