@@ -189,12 +189,19 @@ def monitor_main(opts: MonitorOptions) -> dict:
     return outputs.finish(summary)
 
 
+def _call_later(delay: float, fn, *args):
+    return asyncio.get_running_loop().call_later(delay, fn, *args)
+
+
 class MonitorProcess:
     """The monitor of run ``opts.run`` on ``transport``: ``run()`` declares
     its subscriptions, token and queryable, waits for the start and then for
     every node's end, and returns the summary."""
 
-    def __init__(self, opts: MonitorOptions, transport: ZenohTransport, monitor: Monitor):
+    def __init__(self, opts: MonitorOptions, transport: ZenohTransport | None, monitor: Monitor,
+                 schedule=None):
+        """``schedule(delay, fn, *args)``: a wall-clock timer for the FaultBook
+        (default: the running loop's call_later)."""
         self.opts, self.transport, self.monitor = opts, transport, monitor
         self.sc = opts.scenario
         self.keys = Keys(opts.run)
@@ -203,8 +210,14 @@ class MonitorProcess:
         self.epoch_unix: float | None = None
         self.last_wall: dict[int, float] = {}         # each node's last message (monotonic)
         self.done_msgs: dict[int, dict] = {}
-        self.changed: asyncio.Event | None = None
-        self.book: FaultBook | None = None
+        self.changed = asyncio.Event()                # a done message or a token changed
+        self.book = FaultBook(monitor.sink, self.sc.horizon, self.done_msgs,
+                              schedule or _call_later)
+
+    def started(self, epoch_unix: float, time_scale: float) -> None:
+        """The run's start is known: its epoch (UNIX time) and time scale."""
+        self.epoch_unix = epoch_unix
+        self.clock = self.monitor.clock = ScaledWallClock(time_scale, epoch_to_monotonic(epoch_unix))
 
     # -- handlers (on the loop's thread, but on_alive and on_query) -------------------------
     def on_data(self, key: str, payload: bytes, wall: float) -> None:
@@ -281,8 +294,6 @@ class MonitorProcess:
     async def run(self) -> dict:
         opts, transport, keys, monitor = self.opts, self.transport, self.keys, self.monitor
         loop = asyncio.get_running_loop()
-        self.changed = asyncio.Event()
-        self.book = FaultBook(monitor.sink, self.sc.horizon, self.done_msgs, loop.call_later)
         stop, start = control(loop, transport, keys)
         for key in (keys.bcast("*"), keys.telemetry("*"), keys.event("*")):
             transport.subscribe(key, on_loop(loop, self.on_data))
@@ -305,8 +316,7 @@ class MonitorProcess:
                                          return_when=asyncio.FIRST_COMPLETED)
             waiter.cancel()
             if start.future in done:
-                self.epoch_unix, scale = start.future.result()
-                self.clock = monitor.clock = ScaledWallClock(scale, epoch_to_monotonic(self.epoch_unix))
+                self.started(*start.future.result())
                 wall0 = time.perf_counter()
                 complete = await self._until_the_end(stop)
             elif not stop.is_set():

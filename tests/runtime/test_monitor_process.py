@@ -1,0 +1,110 @@
+"""The monitor process's handlers, driven by hand: no Zenoh, no processes."""
+
+import asyncio
+import json
+import math
+import time
+
+import zenoh
+
+from ppcnet.certificate import certify
+from ppcnet.keys import Keys
+from ppcnet.messages import Telemetry, encode_broadcast, encode_telemetry
+from ppcnet.monitor import Monitor
+from ppcnet.options import MonitorOptions
+from ppcnet.runtime.monitor_process import MonitorProcess
+from ppcnet.trace import Broadcast
+
+
+class Sink:
+    def __init__(self):
+        self.faults = []
+
+    def fault(self, node, t_sim, what):
+        self.faults.append((node, what))
+
+    def broadcast(self, b):
+        pass
+
+    def telemetry(self, node, rows):
+        pass
+
+
+class Timers:
+    """schedule(delay, fn, *args) run by hand."""
+
+    def __init__(self):
+        self.due = []
+
+    def __call__(self, delay, fn, *args):
+        timer = [fn, args, False]
+        self.due.append(timer)
+
+        class Handle:
+            def cancel(self):
+                timer[2] = True
+        return Handle()
+
+    def fire(self):
+        for fn, args, cancelled in self.due:
+            if not cancelled:
+                fn(*args)
+        self.due = []
+
+
+def monitor_process(sc):
+    timers = Timers()
+    monitor = Monitor(sc, certify(sc), 0.01, sink=Sink())
+    return MonitorProcess(MonitorOptions(sc, "r"), None, monitor, schedule=timers), timers
+
+
+def done(node, **kw):
+    msg = {"node": node, "complete": True, "sent": 0, "telemetry": 0, "records": 0,
+           "lost_injected": 0, "dropped": {}, "in_flight": {}, "lag": {"p99": None, "max": None},
+           "faults": [], "barrier_faults": 0, **kw}
+    return json.dumps(msg).encode()
+
+
+def test_a_done_message_is_kept_and_a_malformed_one_counted(paper):
+    mp, _ = monitor_process(paper)
+    keys = Keys("r")
+    mp.on_done(keys.ctl("done/2"), done(2, sent=5), 0.0)
+    mp.on_done(keys.ctl("done/3"), done(4), 0.0)             # node 4's report on node 3's key
+    mp.on_done(keys.ctl("done/1"), b"{not json", 0.0)
+    assert list(mp.done_msgs) == [2] and mp.done_msgs[2]["sent"] == 5
+    assert mp.monitor.dropped["ctl_malformed"] == 2
+    assert mp.changed.is_set()
+
+
+def test_a_rejoin_gets_the_state_once_the_run_has_started_and_reported(paper):
+    mp, _ = monitor_process(paper)
+    keys = Keys("r")
+    assert mp.state_of(3) is None                             # nothing yet
+    mp.on_data(keys.bcast(1), encode_broadcast(Broadcast(0.5, 1, 1.25, 7)), 10.0)
+    mp.on_data(keys.telemetry(3), encode_telemetry(
+        [Telemetry(3, 0.01 * k, 2.0 + k, 2.0, 0.1, 0.05, 1.0, 0.0) for k in range(3)]), 11.0)
+    assert mp.state_of(3) is None                             # no start known
+    mp.started(time.time() - 1.0, 2.0)
+    state = mp.state_of(3)
+    assert (state["t"], state["z"], state["s"]) == (0.02, 4.0, 0.05)
+    assert state["held"] == {"1": 1.25} and state["last_seq"] == {"1": 7} and state["seq"] == 0
+    assert state["time_scale"] == 2.0 and math.isclose(mp.clock.now(), 2.0, abs_tol=0.5)
+    assert mp.last_wall == {1: 10.0, 3: 11.0}
+
+
+def test_a_vanished_token_is_a_fault_unless_the_node_had_finished(paper):
+    async def main():
+        mp, timers = monitor_process(paper)
+        keys = Keys("r")
+        mp.on_done(keys.ctl("done/2"), done(2), 0.0)
+        wall = time.monotonic()
+        mp.on_alive_change(keys.alive(2), zenoh.SampleKind.DELETE, wall)   # after its done
+        mp.on_alive_change(keys.alive(3), zenoh.SampleKind.DELETE, wall)
+        mp.on_alive_change(keys.alive("monitor"), zenoh.SampleKind.DELETE, wall)
+        assert mp.book.faults == []                           # node 3: not yet settled
+        timers.fire()                                          # LOSS_SETTLE passed, no done
+        assert [(f["node"], f["kind"]) for f in mp.book.faults] == [(3, "lost")]
+        mp.on_alive_change(keys.alive(3), zenoh.SampleKind.PUT, wall)
+        assert [(f["node"], f["kind"]) for f in mp.book.faults] == [(3, "lost"), (3, "rejoined")]
+        assert mp.monitor.sink.faults == [(3, "lost liveliness"), (3, "rejoined")]
+    asyncio.run(main())
