@@ -38,8 +38,9 @@ def cmd_agent(args) -> int:
     from ..scenario import load
     sc = load(args.scenario, args.overrides)
     telemetry_grid(args.telemetry_rate, sc)
-    opts = AgentOptions(sc, args.node, args.run_name, zenoh(args), injected(args, sc),
-                        args.telemetry_rate, args.start_timeout, args.rejoin)
+    opts = AgentOptions(sc, args.node, args.run_name, zenoh=zenoh(args),
+                        injected=injected(args, sc), telemetry_rate=args.telemetry_rate,
+                        start_timeout=args.start_timeout, rejoin=args.rejoin)
     with one_line(f"ppcnet agent {args.node}: "):
         return agent_main(opts)
 
@@ -53,8 +54,9 @@ def cmd_monitor(args) -> int:
     no_stdout_json(args)
     sc = load(args.scenario, args.overrides)
     telemetry_grid(args.telemetry_rate, sc)
-    opts = MonitorOptions(sc, args.run_name, outputs(args, Path("runs") / args.run_name),
-                          zenoh(args), injected(args, sc), args.telemetry_rate, args.start_timeout)
+    opts = MonitorOptions(sc, args.run_name, outputs=outputs(args, Path("runs") / args.run_name),
+                          zenoh=zenoh(args), injected=injected(args, sc),
+                          telemetry_rate=args.telemetry_rate, start_timeout=args.start_timeout)
     with one_line("ppcnet monitor: "):
         summary = monitor_main(opts)
     _report(summary, certify(sc))
@@ -73,8 +75,9 @@ def cmd_launch(args) -> int:
     no_stdout_json(args)
     sc = load(args.scenario, args.overrides)
     telemetry_grid(args.telemetry_rate, sc)
-    opts = LaunchOptions(args.scenario, tuple(args.overrides), sc, args.time_scale, args.run_name,
-                         outputs(args), injected(args, sc), args.telemetry_rate)
+    opts = LaunchOptions(args.scenario, tuple(args.overrides), sc, time_scale=args.time_scale,
+                         run=args.run_name, outputs=outputs(args), injected=injected(args, sc),
+                         telemetry_rate=args.telemetry_rate)
     with one_line("ppcnet launch: "):
         return launch_main(opts)
 

@@ -26,6 +26,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -76,11 +77,9 @@ def launch_main(opts: LaunchOptions) -> int:
     def creds_of(who: str) -> list[str]:
         return ["--zenoh-config", str(creds[who])]
     procs: dict[str, subprocess.Popen] = {}
-    stop_requested = [False]
-
-    def on_signal(signum, frame):
-        stop_requested[0] = True
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    stop_requested = threading.Event()          # SIGINT or SIGTERM
+    old = {s: signal.signal(s, lambda signum, frame: stop_requested.set())
+           for s in (signal.SIGINT, signal.SIGTERM)}
     presence = Presence(router.session, run)
     present = presence.present
     barrier = StartBarrier(router.session, run)
@@ -98,7 +97,7 @@ def launch_main(opts: LaunchOptions) -> int:
         want = set(procs)
         deadline = time.monotonic() + opts.alive_timeout
         while not want <= present:
-            if stop_requested[0]:
+            if stop_requested.is_set():
                 break
             dead = [k for k, p in procs.items() if p.poll() is not None]
             if dead:
@@ -108,7 +107,7 @@ def launch_main(opts: LaunchOptions) -> int:
                 raise ProcessError(f"not alive after {opts.alive_timeout:g} s: "
                                    f"{', '.join(sorted(want - present))}")
             time.sleep(0.01)
-        if not stop_requested[0]:
+        if not stop_requested.is_set():
             start = barrier.announce(opts.time_scale)
             pids = " ".join(f"{k}={p.pid}" for k, p in procs.items())
             print(f"ppcnet launch: run '{run}' via router {endpoint}; started at UNIX time "
@@ -118,7 +117,7 @@ def launch_main(opts: LaunchOptions) -> int:
                   f"{creds['watcher']} (read-only, deleted at the end of the run)", flush=True)
         monitor = procs["monitor"]
         while monitor.poll() is None:
-            if stop_requested[0]:
+            if stop_requested.is_set():
                 _stop_all(router, run, procs)
                 break
             time.sleep(0.02)
@@ -128,7 +127,7 @@ def launch_main(opts: LaunchOptions) -> int:
         while any(p.poll() is None for p in procs.values()) and time.monotonic() < deadline:
             time.sleep(0.02)
         _stop_all(router, run, procs)
-        return 130 if stop_requested[0] and code == 0 else code
+        return 130 if stop_requested.is_set() and code == 0 else code
     finally:
         _stop_all(router, run, procs)
         barrier.close()
@@ -167,15 +166,12 @@ def _stop_all(router, run: str, procs: dict, timeout: float = 1.2) -> None:
 def router_main(listen: list[str], zenoh_config: str | None) -> int:
     transport = open_transport(session_config(None, listen, zenoh_config, mode="router"))
     print(f"ppcnet router: listening on {', '.join(listen)}", flush=True)
-    stop = [False]
-
-    def on_signal(signum, frame):
-        stop[0] = True
+    stop = threading.Event()
     for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, on_signal)
+        signal.signal(s, lambda signum, frame: stop.set())
     try:
-        while not stop[0]:
-            time.sleep(0.1)
+        while not stop.wait(0.1):
+            pass
     finally:
         transport.close()
     return 0
