@@ -182,5 +182,3 @@ def _certify(sc: Scenario) -> Certificate:
                        float(np.linalg.norm(rho0 + extra) / sigma),
                        float(np.linalg.norm(rinf + extra) / sigma),
                        sc.leader.bounds_estimated, sc.leader.rate_estimated)
-
-

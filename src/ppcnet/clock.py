@@ -60,7 +60,9 @@ class ScaledWallClock:
     def __init__(self, time_scale: float = 1.0, epoch: float | None = None,
                  wall: Callable[[], float] = time.monotonic) -> None:
         """``epoch``: the wall time (of ``wall``) at simulated time 0; None:
-        not started yet."""
+        not started yet. ``wall`` must be the clock the transport stamps
+        arrivals with (time.monotonic for ZenohTransport), since a driver
+        turns those stamps into simulated time with to_sim."""
         if not time_scale > 0:
             raise ValueError("time_scale must be > 0")
         self.time_scale = time_scale

@@ -64,6 +64,8 @@ def encoding_of_key(key: str) -> str:
     (``.../<kind>/<node>``), JSON for everything else (``ctl/*``)."""
     chunks = key.split("/")
     return _ENCODING_OF_KIND.get(chunks[-2], ENCODING_JSON) if len(chunks) >= 2 else ENCODING_JSON
+
+
 MAX_NODE_ID = 2**32 - 1
 
 

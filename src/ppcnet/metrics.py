@@ -131,5 +131,3 @@ def jump_samples(sc: Scenario, updates: list[Update]) -> np.ndarray:
 
 def _max(a: np.ndarray) -> float:
     return math.nan if np.isnan(a).any() else float(a.max())
-
-

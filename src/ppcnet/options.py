@@ -1,5 +1,6 @@
 """The options of a run, frozen: built once (by the CLI from its arguments,
-or by a caller), checked there, never changed afterwards.
+checked as they are parsed, cli/args.py; or by a caller) and never changed
+afterwards.
 
 Groups shared by several commands, each with one meaning everywhere:
 

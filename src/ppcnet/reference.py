@@ -162,4 +162,3 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
                    "rejected": sum(f.flow.n_rejected for f in order)}
     trace.wall_time = time.perf_counter() - wall0
     return trace
-

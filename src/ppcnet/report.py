@@ -60,7 +60,6 @@ def format_table(cert: Certificate) -> str:
     return "\n".join(lines)
 
 
-
 def format_summary(summary: dict, cert: Certificate | None = None) -> str:
     tx = summary["transmissions"]
     gap = summary["min_inter_event"]
@@ -121,7 +120,6 @@ def _fmt(x) -> str:
     if x is None:
         return "-"
     return f"{x:.6g}"
-
 
 
 def _ms(x) -> str:
@@ -190,4 +188,3 @@ def wrote(paths) -> str:
     """The 'wrote ...' line after a command's output files (stdout ones left out)."""
     files = [str(p) for p in paths if p not in (None, "-")]
     return f"  wrote {', '.join(files)}" if files else ""
-

@@ -18,6 +18,7 @@ from typing import Any
 
 import yaml
 
+
 class ScenarioError(ValueError):
     """A bad scenario: ``FILE: path: message (got VALUE)``."""
 

@@ -31,7 +31,7 @@ from pathlib import Path
 from .graph import LEADER
 from .keys import Keys
 from .scenario import Scenario
-from .transport.zenoh import LEASE_MS
+from .transport import LEASE_MS
 
 ALL_MESSAGES = ["put", "delete", "declare_subscriber", "query", "reply", "declare_queryable",
                 "liveliness_token", "declare_liveliness_subscriber", "liveliness_query"]

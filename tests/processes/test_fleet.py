@@ -205,7 +205,7 @@ def test_a_stalled_agent_is_noticed_within_the_lease(fleet_factory):
     """SIGSTOP: the process keeps its connection but stops answering; the
     router drops it at lease expiry (LEASE_MS = 1000 ms, set by ppcnet) and
     the monitor records the outage."""
-    from ppcnet.transport.zenoh import LEASE_MS
+    from ppcnet.transport import LEASE_MS
     fleet = fleet_factory("stall-test")
     fleet.start(time_scale=5)
     wait_for(lambda: time.time() >= fleet.sim_to_unix(5.0), 10, "t = 5 s simulated")

@@ -16,6 +16,7 @@ from pathlib import Path
 
 from .. import __version__
 
+
 class UsageError(Exception):
     """A bad command line or output path: reported as one line, exit 2.
 
@@ -129,7 +130,6 @@ class _Version(argparse.Action):
     def __call__(self, parser, namespace, values, option_string=None):
         print(version_text())
         parser.exit()
-
 
 
 def _run_name(text: str) -> str:

@@ -26,7 +26,7 @@ def one_line(prefix: str = ""):
 
 
 def _report(summary: dict, cert) -> None:
-    """An emulation's report: the audit table, its own lines, the files."""
+    """An emulation's report: the audit table and its own lines."""
     from ..report import format_emulation, format_summary
     print(format_summary(summary, cert))
     print(format_emulation(summary))
@@ -265,9 +265,9 @@ def cmd_simulate(args) -> int:
         print(format_summary(summary, cert))
         print(f"  integrator: {trace.stats['steps']} steps ({trace.stats['rejected']} rejected), "
               f"simulation {trace.wall_time:.3f} s")
-        wrote = wrote([args.json, args.trace, args.rrd])
-        if wrote:
-            print(wrote)
+        line = wrote([args.json, args.trace, args.rrd])
+        if line:
+            print(line)
     return 0
 
 
@@ -292,4 +292,3 @@ def cmd_secure(args) -> int:
     print(f"wrote {files['router']} (router), {files['users']} (credentials) and "
           f"{len(files) - 2} client configs in {args.out}")
     return 0
-

@@ -32,11 +32,8 @@ from ..report import json_safe
 from ..scenario import Scenario
 from ..transport.zenoh import ZenohTransport
 from .agent import Agent, build_agents
-from .session import ProcessError, control, epoch_to_monotonic, open_transport, session_config
+from .session import DRAIN_TIMEOUT, ProcessError, control, epoch_to_monotonic, open_transport, session_config
 from .wall import SWITCH_INTERVAL, AgentTask, lag_stats, on_loop, run_precise
-
-#: at the end, the longest wait (wall s) for samples and records still in transit
-DRAIN_TIMEOUT = 10.0
 
 
 def agent_main(opts: AgentOptions) -> int:

@@ -38,6 +38,7 @@ from ..transport.zenoh import make_config
 from .outputs import RunError, free_port, run_outputs, serve_port
 from .session import ProcessError, Presence, StartBarrier, open_transport, session_config
 
+
 def launch_main(opts: LaunchOptions) -> int:
     sc = opts.scenario
     # checked here, before anything starts, as the monitor would (its error would come late)
@@ -206,4 +207,3 @@ def start_main(sc: Scenario, run: str, connect: list[str] | None, zenoh_config: 
         barrier.close()
         presence.close()
         transport.close()
-

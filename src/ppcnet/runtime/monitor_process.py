@@ -33,9 +33,8 @@ from ..messages import ENCODING_JSON
 from ..monitor import MAX_LISTED_FAULTS, Monitor
 from ..options import MonitorOptions
 from ..transport.zenoh import ZenohTransport
-from .agent_process import DRAIN_TIMEOUT
 from .outputs import RunError, RunOutputs
-from .session import ProcessError, control, epoch_to_monotonic, open_transport, session_config
+from .session import DRAIN_TIMEOUT, ProcessError, control, epoch_to_monotonic, open_transport, session_config
 from .wall import lag_summary, on_loop
 
 #: a vanished token becomes a fault when no done message of its node follows
@@ -161,7 +160,6 @@ class FaultBook:
         self.faults.sort(key=lambda f: (f["detected_at_unix"], f["node"]))
 
 
-
 def monitor_main(opts: MonitorOptions) -> dict:
     sc = opts.scenario
     cert = certify(sc)
@@ -177,6 +175,9 @@ def monitor_main(opts: MonitorOptions) -> dict:
     except RunError as exc:
         transport.close()
         raise ProcessError(str(exc)) from None
+    except BaseException:
+        transport.close()
+        raise
     try:
         summary = asyncio.run(MonitorProcess(opts, transport, monitor).run())
     except ProcessError:
@@ -216,8 +217,9 @@ class MonitorProcess:
 
     def started(self, epoch_unix: float, time_scale: float) -> None:
         """The run's start is known: its epoch (UNIX time) and time scale."""
-        self.epoch_unix = epoch_unix
+        # the clock first: state_of (on a Zenoh thread) reads it once epoch_unix is set
         self.clock = self.monitor.clock = ScaledWallClock(time_scale, epoch_to_monotonic(epoch_unix))
+        self.epoch_unix = epoch_unix
 
     # -- handlers (on the loop's thread, but on_alive and on_query) -------------------------
     def on_data(self, key: str, payload: bytes, wall: float) -> None:
@@ -333,11 +335,12 @@ class MonitorProcess:
         """Wait until every node is done (or lost, past the horizon and the
         grace period), then for what each announced; whether the run completed."""
         nodes, done_msgs, lost, changed = self.nodes, self.done_msgs, self.book.lost, self.changed
-        end_wall = self.clock.to_wall(self.sc.horizon) + self.opts.grace
+        clock = self.clock
+        end_wall = clock.to_wall(self.sc.horizon) + self.opts.grace
         while not stop.is_set():
             if all(q in done_msgs for q in nodes):
                 break
-            if time.monotonic() > end_wall and all(q in done_msgs or q in lost for q in nodes):
+            if clock.wall() > end_wall and all(q in done_msgs or q in lost for q in nodes):
                 break
             changed.clear()
             try:
@@ -348,9 +351,9 @@ class MonitorProcess:
                                               for q in nodes))
         # an agent's last batches travel ahead of its done message, but on other
         # keys, whose callbacks may run later here: wait for what each announced
-        deadline = time.monotonic() + DRAIN_TIMEOUT
+        deadline = clock.wall() + DRAIN_TIMEOUT
         while (not all(self.arrived(q, m) for q, m in done_msgs.items())
-               and time.monotonic() < deadline):
+               and clock.wall() < deadline):
             await asyncio.sleep(0.01)
         return complete
 

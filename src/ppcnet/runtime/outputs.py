@@ -23,6 +23,7 @@ from ..options import OutputOptions
 from ..report import json_text
 from ..scenario import Scenario
 
+
 class RunError(RuntimeError):
     """A run that cannot start: one line, exit 2."""
 
@@ -240,7 +241,6 @@ def run_outputs(scenario_name: str, run_name: str | None, out_dir: Path | None,
     else:
         outputs = Outputs(explicit, out_dir, OUTPUT_FILES, name=run_name)
     return outputs.check()
-
 
 
 class RunOutputs:

@@ -15,8 +15,8 @@ from ..keys import Keys
 from ..options import RunOptions
 from .agent import build_agents
 from .outputs import RunError, RunOutputs
-from .session import install_stop
-from .wall import SWITCH_INTERVAL
+from .wall import SWITCH_INTERVAL, install_stop
+
 
 class Progress:
     """A progress bar on simulated time, on stderr when it is a terminal."""

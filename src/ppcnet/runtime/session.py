@@ -18,7 +18,6 @@ from __future__ import annotations
 import asyncio
 import json
 import math
-import signal
 import threading
 import time
 
@@ -26,9 +25,10 @@ import zenoh
 
 from ..keys import Keys
 from ..messages import ENCODING_JSON
+from ..transport import LEASE_MS
 from ..transport.zenoh import TransportError, ZenohTransport, make_config
 from .outputs import RunError
-from .wall import on_loop
+from .wall import install_stop, on_loop
 
 #: the start epoch lies this far in the future when announced (s)
 START_MARGIN = 0.5
@@ -42,21 +42,29 @@ FETCH_TIMEOUT = 5.0
 FETCH_RETRY = 0.1
 
 
+#: at the end, the longest wait (wall s) for samples and records still in transit
+DRAIN_TIMEOUT = 10.0
+
+
 class ProcessError(RunError):
     """A process of a fleet that cannot start or go on: one line, exit 2."""
-
 
 
 def session_config(connect: list[str] | None, listen: list[str] | None,
                    zenoh_config: str | None, mode: str | None = None) -> zenoh.Config:
     """Client of a router when --connect is given, else a peer on 127.0.0.1;
-    ProcessError (one line) for a bad endpoint or config file."""
+    from the defaults, the lease is LEASE_MS (1 s, Zenoh's is 10 s) so that
+    a stalled process is noticed soon. ProcessError (one line) for a bad
+    endpoint or config file."""
     if mode is None:
         mode = "client" if connect and not zenoh_config else "peer"
     try:
-        return make_config(listen, connect, zenoh_config, mode=mode)
+        cfg = make_config(listen, connect, zenoh_config, mode=mode)
     except TransportError as exc:
         raise ProcessError(str(exc)) from None
+    if not zenoh_config:
+        cfg.insert_json5("transport/link/tx/lease", str(LEASE_MS))
+    return cfg
 
 
 def open_transport(cfg: zenoh.Config) -> ZenohTransport:
@@ -136,15 +144,6 @@ def control(loop, transport: ZenohTransport, keys: Keys) -> tuple[asyncio.Event,
     return stop, start
 
 
-def install_stop(loop, stop: asyncio.Event) -> None:
-    """SIGINT and SIGTERM set ``stop`` (where the loop can take signals)."""
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        try:
-            loop.add_signal_handler(sig, stop.set)
-        except (NotImplementedError, RuntimeError):  # pragma: no cover
-            pass
-
-
 class Presence:
     """The liveliness tokens present under ``ppcnet/<run>/alive/*``."""
 
@@ -218,4 +217,3 @@ class StartBarrier:
             held, self._held = self._held, []
         for query in held:
             query.drop()
-

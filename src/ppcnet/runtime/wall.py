@@ -15,6 +15,7 @@ import asyncio
 import gc
 import math
 import selectors
+import signal
 import time
 from collections.abc import Callable
 
@@ -123,6 +124,15 @@ def run_precise(coro):
         finally:
             asyncio.set_event_loop(None)
             loop.close()
+
+
+def install_stop(loop, stop: asyncio.Event) -> None:
+    """SIGINT and SIGTERM set ``stop`` (where the loop can take signals)."""
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        try:
+            loop.add_signal_handler(sig, stop.set)
+        except (NotImplementedError, RuntimeError):  # pragma: no cover
+            pass
 
 
 def _resolve(fut: asyncio.Future) -> None:

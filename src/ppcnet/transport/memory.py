@@ -4,7 +4,9 @@ virtual clock (runtime/virtual.py).
 The same interface as the Zenoh transport (``put(key, payload)``,
 ``subscribe(key, callback)``) and the same callback signature,
 ``callback(key, payload, t_received)``; here delivery is synchronous and
-instant, and ``t_received`` is the bus's clock's ``now()``.
+instant, and ``t_received`` is the bus's clock's ``now()``: simulated time,
+where Zenoh's is the monotonic wall time of arrival (each driver knows which
+clock its transport stamps with).
 """
 
 from __future__ import annotations

@@ -4,8 +4,7 @@ Default: peer mode listening on 127.0.0.1 only, multicast scouting and gossip
 off, so nothing outside the run's explicit endpoints is found (``listen=[]``:
 no listening endpoint at all, as ``ppcnet run`` does unless ``--listen``; the
 session still delivers its own puts to its own subscribers). A user json5
-config file, or ``--connect``/``--listen`` endpoints, override it. The
-liveliness lease is LEASE_MS (1 s) so that a stalled process is noticed soon.
+config file, or ``--connect``/``--listen`` endpoints, override it.
 Broadcasts are RELIABLE with congestion control BLOCK (the default DROP
 loses samples under load) and express (no batching). Subscriber callbacks run
 on Zenoh's threads: the payload is copied to bytes there and handed on with
@@ -27,11 +26,6 @@ from collections.abc import Callable
 import zenoh
 
 from ..messages import encoding_of_key
-
-
-#: liveliness lease (ms) of every session made from the defaults (security.py writes
-#: it into the configs it makes): how soon a stopped process is noticed
-LEASE_MS = 1000
 
 
 class TransportError(RuntimeError):
@@ -71,7 +65,6 @@ def make_config(listen: list[str] | None = None, connect: list[str] | None = Non
         cfg.insert_json5("mode", json.dumps(mode))
         cfg.insert_json5("scouting/multicast/enabled", "false")
         cfg.insert_json5("scouting/gossip/enabled", "false")
-        cfg.insert_json5("transport/link/tx/lease", str(LEASE_MS))
         if listen is None and mode != "client":
             listen = ["tcp/127.0.0.1:0"]
     for option, endpoints in (("--listen", listen), ("--connect", connect)):
