@@ -265,7 +265,18 @@ class FollowerFlow:
         """Cut ``step`` at t in [step.t0, step.t1] and make z(t) the current
         state, by one exact sub-step from step.t0 (5th order, not the dense
         output): a reception at t starts the next segment there. Returns the
-        sub-step [step.t0, t]."""
+        sub-step [step.t0, t].
+
+        The next segment's first step is proposed from ``step``: h_next =
+        step.h (reset() shrinks it to 0.1 / stiffness where that is
+        smaller), whatever was integrated past t. A segment's steps depend
+        only on its start, so every driver landing on the same step takes
+        the same steps after it: the node cores and the reference agree to
+        the last bit (tests/crosscheck/test_virtual_events.py)."""
+        # the next segment's first step is proposed from the step holding t
+        # (reset() may shrink it), not from the last step taken: how far past
+        # t a driver integrated must not change anything (see the docstring)
+        self.h_next = step.h
         if t >= step.t1:
             self.t, self.z, self.f = step.t1, step.z1, step.f1
             return step
@@ -299,7 +310,7 @@ class FollowerFlow:
         self.h_next = t - step.t0
         while self.t < t:
             self.step(t)
-        self.h_next = saved
+        self.h_next = saved            # step.h, set by land()
         lam = (t - step.t0) / step.h
         return Step(step.t0, t - step.t0, step.z0, self.z, step.f0, self.f, step.q0,
                     lam * step.q1, lam * lam * step.q2, lam * lam * lam * step.q3)

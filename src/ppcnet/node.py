@@ -256,6 +256,8 @@ class FollowerCore:
         while flow.t < now and flow.t < self.horizon:
             self._steps.append(flow.step(self.horizon))
         if now >= flow.t:
+            if exact and self._steps:
+                flow.land(self._steps[-1], now)     # the step holding now (flow.land)
             return flow.z
         step = self._step_at(now)
         return flow.land(step, now).z1 if exact else step.z_at(now)

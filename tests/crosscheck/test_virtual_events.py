@@ -3,28 +3,28 @@
 runtime.virtual.run_virtual drives the same cores as a deployment (through
 the Agents, the encoded payloads and the monitor) with instantaneous
 delivery, the paper's idealised network. It reproduces every broadcast of
-the reference: the same nodes and sequence numbers in the same order, each
-within 1e-6 s (5.7e-7 s measured on the paper with the default look-ahead of
-0.02 s, 2.9e-7 s with none) and 1e-12 in value (3e-14 measured).
+the reference to the last bit: the same nodes, sequence numbers, instants
+and values, in the same order, whatever the cores' look-ahead.
 
-Not bit for bit, and the cause is one: FollowerFlow.reset starts the step
-after a reception with min(the controller's last proposal, 0.1 / stiffness),
-and the last proposal depends on how far past that instant the flow was
-integrated, which differs between drivers (a core steps on past each own
-trigger and up to its look-ahead; the reference's scheduler steps a follower
-up to the earliest event known when its turn comes). With the proposal
-forgotten at every reset the two agree to the last bit, whatever the
-look-ahead (0 and 0.02 s in the last test; an infinite one too, measured).
-Making that the behaviour would change every trace and the low digits of
-every summary JSON (and reject 5 to 7 times as many steps: 1054 instead of
-213 on the paper), so it is left as it is: the figures of configs/ must
-not move in a refactor.
+That rests on one rule of flow.py: the first step of the segment that a
+reception starts is proposed from the step holding the reception instant
+(FollowerFlow.land sets h_next to that step's size; reset may shrink it),
+not from the controller's proposal after the last step taken. The step
+sequence of a segment depends only on its start, so by induction over the
+segments both drivers take the same steps, although they integrate past a
+reception by different amounts (a core steps on past each own trigger and
+up to its look-ahead; the reference's scheduler steps a follower up to the
+earliest event known when its turn comes). Before this rule the two agreed
+within 5.7e-7 s only; forgetting the proposal at every reset also made them
+agree, at 5 times the rejected steps (1054 instead of 213 on the paper;
+161 with this rule).
 """
+
+import math
 
 import pytest
 
-from ppcnet.flow import FollowerFlow
-from ppcnet.reference import simulate
+from ppcnet.flow import FollowerFlow, FollowerLaw
 from tests.runtime.conftest import virtual_run
 
 
@@ -36,56 +36,46 @@ def by_node(broadcasts):
     return out
 
 
-def compare(reference, monitor):
-    ref, mine = by_node(reference.broadcasts), by_node(monitor.broadcasts)
+def assert_same_broadcasts(reference, broadcasts):
+    ref, mine = by_node(reference.broadcasts), by_node(broadcasts)
     assert sorted(ref) == sorted(mine)
-    dt = dv = 0.0
     for q, bs in ref.items():
-        assert [b.seq for b in mine[q]] == [b.seq for b in bs], q
-        dt = max([dt] + [abs(a.t - b.t) for a, b in zip(mine[q], bs)])
-        dv = max([dv] + [abs(a.value - b.value) for a, b in zip(mine[q], bs)])
-    order = sorted((b for bs in mine.values() for b in bs), key=lambda b: b.t)
-    ref_order = [b for b in reference.broadcasts if b.t > 0]
-    assert [(b.node, b.seq) for b in order] == [(b.node, b.seq) for b in ref_order]
-    return dt, dv
+        assert [(b.t, b.seq, b.value) for b in mine[q]] == [(b.t, b.seq, b.value) for b in bs], q
 
 
-def test_zero_latency_reproduces_every_reference_broadcast(paper, paper_trace):
-    _, monitor, _ = virtual_run(paper)               # look-ahead 0.02 s, as ppcnet run --clock virtual
-    dt, dv = compare(paper_trace, monitor)
-    assert dt < 1e-6 and dv < 1e-12
-
-
-def test_without_look_ahead_too(paper, paper_trace, monkeypatch):
-    import ppcnet.runtime.agent as agent
-
-    build = agent.build_cores
-    monkeypatch.setattr(agent, "build_cores", lambda sc, **kw: build(sc, **{**kw, "lookahead": 0.0}))
-    _, monitor, _ = virtual_run(paper)
-    dt, dv = compare(paper_trace, monitor)
-    assert dt < 1e-6 and dv < 1e-12
-
-
-@pytest.mark.parametrize("lookahead", [0.0, 0.02])
-def test_the_only_difference_is_the_step_size_carried_across_a_reception(
-        paper, monkeypatch, lookahead):
-    """With every segment's first step sized afresh (the controller's last
-    proposal forgotten at each reset), reference and virtual clock give the
-    same broadcasts to the last bit, however far the cores look ahead."""
-    reset = FollowerFlow.reset
-
-    def fresh(self, t, z, r, s):
-        self.h_next = 0.0
-        reset(self, t, z, r, s)
-    monkeypatch.setattr(FollowerFlow, "reset", fresh)
+@pytest.mark.parametrize("lookahead", [0.0, 0.02, math.inf])
+def test_zero_latency_reproduces_every_reference_broadcast_bit_for_bit(
+        paper, paper_trace, monkeypatch, lookahead):
     import ppcnet.runtime.agent as agent
 
     build = agent.build_cores
     monkeypatch.setattr(agent, "build_cores",
                         lambda sc, **kw: build(sc, **{**kw, "lookahead": lookahead}))
-    reference = simulate(paper)
     _, monitor, _ = virtual_run(paper)
-    ref, mine = by_node(reference.broadcasts), by_node(monitor.broadcasts)
-    assert sorted(ref) == sorted(mine)
-    for q, bs in ref.items():
-        assert [(b.t, b.seq, b.value) for b in mine[q]] == [(b.t, b.seq, b.value) for b in bs], q
+    assert_same_broadcasts(paper_trace, monitor.broadcasts)
+    order = sorted((b for b in monitor.broadcasts if b.t > 0), key=lambda b: b.t)
+    assert [(b.node, b.seq) for b in order] == [(b.node, b.seq) for b in paper_trace.broadcasts
+                                                 if b.t > 0]
+
+
+def test_the_step_after_a_reception_is_proposed_from_the_step_holding_it():
+    """However far a flow was integrated past t, landing on the step that
+    holds t leaves the same proposal for the next segment: that step's size."""
+    law = FollowerLaw(gain=1.0, h=2.0, rho0=3.0, rho_inf=0.1, decay=1.0, theta=1.0)
+    a, b = FollowerFlow(law), FollowerFlow(law)
+    for f in (a, b):
+        f.reset(0.0, 0.3, 0.0, 0.0)
+    steps = [a.step(5.0) for _ in range(3)]
+    for _ in range(3):
+        b.step(5.0)
+    for _ in range(20):                    # b integrates much further
+        b.step(5.0)
+    assert b.h_next != a.h_next
+    t = 0.5 * (steps[1].t0 + steps[1].t1)
+    a.land(steps[1], t)
+    b.land(steps[1], t)
+    assert a.h_next == b.h_next == steps[1].h
+    assert (a.t, a.z, a.f) == (b.t, b.z, b.f)
+    a.reset(t, a.z, 0.5, 0.01)
+    b.reset(t, b.z, 0.5, 0.01)
+    assert [a.step(5.0) for _ in range(10)] == [b.step(5.0) for _ in range(10)]

@@ -36,19 +36,15 @@ def driven(paper):
 
 
 def test_cores_reproduce_every_reference_broadcast_in_order(paper_trace, driven):
-    """All of them (6960 on the paper), in the same order, each within 1e-6 s
-    (2.9e-7 s measured) and 1e-6 in value (1e-14 measured: every value is a
-    threshold crossing). Not bit for bit: FollowerFlow.reset keeps the step
-    size controller's proposal across a reception, and the cores integrate
-    further past an instant than the reference's scheduler does, so the
-    steps after a reception differ within the tolerance (see
-    tests/crosscheck/test_virtual_events.py)."""
+    """All of them (6960 on the paper), in the same order, to the last bit:
+    instant, value, node and sequence number. The cores integrate further
+    past an instant than the reference's scheduler does; that changes no
+    step, since a segment's first step is proposed from the step holding
+    the reception (FollowerFlow.land; tests/crosscheck/test_virtual_events.py)."""
     log, _ = driven
     ref = [b for b in paper_trace.broadcasts if b.t > 0]
     assert len(log) == len(ref) > 6000
-    assert [(b.node, b.seq) for b in log] == [(b.node, b.seq) for b in ref]
-    assert max(abs(a.t - b.t) for a, b in zip(log, ref)) < 1e-6
-    assert max(abs(a.value - b.value) for a, b in zip(log, ref)) < 1e-6
+    assert log == ref
     assert all(a.t <= b.t for a, b in zip(log, log[1:]))
 
 
@@ -61,18 +57,15 @@ def test_each_node_broadcasts_as_often_as_in_the_reference(paper, paper_trace, d
 
 
 def test_cores_apply_every_reference_update_alike(paper, paper_trace, driven):
-    """Every aggregate update, at every follower, in order: the same senders,
-    the same eq:s_reset verdict, the same instant and s_i within 1e-6."""
+    """Every aggregate update, at every follower, in order, equal to the
+    reference's in every field: senders, instant, ehat_i and s_i before and
+    after (so the eq:s_reset verdict too)."""
     _, cores = driven
     for i in paper.graph.ids:
         ref = [u for u in paper_trace.updates if u.node == i]
         mine = cores[i].receptions
         assert len(mine) == len(ref) > 900, i
-        assert [(u.senders, u.adverse) for u in mine] == [(u.senders, u.adverse) for u in ref]
-        for a, b in zip(mine, ref):
-            assert abs(a.t - b.t) < 1e-6
-            assert abs(a.ehat_after - b.ehat_after) < 1e-6
-            assert abs(a.s_after - b.s_after) < 1e-6
+        assert mine == ref, i
 
 
 def test_a_broadcast_is_exactly_a_threshold_drift(driven, paper):
