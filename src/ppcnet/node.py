@@ -7,7 +7,9 @@ A core never reads a clock, sleeps or does I/O. Its driver calls
   returning the broadcasts, each stamped with its exact crossing instant;
 * ``receive(samples, now)`` (followers): integrate to ``now``, apply all the
   samples received at that instant together (eq:sample_reset), evaluate the
-  adverse-reception rule and reset s_i (eq:s_reset), restart the flow;
+  adverse-reception rule and reset s_i (eq:s_reset, sequence-aware: by m
+  Delta_i when some sender advanced m sequence numbers, m = 1 in the ideal
+  network), restart the flow;
 * ``next_deadline()``: when to advance the core next if nothing arrives
   before: the exact instant of its next own trigger, or, when none lies
   within its look-ahead, the end of the integrated look-ahead (advanced
@@ -133,12 +135,16 @@ class FollowerCore:
     def __init__(self, node: int, law: FollowerLaw, threshold: float, delta: float,
                  weights: dict[int, float], z0: float, initial_samples: dict[int, float],
                  horizon: float, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
-                 lookahead: float = math.inf, t0: float = 0.0, s0: float = 0.0, seq0: int = 0):
+                 lookahead: float = math.inf, t0: float = 0.0, s0: float = 0.0, seq0: int = 0,
+                 held_seq: dict[int, int | None] | None = None):
         """A core starting at t0 (0 for a run's start; later for a rejoin) in
-        state z0 with correction term s0, holding ``initial_samples``; its
-        first broadcast, at t0, carries sequence number seq0. If the barrier
-        does not hold at t0 (a rejoin from a stale state), s0 is raised as
-        after a reception that breaks it (a BarrierFault at "start")."""
+        state z0 with correction term s0, holding ``initial_samples`` with
+        sequence numbers ``held_seq`` (default: 0 for each, the t = 0
+        samples; None for one: not known, so its next sample counts as one
+        sequence step); its first broadcast, at t0, carries sequence number
+        seq0. If the barrier does not hold at t0 (a rejoin from a stale
+        state), s0 is raised as after a reception that breaks it (a
+        BarrierFault at "start")."""
         self.node = node
         self.lookahead = lookahead
         self.law = law
@@ -146,6 +152,7 @@ class FollowerCore:
         self.delta = delta                    # Delta_i (eq:Delta)
         self.weights = dict(weights)          # a_ij, b_i over Q_i
         self.held = {q: initial_samples[q] for q in self.weights}
+        self.held_seq = {q: 0 if held_seq is None else held_seq.get(q) for q in self.weights}
         self.horizon = horizon
         self.flow = FollowerFlow(law, rtol, atol)
         self.faults: list[BarrierFault] = []
@@ -171,14 +178,17 @@ class FollowerCore:
         max(0, now - t_reported) (performance.s_decay), ``held`` the samples
         it holds ({in-neighbour: value}, one for each), and ``seq_reported``
         its last sequence number, so that its first broadcast, at ``now``,
-        carries seq_reported + 1. If the barrier does not hold at ``now`` (the
+        carries seq_reported + 1. The held samples' sequence numbers are not
+        reported: the next sample of each in-neighbour counts as one
+        sequence step (eq:s_reset as in the paper). If the barrier does not hold at ``now`` (the
         network moved on during the outage), the core starts with s raised
         (performance.recovered_s) and records one BarrierFault at "start"."""
         f = scenario.follower[node]
         s0 = s_decay(s_reported, max(0.0, now - t_reported), f.theta)
         return cls(node, law_of(scenario, node), f.threshold, scenario.delta[node],
                    scenario.graph.in_weights(node), z, held, scenario.horizon, rtol, atol,
-                   lookahead, t0=now, s0=s0, seq0=seq_reported + 1)
+                   lookahead, t0=now, s0=s0, seq0=seq_reported + 1,
+                   held_seq={q: None for q in held})
 
     def set_lookahead(self, lookahead: float) -> None:
         """Integrate at most ``lookahead`` simulated seconds past the last step
@@ -228,18 +238,23 @@ class FollowerCore:
     def receive(self, samples, now: float) -> list[Broadcast]:
         """Apply every sample received at ``now`` as one aggregate update
         (eq:sample_reset, eq:s_reset: apply_samples); samples from nodes that
-        are not in-neighbours are ignored."""
+        are not in-neighbours are ignored. Samples come in the order they
+        were sent (several of one sender: the last is held). The update is
+        sequence-aware: m (sequence_steps) is the largest advance of any
+        sender's sequence number over the sample held before."""
         if isinstance(samples, Sample):
             samples = [samples]
         out = self.advance(now)
         z = self.state(now, exact=True)
-        senders = []
+        newest: dict[int, int] = {}
         for sample in samples:
             if sample.sender in self.held:
                 self.held[sample.sender] = sample.value
-                senders.append(sample.sender)
-        self.receptions.append(apply_samples(self.flow, self.node, now, z, self._r(), senders,
-                                             self.delta, self.faults))
+                newest[sample.sender] = sample.seq
+        m = sequence_steps(self.held_seq, newest)
+        self.held_seq.update(newest)
+        self.receptions.append(apply_samples(self.flow, self.node, now, z, self._r(), newest,
+                                             self.delta, self.faults, tuple(newest.values()), m))
         self._steps = []
         self._scan = 0
         self._search_from = now
@@ -371,20 +386,51 @@ def restart(flow: FollowerFlow, node: int, t: float, z: float, r: float, s: floa
         return s_raised
 
 
+#: The largest m of the sequence-aware eq:s_reset. A longer gap in a sender's
+#: sequence numbers is no run of losses a budget covers (99 consecutive
+#: losses) but a broken stream or a forged sequence number: trusting it
+#: would raise s_i by up to m Delta_i unseen (a forged seq of 10^6 by 10^6
+#: Delta_i), where the barrier recovery records a fault instead.
+MAX_SEQUENCE_STEPS = 100
+
+
+def sequence_steps(held_seq: dict[int, int | None], newest: dict[int, int]) -> int:
+    """m of the sequence-aware eq:s_reset: the largest number of sequence
+    numbers any sender advanced, newest[q] - held_seq[q], at least 1 (a
+    sender whose held sequence number is not known counts 1) and at most
+    MAX_SEQUENCE_STEPS. Samples of one sender differ by exactly its
+    threshold c_q (eq:trigger_rule), so m steps move ehat_i by at most
+    m Delta_i (eq:Delta), and s_i^+ = s_i^- + m Delta_i keeps
+    eq:sampled_local. In the ideal network every sample arrives, one at a
+    time per sender: m = 1, the paper's eq:s_reset."""
+    m = 1
+    for q, seq in newest.items():
+        prev = held_seq.get(q)
+        if prev is not None and seq - prev > m:
+            m = seq - prev
+    return min(m, MAX_SEQUENCE_STEPS)
+
+
 def apply_samples(flow: FollowerFlow, node: int, t: float, z: float, r: float, senders,
-                  delta: float, faults: list[BarrierFault] | None) -> Update:
+                  delta: float, faults: list[BarrierFault] | None, seqs: tuple[int, ...] = (),
+                  m: int = 1) -> Update:
     """The aggregate update of follower ``node`` at t (eq:sample_reset).
 
     ``flow`` has been landed at t, in state ``z``, and still holds r_i from
-    before the samples of ``senders``; ``r`` is r_i with all of them applied.
-    ehat_i before and after on the held samples, s_i^- = s_i(t) by eq:s_flow,
-    s_i^+ by eq:s_reset (Delta_i = ``delta``), and the flow restarted at t
-    with it (restart(): ``faults`` None raises on a broken barrier, a list
-    records the fault and raises s_i further). Returns the Update record."""
+    before the samples of ``senders`` (with sequence numbers ``seqs``, for
+    the record); ``r`` is r_i with all of them applied. ehat_i before and
+    after on the held samples, s_i^- = s_i(t) by eq:s_flow, s_i^+ by
+    eq:s_reset, sequence-aware: s_i^- + m Delta_i on an adverse update,
+    where ``m`` (sequence_steps) is the largest number of sequence steps any
+    sender advanced (m = 1: the paper's eq:s_reset exactly, 1 * Delta_i ==
+    Delta_i in floating point), and the flow restarted at t with it
+    (restart(): ``faults`` None raises on a broken barrier, a list records
+    the fault and raises s_i further). Returns the Update record."""
     h = flow.law.h
     ehat_before = h * z - flow.r
     ehat_after = h * z - r
     s_before = flow.s_at(t)
-    s_after = restart(flow, node, t, z, r, s_reset(s_before, ehat_before, ehat_after, delta),
+    s_after = restart(flow, node, t, z, r, s_reset(s_before, ehat_before, ehat_after, m * delta),
                       "reception", faults)
-    return Update(t, node, tuple(senders), ehat_before, ehat_after, s_before, s_after)
+    return Update(t, node, tuple(senders), ehat_before, ehat_after, s_before, s_after,
+                  tuple(seqs), m)

@@ -26,15 +26,18 @@ flow.BarrierError instead of being recovered as in the cores.
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import math
 import time
 
 from .flow import DEFAULT_ATOL, DEFAULT_RTOL, FollowerFlow, Step, effective_threshold, first_crossing
 from .graph import LEADER
 from .leader import next_crossing
-from .node import apply_samples, held_input, law_of, search_step, trigger_sample
+from .node import apply_samples, held_input, law_of, search_step, sequence_steps, trigger_sample
 from .scenario import Scenario
-from .trace import Broadcast, Trace
+from .trace import Broadcast, Delivery, Trace
+from .transport.latency import LatencyModel, release
 
 __all__ = ["SIMULTANEOUS", "simulate"]
 
@@ -44,9 +47,9 @@ SIMULTANEOUS = 1e-12
 
 class _Follower:
     __slots__ = ("id", "flow", "steps", "zhat", "c_eff", "search_from", "trigger",
-                 "weights", "delta", "seq")
+                 "weights", "delta", "seq", "held", "held_seq")
 
-    def __init__(self, fid, flow, zhat, c_eff, weights, delta):
+    def __init__(self, fid, flow, zhat, c_eff, weights, delta, held):
         self.id = fid
         self.flow = flow
         self.steps: list[Step] = []
@@ -57,15 +60,24 @@ class _Follower:
         self.weights = weights
         self.delta = delta
         self.seq = 0
+        self.held = held                              # zhat_q as received here (eq:sample_hold)
+        self.held_seq = {q: 0 for q in held}          # ... and its sequence number
 
 
-def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL) -> Trace:
+def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
+             latency: LatencyModel | None = None) -> Trace:
+    """The exact hybrid solution of ``scenario``; with ``latency`` (a
+    LatencyModel), over that network (see the module docstring): every
+    sample after t = 0 reaches each out-neighbour at its release instant,
+    or is lost; ``trace.network`` is then the model and ``trace.deliveries``
+    lists every sample on every edge (trace.Delivery, release None: lost;
+    a release past the horizon: still in flight at the end)."""
     wall0 = time.perf_counter()
     sc = scenario
     horizon = sc.horizon
     trace = Trace(sc, "reference")
+    network = latency is not None and not latency.is_zero
     z_init = sc.initial_state()
-    held = dict(z_init)                      # zhat_q for every node q
     for q in [LEADER, *sc.graph.ids]:
         trace.broadcasts.append(Broadcast(0.0, q, z_init[q], 0))
 
@@ -73,17 +85,25 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
     fol: dict[int, _Follower] = {}
     for fid in sc.graph.ids:
         weights = sc.graph.in_weights(fid)
+        held = {q: z_init[q] for q in weights}       # the t = 0 samples, known to all
         flow = FollowerFlow(law_of(sc, fid), rtol, atol)
         flow.reset(0.0, z_init[fid], held_input(weights, held), 0.0)
         fol[fid] = _Follower(fid, flow, z_init[fid], effective_threshold(sc.follower[fid].threshold),
-                             weights, sc.delta[fid])
+                             weights, sc.delta[fid], held)
     order = list(fol.values())
 
     c0_eff = effective_threshold(sc.leader_threshold)
     leader_seq = 0
-    leader_next = next_crossing(sc.leader, 0.0, held[LEADER], c0_eff, horizon)
+    leader_value = z_init[LEADER]
+    leader_next = next_crossing(sc.leader, 0.0, leader_value, c0_eff, horizon)
     if leader_next is None:
         leader_next = math.inf
+
+    # deliveries in flight: (t_release, n, receiver, sender, seq, value); in
+    # order per edge (transport.latency.release); zero delay: released at once
+    pending: list = []
+    counter = itertools.count()
+    last_release: dict[tuple[int, int], float] = {}
 
     while True:
         # advance every follower whose next trigger is unknown until it has one
@@ -91,6 +111,8 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
         # (each follower's flow depends on its own receptions only, so the
         # order in which they are advanced does not change any step)
         t_ev = leader_next
+        if pending and pending[0][0] < t_ev:
+            t_ev = pending[0][0]
         for f in order:
             if f.trigger < t_ev:
                 t_ev = f.trigger
@@ -109,28 +131,42 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
             break
 
         # S_l: every node triggering at t_ev; eq:sample_reset
-        fired: list[int] = []
+        fired: list[tuple[int, int, float]] = []
         cutoff = t_ev + SIMULTANEOUS
         if leader_next <= cutoff:
             leader_seq += 1
-            value = sc.leader(leader_next)
-            held[LEADER] = value
-            trace.broadcasts.append(Broadcast(t_ev, LEADER, value, leader_seq))
-            fired.append(LEADER)
+            leader_value = sc.leader(leader_next)
+            trace.broadcasts.append(Broadcast(t_ev, LEADER, leader_value, leader_seq))
+            fired.append((LEADER, leader_seq, leader_value))
         for f in order:
             if f.trigger <= cutoff:
                 value = trigger_sample(f.steps[-1], f.trigger)  # the trigger lies in the last step
                 f.seq += 1
                 f.zhat = value
-                held[f.id] = value
                 trace.broadcasts.append(Broadcast(t_ev, f.id, value, f.seq))
-                fired.append(f.id)
+                fired.append((f.id, f.seq, value))
                 f.trigger = math.inf
                 f.search_from = t_ev
 
-        # receptions: aggregate update at every out-neighbour; eq:s_reset
-        receivers = sorted({i for q in fired for i in out[q]})
-        for i in receivers:
+        # each sample to each out-neighbour: at its release, or lost
+        for q, seq, value in fired:
+            for i in out[q]:
+                d = latency.draw(q, i, seq) if network else 0.0
+                if d is None:
+                    trace.deliveries.append(Delivery(q, i, seq, t_ev, None))
+                    continue
+                t_rel = release(t_ev, d, last_release.get((q, i), -math.inf))
+                last_release[q, i] = t_rel
+                if network:
+                    trace.deliveries.append(Delivery(q, i, seq, t_ev, t_rel))
+                heapq.heappush(pending, (t_rel, next(counter), i, q, seq, value))
+
+        # receptions: every delivery due now, aggregated per receiver; eq:s_reset
+        due: dict[int, dict[int, tuple[int, float]]] = {}
+        while pending and pending[0][0] <= cutoff:
+            t_rel, _, i, q, seq, value = heapq.heappop(pending)
+            due.setdefault(i, {})[q] = (seq, value)     # in order per edge: the newest is held
+        for i in sorted(due):
             f = fol[i]
             flow = f.flow
             steps = f.steps
@@ -141,14 +177,19 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
                 steps[-1] = sub
             f.trigger = math.inf
             f.search_from = t_ev
+            newest = {q: seq for q, (seq, _) in due[i].items()}
+            m = sequence_steps(f.held_seq, newest)
+            for q, (seq, value) in due[i].items():
+                f.held[q] = value
+                f.held_seq[q] = seq
             trace.updates.append(apply_samples(
-                flow, i, t_ev, flow.z, held_input(f.weights, held),
-                [q for q in fired if i in out[q]], f.delta, None))
+                flow, i, t_ev, flow.z, held_input(f.weights, f.held), newest, f.delta, None,
+                tuple(newest.values()), m))
 
         # the new samples move every broadcaster's own trigger reference
-        for q in fired:
+        for q, _, _ in fired:
             if q == LEADER:
-                nxt = next_crossing(sc.leader, t_ev, held[LEADER], c0_eff, horizon)
+                nxt = next_crossing(sc.leader, t_ev, leader_value, c0_eff, horizon)
                 leader_next = math.inf if nxt is None else nxt
             else:
                 f = fol[q]
@@ -160,6 +201,7 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
     trace.steps = {f.id: f.steps for f in order}
     trace.stats = {"steps": sum(f.flow.n_steps for f in order),
                    "rejected": sum(f.flow.n_rejected for f in order)}
+    if network:
+        trace.network = latency
     trace.wall_time = time.perf_counter() - wall0
     return trace
-

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from itertools import chain
+from typing import NamedTuple
 
 import numpy as np
 
@@ -33,7 +34,14 @@ class Broadcast:
 
 @dataclass(frozen=True, slots=True)
 class Update:
-    """Follower ``node`` applied the samples of ``senders`` at ``t`` (eq:s_reset)."""
+    """Follower ``node`` applied the samples of ``senders`` at ``t`` (eq:s_reset).
+
+    ``seqs``, where known, are the sequence numbers of the newest sample
+    applied from each sender (in the order of ``senders``; empty where the
+    driver does not know them, as in the monitor's records); ``m`` is the
+    largest number of sequence steps any sender advanced in this update
+    (1 in the ideal network; more after losses, or when jitter bunches
+    samples), and eq:s_reset raised s_i by m Delta_i if it was adverse."""
 
     t: float
     node: int
@@ -42,6 +50,8 @@ class Update:
     ehat_after: float
     s_before: float
     s_after: float
+    seqs: tuple[int, ...] = ()
+    m: int = 1
 
     @property
     def adverse(self) -> bool:
@@ -55,8 +65,22 @@ class Update:
         return is_adverse(self.ehat_before, self.ehat_after)
 
 
+class Delivery(NamedTuple):
+    """Sample ``seq`` of ``sender``, sent at ``t_sent``, reaches ``receiver``
+    at ``release`` (None: lost) in the reference with a network."""
+
+    sender: int
+    receiver: int
+    seq: int
+    t_sent: float
+    release: float | None
+
+
 @dataclass
 class Trace:
+    """``network``: the LatencyModel of a reference run with delivery (None:
+    the ideal network), whose samples are all in ``deliveries``."""
+
     scenario: Scenario
     mode: str
     broadcasts: list[Broadcast] = field(default_factory=list)
@@ -64,6 +88,8 @@ class Trace:
     steps: dict[int, list[Step]] = field(default_factory=dict)
     wall_time: float = 0.0
     stats: dict = field(default_factory=dict)
+    network: object = None
+    deliveries: list[Delivery] = field(default_factory=list)
 
 
 @dataclass

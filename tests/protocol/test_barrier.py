@@ -24,7 +24,7 @@ def test_a_forged_sample_is_a_fault_with_s_raised_to_xi_09_and_the_core_goes_on(
     now = 1.0
     z = core.state(now)
     s_before = core.flow.s_at(now)
-    core.receive(Sample(1, 5.0, 10**9, now), now)          # a forged value, as in the finding
+    core.receive(Sample(1, 5.0, 1, now), now)    # a forged value, as in the finding (next seq: m = 1)
     rec = core.receptions[-1]
     ehat = rec.ehat_after                                  # the sampled error after the sample
     rho_now = rho(now, law.rho0, law.rho_inf, law.decay)
@@ -53,7 +53,7 @@ def test_a_forged_sample_is_a_fault_with_s_raised_to_xi_09_and_the_core_goes_on(
         tel = core.telemetry(t)
         assert abs(tel["ehat"]) < tel["rho"] + tel["s"]
     assert len(sent) > 10 and core.t == paper.horizon
-    core.receive(Sample(1, 5.01, 10**9 + 1, t), t)
+    core.receive(Sample(1, 5.01, 2, t), t)
     assert len(core.faults) == 1                           # a jump within Delta_i: no fault
 
 

@@ -54,21 +54,25 @@ def test_the_same_sequence_number_twice_is_one_sample_and_one_replay(agent3):
     assert agent3.dropped == {"replayed": 4} and agent3.in_flight() == {1: 1}
 
 
-def test_held_samples_are_applied_at_their_release_time(tmp_path):
+def test_held_samples_are_applied_in_order_per_edge(tmp_path):
     """A virtual run with 10 ms injected delay and up to 50 ms jitter: the
-    jitter exceeds the inter-event times (6.6 ms at the least), so samples are
-    released in another order than they arrived. Every reception record says
-    its sample was applied at t_sent + its injected delay, within 1e-9.
+    jitter exceeds the inter-event times (6.6 ms at the least), so t_sent +
+    delay is out of order for many samples. A reliable ordered transport
+    delivers in order: every reception record says its sample was applied
+    at max(t_sent + its injected delay, the previous sample's application
+    from the same sender) within 1e-9, and the samples of each edge are
+    applied in the order they were sent.
+
+    (This replaces "applied at t_sent + delay": the agent's heap on release
+    time applied a later sample before an earlier one, which then
+    overwrote the newer held value with the older.)
 
     The agent's rule "a sample applied late takes the present" (t_apply =
     max(t_release, core.t) in Agent.wake) does not act here: under the
-    virtual clock an agent is woken at Agent.next_wake, which is never later
-    than its earliest pending release (the queue is a heap on release time),
-    and the memory bus delivers at the sender's broadcast instant, so the
-    core has never been advanced past a pending sample's release. The rule is
-    for the wall clock, where a wake can come late; a queue kept in arrival
-    order would apply a sample released earlier behind one released later,
-    late, and this test would see it.
+    virtual clock an agent is woken at Agent.next_wake, never later than its
+    earliest pending release, and the memory bus delivers at the sender's
+    broadcast instant. The rule is for the wall clock, where a wake can come
+    late.
     """
     sc = load(CONFIGS / "paper.yaml", ["horizon=10"])
     summary = execute(RunOptions(scenario=sc, clock="virtual",
@@ -77,19 +81,30 @@ def test_held_samples_are_applied_at_their_release_time(tmp_path):
     with open(summary["_paths"]["events"]) as f:
         lines = [json.loads(line) for line in f]
     sent = {(b["node"], b["seq"]): b["t"] for b in lines if b["type"] == "broadcast"}
-    recs = [r for r in lines if r["type"] == "reception"]
+    recs = [r for r in lines if r["type"] == "reception" and r["seq"] > 0]
     assert len(recs) > 1500
-    by_node = defaultdict(list)
+    by_edge = defaultdict(list)
     for r in recs:
         assert r["t_sent"] == sent[r["sender"], r["seq"]]        # the sender's broadcast instant
         assert 0.01 <= r["latency_injected"] <= 0.06
-        by_node[r["node"]].append(r)
-    # the jitter reorders: at some receiver a sample sent later is released earlier
-    reordered = 0
-    for rows in by_node.values():
-        release = [r["t_sent"] + r["latency_injected"] for r in sorted(rows, key=lambda r: r["t_sent"])]
-        reordered += sum(1 for a, b in zip(release, release[1:]) if b < a)
-    assert reordered > 100
-    late = [(r["node"], r["sender"], r["seq"], r["t"] - r["t_sent"] - r["latency_injected"])
-            for r in recs if abs(r["t"] - (r["t_sent"] + r["latency_injected"])) > 1e-9]
-    assert late == [], f"{len(late)} of {len(recs)} samples not applied at their release: {late[:5]}"
+        by_edge[r["sender"], r["node"]].append(r)
+    held_back = late = 0
+    for rows in by_edge.values():
+        assert [r["seq"] for r in rows] == sorted(r["seq"] for r in rows)   # applied in order
+        previous = -1.0
+        for r in sorted(rows, key=lambda r: r["seq"]):
+            due = max(r["t_sent"] + r["latency_injected"], previous)
+            held_back += due > r["t_sent"] + r["latency_injected"]
+            late += abs(r["t"] - due) > 1e-9
+            previous = r["t"]
+    assert late == 0
+    assert held_back > 100            # the jitter reorders: the rule acts on many samples
+
+
+def test_the_t0_samples_are_known_at_t0_whatever_the_link(agent3):
+    """The t = 0 broadcasts initialise the samples (as in the paper): never
+    delayed nor lost, whatever the link model."""
+    from ppcnet.transport.latency import LatencyModel as LM
+    lm = LM(LinkModel(0.5, 0.5, 0.99), seed=7)
+    assert lm.draw(1, 3, 0) == 0.0
+    assert [lm.draw(1, 3, k) for k in range(1, 200)].count(None) > 150

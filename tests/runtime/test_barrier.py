@@ -113,10 +113,28 @@ def test_implausible_forged_values_are_dropped_before_they_break_anything(tmp_pa
     assert all(abs(f["ehat"]) > 5 for f in faults)        # 7.0's, not a dropped one's
 
 
-def test_losses_beyond_any_budget_break_barriers_and_the_run_goes_on(paper, tmp_path, capsys):
-    """60 % injected loss: a sample that arrives after lost ones jumps by several
-    c_j, more than the Delta_i that eq:s_reset adds (this crashed the run before)."""
+def test_sixty_percent_loss_breaks_no_barrier_with_the_sequence_aware_reset(tmp_path):
+    """60 % injected loss: a sample that arrives after k - 1 lost ones jumps by
+    up to k c_j; the sequence-aware eq:s_reset raises s_i by k Delta_i
+    (node.sequence_steps), so no barrier breaks and eq:sampled_local holds
+    (15 broken barriers with the paper's reset, next test)."""
     from ppcnet.cli import main
+    assert main(["run", str(CONFIGS / "paper.yaml"), "--clock", "virtual", "--latency", "0,0,0.6",
+                 "--seed", "1", "--out", str(tmp_path), "--no-progress"]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["faults"] == [] and summary["barrier_faults"]["total"] == 0
+    assert summary["violations"]["sampled"] == 0
+    assert summary["lost_injected"] > 1000
+
+
+def test_losses_beyond_any_budget_break_barriers_and_the_run_goes_on(paper, tmp_path, capsys,
+                                                                     monkeypatch):
+    """60 % injected loss under the paper's reset (m = 1 always: sequence gaps
+    ignored): a sample that arrives after lost ones jumps by several c_j, more
+    than the Delta_i that eq:s_reset adds (this crashed the run before)."""
+    import ppcnet.node
+    from ppcnet.cli import main
+    monkeypatch.setattr(ppcnet.node, "MAX_SEQUENCE_STEPS", 1)
     assert main(["run", str(CONFIGS / "paper.yaml"), "--clock", "virtual", "--latency", "0,0,0.6",
                  "--seed", "1", "--out", str(tmp_path), "--no-progress"]) == 0
     out = capsys.readouterr().out

@@ -3,8 +3,12 @@
 Still sans-IO: an ``Agent`` is handed payloads with their reception time and
 woken at instants it asks for; it returns what to publish. It decodes and
 validates broadcasts (malformed, forged, replayed or implausible ones are
-counted by reason and dropped), holds received samples for the injected delay, applies
-them to the core in time order, and emits telemetry on its simulated grid and
+counted by reason and dropped), holds received samples for the injected delay
+(a pure draw of (seed, sender, receiver, seq), transport/latency.py) and
+applies them to the core in order per edge, as a reliable ordered transport
+delivers: a sample is released at max(arrival + delay, the release of the
+previous sample from the same sender), and released samples are applied in
+time order, and emits telemetry on its simulated grid and
 a reception record per applied sample. A sample that breaks the barrier
 is applied too: the core records the fault and recovers (node.py), and the
 driver hands ``faults()`` to the monitor at the end.
@@ -23,7 +27,7 @@ from ..messages import (DecodeError, ReceptionRecord, Telemetry, decode_broadcas
 from ..node import FollowerCore, LeaderCore, Sample, build_cores
 from ..scenario import Scenario
 from ..trace import Broadcast
-from ..transport.latency import LatencyModel, draw
+from ..transport.latency import LatencyModel, release
 
 
 def plausible_range(scenario: Scenario) -> tuple[float, float]:
@@ -53,7 +57,6 @@ class Agent:
         self.horizon = scenario.horizon
         self.in_neighbours = set(scenario.graph.in_weights(node)) if node else set()
         self.latency = latency
-        self.rng = latency.stream(node)
         self.period = telemetry_period
         # only every n-th telemetry instant wakes the agent; the ones between are
         # emitted, exactly, whenever it wakes (0: never; the virtual clock, where
@@ -63,6 +66,7 @@ class Agent:
         self._pending: list = []                          # (t_release, n, msg, latency_wall, injected)
         self._n = itertools.count()
         self._last_seq = {q: -1 for q in self.in_neighbours}
+        self._last_release = {q: -math.inf for q in self.in_neighbours}  # in-order per edge
         self.value_range = value_range or plausible_range(scenario)
         self.dropped: Counter[str] = Counter()
         self.lost_injected = 0
@@ -99,13 +103,15 @@ class Agent:
             self.dropped["out_of_range"] += 1     # and its sequence number is not taken
             return
         self._last_seq[sender] = msg.seq
-        delay = draw(self.latency.link(sender, self.node), self.rng)
+        delay = self.latency.draw(sender, self.node, msg.seq)
         if delay is None:
             self.lost_injected += 1
             self.lost_injected_from[sender] += 1
             return
         latency_wall = math.nan if wall_recv is None else wall_recv - t_wall
-        heapq.heappush(self._pending, (t_recv + delay, next(self._n), msg, latency_wall, delay))
+        t_release = release(t_recv, delay, self._last_release[sender])
+        self._last_release[sender] = t_release
+        heapq.heappush(self._pending, (t_release, next(self._n), msg, latency_wall, delay))
 
     # -- scheduling ------------------------------------------------------------------
     def _next_telemetry(self) -> float:
