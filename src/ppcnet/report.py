@@ -128,6 +128,21 @@ def _ms(x) -> str:
     return "-" if x is None else f"{x * 1e3:.3f} ms"
 
 
+def _link_models(inj: dict) -> str:
+    return (f"delay {inj['delay']:g} s, jitter {inj['jitter']:g} s, loss {inj['loss']:g}"
+            + "".join(f"; {e}: delay {d:g} s, jitter {j:g} s, loss {p:g}"
+                      for e, (d, j, p) in inj.get("edges", {}).items()))
+
+
+def format_injected(summary: dict) -> str:
+    """simulate over an injected network: the model and what became of the
+    samples sent after t = 0 (cli.commands.network_summary)."""
+    inj = summary["injected"]
+    return (f"  injected per edge: {_link_models(inj)} (seed {inj['seed']}); samples after t = 0: "
+            f"{summary['delivered']} applied, {summary['in_flight']} held past the horizon, "
+            f"{summary['lost_injected']} lost by it")
+
+
 def format_emulation(summary: dict) -> str:
     """The emulation's own lines under the summary table: the run, the
     injected model and what it lost, the measured latency (wall clock only),
@@ -149,9 +164,7 @@ def format_emulation(summary: dict) -> str:
             missing[e] = n
     held = sum(v.get("in_flight", 0) for v in edges.values())
     received = sum(v["received"] for v in edges.values())
-    model = (f"delay {inj['delay']:g} s, jitter {inj['jitter']:g} s, loss {inj['loss']:g}"
-             + "".join(f"; {e}: delay {d:g} s, jitter {j:g} s, loss {p:g}"
-                       for e, (d, j, p) in inj.get("edges", {}).items()))
+    model = _link_models(inj)
     lines = [
         f"  run '{summary['run']}': complete {summary['complete']}, reached t = "
         f"{summary['t_reached']:.6g} s",

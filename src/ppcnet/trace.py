@@ -149,7 +149,32 @@ def sample_reference(trace: Trace, dt: float = 1e-3) -> Samples:
         kk = np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)
         s[k] = s_decay(su[kk], t - tu[kk], sc.follower[fid].theta)
     zhat = np.vstack([held[fid] for fid in sc.graph.ids])
-    return Samples(t, sc.leader.values(t), held[LEADER], z, zhat, s)
+    ehat = None if trace.network is None else _held_ehat(trace, t, z)
+    return Samples(t, sc.leader.values(t), held[LEADER], z, zhat, s, ehat)
+
+
+def _held_ehat(trace: Trace, t: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """ehat_i on the grid from the samples follower i held (a reference with
+    a network, where they lag the senders' own last broadcasts): r_i =
+    sum_q a_iq zhat_q^(i) replayed through its Update records (senders and
+    seqs), summed in the order of its in-weights, as the simulator did."""
+    sc = trace.scenario
+    value = {(b.node, b.seq): b.value for b in trace.broadcasts}
+    z_init = sc.initial_state()
+    ehat = np.empty_like(z)
+    for k, fid in enumerate(sc.graph.ids):
+        weights = sc.graph.in_weights(fid)
+        held = {q: z_init[q] for q in weights}
+        tu, ru = [0.0], [sum(w * held[q] for q, w in weights.items())]
+        for u in trace.updates:
+            if u.node == fid:
+                for q, seq in zip(u.senders, u.seqs):
+                    held[q] = value[q, seq]
+                tu.append(u.t)
+                ru.append(sum(w * held[q] for q, w in weights.items()))
+        r = np.array(ru)[np.clip(np.searchsorted(np.array(tu), t, "right") - 1, 0, None)]
+        ehat[k] = sum(weights.values()) * z[k] - r
+    return ehat
 
 
 def save_npz(path, trace: Trace, smp: Samples, sig: dict[str, np.ndarray]) -> None:

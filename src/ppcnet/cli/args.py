@@ -178,7 +178,9 @@ def zenoh_args(p, listen_help="Zenoh listen endpoint (repeatable)"):
                    "(overrides the defaults: auth, TLS, access control...)")
 
 
-def injected_args(p):
+def injected_args(p, telemetry: bool = True):
+    """--latency, --edge-latency, --seed and (``telemetry``: the commands that
+    emit telemetry) --telemetry-rate."""
     p.add_argument("--latency", metavar="DELAY[,JITTER[,LOSS]]", type=_latency, default=None,
                    help="injected on every edge, receiving side: a delay and a jitter in "
                    "simulated seconds and a loss probability, e.g. 0.02,0.005,0.01 (default: none)")
@@ -186,6 +188,8 @@ def injected_args(p):
                    metavar="FROM-TO=DELAY[,JITTER[,LOSS]]",
                    help="injected on one edge instead of --latency, e.g. 0-1=0.05 (repeatable)")
     p.add_argument("--seed", type=_count("--seed"), default=0, help="seed of the injected latency model")
+    if not telemetry:
+        return
     p.add_argument("--telemetry-rate", type=_positive("--telemetry-rate"), default=100.0,
                    metavar="HZ", help="telemetry per simulated second")
 
@@ -215,8 +219,10 @@ def build_parser() -> argparse.ArgumentParser:
     scenario_args(p)
     json_arg(p, "write the constants as JSON ('-' for stdout)")
 
-    p = sub.add_parser("simulate", help="exact reference simulation (instantaneous, lossless network)")
+    p = sub.add_parser("simulate", help="exact reference simulation (instantaneous, lossless network; "
+                       "with --latency/--edge-latency, over that injected network)")
     scenario_args(p)
+    injected_args(p, telemetry=False)
     json_arg(p, "write the summary as JSON ('-' for stdout)")
     p.add_argument("--trace", metavar="PATH", help="write trajectories and events as .npz")
     p.add_argument("--rtol", type=_number("--rtol", "in (0, 1)", lambda x: 0 < x < 1), default=None,

@@ -210,18 +210,33 @@ def cmd_certify(args) -> int:
     return 0
 
 
+def network_summary(inj, trace) -> dict:
+    """simulate's keys for an injected network: "injected" (as in run,
+    options.Injected.summary()) and what became of the samples after t = 0,
+    over all edges: lost by the injected loss, applied by the horizon, held
+    past it."""
+    horizon = trace.scenario.horizon
+    lost = sum(d.release is None for d in trace.deliveries)
+    late = sum(d.release is not None and d.release > horizon for d in trace.deliveries)
+    return {"injected": inj.summary(), "lost_injected": lost,
+            "delivered": len(trace.deliveries) - lost - late, "in_flight": late}
+
+
 def cmd_simulate(args) -> int:
     from ..certificate import certify
     from ..flow import DEFAULT_ATOL, DEFAULT_RTOL, StepError
     from ..metrics import signals, summarize
     from ..reference import simulate
-    from ..report import format_summary, json_text, wrote
+    from ..report import format_injected, format_summary, json_text, wrote
     from ..runtime.outputs import Outputs, RunError
     from ..scenario import load
     from ..trace import sample_reference, save_npz
 
     sc = load(args.scenario, args.overrides)
     grid_limit("--grid", args.grid, args.grid, sc)
+    inj = injected(args, sc)
+    latency = inj.latency_model()
+    network = not latency.is_zero            # a zero link model: the ideal run, unchanged
     outputs = Outputs((args.json, args.trace, args.rrd))
     try:                      # checked before the simulation, made after it
         outputs.check()
@@ -229,13 +244,16 @@ def cmd_simulate(args) -> int:
         raise UsageError(str(exc)) from None
     wall0 = time.perf_counter()
     try:
-        trace = simulate(sc, args.rtol or DEFAULT_RTOL, args.atol or DEFAULT_ATOL)
+        trace = simulate(sc, args.rtol or DEFAULT_RTOL, args.atol or DEFAULT_ATOL,
+                         latency if network else None)
     except StepError as exc:
         raise UsageError(f"{sc.source}: {exc}") from None
     cert = certify(sc)
     smp = sample_reference(trace, args.grid)
     summary = summarize(sc, cert, smp, trace.broadcasts, trace.updates, "reference",
                         time.perf_counter() - wall0)
+    if network:
+        summary.update(network_summary(inj, trace))
     try:
         outputs.make()
         if args.json == "-":
@@ -260,6 +278,8 @@ def cmd_simulate(args) -> int:
         raise UsageError(str(exc)) from None
     if args.json != "-":
         print(format_summary(summary, cert))
+        if network:
+            print(format_injected(summary))
         print(f"  integrator: {trace.stats['steps']} steps ({trace.stats['rejected']} rejected), "
               f"simulation {trace.wall_time:.3f} s")
         wrote = wrote([args.json, args.trace, args.rrd])
