@@ -31,6 +31,10 @@ performance.recovered_s (s_i raised until |xi_i| = 0.9), outside the paper.
 
 The same core runs under the virtual clock, the scaled wall clock, in one
 process or many.
+
+This module is longer than 400 lines: the two cores and the protocol steps
+they share with the reference (eq:sample_hold to the sequence-aware
+eq:s_reset) are kept in one place, so each equation has one implementation.
 """
 
 from __future__ import annotations

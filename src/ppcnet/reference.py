@@ -1,27 +1,37 @@
-"""The exact reference simulator: the hybrid solution of the whole network
-under the paper's idealised network (instantaneous, lossless delivery).
+"""The exact reference simulator: the hybrid solution of the whole network,
+under the paper's idealised network (instantaneous, lossless delivery) or,
+with a LatencyModel, over that network.
 
 Between communication events each follower flows independently on its held
 inputs (eq:sample_hold), so the network is advanced as a conservative
 discrete-event simulation: every follower whose next trigger is unknown
 takes adaptive steps (flow.py) until it finds one or passes the earliest
-known event, so that the earliest event of the network, t_l, is certain. At t_l the set S_l of
-nodes triggering there (within ``SIMULTANEOUS`` seconds) updates together
-(eq:sample_reset); every receiver computes ehat_i before and after applying
-all of S_l's samples, resets s_i (eq:s_reset) and restarts its flow exactly
-at t_l. The t = 0 broadcast of every node initialises the samples and is
-not counted as a transmission.
+known event (a trigger, or a pending delivery), so that the earliest event
+of the network, t_l, is certain. At t_l the set S_l of nodes triggering
+there (within ``SIMULTANEOUS`` seconds) broadcasts, each against its own
+last broadcast; every sample goes to each out-neighbour, to be applied at
+its release instant (transport.latency: the injected delay, a pure draw of
+(seed, sender, receiver, seq), in order per edge) or lost. Every delivery
+due at t_l is applied there: a receiver aggregates all of them in one
+update (eq:sample_reset), computing ehat_i before and after on the samples
+it holds, resets s_i (eq:s_reset, sequence-aware: by m Delta_i when a
+sender advanced m sequence numbers) and restarts its flow exactly at t_l.
+With no network (or a zero link model) every delivery is due at once and
+this is the paper's network exactly. The t = 0 broadcast of every node
+initialises the samples of all nodes and is not counted as a transmission.
 
 The event scheduler is this module's own (the fast path, written for whole
 networks at once): it does not use the node cores of node.py, whose drivers
 schedule one node at a time. The protocol steps it takes are node.py's, the
 same functions FollowerCore calls: the held input r_i (held_input), one
 adaptive step with its trigger search (search_step), the sample at a trigger
-(trigger_sample) and the aggregate update with eq:s_reset and the restart
-of the flow (apply_samples); with the single-follower integrator (flow.py)
-they are the whole protocol, so the cores and this scheduler check each
-other's scheduling. A broken barrier, which thm:main excludes here, raises
-flow.BarrierError instead of being recovered as in the cores.
+(trigger_sample), the sequence steps m (sequence_steps) and the aggregate
+update with eq:s_reset and the restart of the flow (apply_samples); with the
+single-follower integrator (flow.py) they are the whole protocol, so the
+cores and this scheduler check each other's scheduling (they agree to the
+last bit: tests/crosscheck/test_virtual_events.py, test_network_reference.py).
+A broken barrier, which thm:main excludes here, raises flow.BarrierError
+instead of being recovered as in the cores.
 """
 
 from __future__ import annotations
