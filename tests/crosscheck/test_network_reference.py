@@ -16,8 +16,15 @@ from collections import defaultdict
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from ppcnet.certificate import certify
 from ppcnet.cli import main
+from ppcnet.keys import Keys
+from ppcnet.monitor import Monitor
+from ppcnet.runtime.agent import build_agents
+from ppcnet.runtime.virtual import run_virtual
 from ppcnet.reference import SIMULTANEOUS, simulate
 from ppcnet.scenario import load
 from ppcnet.trace import _held_ehat, dense_states, sample_reference
@@ -34,6 +41,15 @@ LINKS = {"delay": LinkModel(0.01), "jitter": LinkModel(0.01, 0.005),
 @pytest.fixture(scope="module")
 def scenarios():
     return {name: load(CONFIGS / f"{name}.yaml", ov) for name, ov in SCENARIOS.items()}
+
+
+def virtual_with(sc, lm):
+    """A virtual run of ``sc`` over the LatencyModel ``lm`` (per-edge models
+    too): (agents, monitor)."""
+    agents = build_agents(sc, lm, 0.01, lookahead=0.02, telemetry_wake_every=0)
+    monitor = Monitor(sc, certify(sc), 0.01)
+    run_virtual(agents, Keys("test"), monitor)
+    return agents, monitor
 
 
 def compare(sc, ref, agents, monitor):
@@ -80,15 +96,7 @@ def test_per_edge_delays_too(scenarios):
     lm = LatencyModel(LinkModel(), {(0, 1): LinkModel(0.02), (1, 3): LinkModel(0.02, 0.0, 0.1)},
                       seed=4)
     ref = simulate(sc, latency=lm)
-    import ppcnet.runtime.agent as agent
-    agents = agent.build_agents(sc, lm, 0.01, lookahead=0.02, telemetry_wake_every=0)
-    from ppcnet.certificate import certify
-    from ppcnet.keys import Keys
-    from ppcnet.monitor import Monitor
-    from ppcnet.runtime.virtual import run_virtual
-    monitor = Monitor(sc, certify(sc), 0.01)
-    run_virtual(agents, Keys("test"), monitor)
-    compare(sc, ref, agents, monitor)
+    compare(sc, ref, *virtual_with(sc, lm))
     delays = {(d.sender, d.receiver) for d in ref.deliveries if d.release is not None
               and d.release > d.t_sent}
     assert delays == {(0, 1), (1, 3)}
@@ -209,3 +217,14 @@ def test_sample_reference_takes_ehat_from_the_samples_each_receiver_held(paper, 
     naive = g.h[:, None] * ideal.z - g.A @ ideal.zhat - g.b[:, None] * ideal.zhat0[None, :]
     held = _held_ehat(paper_trace, ideal.t, ideal.z)
     assert np.max(np.abs(naive - held)) < 1e-12
+
+
+@settings(max_examples=12, deadline=None, derandomize=True)
+@given(delay=st.floats(0.0, 0.03), jitter=st.floats(0.0, 0.03), loss=st.floats(0.0, 0.3),
+       seed=st.integers(0, 2**40), edge=st.sampled_from([None, (0, 2), (2, 6)]))
+def test_any_link_model_gives_the_same_broadcasts_in_both(delay, jitter, loss, seed, edge):
+    sc = load(CONFIGS / "paper.yaml", ["horizon=3"])
+    edges = {} if edge is None else {edge: LinkModel(0.04, 0.01)}
+    lm = LatencyModel(LinkModel(delay, jitter, loss), edges, seed=seed)
+    ref = simulate(sc, latency=lm)
+    compare(sc, ref, *virtual_with(sc, lm))
