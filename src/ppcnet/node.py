@@ -402,10 +402,11 @@ def sequence_steps(held_seq: dict[int, int | None], newest: dict[int, int]) -> i
     """m of the sequence-aware eq:s_reset: the largest number of sequence
     numbers any sender advanced, newest[q] - held_seq[q], at least 1 (a
     sender whose held sequence number is not known counts 1) and at most
-    MAX_SEQUENCE_STEPS. Samples of one sender differ by exactly its
-    threshold c_q (eq:trigger_rule), so m steps move ehat_i by at most
-    m Delta_i (eq:Delta), and s_i^+ = s_i^- + m Delta_i keeps
-    eq:sampled_local. In the ideal network every sample arrives, one at a
+    MAX_SEQUENCE_STEPS. Consecutive samples of one sender differ by its
+    threshold c_q (eq:trigger_rule), so k steps of q move zhat_q by at most
+    k c_q and ehat_i by at most m Delta_i (eq:Delta): on an adverse update
+    |ehat_i^+| <= |ehat_i^-| + m Delta_i < rho_i + s_i^- + m Delta_i, so
+    s_i^+ = s_i^- + m Delta_i keeps eq:sampled_local. In the ideal network every sample arrives, one at a
     time per sender: m = 1, the paper's eq:s_reset."""
     m = 1
     for q, seq in newest.items():

@@ -3,13 +3,13 @@
 Still sans-IO: an ``Agent`` is handed payloads with their reception time and
 woken at instants it asks for; it returns what to publish. It decodes and
 validates broadcasts (malformed, forged, replayed or implausible ones are
-counted by reason and dropped), holds received samples for the injected delay
-(a pure draw of (seed, sender, receiver, seq), transport/latency.py) and
-applies them to the core in order per edge, as a reliable ordered transport
-delivers: a sample is released at max(arrival + delay, the release of the
-previous sample from the same sender), and released samples are applied in
-time order, and emits telemetry on its simulated grid and
-a reception record per applied sample. A sample that breaks the barrier
+counted by reason and dropped) and holds received samples for the injected
+delay (a pure draw of (seed, sender, receiver, seq), transport/latency.py),
+in order per edge as a reliable ordered transport delivers: a sample is
+released at max(arrival + delay, the release of the previous sample from the
+same sender). It applies released samples to the core in time order, and
+emits telemetry on its simulated grid and a reception record per applied
+sample. A sample that breaks the barrier
 is applied too: the core records the fault and recovers (node.py), and the
 driver hands ``faults()`` to the monitor at the end.
 """
