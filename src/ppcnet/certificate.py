@@ -4,7 +4,8 @@ z_low, z_high, D (eq:interval_invariance), ebar_i = h_i D (eq:ehat_bound),
 d0_i, the largest admissible dbar_i of eq:d_condition, beta_i
 (eq:beta_proof), vbar_i (eq:velocity_bound), tau_q (eq:follower_dwell,
 eq:leader_dwell), sbar_i (eq:sbar), sigma_min(W) and the leader-following
-bound eq:leader_result.
+bound eq:leader_result. ``certify(sc, network=NetworkBudget(...))`` adds the
+network-aware constants of docs/network.md (network_certificate.py).
 """
 
 from __future__ import annotations
@@ -66,6 +67,9 @@ class Certificate:
     leader_bound_inf: float
     bounds_estimated: bool
     rate_estimated: bool
+    #: the network-aware constants (network_certificate.NetworkConstants), or
+    #: None: the ideal network, or a zero budget, whose constants are these
+    network: object = None
 
     @property
     def sbar(self) -> dict[int, float]:
@@ -78,6 +82,12 @@ class Certificate:
             return np.linalg.norm(rho + extra, axis=0) / self.sigma_min
 
     def to_dict(self) -> dict:
+        out = self._ideal_dict()
+        if self.network is not None:
+            out["network"] = self.network.to_dict()
+        return out
+
+    def _ideal_dict(self) -> dict:
         return {
             "scenario": self.scenario,
             "z_low": self.z_low, "z_high": self.z_high, "D": self.D,
@@ -125,12 +135,28 @@ def _dbar_sup(h, k, ebar, d0, rho0, rho_inf, decay, theta) -> float:
     return min(math.exp(lo), top)
 
 
-def certify(sc: Scenario) -> Certificate:
-    """The constants of thm:main for ``sc``. Extreme but valid numbers may
-    overflow some of them to inf (or leave nan): numpy's floating-point
-    warnings are silenced, the table shows what resulted."""
+def sbar_term(theta: float, tau: float) -> float:
+    """One term of eq:sbar, 1 / (1 - exp(-theta_i tau_q)); 1 for tau_q = inf
+    (no further broadcast), inf for tau_q = 0 (vbar_q overflows)."""
+    x = theta * tau
+    return 1.0 if math.isinf(x) else 1.0 / -math.expm1(-x) if x > 0 else math.inf
+
+
+def certify(sc: Scenario, network=None) -> Certificate:
+    """The constants of thm:main for ``sc``; with ``network`` (a
+    network_certificate.NetworkBudget) also the network-aware ones of
+    docs/network.md, in ``.network`` (None for a zero budget: its constants
+    are the ideal ones). Extreme but valid numbers may overflow some of them
+    to inf (or leave nan): numpy's floating-point warnings are silenced, the
+    table shows what resulted."""
     with np.errstate(all="ignore"):
-        return _certify(sc)
+        cert = _certify(sc)
+        if network is None or network.is_zero:
+            return cert
+        from dataclasses import replace
+
+        from .network_certificate import network_constants
+        return replace(cert, network=network_constants(sc, cert, network))
 
 
 def _certify(sc: Scenario) -> Certificate:
@@ -166,9 +192,7 @@ def _certify(sc: Scenario) -> Certificate:
         q_in = tuple(sorted(sc.graph.in_weights(fid)))
         terms = 0.0
         for q in q_in:
-            x = f.theta * taus[q]
-            # tau_q = 0 (vbar_q overflows) bounds nothing: sbar_i = inf
-            terms += 1.0 if math.isinf(x) else 1.0 / -math.expm1(-x) if x > 0 else math.inf
+            terms += sbar_term(f.theta, taus[q])   # tau_q = 0 bounds nothing: sbar_i = inf
         sbar = sc.delta[fid] * terms
         ebar, d0, sup, dbar, beta, vbar, tau = partial[fid]
         out.append(FollowerConstants(fid, float(h[fid]), sc.delta[fid], e0[fid], ebar, d0, sup,

@@ -57,7 +57,53 @@ def format_table(cert: Certificate) -> str:
               "",
               f"  eq:leader_result: ||z - 1 z_0|| <= {cert.leader_bound_0:.6g} at t = 0, "
               f"-> {cert.leader_bound_inf:.6g} as t -> inf"]
+    if cert.network is not None:
+        lines += ["", format_network(cert)]
     return "\n".join(lines)
+
+
+def format_network(cert: Certificate) -> str:
+    """The network-aware constants (cert.network, docs/network.md) beside the ideal ones."""
+    net = cert.network
+    b = net.budget
+    by_id = {f.id: f for f in cert.followers}
+    lines = [
+        f"network-aware certificate (docs/network.md): delay <= D = {b.delay:g} s, jitter "
+        f"J = {b.jitter:g} s, at most L = {b.losses} consecutive losses per edge",
+        f"  {'i':>3} {'Delta_i':>9} {'Delta_i^net':>11} {'sbar_i':>10} {'sbar_i^net':>10} "
+        f"{'P_i^inf,net':>11} {'ebar_i':>8} {'D_i max [s]':>11}",
+    ]
+    for n in net.followers:
+        f = by_id[n.id]
+        lines.append(f"  {n.id:>3} {f.delta:>9.4g} {n.delta_net:>11.4e} {f.sbar:>10.4e} "
+                     f"{n.sbar_net:>10.4e} {n.envelope_inf:>11.4e} {n.ebar:>8.4g} "
+                     f"{_margin(n.delay_max, b.jitter):>11}")
+    reset = ("here it resets as the paper's eq:s_reset does (L = 0 and J < tau_q of every "
+             "transmitter: one sample per sender per update)" if net.paper_reset_suffices else
+             "here the paper's eq:s_reset is not enough (L > 0, or J >= tau_q of some "
+             "transmitter, so one update may advance a sender by several samples)")
+    lines += [
+        "  (Delta_i^net = Delta_i + sum_q a_iq (L c_q + vbar_q D): eq:actual_local; sbar_i^net = "
+        "Delta_i sum_q (L + N_q), N_q = sum_r min(1, exp(-theta_i (r tau_q - J))): eq:s_result; "
+        "P_i^inf,net = rho_i^inf + Delta_i^net + sbar_i^net)",
+        "  eq:sampled_local, eq:d_condition, beta_i, vbar_i and tau_q do not depend on the network "
+        "(with the sequence-aware reset s_i += m Delta_i); " + reset,
+        f"  eq:leader_result (network-aware): ||z - 1 z_0|| <= {net.leader_bound_0:.6g} at t = 0, "
+        f"-> {net.leader_bound_inf:.6g} as t -> inf",
+        "  delay margin (for this J and L, the largest D with P_i^inf,net < ebar_i for every "
+        "follower; ebar_i = h_i D bounds every |e_i| anyway, eq:interval_invariance): "
+        f"{_margin(net.delay_margin, b.jitter)}"
+        + ("" if net.delay_margin is None else
+           f"; D = {b.delay:g} s is " + ("within it" if b.delay < net.delay_margin else
+                                         "NOT within it")),
+    ]
+    return "\n".join(lines)
+
+
+def _margin(d, jitter: float) -> str:
+    if d is None or not d >= jitter:
+        return "none" if d is None or d < jitter else "-"
+    return "unbounded" if math.isinf(d) else f"{d:.6g} s"
 
 
 

@@ -211,9 +211,18 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="check a scenario file; prints one OK line or the error")
     scenario_args(p)
 
-    p = sub.add_parser("certify", help="the theorem's constants for a scenario")
+    p = sub.add_parser("certify", help="the theorem's constants for a scenario (with "
+                       "--delay-bound: also the network-aware ones, docs/network.md)")
     scenario_args(p)
     json_arg(p, "write the constants as JSON ('-' for stdout)")
+    nonneg = lambda flag: _number(flag, ">= 0", lambda x: x >= 0)  # noqa: E731
+    p.add_argument("--delay-bound", type=nonneg("--delay-bound"), default=None, metavar="D",
+                   help="every sample reaches its receivers within D simulated seconds "
+                   "(default: 0, the ideal network)")
+    p.add_argument("--jitter", type=nonneg("--jitter"), default=None, metavar="J",
+                   help="... within a window [d_min, d_min + J] inside [0, D] (default: 0)")
+    p.add_argument("--max-losses", type=_count("--max-losses"), default=None, metavar="L",
+                   help="at most L consecutive samples lost per edge (default: 0)")
 
     p = sub.add_parser("simulate", help="exact reference simulation (instantaneous, lossless network)")
     scenario_args(p)
@@ -320,6 +329,19 @@ def injected(args, sc):
         if (q, i) not in edges:
             raise UsageError(f"ppcnet: --edge-latency {q}-{i}: no such edge in {args.scenario}")
     return Injected.of(args.latency, edge_links, args.seed)
+
+
+def network_budget(args):
+    """certify's --delay-bound, --jitter and --max-losses as a NetworkBudget
+    (None if none is given)."""
+    from ..network_certificate import NetworkBudget
+    d, j, n = args.delay_bound, args.jitter, args.max_losses
+    if d is None and j is None and n is None:
+        return None
+    d, j = d or 0.0, j or 0.0
+    if j > d:
+        raise UsageError(f"ppcnet: --jitter must be <= --delay-bound (got {j:g} > {d:g})")
+    return NetworkBudget(d, j, n or 0)
 
 
 def zenoh(args):

@@ -200,7 +200,9 @@ def cmd_certify(args) -> int:
     from ..certificate import certify
     from ..report import format_table, json_text, wrote
     from ..scenario import load
-    cert = certify(load(args.scenario, args.overrides))
+    from .args import network_budget
+    budget = network_budget(args)
+    cert = certify(load(args.scenario, args.overrides), network=budget)
     if args.json:
         _write(args.json, json_text(cert.to_dict()))
     if args.json != "-":
