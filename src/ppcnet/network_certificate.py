@@ -68,13 +68,20 @@ def bunching_sum(theta: float, tau: float, jitter: float) -> float:
     """N = sum_{r>=0} min(1, exp(-theta (r tau - J))): the correction bound
     of one in-neighbour under jitter J (docs/network.md, step 3); J = 0 gives
     the term of eq:sbar exactly, and N <= exp(theta J) / (1 - exp(-theta tau))."""
+    ideal = sbar_term(theta, tau)
     if jitter == 0 or math.isinf(tau):
-        return sbar_term(theta, tau)
+        return ideal
     x = theta * tau
     if not x > 0:
         return math.inf
-    n = math.floor(jitter / tau)          # r = 0..n: r tau <= J, the term is capped at 1
-    return (n + 1) + math.exp(theta * jitter - (n + 1) * x) / -math.expm1(-x)
+    # r = 0..n: r tau <= J, those terms are capped at 1. The sum
+    #   (n + 1) + exp(theta J) exp(-(n + 1) x) / (1 - exp(-x))
+    # is written as the ideal term plus what the jitter adds, n + (e^y - 1)/(e^x - 1),
+    # y = theta (J - n tau) in [0, x): exact at J = 0, and monotone in J under rounding
+    n = math.floor(jitter / tau)
+    y = theta * (jitter - n * tau)
+    added = math.exp(y - x) if x > 700 else math.expm1(y) / math.expm1(x)
+    return ideal + (n + added)
 
 
 def correction_term(theta: float, tau: float, budget: NetworkBudget) -> float:
