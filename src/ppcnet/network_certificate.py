@@ -78,7 +78,10 @@ def bunching_sum(theta: float, tau: float, jitter: float) -> float:
     #   (n + 1) + exp(theta J) exp(-(n + 1) x) / (1 - exp(-x))
     # is written as the ideal term plus what the jitter adds, n + (e^y - 1)/(e^x - 1),
     # y = theta (J - n tau) in [0, x): exact at J = 0, and monotone in J under rounding
-    n = math.floor(jitter / tau)
+    ratio = jitter / tau
+    if not math.isfinite(ratio):
+        return math.inf
+    n = math.floor(ratio)
     y = theta * (jitter - n * tau)
     added = math.exp(y - x) if x > 700 else math.expm1(y) / math.expm1(x)
     return ideal + (n + added)
