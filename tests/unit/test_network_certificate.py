@@ -105,6 +105,15 @@ def test_the_bunching_sum_grows_with_jitter_and_stays_below_the_simple_factor(th
         assert n_hi <= 1 / -math.expm1(-theta * (tau - hi)) * (1 + 1e-12)
 
 
+def test_large_theta_keeps_the_bunching_sum_bounded():
+    # rem:theta under jitter: N -> floor(J / tau) + 1 as theta -> inf, where the simple
+    # factor exp(theta J) / (1 - exp(-theta tau)) grows without bound
+    for theta in (1e3, 1e4, 1e6):
+        assert bunching_sum(theta, 0.02, 0.05) == pytest.approx(3.0, abs=1e-4)
+        assert bunching_sum(theta, 0.02, 0.05) >= 3.0
+    assert math.exp(1e3 * 0.05) / -math.expm1(-1e3 * 0.02) > 1e21
+
+
 # -- one follower by hand ---------------------------------------------------------------------
 
 def test_follower_one_of_the_paper_by_hand(paper):
