@@ -220,7 +220,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="every sample reaches its receivers within D simulated seconds "
                    "(default: 0, the ideal network)")
     p.add_argument("--jitter", type=nonneg("--jitter"), default=None, metavar="J",
-                   help="... within a window [d_min, d_min + J] inside [0, D] (default: 0)")
+                   help="the delays of one edge lie in a window [d_min, d_min + J] inside [0, D] "
+                   "(default: 0)")
     p.add_argument("--max-losses", type=_count("--max-losses"), default=None, metavar="L",
                    help="at most L consecutive samples lost per edge (default: 0)")
 
