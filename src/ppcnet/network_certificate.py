@@ -104,6 +104,7 @@ class NetworkFollower:
     envelope_inf: float       # rho_i^inf + Delta_i^net + sbar_i^net
     ebar: float               # h_i D_z (eq:ehat_bound), what every |e_i| obeys anyway
     delay_max: float          # the largest D keeping envelope_inf < ebar (J, L as given)
+    paper_reset_suffices: bool = False   # L = 0 and J < tau_q for q in Q_i: m = 1 at i
 
 
 @dataclass(frozen=True)
@@ -128,7 +129,8 @@ class NetworkConstants:
             "followers": {str(f.id): {"Delta_net": num(f.delta_net), "sbar_net": num(f.sbar_net),
                                       "terms": [num(t) for t in f.terms],
                                       "envelope_inf": num(f.envelope_inf), "ebar": f.ebar,
-                                      "delay_max": num(f.delay_max)}
+                                      "delay_max": num(f.delay_max),
+                                      "paper_reset_suffices": f.paper_reset_suffices}
                           for f in self.followers},
             "leader_bound": {"t0": num(self.leader_bound_0), "t_inf": num(self.leader_bound_inf)},
             "delay_margin": num(self.delay_margin),
@@ -179,14 +181,15 @@ def _constants(sc: Scenario, cert: Certificate, budget: NetworkBudget) -> Networ
             delay_max = (f.ebar - base) / slope
         else:
             delay_max = math.inf if base < f.ebar else -math.inf
-        out.append(NetworkFollower(f.id, delta_net, sbar_net, terms, envelope, f.ebar, delay_max))
+        suffices = L == 0 and all(budget.jitter < tau[q] for q in f.in_neighbours)
+        out.append(NetworkFollower(f.id, delta_net, sbar_net, terms, envelope, f.ebar, delay_max,
+                                   suffices))
 
     extra = np.array([n.delta_net + n.sbar_net for n in out])
     rho0 = np.array([sc.follower[i].rho0 for i in sc.graph.ids])
     rinf = np.array([sc.follower[i].rho_inf for i in sc.graph.ids])
     margin = min(n.delay_max for n in out)
-    transmitters = {q for f in cert.followers for q in f.in_neighbours}
-    suffices = L == 0 and all(budget.jitter < tau[q] for q in transmitters)
+    suffices = all(n.paper_reset_suffices for n in out)
     return NetworkConstants(budget, tuple(out),
                             float(np.linalg.norm(rho0 + extra) / cert.sigma_min),
                             float(np.linalg.norm(rinf + extra) / cert.sigma_min),

@@ -71,17 +71,19 @@ def format_network(cert: Certificate) -> str:
         f"network-aware certificate (docs/network.md): delay <= D = {b.delay:g} s, jitter "
         f"J = {b.jitter:g} s, at most L = {b.losses} consecutive losses per edge",
         f"  {'i':>3} {'Delta_i':>9} {'Delta_i^net':>11} {'sbar_i':>10} {'sbar_i^net':>10} "
-        f"{'P_i^inf,net':>11} {'ebar_i':>8} {'D_i max [s]':>11}",
+        f"{'P_i^inf,net':>11} {'ebar_i':>8} {'D_i max [s]':>11} {'reset':>6}",
     ]
     for n in net.followers:
         f = by_id[n.id]
         lines.append(f"  {n.id:>3} {f.delta:>9.4g} {n.delta_net:>11.4e} {f.sbar:>10.4e} "
                      f"{n.sbar_net:>10.4e} {n.envelope_inf:>11.4e} {n.ebar:>8.4g} "
-                     f"{_margin(n.delay_max, b.jitter):>11}")
+                     f"{_margin(n.delay_max, b.jitter):>11} "
+                     f"{'paper' if n.paper_reset_suffices else 'seq':>6}")
     reset = ("here it resets as the paper's eq:s_reset does (L = 0 and J < tau_q of every "
              "transmitter: one sample per sender per update)" if net.paper_reset_suffices else
-             "here the paper's eq:s_reset is not enough (L > 0, or J >= tau_q of some "
-             "transmitter, so one update may advance a sender by several samples)")
+             "reset 'paper': at this follower it resets as eq:s_reset does (L = 0, J < tau_q of "
+             "its in-neighbours); 'seq': one update may advance a sender by several samples, "
+             "and the bounds need the sequence-aware reset")
     lines += [
         "  (Delta_i^net = Delta_i + sum_q a_iq (L c_q + vbar_q D): eq:actual_local; sbar_i^net = "
         "Delta_i sum_q (L + N_q), N_q = sum_r min(1, exp(-theta_i (r tau_q - J))): eq:s_result; "

@@ -53,7 +53,7 @@ def test_a_budget_prints_the_network_aware_constants_and_the_delay_margin(capsys
         assert float(row[2]) == pytest.approx(n.delta_net, rel=1e-4)
         assert float(row[4]) == pytest.approx(n.sbar_net, rel=1e-4)
         assert float(row[3]) == pytest.approx(f.sbar, rel=1e-4)
-    assert rows[1][-2:] == ["7.70784", "s"] and rows[3][-1] == "none"
+    assert rows[1][-3:] == ["7.70784", "s", "paper"] and rows[3][-2:] == ["none", "seq"]
     assert any(line.startswith("  delay margin (for this J and L") and line.endswith(": none")
                for line in extra)
     assert any("eq:leader_result (network-aware)" in line for line in extra)

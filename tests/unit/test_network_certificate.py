@@ -187,6 +187,13 @@ def test_the_paper_reset_suffices_only_without_losses_and_bunching():
     assert not net(0.0, 0.0, 1).paper_reset_suffices
 
 
+def test_the_paper_reset_suffices_per_follower(paper):
+    # followers 1 and 2 listen to the leader (tau_0 = 0.02 s), 3-6 to a follower (tau ~ 6e-8 s)
+    net = network_constants(paper, certify(paper), NetworkBudget(0.005, 0.002))
+    assert [f.paper_reset_suffices for f in net.followers] == [True, True] + [False] * 4
+    assert not net.paper_reset_suffices
+
+
 @pytest.mark.parametrize("args, text", [
     ((-1.0,), "delay must be a finite number >= 0"), ((math.nan,), "delay must be"),
     ((math.inf,), "delay must be"), ((0.1, -0.1), "jitter must be a finite"),
