@@ -5,7 +5,8 @@ within a delay window [d_min, d_min + J] inside [0, D]; samples of one
 sender are applied in order; at most L consecutive samples of a sender are
 lost on an edge. The receiver resets s_i += m Delta_i at an adverse update,
 m the largest number of sequence steps any in-neighbour advanced in it (the
-sequence-aware eq:s_reset; m = 1 in the ideal network).
+sequence-aware eq:s_reset; m = 1 in the ideal network). D, J and L may differ
+per edge (NetworkBudget.edges): each term below then takes its edge's values.
 
 What changes (docs/network.md, steps 1-5):
 
@@ -38,7 +39,7 @@ from .scenario import Scenario
 
 
 @dataclass(frozen=True)
-class NetworkBudget:
+class EdgeBudget:
     """delay D >= jitter J >= 0 (simulated seconds), losses L: an integer >= 0."""
     delay: float
     jitter: float = 0.0
@@ -64,6 +65,40 @@ class NetworkBudget:
         return {"delay_bound": self.delay, "jitter": self.jitter, "max_losses": self.losses}
 
 
+@dataclass(frozen=True)
+class NetworkBudget(EdgeBudget):
+    """The budget of every edge (delay, jitter, losses), but for the edges
+    (from, to) given in ``edges`` ({(q, i): EdgeBudget}, kept as sorted pairs)."""
+    edges: tuple = ()
+
+    def __post_init__(self):
+        super().__post_init__()
+        items = self.edges.items() if isinstance(self.edges, dict) else self.edges
+        pairs = []
+        for (q, i), e in items:
+            if not isinstance(e, EdgeBudget):
+                e = EdgeBudget(*e)
+            pairs.append(((int(q), int(i)), EdgeBudget(e.delay, e.jitter, e.losses)))
+        object.__setattr__(self, "edges", tuple(sorted(pairs)))
+
+    def on(self, q: int, i: int) -> EdgeBudget:
+        """The budget of edge q -> i."""
+        for edge, e in self.edges:
+            if edge == (q, i):
+                return e
+        return self
+
+    @property
+    def is_zero(self) -> bool:
+        return super().is_zero and all(e.is_zero for _, e in self.edges)
+
+    def to_dict(self) -> dict:
+        out = super().to_dict()
+        if self.edges:
+            out["edges"] = {f"{q}-{i}": e.to_dict() for (q, i), e in self.edges}
+        return out
+
+
 def bunching_sum(theta: float, tau: float, jitter: float) -> float:
     """N = sum_{r>=0} min(1, exp(-theta (r tau - J))): the correction bound
     of one in-neighbour under jitter J (docs/network.md, step 3); J = 0 gives
@@ -87,7 +122,7 @@ def bunching_sum(theta: float, tau: float, jitter: float) -> float:
     return ideal + (n + added)
 
 
-def correction_term(theta: float, tau: float, budget: NetworkBudget) -> float:
+def correction_term(theta: float, tau: float, budget: EdgeBudget) -> float:
     """L + N(theta, tau, J); 1 for tau = inf (no broadcast after t = 0)."""
     if math.isinf(tau):
         return 1.0
@@ -148,7 +183,6 @@ def network_constants(sc: Scenario, cert: Certificate, budget: NetworkBudget) ->
 
 
 def _constants(sc: Scenario, cert: Certificate, budget: NetworkBudget) -> NetworkConstants:
-    D, L = budget.delay, budget.losses
     by_id = {f.id: f for f in cert.followers}
     tau = {LEADER: cert.tau0, **{i: f.tau for i, f in by_id.items()}}
     vbar = {LEADER: cert.vbar0, **{i: f.vbar for i, f in by_id.items()}}
@@ -157,20 +191,25 @@ def _constants(sc: Scenario, cert: Certificate, budget: NetworkBudget) -> Networ
     for f in cert.followers:
         spec = sc.follower[f.id]
         w = sc.graph.in_weights(f.id)
-        extra = 0.0       # sum_q a_iq (L c_q + vbar_q D): step 2
-        slope = 0.0       # d Delta_i^net / d D
-        lost = 0.0        # L sum_q a_iq c_q
+        edge = {q: budget.on(q, f.id) for q in f.in_neighbours}
+        lost = 0.0        # sum_q a_iq L c_q: step 2
+        delayed = 0.0     # sum_q a_iq vbar_q D
+        slope = 0.0       # sum_q a_iq vbar_q: d Delta_i^net / d D for one D on every in-edge
         for q in f.in_neighbours:
-            if L:
-                lost += w[q] * L * c[q]
+            e = edge[q]
+            if e.losses:
+                lost += w[q] * e.losses * c[q]
             if vbar[q] > 0:
                 slope += w[q] * vbar[q]
-        if L:
+                if e.delay > 0:
+                    delayed += w[q] * vbar[q] * e.delay
+        extra = 0.0
+        if lost:
             extra += lost
-        if D > 0:
-            extra += slope * D
+        if delayed:
+            extra += delayed
         delta_net = f.delta + extra
-        terms = tuple(correction_term(spec.theta, tau[q], budget) for q in f.in_neighbours)
+        terms = tuple(correction_term(spec.theta, tau[q], edge[q]) for q in f.in_neighbours)
         total = 0.0
         for t in terms:
             total += t
@@ -181,7 +220,7 @@ def _constants(sc: Scenario, cert: Certificate, budget: NetworkBudget) -> Networ
             delay_max = (f.ebar - base) / slope
         else:
             delay_max = math.inf if base < f.ebar else -math.inf
-        suffices = L == 0 and all(budget.jitter < tau[q] for q in f.in_neighbours)
+        suffices = all(edge[q].losses == 0 and edge[q].jitter < tau[q] for q in f.in_neighbours)
         out.append(NetworkFollower(f.id, delta_net, sbar_net, terms, envelope, f.ebar, delay_max,
                                    suffices))
 
@@ -189,8 +228,9 @@ def _constants(sc: Scenario, cert: Certificate, budget: NetworkBudget) -> Networ
     rho0 = np.array([sc.follower[i].rho0 for i in sc.graph.ids])
     rinf = np.array([sc.follower[i].rho_inf for i in sc.graph.ids])
     margin = min(n.delay_max for n in out)
+    jitter = max([budget.jitter, *(e.jitter for _, e in budget.edges)])
     suffices = all(n.paper_reset_suffices for n in out)
     return NetworkConstants(budget, tuple(out),
                             float(np.linalg.norm(rho0 + extra) / cert.sigma_min),
                             float(np.linalg.norm(rinf + extra) / cert.sigma_min),
-                            None if not margin >= budget.jitter else margin, suffices)
+                            None if not margin >= jitter else margin, suffices)

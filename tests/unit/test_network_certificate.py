@@ -17,8 +17,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from ppcnet.certificate import certify
-from ppcnet.network_certificate import (NetworkBudget, bunching_sum, correction_term,
-                                        network_constants)
+from ppcnet.network_certificate import (EdgeBudget, NetworkBudget, bunching_sum,
+                                        correction_term, network_constants)
 from ppcnet.performance import s_reset
 from ppcnet.scenario import from_dict, load
 from tests.conftest import CONFIGS
@@ -150,6 +150,47 @@ def test_a_silent_transmitter_counts_once_whatever_the_budget():
     f1 = cert.network.followers[0]
     assert f1.sbar_net == pytest.approx(sc.delta[1])
     assert f1.delta_net == pytest.approx(sc.delta[1] + 5 * 0.01)    # vbar_0 = 0: no v D term
+
+
+# -- per-edge budgets ------------------------------------------------------------------------
+
+def test_a_budget_on_one_edge_moves_only_its_receiver(paper):
+    cert = certify(paper)
+    budget = NetworkBudget(0.0, edges={(0, 1): EdgeBudget(0.02, 0.002, 1)})
+    assert not budget.is_zero and budget.on(0, 1) == EdgeBudget(0.02, 0.002, 1)
+    assert budget.on(0, 2) is budget
+    net = network_constants(paper, cert, budget)
+    one, *rest = net.followers
+    # Delta_1^net = 0.01 + 1 * (1 * 0.01 + 0.5 * 0.02) = 0.03; N = 5.6078981 (J = 2 ms), + L = 1
+    assert one.delta_net == pytest.approx(0.03, abs=1e-15)
+    assert one.terms == (pytest.approx(6.6078981, abs=1e-7),)
+    assert not one.paper_reset_suffices                     # a loss on 0-1
+    for f, n in zip(cert.followers[1:], rest):               # every other follower: ideal, exactly
+        assert (n.delta_net, n.sbar_net, n.paper_reset_suffices) == (f.delta, f.sbar, True)
+    assert certify(paper, network=budget).to_dict()["network"]["edges"] == {
+        "0-1": {"delay_bound": 0.02, "jitter": 0.002, "max_losses": 1}}
+    assert "edges" not in certify(paper, network=NetworkBudget(0.02)).to_dict()["network"]
+
+
+@pytest.mark.parametrize("name", ["paper.yaml", "hetero.yaml", "cycle.yaml"])
+def test_the_same_budget_on_every_edge_is_the_global_budget(name):
+    sc = load(CONFIGS / name)
+    cert = certify(sc)
+    glob = network_constants(sc, cert, NetworkBudget(0.01, 0.004, 2))
+    each = network_constants(sc, cert, NetworkBudget(0.0, edges={
+        (q, i): (0.01, 0.004, 2) for q, i, _ in sc.graph.edges}))
+    for g, e in zip(glob.followers, each.followers):
+        assert e.delta_net == pytest.approx(g.delta_net, rel=1e-14)
+        assert e.sbar_net == g.sbar_net and e.terms == g.terms
+        assert e.delay_max == pytest.approx(g.delay_max, rel=1e-12, abs=1e-12)
+    assert each.leader_bound_inf == pytest.approx(glob.leader_bound_inf, rel=1e-14)
+
+
+def test_a_bad_edge_budget_is_refused():
+    with pytest.raises(ValueError, match="jitter must be <= delay"):
+        NetworkBudget(0.1, edges={(0, 1): (0.01, 0.02, 0)})
+    with pytest.raises(ValueError, match="losses must be an integer"):
+        NetworkBudget(0.1, edges={(0, 1): (0.01, 0.0, -1)})
 
 
 # -- the delay margin is the boundary -----------------------------------------------------------
