@@ -69,7 +69,9 @@ def format_network(cert: Certificate) -> str:
     by_id = {f.id: f for f in cert.followers}
     lines = [
         f"network-aware certificate (docs/network.md): delay <= D = {b.delay:g} s, jitter "
-        f"J = {b.jitter:g} s, at most L = {b.losses} consecutive losses per edge",
+        f"J = {b.jitter:g} s, at most L = {b.losses} consecutive losses per edge"
+        + ("".join(f"; {q}-{i}: D = {e.delay:g} s, J = {e.jitter:g} s, L = {e.losses}"
+                   for (q, i), e in b.edges)),
         f"  {'i':>3} {'Delta_i':>9} {'Delta_i^net':>11} {'sbar_i':>10} {'sbar_i^net':>10} "
         f"{'P_i^inf,net':>11} {'ebar_i':>8} {'D_i max [s]':>11} {'reset':>6}",
     ]

@@ -109,3 +109,15 @@ def test_any_budget_ends_in_a_table_or_one_line(capsys, flags):
         assert err == "" and json.loads(out)["scenario"] == "paper"
     else:
         assert code == 2 and out == "" and err.count("\n") == 1 and err.startswith("ppcnet")
+
+
+def test_per_edge_budgets_are_named_in_the_table(paper):
+    from ppcnet.network_certificate import EdgeBudget
+    from ppcnet.report import format_table
+    cert = certify(paper, network=NetworkBudget(0.005, 0.002, 0,
+                                                edges={(0, 1): EdgeBudget(0.02, 0.01, 1)}))
+    head = [line for line in format_table(cert).splitlines()
+            if line.startswith("network-aware certificate")]
+    assert head == ["network-aware certificate (docs/network.md): delay <= D = 0.005 s, jitter "
+                    "J = 0.002 s, at most L = 0 consecutive losses per edge; 0-1: D = 0.02 s, "
+                    "J = 0.01 s, L = 1"]
