@@ -1,0 +1,117 @@
+"""The network a run really had, measured from its receptions, and the
+samples that fell outside a declared budget (issue 9, the network-aware
+verdict; the budget's meaning is network_certificate.NetworkBudget's).
+
+A reception is ``(sender, receiver, seq, t_sent, t_applied)`` on the
+simulated clock: the sender's broadcast instant and the instant the
+receiver applied the sample (for an emulation, the monitor's reception
+records; for the reference with a network, trace.Delivery with a release).
+The t = 0 samples (seq 0), known to every node as in the paper, are not
+part of the budget and are left out.
+
+Per edge (from, to):
+
+- delay: t_applied - t_sent, its smallest and largest value; the jitter is
+  their difference;
+- losses: the longest run of consecutive sequence numbers missing between
+  two samples the receiver applied. Samples after the last one applied
+  are not counted (they may still be in flight at the horizon).
+
+Pure: no I/O.
+"""
+
+from __future__ import annotations
+
+import bisect
+from collections import defaultdict
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+from .network_certificate import EdgeBudget, NetworkBudget
+
+Reception = tuple[int, int, int, float, float]     # sender, receiver, seq, t_sent, t_applied
+
+#: delays are differences of simulated instants: a sample within this many
+#: seconds of a budget's edge is inside it (the measured jitter max - min,
+#: added back to min, can miss max by an ulp)
+ROUNDING = 1e-12
+
+
+@dataclass(frozen=True)
+class EdgeMeasure:
+    received: int                  # samples applied after t = 0
+    delay_min: float
+    delay_max: float
+    losses_max_consecutive: int    # the longest run of missing sequence numbers
+    lost: int                      # sequence numbers missing between applied ones
+
+    @property
+    def jitter(self) -> float:
+        return self.delay_max - self.delay_min
+
+    def to_dict(self) -> dict:
+        return {"received": self.received, "delay_min": self.delay_min,
+                "delay_max": self.delay_max, "jitter": self.jitter,
+                "losses_max_consecutive": self.losses_max_consecutive, "lost": self.lost}
+
+
+def _by_edge(receptions: Iterable[Reception]) -> dict[tuple[int, int], list[tuple[int, float]]]:
+    edges: dict[tuple[int, int], list[tuple[int, float]]] = defaultdict(list)
+    for q, i, seq, t_sent, t_applied in receptions:
+        if seq > 0:
+            edges[q, i].append((seq, t_applied - t_sent))
+    return edges
+
+
+def measure(receptions: Iterable[Reception]) -> dict[tuple[int, int], EdgeMeasure]:
+    """The measured network per edge that carried a sample after t = 0."""
+    out = {}
+    for edge, rows in sorted(_by_edge(receptions).items()):
+        rows.sort()
+        delays = [d for _, d in rows]
+        seqs = sorted({s for s, _ in rows})
+        gaps = [b - a - 1 for a, b in zip([0, *seqs], seqs)]
+        out[edge] = EdgeMeasure(len(rows), min(delays), max(delays), max(gaps, default=0),
+                                sum(gaps))
+    return out
+
+
+def as_budget(measured: dict[tuple[int, int], EdgeMeasure]) -> NetworkBudget:
+    """The tightest budget the measured network satisfies: per edge its own
+    largest delay, jitter and loss run; globally (the edges that carried
+    nothing) zero."""
+    return NetworkBudget(0.0, 0.0, 0, edges={
+        e: EdgeBudget(m.delay_max, m.jitter, m.losses_max_consecutive) for e, m in measured.items()})
+
+
+def summary(measured: dict[tuple[int, int], EdgeMeasure], source: str = "measured") -> dict:
+    """The summary's ``network``: the largest delay, jitter and loss run over
+    all edges, and where they come from (``measured`` or ``budget``)."""
+    ms = measured.values()
+    return {"delay_max": max((m.delay_max for m in ms), default=0.0),
+            "jitter_max": max((m.jitter for m in ms), default=0.0),
+            "losses_max_consecutive": max((m.losses_max_consecutive for m in ms), default=0),
+            "source": source,
+            "edges": {f"{q}->{i}": m.to_dict() for (q, i), m in measured.items()}}
+
+
+def outside_budget(receptions: Iterable[Reception], budget: NetworkBudget) -> dict[str, int]:
+    """Samples that break ``budget``, per kind, counted as generously as the
+    budget allows: on each edge the delay window [d_min, d_min + J] inside
+    [0, D] is placed where it holds the most samples; ``delay`` counts the
+    samples outside every such window (beyond D, or beyond the jitter), and
+    ``losses`` the sequence numbers missing in runs longer than L (each
+    missing one of such a run counts)."""
+    delay_bad = loss_bad = 0
+    for (q, i), rows in _by_edge(receptions).items():
+        e = budget.on(q, i)
+        rows.sort()
+        delays = sorted(d for _, d in rows)
+        inside = [d for d in delays if -ROUNDING <= d <= e.delay + ROUNDING]
+        best = 0
+        for k, lo in enumerate(inside):            # the window starting at each sample
+            best = max(best, bisect.bisect_right(inside, lo + e.jitter + ROUNDING) - k)
+        delay_bad += len(delays) - best
+        seqs = sorted({s for s, _ in rows})
+        loss_bad += sum(g for g in (b - a - 1 for a, b in zip([0, *seqs], seqs)) if g > e.losses)
+    return {"delay": delay_bad, "losses": loss_bad}
