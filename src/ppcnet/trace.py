@@ -12,6 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from itertools import chain
+from typing import NamedTuple
 
 import numpy as np
 
@@ -33,7 +34,14 @@ class Broadcast:
 
 @dataclass(frozen=True, slots=True)
 class Update:
-    """Follower ``node`` applied the samples of ``senders`` at ``t`` (eq:s_reset)."""
+    """Follower ``node`` applied the samples of ``senders`` at ``t`` (eq:s_reset).
+
+    ``seqs``, where known, are the sequence numbers of the newest sample
+    applied from each sender (in the order of ``senders``; empty where the
+    driver does not know them, as in the monitor's records); ``m`` is the
+    largest number of sequence steps any sender advanced in this update
+    (1 in the ideal network; more after losses, or when jitter bunches
+    samples), and eq:s_reset raised s_i by m Delta_i if it was adverse."""
 
     t: float
     node: int
@@ -42,6 +50,8 @@ class Update:
     ehat_after: float
     s_before: float
     s_after: float
+    seqs: tuple[int, ...] = ()
+    m: int = 1
 
     @property
     def adverse(self) -> bool:
@@ -55,8 +65,22 @@ class Update:
         return is_adverse(self.ehat_before, self.ehat_after)
 
 
+class Delivery(NamedTuple):
+    """Sample ``seq`` of ``sender``, sent at ``t_sent``, reaches ``receiver``
+    at ``release`` (None: lost) in the reference with a network."""
+
+    sender: int
+    receiver: int
+    seq: int
+    t_sent: float
+    release: float | None
+
+
 @dataclass
 class Trace:
+    """``network``: the LatencyModel of a reference run with delivery (None:
+    the ideal network), whose samples are all in ``deliveries``."""
+
     scenario: Scenario
     mode: str
     broadcasts: list[Broadcast] = field(default_factory=list)
@@ -64,6 +88,8 @@ class Trace:
     steps: dict[int, list[Step]] = field(default_factory=dict)
     wall_time: float = 0.0
     stats: dict = field(default_factory=dict)
+    network: object = None
+    deliveries: list[Delivery] = field(default_factory=list)
 
 
 @dataclass
@@ -123,7 +149,32 @@ def sample_reference(trace: Trace, dt: float = 1e-3) -> Samples:
         kk = np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)
         s[k] = s_decay(su[kk], t - tu[kk], sc.follower[fid].theta)
     zhat = np.vstack([held[fid] for fid in sc.graph.ids])
-    return Samples(t, sc.leader.values(t), held[LEADER], z, zhat, s)
+    ehat = None if trace.network is None else _held_ehat(trace, t, z)
+    return Samples(t, sc.leader.values(t), held[LEADER], z, zhat, s, ehat)
+
+
+def _held_ehat(trace: Trace, t: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """ehat_i on the grid from the samples follower i held (a reference with
+    a network, where they lag the senders' own last broadcasts): r_i =
+    sum_q a_iq zhat_q^(i) replayed through its Update records (senders and
+    seqs), summed in the order of its in-weights, as the simulator did."""
+    sc = trace.scenario
+    value = {(b.node, b.seq): b.value for b in trace.broadcasts}
+    z_init = sc.initial_state()
+    ehat = np.empty_like(z)
+    for k, fid in enumerate(sc.graph.ids):
+        weights = sc.graph.in_weights(fid)
+        held = {q: z_init[q] for q in weights}
+        tu, ru = [0.0], [sum(w * held[q] for q, w in weights.items())]
+        for u in trace.updates:
+            if u.node == fid:
+                for q, seq in zip(u.senders, u.seqs):
+                    held[q] = value[q, seq]
+                tu.append(u.t)
+                ru.append(sum(w * held[q] for q, w in weights.items()))
+        r = np.array(ru)[np.clip(np.searchsorted(np.array(tu), t, "right") - 1, 0, None)]
+        ehat[k] = sum(weights.values()) * z[k] - r
+    return ehat
 
 
 def save_npz(path, trace: Trace, smp: Samples, sig: dict[str, np.ndarray]) -> None:
