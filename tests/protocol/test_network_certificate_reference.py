@@ -43,26 +43,14 @@ def _scenario(name):
 
 def _max_consecutive_losses(trace) -> int | None:
     """The longest run of consecutive sequence numbers of one sender that a
-    receiver never applied, from the trace's receptions (None if it has none)."""
-    recs = getattr(trace, "receptions", None)
-    if recs is None:
+    receiver never applied, from the trace's deliveries (None if it has none)."""
+    deliveries = getattr(trace, "deliveries", None)
+    if deliveries is None:
         return None
-    sent = {}
-    for b in trace.broadcasts:
-        sent.setdefault(b.node, []).append(b.seq)
-    applied = {}
-    for r in recs:
-        applied.setdefault((r.sender, r.receiver), set()).add(r.seq)
-    worst = 0
-    for (q, _receiver), seqs in applied.items():
-        run = 0
-        for k in sorted(sent.get(q, [])):
-            if k in seqs:
-                run = 0
-            else:
-                run += 1
-                worst = max(worst, run)
-    return worst
+    from ppcnet.network_measure import measure
+    measured = measure((d.sender, d.receiver, d.seq, d.t_sent, d.release)
+                       for d in deliveries if d.release is not None)
+    return max((m.losses_max_consecutive for m in measured.values()), default=0)
 
 
 def _check(sc, trace, budget):
