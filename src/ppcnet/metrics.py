@@ -74,8 +74,12 @@ def event_stats(sc: Scenario, broadcasts: list[Broadcast], updates: list[Update]
 
 
 def summarize(sc: Scenario, cert: Certificate, smp: Samples, broadcasts: list[Broadcast],
-              updates: list[Update], mode: str, wall_time: float) -> dict:
-    """The summary (the keys of ``ppcnet simulate --json``)."""
+              updates: list[Update], mode: str, wall_time: float, network=None) -> dict:
+    """The summary (the keys of ``ppcnet simulate --json``). With ``network``
+    (network_certificate.NetworkConstants) the same audit is made a second
+    time against the network-aware bounds (docs/network.md): eq:sampled_local
+    as it is, eq:actual_local and eq:leader_result with Delta_i^net, eq:s_result
+    with sbar_i^net: ``violations_network``."""
     sig = signals(sc, smp)
     sbar = np.array([cert.sbar[i] for i in sc.graph.ids])[:, None]
     bound = cert.leader_bound(sig["rho"])
@@ -106,10 +110,23 @@ def summarize(sc: Scenario, cert: Certificate, smp: Samples, broadcasts: list[Br
         "leader_error": {"max": float(sig["leader_error"].max()),
                          "final": float(sig["leader_error"][-1])},
     }
-    ordered = {k: out[k] for k in ("scenario", "mode", "horizon", "wall_time", "transmissions",
-                                   "min_inter_event", "max_normalized", "max_s",
-                                   "adverse_receptions", "violations", "leader_error")}
-    return ordered
+    keys = ["scenario", "mode", "horizon", "wall_time", "transmissions", "min_inter_event",
+            "max_normalized", "max_s", "adverse_receptions", "violations", "leader_error"]
+    if network is not None:
+        by_id = {f.id: f for f in network.followers}
+        delta_net = np.array([by_id[i].delta_net for i in sc.graph.ids])[:, None]
+        sbar_net = {i: by_id[i].sbar_net for i in sc.graph.ids}
+        continuous_net = np.abs(sig["e"]) / (sig["rho"] + smp.s + delta_net)
+        s_net_bad = int(np.sum(smp.s > np.array([sbar_net[i] for i in sc.graph.ids])[:, None]))
+        s_net_bad += sum(int(np.sum(np.array(v) > sbar_net[i])) for i, v in s_after.items())
+        net_bound = network.leader_bound(sig["rho"], cert.sigma_min)
+        out["max_normalized_network"] = {"sampled": _max(sampled),
+                                         "continuous": _max(continuous_net)}
+        out["violations_network"] = {
+            "sampled": int(sampled_bad.sum()), "continuous": int((~(continuous_net < 1.0)).sum()),
+            "s_bound": s_net_bad, "leader_bound": int((sig["leader_error"] > net_bound).sum())}
+        keys[10:10] = ["max_normalized_network", "violations_network"]
+    return {k: out[k] for k in keys}
 
 
 def jump_samples(sc: Scenario, updates: list[Update]) -> np.ndarray:

@@ -19,6 +19,7 @@ import numpy as np
 
 from .certificate import Certificate
 from .graph import LEADER
+from .network_measure import evaluate
 from .messages import DecodeError, Telemetry, decode_broadcast, decode_reception, decode_telemetry
 from .metrics import summarize
 from .scenario import Scenario
@@ -122,6 +123,7 @@ class Monitor:
         self.t_reached = 0.0
         self.faults: list[dict] = []         # barrier faults reported by the agents (listed)
         self.fault_totals: dict[int, int] = {}   # ... and their number per node
+        self.network = None      # the network-aware constants of the last summary
 
     # -- inputs (payloads as they arrive on a run's keys) --------------------------------
     def on_broadcast(self, key_node: int | None, payload: bytes) -> None:
@@ -250,9 +252,18 @@ class Monitor:
         return out
 
     def summary(self, mode: str, wall_time: float, extra: dict | None = None,
-                in_flight: dict[int, Counter] | None = None) -> dict:
+                in_flight: dict[int, Counter] | None = None, budget=None) -> dict:
+        """The run's summary with both verdicts: the ideal-network theorem and
+        the network-aware certificate (docs/network.md) under ``budget``
+        (network_certificate.NetworkBudget) or, by default, under the network
+        the receptions measured (network_measure.evaluate)."""
         smp, missing = self.samples()
-        out = summarize(self.sc, self.cert, smp, self.broadcasts, self.updates(), mode, wall_time)
+        net, network = evaluate(self.sc, self.cert, ((r.sender, r.node, r.seq, r.t_sent, r.t)
+                                                     for r in self.receptions), budget)
+        self.network = net
+        out = summarize(self.sc, self.cert, smp, self.broadcasts, self.updates(), mode, wall_time,
+                        network=net)
+        out["network"] = network
         lat = np.array([r.latency_wall for r in self.receptions if math.isfinite(r.latency_wall)])
         inj = np.array([r.latency_injected for r in self.receptions])
         lags = self.grid.data[:, :, 7][self.grid.have]

@@ -23,6 +23,7 @@ Pure: no I/O.
 from __future__ import annotations
 
 import bisect
+import math
 from collections import defaultdict
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -79,9 +80,15 @@ def measure(receptions: Iterable[Reception]) -> dict[tuple[int, int], EdgeMeasur
 def as_budget(measured: dict[tuple[int, int], EdgeMeasure]) -> NetworkBudget:
     """The tightest budget the measured network satisfies: per edge its own
     largest delay, jitter and loss run; globally (the edges that carried
-    nothing) zero."""
-    return NetworkBudget(0.0, 0.0, 0, edges={
-        e: EdgeBudget(m.delay_max, m.jitter, m.losses_max_consecutive) for e, m in measured.items()})
+    nothing) zero. A delay below 0 (a sample applied before the instant it
+    claims to have been sent: forged, or clocks apart across hosts) cannot be
+    in any budget: the window is clamped to [0, D], and those samples stay
+    visible as delay_min < 0 in the summary."""
+    edges = {}
+    for e, m in measured.items():
+        d = max(0.0, m.delay_max)
+        edges[e] = EdgeBudget(d, d - min(d, max(0.0, m.delay_min)), m.losses_max_consecutive)
+    return NetworkBudget(0.0, 0.0, 0, edges=edges)
 
 
 def summary(measured: dict[tuple[int, int], EdgeMeasure], source: str = "measured") -> dict:
@@ -115,3 +122,48 @@ def outside_budget(receptions: Iterable[Reception], budget: NetworkBudget) -> di
         seqs = sorted({s for s, _ in rows})
         loss_bad += sum(g for g in (b - a - 1 for a, b in zip([0, *seqs], seqs)) if g > e.losses)
     return {"delay": delay_bad, "losses": loss_bad}
+
+
+def evaluate(sc, cert, receptions: Iterable[Reception], budget: NetworkBudget | None = None):
+    """The network-aware certificate a run is audited against: under the
+    declared ``budget``, or else under the network the run measured (its
+    tightest budget). ``cert`` is the ideal certificate. Returns the
+    NetworkConstants and the summary's ``network``: the measured figures,
+    the source (``budget`` or ``measured``), and with a budget the budget
+    and the samples outside it."""
+    from .network_certificate import network_constants
+    receptions = list(receptions)
+    measured = measure(receptions)
+    used = as_budget(measured) if budget is None else budget
+    info = summary(measured, "measured" if budget is None else "budget")
+    if budget is not None:
+        info["budget"] = budget.to_dict()
+        info["outside_budget"] = outside_budget(receptions, budget)
+    return network_constants(sc, cert, used), info
+
+
+def parse_budget(text: str) -> NetworkBudget:
+    """'D,J[,L]': a delay bound and a jitter in simulated seconds, and a
+    number of consecutive losses (ValueError naming the part otherwise)."""
+    parts = [p.strip() for p in text.split(",")]
+    if not 2 <= len(parts) <= 3 or any(p == "" for p in parts):
+        raise ValueError("must be D,J[,L], e.g. 0.007,0.002 or 0.007,0.002,1")
+    try:
+        delay, jitter = float(parts[0]), float(parts[1])
+        losses = int(parts[2]) if len(parts) == 3 else 0
+    except ValueError:
+        raise ValueError("must be D,J[,L] with numbers (L an integer), e.g. 0.007,0.002,1") from None
+    if not (math.isfinite(delay) and math.isfinite(jitter) and delay >= 0 and jitter >= 0):
+        raise ValueError("D and J must be finite numbers >= 0 (simulated seconds)")
+    if jitter > delay:
+        raise ValueError("J must be <= D (the delay window lies inside [0, D])")
+    if losses < 0:
+        raise ValueError("L must be an integer >= 0")
+    return NetworkBudget(delay, jitter, losses)
+
+
+def budget_text(budget: NetworkBudget) -> str:
+    """A global budget as --budget text (exact: repr round-trips floats)."""
+    if budget.edges:
+        raise ValueError("--budget takes one budget for every edge")
+    return f"{budget.delay!r},{budget.jitter!r},{budget.losses}"

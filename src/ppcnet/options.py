@@ -113,6 +113,7 @@ class RunOptions:
     progress: bool = True
     lookahead: float | None = None      # simulated seconds of look-ahead integration
     injections: tuple = ()              # virtual clock only: (t, key, payload)
+    budget: object = None               # NetworkBudget of the network-aware verdict (None: measured)
 
 
 @dataclass(frozen=True)
@@ -141,6 +142,7 @@ class MonitorOptions:
     telemetry_rate: float = 100.0
     start_timeout: float = 60.0
     grace: float = 2.0          # wall seconds past the horizon to wait for lost nodes
+    budget: object = None       # NetworkBudget of the network-aware verdict (None: measured)
 
 
 @dataclass(frozen=True)
@@ -156,3 +158,5 @@ class LaunchOptions:
     injected: Injected = field(default_factory=Injected)
     telemetry_rate: float = 100.0
     alive_timeout: float = 30.0
+    budget: object = None       # handed to the monitor (--budget), None: the measured network
+    strict: bool = False        # handed to the monitor (--strict)

@@ -153,11 +153,15 @@ def format_summary(summary: dict, cert: Certificate | None = None) -> str:
         f"  max |ehat_i|/(rho_i+s_i) = {mn['sampled']:.6f}   "
         f"max |e_i|/(rho_i+Delta_i+s_i) = {mn['continuous']:.6f}",
         f"  ||z - 1 z_0||: max {le['max']:.6g}, final {le['final']:.6g}",
-        f"  audit: eq:sampled_local {v['sampled']}, eq:actual_local {v['continuous']}, "
+        ("  ideal-network theorem (it assumes zero delay): " if "violations_network" in summary
+         else "  audit: ")
+        + f"eq:sampled_local {v['sampled']}, eq:actual_local {v['continuous']}, "
         f"s_i <= sbar_i {v['s_bound']}, eq:leader_result {v['leader_bound']} violations"
         + (f", {barrier} broken barriers" if barrier else "") + " -> "
         + ("all bounds held" if held else "BOUNDS VIOLATED"),
     ]
+    if "violations_network" in summary:
+        lines.append(_network_verdict(summary, barrier))
     broken = [f for f in summary.get("faults", []) if f["kind"] == "barrier"]
     for f in broken[:10]:
         lines.append(f"  barrier broken: node {f['node']} at t = {f['t_sim']:.6g} s, xi = "
@@ -165,6 +169,40 @@ def format_summary(summary: dict, cert: Certificate | None = None) -> str:
     if barrier > 10:
         lines.append(f"  ... and {barrier - 10} more broken barriers (summary: faults)")
     return "\n".join(lines)
+
+
+def verdicts(summary: dict) -> tuple[bool, bool | None]:
+    """(the ideal-network theorem held, the network-aware certificate held or
+    None when the run has no network verdict): no violation, no broken
+    barrier and, under a declared budget, no sample outside it."""
+    barrier = summary.get("barrier_faults", {}).get("total", 0)
+    ideal = all(n == 0 for n in summary["violations"].values()) and not barrier
+    if "violations_network" not in summary:
+        return ideal, None
+    outside = sum((summary["network"].get("outside_budget") or {}).values())
+    return ideal, (all(n == 0 for n in summary["violations_network"].values()) and not barrier
+                   and not outside)
+
+
+def _network_verdict(summary: dict, barrier: int) -> str:
+    net, v = summary["network"], summary["violations_network"]
+    if net["source"] == "budget":
+        b = net["budget"]
+        what = (f"budget D {b['delay_bound'] * 1e3:.4g} ms, J {b['jitter'] * 1e3:.4g} ms, "
+                f"L {b['max_losses']}" + (", per edge in the JSON" if "edges" in b else ""))
+    else:
+        what = (f"measured D {net['delay_max'] * 1e3:.4g} ms, J {net['jitter_max'] * 1e3:.4g} ms, "
+                f"L {net['losses_max_consecutive']}")
+    out = net.get("outside_budget") or {}
+    outside = sum(out.values())
+    held = verdicts(summary)[1]
+    return (f"  network-aware certificate ({what}; docs/network.md): eq:sampled_local "
+            f"{v['sampled']}, eq:actual_local {v['continuous']}, s_i <= sbar_i^net {v['s_bound']}, "
+            f"eq:leader_result {v['leader_bound']} violations"
+            + (f", {outside} samples outside the budget (delay {out['delay']}, losses "
+               f"{out['losses']})" if outside else "")
+            + (f", {barrier} broken barriers" if barrier else "") + " -> "
+            + ("all bounds held" if held else "BOUNDS VIOLATED"))
 
 
 def _fmt(x) -> str:

@@ -4,6 +4,10 @@ is parsed, and the frozen option groups (options.py) built from it.
 Numeric options are checked by the type functions below, so every command
 rejects NaN, infinities and out-of-range values the same way, with one
 message format: ``ppcnet: --OPTION must be RULE (got VALUE)``.
+
+It is longer than 400 lines because it holds every flag of every command,
+each defined once; splitting it by command would define the shared groups
+twice again.
 """
 
 from __future__ import annotations
@@ -90,6 +94,15 @@ def _latency(text: str):
         return parse_link(text)
     except ValueError as exc:
         raise UsageError(f"ppcnet: --latency {exc} (got {text!r})") from None
+
+
+def _budget(text: str):
+    """--budget D,J[,L]: a network_certificate.NetworkBudget."""
+    from ..network_measure import parse_budget
+    try:
+        return parse_budget(text)
+    except ValueError as exc:
+        raise UsageError(f"ppcnet: --budget {exc} (got {text!r})") from None
 
 
 def _edge_latency(text: str):
@@ -194,6 +207,16 @@ def injected_args(p, telemetry: bool = True):
                    metavar="HZ", help="telemetry per simulated second")
 
 
+def verdict_args(p):
+    p.add_argument("--budget", type=_budget, default=None, metavar="D,J[,L]",
+                   help="audit the network-aware certificate under this budget: every sample "
+                   "applied within [d_min, d_min + J] inside [0, D] simulated seconds of its "
+                   "broadcast, at most L consecutive losses per edge (default: the network the "
+                   "run measured)")
+    p.add_argument("--strict", action="store_true", help="exit 3 when the network-aware verdict "
+                   "is violated (the ideal-network one when the run has none), for CI")
+
+
 def output_args(p, json_help="summary JSON (default: OUT/summary.json)"):
     json_arg(p, json_help)
     p.add_argument("--log", metavar="PATH", help="every broadcast and reception as JSON lines "
@@ -233,6 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
                        "with --latency/--edge-latency, over that injected network)")
     scenario_args(p)
     injected_args(p, telemetry=False)
+    verdict_args(p)
     json_arg(p, "write the summary as JSON ('-' for stdout)")
     p.add_argument("--trace", metavar="PATH", help="write trajectories and events as .npz")
     p.add_argument("--rtol", type=_number("--rtol", "in (0, 1)", lambda x: 0 < x < 1), default=None,
@@ -253,6 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
     time_scale_arg(p, None, "simulated seconds per wall second (default: 1, real time; the wall "
                    "clock only)")
     injected_args(p)
+    verdict_args(p)
     out_arg(p, "folder for the outputs (default: runs/<name>-<timestamp>-<4 hex digits>, new); "
             "refused if it holds a run's outputs")
     output_args(p, "summary JSON (default: OUT/summary.json; '-' for stdout)")
@@ -283,6 +308,7 @@ def build_parser() -> argparse.ArgumentParser:
     timeout_arg(p, "--start-timeout", 60.0, "exit if no start arrives within S wall seconds")
     zenoh_args(p)
     injected_args(p)
+    verdict_args(p)
 
     p = sub.add_parser("launch", help="the monitor and one process per node on 127.0.0.1")
     scenario_args(p)
@@ -293,6 +319,7 @@ def build_parser() -> argparse.ArgumentParser:
             "outputs")
     output_args(p)
     injected_args(p)
+    verdict_args(p)
 
     p = sub.add_parser("start", help="wait for a run's monitor and nodes, then start it "
                        "(fleets started by hand or on several hosts)")

@@ -25,6 +25,22 @@ def one_line(prefix: str = ""):
         raise UsageError(f"{prefix}{exc}") from None
 
 
+#: the exit code of --strict when the verdict it gates on was violated
+EXIT_VIOLATED = 3
+
+
+def _exit(args, summary: dict, code: int = 0) -> int:
+    """``code``, or EXIT_VIOLATED with --strict when the network-aware verdict
+    (the ideal-network one for a run without a network verdict) was violated
+    in a run that completed."""
+    from ..report import verdicts
+    if code == 0 and getattr(args, "strict", False):
+        ideal, network = verdicts(summary)
+        if not (ideal if network is None else network):
+            return EXIT_VIOLATED
+    return code
+
+
 def _report(summary: dict, cert) -> None:
     """An emulation's report: the audit table and its own lines."""
     from ..report import format_emulation, format_summary
@@ -56,7 +72,8 @@ def cmd_monitor(args) -> int:
     telemetry_grid(args.telemetry_rate, sc)
     opts = MonitorOptions(sc, args.run_name, outputs=outputs(args, Path("runs") / args.run_name),
                           zenoh=zenoh(args), injected=injected(args, sc),
-                          telemetry_rate=args.telemetry_rate, start_timeout=args.start_timeout)
+                          telemetry_rate=args.telemetry_rate, start_timeout=args.start_timeout,
+                          budget=args.budget)
     with one_line("ppcnet monitor: "):
         summary = monitor_main(opts)
     _report(summary, certify(sc))
@@ -65,7 +82,7 @@ def cmd_monitor(args) -> int:
         print(f"  fault: node {f['node']} {f['kind']} at t = {f['t_sim']:.4g} s "
               f"(detected {f['detected_after_s'] * 1e3:.1f} ms after its last message)")
     print(wrote(summary["_paths"].values()), flush=True)
-    return 0 if summary["complete"] else 130
+    return _exit(args, summary, 0 if summary["complete"] else 130)
 
 
 def cmd_launch(args) -> int:
@@ -77,7 +94,7 @@ def cmd_launch(args) -> int:
     telemetry_grid(args.telemetry_rate, sc)
     opts = LaunchOptions(args.scenario, tuple(args.overrides), sc, time_scale=args.time_scale,
                          run=args.run_name, outputs=outputs(args), injected=injected(args, sc),
-                         telemetry_rate=args.telemetry_rate)
+                         telemetry_rate=args.telemetry_rate, budget=args.budget, strict=args.strict)
     with one_line("ppcnet launch: "):
         return launch_main(opts)
 
@@ -112,13 +129,13 @@ def cmd_run(args) -> int:
     opts = RunOptions(sc, clock=args.clock, time_scale=args.time_scale or 1.0,
                       injected=injected(args, sc), telemetry_rate=args.telemetry_rate,
                       outputs=outputs(args), run_name=args.run_name, zenoh=zenoh(args),
-                      progress=not args.no_progress, lookahead=args.lookahead)
+                      progress=not args.no_progress, lookahead=args.lookahead, budget=args.budget)
     with one_line():
         summary = execute(opts)
     if args.json != "-":
         _report(summary, certify(sc))
         print(wrote(summary["_paths"].values()))
-    return 0 if summary["complete"] else 130
+    return _exit(args, summary, 0 if summary["complete"] else 130)
 
 
 def _examples() -> dict:
@@ -255,10 +272,18 @@ def cmd_simulate(args) -> int:
         raise UsageError(f"{sc.source}: {exc}") from None
     cert = certify(sc)
     smp = sample_reference(trace, args.grid)
+    net = None
+    if network or args.budget is not None:     # the network-aware verdict too
+        from ..network_measure import evaluate
+        applied = [(d.sender, d.receiver, d.seq, d.t_sent, d.release) for d in trace.deliveries
+                   if d.release is not None and d.release <= sc.horizon]
+        net, net_info = evaluate(sc, cert, applied, args.budget)
     summary = summarize(sc, cert, smp, trace.broadcasts, trace.updates, "reference",
-                        time.perf_counter() - wall0)
+                        time.perf_counter() - wall0, network=net)
     if network:
         summary.update(network_summary(inj, trace))
+    if net is not None:
+        summary["network"] = net_info
     try:
         outputs.make()
         if args.json == "-":
@@ -290,7 +315,7 @@ def cmd_simulate(args) -> int:
         line = wrote([args.json, args.trace, args.rrd])
         if line:
             print(line)
-    return 0
+    return _exit(args, summary)
 
 
 def cmd_secure(args) -> int:

@@ -31,6 +31,7 @@ import time
 from pathlib import Path
 
 from ..keys import Keys
+from ..network_measure import budget_text
 from ..options import LaunchOptions
 from ..scenario import Scenario
 from ..security import write_secure_configs
@@ -74,6 +75,8 @@ def launch_main(opts: LaunchOptions) -> int:
               "--run-name", run]
     # what every agent injects (and the monitor reports), as flags that parse to the same
     child_args = ["--telemetry-rate", repr(opts.telemetry_rate), *opts.injected.to_argv()]
+    verdict_args = ([] if opts.budget is None else ["--budget", budget_text(opts.budget)]) + \
+        (["--strict"] if opts.strict else [])
 
     def creds_of(who: str) -> list[str]:
         return ["--zenoh-config", str(creds[who])]
@@ -87,7 +90,7 @@ def launch_main(opts: LaunchOptions) -> int:
     code = 2                        # until the monitor says otherwise: a launch that failed
     try:
         procs["monitor"] = subprocess.Popen(
-            [*base, "monitor", *common, *creds_of("monitor"), "--out", str(out), *child_args,
+            [*base, "monitor", *common, *creds_of("monitor"), "--out", str(out), *child_args, *verdict_args,
              *monitor_outputs,
              *(["--serve", str(opts.outputs.serve)] if opts.outputs.serve is not None else [])],
             start_new_session=True)

@@ -377,7 +377,8 @@ class MonitorProcess:
         if monitor.grid.count(0) == 0:
             raise ProcessError(f"no telemetry arrived for run '{opts.run}'")
         summary = monitor.summary("processes", wall_time, extra,
-                                  in_flight=in_flight if len(in_flight) == len(self.nodes) else None)
+                                  in_flight=in_flight if len(in_flight) == len(self.nodes) else None,
+                                  budget=opts.budget)
         summary["lag"] = lag_summary(lags)
         scale = self.clock.time_scale if self.clock is not None else 1.0
         summary["latency_sim"] = {k: None if v is None else v * scale

@@ -97,7 +97,7 @@ def execute(opts: RunOptions) -> dict:
                 sys.setswitchinterval(old_interval)
             mode = "inprocess"
         progress.done()
-        summary = _summary(mode, agents, monitor, stats, extra, opts.time_scale)
+        summary = _summary(mode, agents, monitor, stats, extra, opts.time_scale, opts.budget)
     except StepError as exc:
         failed = exc
     finally:
@@ -110,7 +110,8 @@ def execute(opts: RunOptions) -> dict:
     return outputs.finish(summary)
 
 
-def _summary(mode: str, agents: dict, monitor, stats: dict, extra: dict, time_scale: float) -> dict:
+def _summary(mode: str, agents: dict, monitor, stats: dict, extra: dict, time_scale: float,
+             budget=None) -> dict:
     """The monitor's summary of the run, with what only the agents know:
     dropped packets, samples in flight and lost by the injected loss per
     edge, broken barriers, and (wall clock) the lag."""
@@ -123,7 +124,7 @@ def _summary(mode: str, agents: dict, monitor, stats: dict, extra: dict, time_sc
     extra.update({"complete": stats["complete"], "t_reached": stats["t_reached"],
                   "dropped_packets": dict(dropped),
                   "lost_injected": sum(a.lost_injected for a in agents.values())})
-    summary = monitor.summary(mode, stats["wall_time"], extra, in_flight=in_flight)
+    summary = monitor.summary(mode, stats["wall_time"], extra, in_flight=in_flight, budget=budget)
     for key, row in summary["edges"].items():      # injected loss, apart from what is missing
         q, i = map(int, key.split("->"))
         row["lost_injected"] = int(agents[i].lost_injected_from.get(q, 0))
