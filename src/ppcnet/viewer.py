@@ -10,10 +10,19 @@ emulator's monitor write the same entities:
     normalized/sampled_max, normalized/continuous_max, normalized/bound
                                                 max_i |ehat_i|/(rho_i+s_i), max_i |e_i|/(rho_i+Delta_i+s_i), 1
     envelope/follower_<i>/{e,ehat,upper,lower}  e_i, ehat_i, +-(rho_i+Delta_i+s_i)
+    envelope/follower_<i>/net_<source>/{upper,lower}
+                                                +-(rho_i+Delta_i^net+s_i), after network()
     correction/follower_<i>                     s_i
     leader_error/{norm,bound}                   ||z - 1 z_0||, eq:leader_result
+    leader_error/bound_net_<source>             eq:leader_result with Delta^net, sbar^net
     events/node_<q>                             one point (value q) per broadcast
     latency/reception_ms                        measured network latency per reception (emulation)
+    delay/edge_<q>_<i>                          t_applied - t_sent [ms simulated], per sample after t = 0
+    certificate                                 (static text) the certificate the envelopes use
+
+``network(net, source)`` adds the network-aware envelope (docs/network.md)
+for a declared budget (``source="budget"``, at the start) or the measured
+network (``source="measured"``, at the end, for every instant logged so far).
 """
 
 from __future__ import annotations
@@ -58,8 +67,10 @@ def blueprint(sc: Scenario) -> rrb.Blueprint:
         rrb.TimeSeriesView(origin="/correction", name="Correction terms s_i"),
         rrb.TimeSeriesView(origin="/events", name="Broadcasts per node"),
         rrb.TimeSeriesView(origin="/latency", name="Reception latency [ms wall]"),
+        rrb.TimeSeriesView(origin="/delay", name="Delay per edge [ms simulated]"),
         rrb.TimeSeriesView(origin="/leader_error", name="||z - 1 z0|| and eq:leader_result"),
         rrb.TextLogView(origin="/faults", name="Faults"),
+        rrb.TextDocumentView(origin="/certificate", name="Certificate"),
     ]
     return rrb.Blueprint(rrb.Grid(*views), rrb.TimePanel(timeline=TIMELINE), collapse_panels=False)
 
@@ -99,7 +110,13 @@ class RerunSink:
         self._buf: dict[str, tuple[list, list]] = defaultdict(lambda: ([], []))
         self._delta = np.array([sc.delta[i] for i in self._ids])[:, None]
         self._sbar = np.array([cert.sbar[i] for i in self._ids])[:, None]
+        # every grid instant logged so far, with rho_i and s_i there (for network())
+        self._hist_t: list[np.ndarray] = []
+        self._hist_rho: list[np.ndarray] = []
+        self._hist_s: list[np.ndarray] = []
+        self._nets: dict[str, object] = {}          # source -> NetworkConstants
         self._style()
+        self._log_certificate()
 
     def _style(self) -> None:
         log = self.rec.log
@@ -130,6 +147,58 @@ class RerunSink:
                 static=True)
         log("events/node_0", rr.SeriesPoints(colors=[(0, 0, 0)], names=["leader"], marker_sizes=[2.0]),
             static=True)
+        for k, (q, i, _) in enumerate(self.sc.graph.edges):
+            log(_delay_entity(q, i), rr.SeriesPoints(colors=[_color(k)], names=[f"{q}->{i}"],
+                                                     marker_sizes=[1.5]), static=True)
+
+    # -- the certificate the envelopes use ------------------------------------------------
+    def _log_certificate(self) -> None:
+        self.rec.log("certificate", rr.TextDocument(certificate_text(self.sc, self.cert, self._nets),
+                                                    media_type=rr.MediaType.MARKDOWN), static=True)
+
+    def network(self, net, source: str) -> None:
+        """Add the network-aware certificate ``net`` (a
+        network_certificate.NetworkConstants, e.g. ``certify(sc,
+        network=budget).network``) from ``source``: "budget" (declared) or
+        "measured" (network_measure.as_budget of the run's receptions).
+
+        Records it in ``/certificate`` and logs the envelope
+        +-(rho_i + Delta_i^net + s_i) in each follower's envelope view
+        (``envelope/follower_<i>/net_<source>/{upper,lower}``) and
+        eq:leader_result with Delta^net, sbar^net (``leader_error/bound_net_<source>``),
+        at every grid instant already logged and at every one logged after
+        this call. Call it before close(), at most once per source."""
+        if source not in ("budget", "measured"):
+            raise ValueError(f"source must be 'budget' or 'measured' (got {source!r})")
+        ids = tuple(f.id for f in net.followers)
+        if ids != tuple(self._ids):
+            raise ValueError(f"network constants for followers {ids}, the scenario has {self._ids}")
+        with self._flush_lock:
+            if source in self._nets:
+                raise ValueError(f"network(..., {source!r}) was already called")
+            self._nets[source] = net
+            c = PALETTE[4] if source == "budget" else PALETTE[1]
+            for i in self._ids:
+                for side in ("upper", "lower"):
+                    self.rec.log(f"envelope/follower_{i}/net_{source}/{side}",
+                                 rr.SeriesLines(colors=[c], names=[f"{side} envelope ({source} network)"]),
+                                 static=True)
+            self.rec.log(f"leader_error/bound_net_{source}",
+                         rr.SeriesLines(colors=[c], names=[f"bound ({source} network)"]), static=True)
+            self._log_certificate()
+            if self._hist_t:
+                self._net_cols(source, net, np.concatenate(self._hist_t),
+                               np.concatenate(self._hist_rho, axis=1),
+                               np.concatenate(self._hist_s, axis=1))
+            self._flush()
+
+    def _net_cols(self, source: str, net, t, rho, s) -> None:
+        delta_net = np.array([f.delta_net for f in net.followers])[:, None]
+        env = rho + s + delta_net
+        for k, i in enumerate(self._ids):
+            self._col(f"envelope/follower_{i}/net_{source}/upper", t, env[k])
+            self._col(f"envelope/follower_{i}/net_{source}/lower", t, -env[k])
+        self._col(f"leader_error/bound_net_{source}", t, net.leader_bound(rho, self.cert.sigma_min))
 
     # -- signals on a grid ---------------------------------------------------------------
     def grid(self, smp: Samples) -> None:
@@ -154,6 +223,11 @@ class RerunSink:
             self._col(f"envelope/follower_{i}/ehat", t, sig["ehat"][k])
             self._col(f"envelope/follower_{i}/upper", t, env[k])
             self._col(f"envelope/follower_{i}/lower", t, -env[k])
+        self._hist_t.append(np.asarray(t, float))
+        self._hist_rho.append(sig["rho"])
+        self._hist_s.append(np.asarray(smp.s, float))
+        for source, net in self._nets.items():
+            self._net_cols(source, net, t, sig["rho"], smp.s)
 
     def _col(self, entity: str, t, values) -> None:
         ts, vs = self._buf[entity]
@@ -179,6 +253,7 @@ class RerunSink:
             inbox, self._inbox = self._inbox, []
         events: dict[int, list[float]] = defaultdict(list)
         lat_t, lat_v = [], []
+        delays: dict[tuple[int, int], tuple[list, list]] = defaultdict(lambda: ([], []))
         for kind, item in inbox:
             if kind == "t":
                 self._grid.add(*item)
@@ -186,6 +261,10 @@ class RerunSink:
                 events[item.node].append(item.t)
             else:
                 for m in item:
+                    if m.seq > 0:
+                        ts, vs = delays[m.sender, m.node]
+                        ts.append(m.t)
+                        vs.append(_delay_ms(m.t, m.t_sent))
                     if np.isfinite(m.latency_wall):
                         lat_t.append(m.t)
                         lat_v.append(m.latency_wall * 1e3)
@@ -193,6 +272,8 @@ class RerunSink:
             self._col(f"events/node_{q}", ts, [float(q)] * len(ts))
         if lat_t:
             self._col("latency/reception_ms", lat_t, lat_v)
+        for (q, i), (ts, vs) in delays.items():
+            self._col(_delay_entity(q, i), ts, vs)
 
     def fault(self, node: int, t_sim: float, what: str) -> None:
         """A fault (an outage, a rejoin, a broken barrier) on the timeline at once."""
@@ -261,4 +342,61 @@ def log_reference(sink: RerunSink, trace, smp: Samples) -> None:
     sink.grid(smp)
     for b in trace.broadcasts:
         sink.broadcast(b)
+    if trace.network is not None:
+        delays: dict[tuple[int, int], tuple[list, list]] = defaultdict(lambda: ([], []))
+        horizon = trace.scenario.horizon
+        for d in trace.deliveries:      # applied by the horizon (lost: release None)
+            if d.release is not None and d.seq > 0 and d.release <= horizon:
+                ts, vs = delays[d.sender, d.receiver]
+                ts.append(d.release)
+                vs.append(_delay_ms(d.release, d.t_sent))
+        for (q, i), (ts, vs) in delays.items():
+            sink._col(_delay_entity(q, i), ts, vs)
     sink.flush()
+
+
+def _delay_entity(q: int, i: int) -> str:
+    return f"delay/edge_{q}_{i}"
+
+
+def _delay_ms(t_applied: float, t_sent: float) -> float:
+    """t_applied - t_sent in ms, to the whole nanosecond as the timeline (a
+    constant delay is then one value, not a band of rounding noise that the
+    plot's autoscale would blow up)."""
+    return round((t_applied - t_sent) * 1e9) / 1e6
+
+
+def _g(x: float) -> str:
+    return f"{x:.6g}"
+
+
+def certificate_text(sc: Scenario, cert: Certificate, nets: dict) -> str:
+    """/certificate: the constants the envelopes use (markdown)."""
+    kind = "network-aware (" + ", ".join(nets) + ")" if nets else "ideal network"
+    lines = [f"# Certificate: {kind}", "",
+             f"Scenario `{sc.name}`. Ideal envelope +-(rho_i + Delta_i + s_i), "
+             "s_i <= sbar_i (thm:main, instantaneous lossless network)."]
+    if not nets:
+        lines += ["", "No network budget: the envelopes are the ideal ones.", "",
+                  "| follower | Delta_i | sbar_i |", "|---|---|---|"]
+        lines += [f"| {f.id} | {_g(f.delta)} | {_g(f.sbar)} |" for f in cert.followers]
+        return "\n".join(lines) + "\n"
+    for source, net in nets.items():
+        b = net.budget
+        lines += ["", f"## Network-aware: {source} network (docs/network.md)", "",
+                  f"Envelope +-(rho_i + Delta_i^net + s_i). Budget: D = {_g(b.delay)} s, "
+                  f"J = {_g(b.jitter)} s, L = {b.losses} on every edge but those below.", "",
+                  "| edge | D [s] | J [s] | L |", "|---|---|---|---|"]
+        for q, i, _ in sc.graph.edges:
+            e = b.on(q, i)
+            lines.append(f"| {q}->{i} | {_g(e.delay)} | {_g(e.jitter)} | {e.losses} |")
+        lines += ["", "| follower | Delta_i | Delta_i^net | sbar_i | sbar_i^net "
+                  "| rho_i^inf+Delta_i^net+sbar_i^net | h_i D_z |", "|---|---|---|---|---|---|---|"]
+        for f, n in zip(cert.followers, net.followers):
+            lines.append(f"| {f.id} | {_g(f.delta)} | {_g(n.delta_net)} | {_g(f.sbar)} | "
+                         f"{_g(n.sbar_net)} | {_g(n.envelope_inf)} | {_g(n.ebar)} |")
+        lines += ["", "Where rho_i^inf + Delta_i^net + sbar_i^net >= h_i D_z the network-aware "
+                  "bound says no more than eq:ehat_bound (|e_i| <= h_i D_z) already does."]
+        margin = "none" if net.delay_margin is None else _g(net.delay_margin) + " s"
+        lines += ["", f"Delay margin: {margin}."]
+    return "\n".join(lines) + "\n"
