@@ -167,16 +167,24 @@ class RerunSink:
         (``envelope/follower_<i>/net_<source>/{upper,lower}``) and
         eq:leader_result with Delta^net, sbar^net (``leader_error/bound_net_<source>``),
         at every grid instant already logged and at every one logged after
-        this call. Call it before close(), at most once per source."""
+        this call. Call it before close(), at most once per source.
+
+        ``net`` None (what certify gives for a zero budget: a network with no
+        delay, jitter or loss after t = 0) is recorded as such in
+        ``/certificate``; the envelopes are then the ideal ones, nothing more
+        is plotted."""
         if source not in ("budget", "measured"):
             raise ValueError(f"source must be 'budget' or 'measured' (got {source!r})")
-        ids = tuple(f.id for f in net.followers)
+        ids = tuple(f.id for f in net.followers) if net is not None else tuple(self._ids)
         if ids != tuple(self._ids):
             raise ValueError(f"network constants for followers {ids}, the scenario has {self._ids}")
         with self._flush_lock:
             if source in self._nets:
                 raise ValueError(f"network(..., {source!r}) was already called")
             self._nets[source] = net
+            if net is None:
+                self._log_certificate()
+                return
             c = PALETTE[4] if source == "budget" else PALETTE[1]
             for i in self._ids:
                 for side in ("upper", "lower"):
@@ -227,7 +235,8 @@ class RerunSink:
         self._hist_rho.append(sig["rho"])
         self._hist_s.append(np.asarray(smp.s, float))
         for source, net in self._nets.items():
-            self._net_cols(source, net, t, sig["rho"], smp.s)
+            if net is not None:
+                self._net_cols(source, net, t, sig["rho"], smp.s)
 
     def _col(self, entity: str, t, values) -> None:
         ts, vs = self._buf[entity]
@@ -376,12 +385,17 @@ def certificate_text(sc: Scenario, cert: Certificate, nets: dict) -> str:
     lines = [f"# Certificate: {kind}", "",
              f"Scenario `{sc.name}`. Ideal envelope +-(rho_i + Delta_i + s_i), "
              "s_i <= sbar_i (thm:main, instantaneous lossless network)."]
+    ideal = ["", "| follower | Delta_i | sbar_i |", "|---|---|---|",
+             *(f"| {f.id} | {_g(f.delta)} | {_g(f.sbar)} |" for f in cert.followers)]
     if not nets:
-        lines += ["", "No network budget: the envelopes are the ideal ones.", "",
-                  "| follower | Delta_i | sbar_i |", "|---|---|---|"]
-        lines += [f"| {f.id} | {_g(f.delta)} | {_g(f.sbar)} |" for f in cert.followers]
+        lines += ["", "No network budget: the envelopes are the ideal ones.", *ideal]
         return "\n".join(lines) + "\n"
     for source, net in nets.items():
+        if net is None:
+            lines += ["", f"## Network-aware: {source} network", "",
+                      "No delay, jitter or loss after t = 0 (a zero budget): the network-aware "
+                      "constants are the ideal ones.", *ideal]
+            continue
         b = net.budget
         lines += ["", f"## Network-aware: {source} network (docs/network.md)", "",
                   f"Envelope +-(rho_i + Delta_i^net + s_i). Budget: D = {_g(b.delay)} s, "

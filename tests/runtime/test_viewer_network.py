@@ -179,3 +179,35 @@ def test_a_declared_budget_at_the_start_and_the_reference_delays(tmp_path):
     doc = texts["/certificate"][-1]
     assert doc.startswith("# Certificate: network-aware (budget)")
     assert "D = 0.006 s, J = 0.002 s, L = 3" in doc
+
+
+def test_a_zero_measured_network_is_recorded_as_the_ideal_constants(tmp_path):
+    # certify gives network None for a zero budget: network(None, ...) says so in
+    # /certificate and plots nothing more than the ideal envelope
+    sc = load(CONFIGS / "paper.yaml", ["horizon=2"])
+    cert = certify(sc)
+    assert certify(sc, network=NetworkBudget(0.0)).network is None
+    path = tmp_path / "zero.rrd"
+    trace = simulate(sc)
+    sink = RerunSink(sc, cert, rrd=str(path))
+    log_reference(sink, trace, sample_reference(trace, 0.05))
+    sink.network(None, "measured")
+    sink.close()
+    series, texts = read(path)
+    doc = texts["/certificate"][-1]
+    assert doc.startswith("# Certificate: network-aware (measured)")
+    assert "No delay, jitter or loss after t = 0" in doc
+    assert f"| {cert.followers[0].id} | {cert.followers[0].delta:.6g} | " \
+        f"{cert.followers[0].sbar:.6g} |" in doc
+    assert not [e for e in series if "net_" in e]
+
+
+def test_the_blueprint_keeps_every_view_and_adds_the_delay_and_certificate_views():
+    from ppcnet.viewer import blueprint
+    views = {(type(v).__name__, str(v.origin)) for v in
+             blueprint(load(CONFIGS / "paper.yaml")).root_container.contents}
+    before = {("TimeSeriesView", o) for o in ("/states", "/inputs", "/normalized",
+                                              "/envelope/follower_4", "/correction", "/events",
+                                              "/latency", "/leader_error")} | \
+        {("TextLogView", "/faults")}
+    assert views == before | {("TimeSeriesView", "/delay"), ("TextDocumentView", "/certificate")}
