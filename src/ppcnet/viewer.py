@@ -109,11 +109,7 @@ class RerunSink:
         self._thread: threading.Thread | None = None
         self._buf: dict[str, tuple[list, list]] = defaultdict(lambda: ([], []))
         self._delta = np.array([sc.delta[i] for i in self._ids])[:, None]
-        self._sbar = np.array([cert.sbar[i] for i in self._ids])[:, None]
-        # every grid instant logged so far, with rho_i and s_i there (for network())
-        self._hist_t: list[np.ndarray] = []
-        self._hist_rho: list[np.ndarray] = []
-        self._hist_s: list[np.ndarray] = []
+        self._hist: list[tuple] = []     # (t, rho, s) of every grid() so far, for network()
         self._nets: dict[str, object] = {}          # source -> NetworkConstants
         self._style()
         self._log_certificate()
@@ -157,33 +153,26 @@ class RerunSink:
                                                     media_type=rr.MediaType.MARKDOWN), static=True)
 
     def network(self, net, source: str) -> None:
-        """Add the network-aware certificate ``net`` (a
-        network_certificate.NetworkConstants, e.g. ``certify(sc,
-        network=budget).network``) from ``source``: "budget" (declared) or
-        "measured" (network_measure.as_budget of the run's receptions).
-
-        Records it in ``/certificate`` and logs the envelope
-        +-(rho_i + Delta_i^net + s_i) in each follower's envelope view
-        (``envelope/follower_<i>/net_<source>/{upper,lower}``) and
-        eq:leader_result with Delta^net, sbar^net (``leader_error/bound_net_<source>``),
-        at every grid instant already logged and at every one logged after
-        this call. Call it before close(), at most once per source.
-
-        ``net`` None (what certify gives for a zero budget: a network with no
-        delay, jitter or loss after t = 0) is recorded as such in
-        ``/certificate``; the envelopes are then the ideal ones, nothing more
-        is plotted."""
+        """Add the network-aware certificate ``net`` (a NetworkConstants:
+        ``certify(sc, network=budget).network``) from ``source``: "budget"
+        (declared) or "measured" (network_measure.as_budget of the receptions).
+        Records it in ``/certificate`` and logs +-(rho_i + Delta_i^net + s_i)
+        in each follower's envelope view (``envelope/follower_<i>/net_<source>/
+        {upper,lower}``) and eq:leader_result with Delta^net, sbar^net
+        (``leader_error/bound_net_<source>``) at every grid instant logged
+        before this call and after it. Call it before close(), once per source.
+        ``net`` None (certify's answer to a zero budget: no delay, jitter or
+        loss after t = 0) is recorded as such; nothing more is plotted."""
         if source not in ("budget", "measured"):
             raise ValueError(f"source must be 'budget' or 'measured' (got {source!r})")
-        ids = tuple(f.id for f in net.followers) if net is not None else tuple(self._ids)
-        if ids != tuple(self._ids):
-            raise ValueError(f"network constants for followers {ids}, the scenario has {self._ids}")
+        if net is not None and tuple(f.id for f in net.followers) != tuple(self._ids):
+            raise ValueError(f"network constants for other followers than {self._ids}")
         with self._flush_lock:
             if source in self._nets:
                 raise ValueError(f"network(..., {source!r}) was already called")
             self._nets[source] = net
+            self._log_certificate()
             if net is None:
-                self._log_certificate()
                 return
             c = PALETTE[4] if source == "budget" else PALETTE[1]
             for i in self._ids:
@@ -193,11 +182,9 @@ class RerunSink:
                                  static=True)
             self.rec.log(f"leader_error/bound_net_{source}",
                          rr.SeriesLines(colors=[c], names=[f"bound ({source} network)"]), static=True)
-            self._log_certificate()
-            if self._hist_t:
-                self._net_cols(source, net, np.concatenate(self._hist_t),
-                               np.concatenate(self._hist_rho, axis=1),
-                               np.concatenate(self._hist_s, axis=1))
+            if self._hist:
+                self._net_cols(source, net, *(np.concatenate([h[k] for h in self._hist], axis=-1)
+                                              for k in range(3)))
             self._flush()
 
     def _net_cols(self, source: str, net, t, rho, s) -> None:
@@ -231,9 +218,7 @@ class RerunSink:
             self._col(f"envelope/follower_{i}/ehat", t, sig["ehat"][k])
             self._col(f"envelope/follower_{i}/upper", t, env[k])
             self._col(f"envelope/follower_{i}/lower", t, -env[k])
-        self._hist_t.append(np.asarray(t, float))
-        self._hist_rho.append(sig["rho"])
-        self._hist_s.append(np.asarray(smp.s, float))
+        self._hist.append((np.asarray(t, float), sig["rho"], np.asarray(smp.s, float)))
         for source, net in self._nets.items():
             if net is not None:
                 self._net_cols(source, net, t, sig["rho"], smp.s)
@@ -262,18 +247,15 @@ class RerunSink:
             inbox, self._inbox = self._inbox, []
         events: dict[int, list[float]] = defaultdict(list)
         lat_t, lat_v = [], []
-        delays: dict[tuple[int, int], tuple[list, list]] = defaultdict(lambda: ([], []))
+        recs = []
         for kind, item in inbox:
             if kind == "t":
                 self._grid.add(*item)
             elif kind == "b":
                 events[item.node].append(item.t)
             else:
+                recs += [(m.sender, m.node, m.seq, m.t_sent, m.t) for m in item]
                 for m in item:
-                    if m.seq > 0:
-                        ts, vs = delays[m.sender, m.node]
-                        ts.append(m.t)
-                        vs.append(_delay_ms(m.t, m.t_sent))
                     if np.isfinite(m.latency_wall):
                         lat_t.append(m.t)
                         lat_v.append(m.latency_wall * 1e3)
@@ -281,7 +263,18 @@ class RerunSink:
             self._col(f"events/node_{q}", ts, [float(q)] * len(ts))
         if lat_t:
             self._col("latency/reception_ms", lat_t, lat_v)
-        for (q, i), (ts, vs) in delays.items():
+        self._delays(recs)
+
+    def _delays(self, recs) -> None:
+        """Per-edge delays of (sender, receiver, seq, t_sent, t_applied), seq > 0,
+        in ms to the whole nanosecond as the timeline (a constant delay is then
+        one value, not a band of rounding noise for the plot's autoscale)."""
+        by_edge: dict[tuple[int, int], tuple[list, list]] = defaultdict(lambda: ([], []))
+        for q, i, seq, t_sent, t_applied in recs:
+            if seq > 0:
+                by_edge[q, i][0].append(t_applied)
+                by_edge[q, i][1].append(round((t_applied - t_sent) * 1e9) / 1e6)
+        for (q, i), (ts, vs) in by_edge.items():
             self._col(_delay_entity(q, i), ts, vs)
 
     def fault(self, node: int, t_sim: float, what: str) -> None:
@@ -351,28 +344,14 @@ def log_reference(sink: RerunSink, trace, smp: Samples) -> None:
     sink.grid(smp)
     for b in trace.broadcasts:
         sink.broadcast(b)
-    if trace.network is not None:
-        delays: dict[tuple[int, int], tuple[list, list]] = defaultdict(lambda: ([], []))
-        horizon = trace.scenario.horizon
-        for d in trace.deliveries:      # applied by the horizon (lost: release None)
-            if d.release is not None and d.seq > 0 and d.release <= horizon:
-                ts, vs = delays[d.sender, d.receiver]
-                ts.append(d.release)
-                vs.append(_delay_ms(d.release, d.t_sent))
-        for (q, i), (ts, vs) in delays.items():
-            sink._col(_delay_entity(q, i), ts, vs)
+    horizon = trace.scenario.horizon        # the samples applied by then (lost: release None)
+    sink._delays((d.sender, d.receiver, d.seq, d.t_sent, d.release) for d in trace.deliveries
+                 if d.release is not None and d.release <= horizon)
     sink.flush()
 
 
 def _delay_entity(q: int, i: int) -> str:
     return f"delay/edge_{q}_{i}"
-
-
-def _delay_ms(t_applied: float, t_sent: float) -> float:
-    """t_applied - t_sent in ms, to the whole nanosecond as the timeline (a
-    constant delay is then one value, not a band of rounding noise that the
-    plot's autoscale would blow up)."""
-    return round((t_applied - t_sent) * 1e9) / 1e6
 
 
 def _g(x: float) -> str:
@@ -398,8 +377,8 @@ def certificate_text(sc: Scenario, cert: Certificate, nets: dict) -> str:
             continue
         b = net.budget
         lines += ["", f"## Network-aware: {source} network (docs/network.md)", "",
-                  f"Envelope +-(rho_i + Delta_i^net + s_i). Budget: D = {_g(b.delay)} s, "
-                  f"J = {_g(b.jitter)} s, L = {b.losses} on every edge but those below.", "",
+                  f"Envelope +-(rho_i + Delta_i^net + s_i). Budget per edge (D = {_g(b.delay)} s, "
+                  f"J = {_g(b.jitter)} s, L = {b.losses} where none is given for the edge):", "",
                   "| edge | D [s] | J [s] | L |", "|---|---|---|---|"]
         for q, i, _ in sc.graph.edges:
             e = b.on(q, i)

@@ -67,7 +67,7 @@ def virtual_recording(tmp_path_factory):
     sink.flush()
     # every grid instant of the run is logged before network(): the envelope comes from
     # what was already logged, none is left for close()
-    assert sink._logged.all() and sum(t.size for t in sink._hist_t) == round(3.0 / PERIOD) + 1
+    assert sink._logged.all() and sum(h[0].size for h in sink._hist) == round(3.0 / PERIOD) + 1
     measured = measure((m.sender, m.node, m.seq, m.t_sent, m.t) for m in monitor.receptions)
     net = certify(sc, network=as_budget(measured)).network
     sink.network(net, "measured")
@@ -178,7 +178,7 @@ def test_a_declared_budget_at_the_start_and_the_reference_delays(tmp_path):
         assert [up[t][0] for t in ns] == pytest.approx(list(expect), rel=1e-12)
     doc = texts["/certificate"][-1]
     assert doc.startswith("# Certificate: network-aware (budget)")
-    assert "D = 0.006 s, J = 0.002 s, L = 3" in doc
+    assert "(D = 0.006 s, J = 0.002 s, L = 3 where none" in doc
 
 
 def test_a_zero_measured_network_is_recorded_as_the_ideal_constants(tmp_path):
