@@ -111,6 +111,7 @@ class RerunSink:
         self._delta = np.array([sc.delta[i] for i in self._ids])[:, None]
         self._hist: list[tuple] = []     # (t, rho, s) of every grid() so far, for network()
         self._nets: dict[str, object] = {}          # source -> NetworkConstants
+        self._closed = False
         self._style()
         self._log_certificate()
 
@@ -168,6 +169,8 @@ class RerunSink:
         if net is not None and tuple(f.id for f in net.followers) != tuple(self._ids):
             raise ValueError(f"network constants for other followers than {self._ids}")
         with self._flush_lock:
+            if self._closed:
+                raise RuntimeError("network() after close(): the recording is finished")
             if source in self._nets:
                 raise ValueError(f"network(..., {source!r}) was already called")
             self._nets[source] = net
@@ -335,6 +338,7 @@ class RerunSink:
             self._thread.join()
             self._thread = None
         self.flush()
+        self._closed = True
         self.rec.flush()
         self.rec.disconnect()
 

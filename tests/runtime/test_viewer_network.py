@@ -193,6 +193,8 @@ def test_a_zero_measured_network_is_recorded_as_the_ideal_constants(tmp_path):
     log_reference(sink, trace, sample_reference(trace, 0.05))
     sink.network(None, "measured")
     sink.close()
+    with pytest.raises(RuntimeError, match="after close"):
+        sink.network(None, "budget")
     series, texts = read(path)
     doc = texts["/certificate"][-1]
     assert doc.startswith("# Certificate: network-aware (measured)")
