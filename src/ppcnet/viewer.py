@@ -10,10 +10,19 @@ emulator's monitor write the same entities:
     normalized/sampled_max, normalized/continuous_max, normalized/bound
                                                 max_i |ehat_i|/(rho_i+s_i), max_i |e_i|/(rho_i+Delta_i+s_i), 1
     envelope/follower_<i>/{e,ehat,upper,lower}  e_i, ehat_i, +-(rho_i+Delta_i+s_i)
+    envelope/follower_<i>/net_<source>/{upper,lower}
+                                                +-(rho_i+Delta_i^net+s_i), after network()
     correction/follower_<i>                     s_i
     leader_error/{norm,bound}                   ||z - 1 z_0||, eq:leader_result
+    leader_error/bound_net_<source>             eq:leader_result with Delta^net, sbar^net
     events/node_<q>                             one point (value q) per broadcast
     latency/reception_ms                        measured network latency per reception (emulation)
+    delay/edge_<q>_<i>                          t_applied - t_sent [ms simulated], per sample after t = 0
+    certificate                                 (static text) the certificate the envelopes use
+
+``network(net, source)`` adds the network-aware envelope (docs/network.md)
+for a declared budget (``source="budget"``, at the start) or the measured
+network (``source="measured"``, at the end, for every instant logged so far).
 """
 
 from __future__ import annotations
@@ -58,8 +67,10 @@ def blueprint(sc: Scenario) -> rrb.Blueprint:
         rrb.TimeSeriesView(origin="/correction", name="Correction terms s_i"),
         rrb.TimeSeriesView(origin="/events", name="Broadcasts per node"),
         rrb.TimeSeriesView(origin="/latency", name="Reception latency [ms wall]"),
+        rrb.TimeSeriesView(origin="/delay", name="Delay per edge [ms simulated]"),
         rrb.TimeSeriesView(origin="/leader_error", name="||z - 1 z0|| and eq:leader_result"),
         rrb.TextLogView(origin="/faults", name="Faults"),
+        rrb.TextDocumentView(origin="/certificate", name="Certificate"),
     ]
     return rrb.Blueprint(rrb.Grid(*views), rrb.TimePanel(timeline=TIMELINE), collapse_panels=False)
 
@@ -98,8 +109,11 @@ class RerunSink:
         self._thread: threading.Thread | None = None
         self._buf: dict[str, tuple[list, list]] = defaultdict(lambda: ([], []))
         self._delta = np.array([sc.delta[i] for i in self._ids])[:, None]
-        self._sbar = np.array([cert.sbar[i] for i in self._ids])[:, None]
+        self._hist: list[tuple] = []     # (t, rho, s) of every grid() so far, for network()
+        self._nets: dict[str, object] = {}          # source -> NetworkConstants
+        self._closed = False
         self._style()
+        self._log_certificate()
 
     def _style(self) -> None:
         log = self.rec.log
@@ -130,6 +144,59 @@ class RerunSink:
                 static=True)
         log("events/node_0", rr.SeriesPoints(colors=[(0, 0, 0)], names=["leader"], marker_sizes=[2.0]),
             static=True)
+        for k, (q, i, _) in enumerate(self.sc.graph.edges):
+            log(_delay_entity(q, i), rr.SeriesPoints(colors=[_color(k)], names=[f"{q}->{i}"],
+                                                     marker_sizes=[1.5]), static=True)
+
+    # -- the certificate the envelopes use ------------------------------------------------
+    def _log_certificate(self) -> None:
+        self.rec.log("certificate", rr.TextDocument(certificate_text(self.sc, self.cert, self._nets),
+                                                    media_type=rr.MediaType.MARKDOWN), static=True)
+
+    def network(self, net, source: str) -> None:
+        """Add the network-aware certificate ``net`` (a NetworkConstants:
+        ``certify(sc, network=budget).network``) from ``source``: "budget"
+        (declared) or "measured" (network_measure.as_budget of the receptions).
+        Records it in ``/certificate`` and logs +-(rho_i + Delta_i^net + s_i)
+        in each follower's envelope view (``envelope/follower_<i>/net_<source>/
+        {upper,lower}``) and eq:leader_result with Delta^net, sbar^net
+        (``leader_error/bound_net_<source>``) at every grid instant logged
+        before this call and after it. Call it before close(), once per source.
+        ``net`` None (certify's answer to a zero budget: no delay, jitter or
+        loss after t = 0) is recorded as such; nothing more is plotted."""
+        if source not in ("budget", "measured"):
+            raise ValueError(f"source must be 'budget' or 'measured' (got {source!r})")
+        if net is not None and tuple(f.id for f in net.followers) != tuple(self._ids):
+            raise ValueError(f"network constants for other followers than {self._ids}")
+        with self._flush_lock:
+            if self._closed:
+                raise RuntimeError("network() after close(): the recording is finished")
+            if source in self._nets:
+                raise ValueError(f"network(..., {source!r}) was already called")
+            self._nets[source] = net
+            self._log_certificate()
+            if net is None:
+                return
+            c = PALETTE[4] if source == "budget" else PALETTE[1]
+            for i in self._ids:
+                for side in ("upper", "lower"):
+                    self.rec.log(f"envelope/follower_{i}/net_{source}/{side}",
+                                 rr.SeriesLines(colors=[c], names=[f"{side} envelope ({source} network)"]),
+                                 static=True)
+            self.rec.log(f"leader_error/bound_net_{source}",
+                         rr.SeriesLines(colors=[c], names=[f"bound ({source} network)"]), static=True)
+            if self._hist:
+                self._net_cols(source, net, *(np.concatenate([h[k] for h in self._hist], axis=-1)
+                                              for k in range(3)))
+            self._flush()
+
+    def _net_cols(self, source: str, net, t, rho, s) -> None:
+        delta_net = np.array([f.delta_net for f in net.followers])[:, None]
+        env = rho + s + delta_net
+        for k, i in enumerate(self._ids):
+            self._col(f"envelope/follower_{i}/net_{source}/upper", t, env[k])
+            self._col(f"envelope/follower_{i}/net_{source}/lower", t, -env[k])
+        self._col(f"leader_error/bound_net_{source}", t, net.leader_bound(rho, self.cert.sigma_min))
 
     # -- signals on a grid ---------------------------------------------------------------
     def grid(self, smp: Samples) -> None:
@@ -154,6 +221,10 @@ class RerunSink:
             self._col(f"envelope/follower_{i}/ehat", t, sig["ehat"][k])
             self._col(f"envelope/follower_{i}/upper", t, env[k])
             self._col(f"envelope/follower_{i}/lower", t, -env[k])
+        self._hist.append((np.asarray(t, float), sig["rho"], np.asarray(smp.s, float)))
+        for source, net in self._nets.items():
+            if net is not None:
+                self._net_cols(source, net, t, sig["rho"], smp.s)
 
     def _col(self, entity: str, t, values) -> None:
         ts, vs = self._buf[entity]
@@ -179,12 +250,14 @@ class RerunSink:
             inbox, self._inbox = self._inbox, []
         events: dict[int, list[float]] = defaultdict(list)
         lat_t, lat_v = [], []
+        recs = []
         for kind, item in inbox:
             if kind == "t":
                 self._grid.add(*item)
             elif kind == "b":
                 events[item.node].append(item.t)
             else:
+                recs += [(m.sender, m.node, m.seq, m.t_sent, m.t) for m in item]
                 for m in item:
                     if np.isfinite(m.latency_wall):
                         lat_t.append(m.t)
@@ -193,6 +266,19 @@ class RerunSink:
             self._col(f"events/node_{q}", ts, [float(q)] * len(ts))
         if lat_t:
             self._col("latency/reception_ms", lat_t, lat_v)
+        self._delays(recs)
+
+    def _delays(self, recs) -> None:
+        """Per-edge delays of (sender, receiver, seq, t_sent, t_applied), seq > 0,
+        in ms to the whole nanosecond as the timeline (a constant delay is then
+        one value, not a band of rounding noise for the plot's autoscale)."""
+        by_edge: dict[tuple[int, int], tuple[list, list]] = defaultdict(lambda: ([], []))
+        for q, i, seq, t_sent, t_applied in recs:
+            if seq > 0:
+                by_edge[q, i][0].append(t_applied)
+                by_edge[q, i][1].append(round((t_applied - t_sent) * 1e9) / 1e6)
+        for (q, i), (ts, vs) in by_edge.items():
+            self._col(_delay_entity(q, i), ts, vs)
 
     def fault(self, node: int, t_sim: float, what: str) -> None:
         """A fault (an outage, a rejoin, a broken barrier) on the timeline at once."""
@@ -252,6 +338,7 @@ class RerunSink:
             self._thread.join()
             self._thread = None
         self.flush()
+        self._closed = True
         self.rec.flush()
         self.rec.disconnect()
 
@@ -261,4 +348,52 @@ def log_reference(sink: RerunSink, trace, smp: Samples) -> None:
     sink.grid(smp)
     for b in trace.broadcasts:
         sink.broadcast(b)
+    horizon = trace.scenario.horizon        # the samples applied by then (lost: release None)
+    sink._delays((d.sender, d.receiver, d.seq, d.t_sent, d.release) for d in trace.deliveries
+                 if d.release is not None and d.release <= horizon)
     sink.flush()
+
+
+def _delay_entity(q: int, i: int) -> str:
+    return f"delay/edge_{q}_{i}"
+
+
+def _g(x: float) -> str:
+    return f"{x:.6g}"
+
+
+def certificate_text(sc: Scenario, cert: Certificate, nets: dict) -> str:
+    """/certificate: the constants the envelopes use (markdown)."""
+    kind = "network-aware (" + ", ".join(nets) + ")" if nets else "ideal network"
+    lines = [f"# Certificate: {kind}", "",
+             f"Scenario `{sc.name}`. Ideal envelope +-(rho_i + Delta_i + s_i), "
+             "s_i <= sbar_i (thm:main, instantaneous lossless network)."]
+    ideal = ["", "| follower | Delta_i | sbar_i |", "|---|---|---|",
+             *(f"| {f.id} | {_g(f.delta)} | {_g(f.sbar)} |" for f in cert.followers)]
+    if not nets:
+        lines += ["", "No network budget: the envelopes are the ideal ones.", *ideal]
+        return "\n".join(lines) + "\n"
+    for source, net in nets.items():
+        if net is None:
+            lines += ["", f"## Network-aware: {source} network", "",
+                      "No delay, jitter or loss after t = 0 (a zero budget): the network-aware "
+                      "constants are the ideal ones.", *ideal]
+            continue
+        b = net.budget
+        lines += ["", f"## Network-aware: {source} network (docs/network.md)", "",
+                  f"Envelope +-(rho_i + Delta_i^net + s_i). Budget per edge (D = {_g(b.delay)} s, "
+                  f"J = {_g(b.jitter)} s, L = {b.losses} where none is given for the edge):", "",
+                  "| edge | D [s] | J [s] | L |", "|---|---|---|---|"]
+        for q, i, _ in sc.graph.edges:
+            e = b.on(q, i)
+            lines.append(f"| {q}->{i} | {_g(e.delay)} | {_g(e.jitter)} | {e.losses} |")
+        lines += ["", "| follower | Delta_i | Delta_i^net | sbar_i | sbar_i^net "
+                  "| rho_i^inf+Delta_i^net+sbar_i^net | h_i D_z |", "|---|---|---|---|---|---|---|"]
+        for f, n in zip(cert.followers, net.followers):
+            lines.append(f"| {f.id} | {_g(f.delta)} | {_g(n.delta_net)} | {_g(f.sbar)} | "
+                         f"{_g(n.sbar_net)} | {_g(n.envelope_inf)} | {_g(n.ebar)} |")
+        lines += ["", "Where rho_i^inf + Delta_i^net + sbar_i^net >= h_i D_z the network-aware "
+                  "bound says no more than eq:ehat_bound (|e_i| <= h_i D_z) already does."]
+        margin = "none" if net.delay_margin is None else _g(net.delay_margin) + " s"
+        lines += ["", f"Delay margin: {margin}."]
+    return "\n".join(lines) + "\n"
