@@ -74,3 +74,23 @@ def test_a_bad_budget_is_one_line(capsys, budget, message):
     assert main(["simulate", PAPER, "--budget", budget]) == 2
     err = capsys.readouterr().err
     assert err.startswith(f"ppcnet: {message}") and err.count("\n") == 1
+
+
+def test_the_recording_gets_the_certificate_the_run_was_audited_against(tmp_path, capsys,
+                                                                        monkeypatch):
+    from ppcnet import viewer
+    calls = []
+    original = viewer.RerunSink.network
+
+    def spy(self, net, source):
+        calls.append((source, [f.delta_net for f in net.followers]))
+        return original(self, net, source)
+    monkeypatch.setattr(viewer.RerunSink, "network", spy)
+    code, s, _ = run_cli(tmp_path, capsys, "run", PAPER, "--clock", "virtual", "--out",
+                         str(tmp_path / "run"), "--no-progress", "--set", "horizon=3",
+                         "--latency", "0.01", "--budget", "0.02,0.01")
+    assert code == 0 and len(calls) == 1 and calls[0][0] == "budget"
+    assert all(d > 0.01 for d in calls[0][1])             # Delta_i^net > Delta_i = 0.01
+    code, s, _ = run_cli(tmp_path, capsys, "simulate", PAPER, "--set", "horizon=3", "--latency",
+                         "0.01", "--rrd", str(tmp_path / "sim.rrd"))
+    assert code == 0 and [c[0] for c in calls] == ["budget", "measured"]

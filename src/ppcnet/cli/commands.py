@@ -299,6 +299,8 @@ def cmd_simulate(args) -> int:
             except RuntimeError as exc:
                 raise RunError(f"{args.rrd}: cannot write: {exc}") from None
             log_reference(sink, trace, smp)
+            if net is not None:
+                sink.network(net, net_info["source"])
             sink.close()
     except (RunError, OSError) as exc:
         outputs.discard()

@@ -180,6 +180,7 @@ def monitor_main(opts: MonitorOptions) -> dict:
         raise
     try:
         summary = asyncio.run(MonitorProcess(opts, transport, monitor).run())
+        outputs.record_network(summary)
     except ProcessError:
         outputs.close()
         outputs.discard()       # no summary (nothing arrived): no run to keep

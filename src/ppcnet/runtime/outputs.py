@@ -258,7 +258,7 @@ class RunOutputs:
         self.files = run_outputs(scenario.name, run_name, options.out_dir, options.files)
         self.serve_port = serve_port(options.serve)
         self.paths: tuple[str | None, ...] = (None, None, None)
-        self.log = self.sink = None
+        self.log = self.sink = self.monitor = None
 
     @property
     def run_name(self) -> str:
@@ -285,7 +285,16 @@ class RunOutputs:
             raise
         if self.sink.url:
             print(f"live viewer: rerun --connect {self.sink.url}", flush=True)
-        return Monitor(self.sc, self.cert, 1.0 / self.telemetry_rate, sink=self.sink, log=self.log)
+        self.monitor = Monitor(self.sc, self.cert, 1.0 / self.telemetry_rate, sink=self.sink,
+                               log=self.log)
+        return self.monitor
+
+    def record_network(self, summary: dict) -> None:
+        """Give the recording the network-aware certificate the summary was
+        audited against (before close())."""
+        net = getattr(self.monitor, "network", None)
+        if self.sink is not None and net is not None and "network" in summary:
+            self.sink.network(net, summary["network"]["source"])
 
     def close(self) -> None:
         if self.sink is not None:

@@ -98,6 +98,7 @@ def execute(opts: RunOptions) -> dict:
             mode = "inprocess"
         progress.done()
         summary = _summary(mode, agents, monitor, stats, extra, opts.time_scale, opts.budget)
+        outputs.record_network(summary)
     except StepError as exc:
         failed = exc
     finally:
