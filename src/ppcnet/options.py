@@ -114,6 +114,7 @@ class RunOptions:
     lookahead: float | None = None      # simulated seconds of look-ahead integration
     injections: tuple = ()              # virtual clock only: (t, key, payload)
     budget: object = None               # NetworkBudget of the network-aware verdict (None: measured)
+    overrides: tuple[str, ...] = ()     # the --set items the scenario was loaded with (event log)
 
 
 @dataclass(frozen=True)
@@ -143,6 +144,7 @@ class MonitorOptions:
     start_timeout: float = 60.0
     grace: float = 2.0          # wall seconds past the horizon to wait for lost nodes
     budget: object = None       # NetworkBudget of the network-aware verdict (None: measured)
+    overrides: tuple[str, ...] = ()     # the --set items the scenario was loaded with (event log)
 
 
 @dataclass(frozen=True)

@@ -292,3 +292,26 @@ def wrote(paths) -> str:
     files = [str(p) for p in paths if p not in (None, "-")]
     return f"  wrote {', '.join(files)}" if files else ""
 
+
+
+def format_replay(out: dict) -> str:
+    """``ppcnet replay``: per node the run's broadcasts against its exact core's."""
+    lines = [f"replay of {out['log']}: every node's exact core fed the samples it applied",
+             f"  {'node':>4} {'tx run':>7} {'tx exact':>8} {'trigger error p50':>18} {'p99':>10} "
+             f"{'max [s sim]':>12} {'value dev max':>14}"]
+    for q, v in out["nodes"].items():
+        if not v["replayed"]:
+            lines.append(f"  {q:>4} not replayed: {v['why']}")
+            continue
+        te = v["trigger_error"]
+        lines.append(f"  {q:>4} {v['tx_emulated']:>7} {v['tx_exact']:>8} {_fmt(te['p50']):>18} "
+                     f"{_fmt(te['p99']):>10} {_fmt(te['max']):>12} "
+                     f"{_fmt(v['value_deviation_max']):>14}")
+    net = out["network"]
+    lines += [f"  network (broadcast instant to application instant, simulated): delay max "
+              f"{net['delay_max'] * 1e3:.4g} ms, jitter max {net['jitter_max'] * 1e3:.4g} ms, "
+              f"longest loss run {net['losses_max_consecutive']} (per edge: --json)",
+              "  (broadcasts carry their exact crossing instants on every clock: the emulator's "
+              "timing shows in the network's delays, not here; an error here is a core that did "
+              "not follow the protocol given its inputs)"]
+    return "\n".join(lines)

@@ -17,9 +17,9 @@ from typing import Any
 
 from .graph import LEADER, Graph
 from .leader import ExpressionError, LeaderTrajectory, estimate
-from .scenario_file import ScenarioError, apply_override, read_raw
+from .scenario_file import ScenarioError, apply_override, parse_raw, read_raw
 
-__all__ = ["Scenario", "FollowerSpec", "ScenarioError", "load", "from_dict"]
+__all__ = ["Scenario", "FollowerSpec", "ScenarioError", "load", "loads", "from_dict"]
 
 FOLLOWER_FIELDS = ("id", "z0", "rho0", "rho_inf", "decay", "gain", "theta", "threshold")
 DEFAULT_FIELDS = FOLLOWER_FIELDS[2:]
@@ -78,6 +78,15 @@ class Scenario:
         z = self.initial_state()
         return {i: sum(w * (z[i] - z[q]) for q, w in self.graph.in_weights(i).items())
                 for i in self.graph.ids}
+
+
+def loads(text: str, name: str, overrides: list[str] | tuple[str, ...] = ()) -> Scenario:
+    """The scenario whose file ``name`` held ``text`` (as a run's event log
+    keeps it), overridden and validated as load() does."""
+    raw = parse_raw(text, name)
+    for item in overrides:
+        raw = apply_override(name, raw, item)
+    return from_dict(raw, name)
 
 
 def load(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> Scenario:

@@ -228,6 +228,11 @@ def read_raw(path: str | Path) -> Any:
         raise ScenarioError(name, "", "is a directory, not a scenario file") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(name, "", f"cannot read: {exc}") from None
+    return parse_raw(text, name)
+
+
+def parse_raw(text: str, name: str) -> Any:
+    """The YAML document ``text`` (of the file ``name``), read strictly."""
     try:
         raw = yaml.load(text, Loader=_Loader)
     except DuplicateKeyError as exc:

@@ -168,7 +168,11 @@ def test_a_zero_link_model_gives_back_the_ideal_run_byte_identical(tmp_path, cap
             s.pop(k)
         s.get("injected", {}).pop("edges", None)
     assert c == d
-    assert (tmp_path / "c" / "events.jsonl").read_bytes() == (tmp_path / "d" / "events.jsonl").read_bytes()
+    # the same events; the header (ppcnet replay's) names each run's own link model and seed
+    log_c, log_d = ((tmp_path / n / "events.jsonl").read_text().splitlines(True) for n in "cd")
+    assert log_c[1:] == log_d[1:]
+    head_c, head_d = json.loads(log_c[0]), json.loads(log_d[0])
+    assert head_c.pop("injected") != head_d.pop("injected") and head_c == head_d
     capsys.readouterr()
 
 

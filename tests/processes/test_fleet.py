@@ -176,7 +176,8 @@ def test_sigint_stops_everything_within_two_seconds(tmp_path):
     proc.stdout.close()
     proc.stderr.close()
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
-    assert events and max(e["t"] for e in events) < 8.0
+    assert events[0]["type"] == "header" and events[0]["mode"] == "processes"
+    assert len(events) > 1 and max(e["t"] for e in events[1:]) < 8.0
     assert sum(1 for _ in RrdReader(str(out / "recording.rrd")).stream()) > 0
 
 

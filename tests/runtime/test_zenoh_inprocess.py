@@ -98,6 +98,8 @@ def test_outputs_are_written(zenoh_run):
     assert saved["transmissions"] == summary["transmissions"]
     lines = (out / "events.jsonl").read_text().splitlines()
     kinds = {json.loads(line)["type"] for line in lines}
-    assert kinds == {"broadcast", "reception"}
-    assert sum(1 for line in lines if '"broadcast"' in line) == summary["transmissions"]["total"] + 7
+    assert kinds == {"header", "broadcast", "reception"}
+    assert json.loads(lines[0])["type"] == "header"            # what ppcnet replay needs
+    assert sum(1 for line in lines if '"type": "broadcast"' in line) == \
+        summary["transmissions"]["total"] + 7
     assert (out / "recording.rrd").stat().st_size > 0

@@ -290,6 +290,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated look-ahead of each agent's integrator (default: 0.05 s of wall "
                    "time; 0.02 s on the virtual clock)")
 
+    p = sub.add_parser("replay", help="re-simulate a finished run from its event log: each "
+                       "node's exact triggers given the samples it really applied, and the "
+                       "network it had")
+    p.add_argument("run_dir", metavar="RUN_DIR", help="a run's folder (its events.jsonl), or an "
+                   "event log")
+    json_arg(p, "write the comparison as JSON ('-' for stdout)")
+
     p = sub.add_parser("agent", help="one node as its own process")
     scenario_args(p)
     p.add_argument("--node", type=_count("--node"), required=True, help="node id (0 is the leader)")

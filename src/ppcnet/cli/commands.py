@@ -3,6 +3,7 @@ arguments (cli/args.py), runs, and prints its report (report.py)."""
 
 from __future__ import annotations
 
+import json
 import re
 import sys
 import time
@@ -73,7 +74,7 @@ def cmd_monitor(args) -> int:
     opts = MonitorOptions(sc, args.run_name, outputs=outputs(args, Path("runs") / args.run_name),
                           zenoh=zenoh(args), injected=injected(args, sc),
                           telemetry_rate=args.telemetry_rate, start_timeout=args.start_timeout,
-                          budget=args.budget)
+                          budget=args.budget, overrides=tuple(args.overrides))
     with one_line("ppcnet monitor: "):
         summary = monitor_main(opts)
     _report(summary, certify(sc))
@@ -129,7 +130,8 @@ def cmd_run(args) -> int:
     opts = RunOptions(sc, clock=args.clock, time_scale=args.time_scale or 1.0,
                       injected=injected(args, sc), telemetry_rate=args.telemetry_rate,
                       outputs=outputs(args), run_name=args.run_name, zenoh=zenoh(args),
-                      progress=not args.no_progress, lookahead=args.lookahead, budget=args.budget)
+                      progress=not args.no_progress, lookahead=args.lookahead, budget=args.budget,
+                      overrides=tuple(args.overrides))
     with one_line():
         summary = execute(opts)
     if args.json != "-":
@@ -318,6 +320,35 @@ def cmd_simulate(args) -> int:
         if line:
             print(line)
     return _exit(args, summary)
+
+
+def cmd_replay(args) -> int:
+    from ..network_measure import measure, summary as network_summary_of
+    from ..replay import ReplayError, read_log, replay, scenario_of
+    from ..report import format_replay, json_text
+    path = Path(args.run_dir)
+    log = path / "events.jsonl" if path.is_dir() else path
+    try:
+        header, broadcasts, receptions = read_log(log)
+    except ReplayError as exc:
+        raise UsageError(str(exc)) from None
+    sc = scenario_of(header)
+    rejoined: set[int] = set()
+    summary_file = log.parent / "summary.json"
+    if summary_file.is_file():
+        try:
+            rejoined = {int(q) for q in json.loads(summary_file.read_text()).get("rejoins") or {}}
+        except (ValueError, TypeError, AttributeError):
+            rejoined = set()
+    out = replay(sc, broadcasts, receptions, rejoined)
+    out["network"] = network_summary_of(measure(
+        (r["sender"], r["node"], r["seq"], r["t_sent"], r["t"]) for r in receptions))
+    out["log"] = str(log)
+    if args.json:
+        _write(args.json, json_text(out))
+    if args.json != "-":
+        print(format_replay(out))
+    return 0
 
 
 def cmd_secure(args) -> int:

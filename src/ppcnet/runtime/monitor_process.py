@@ -33,7 +33,7 @@ from ..messages import ENCODING_JSON
 from ..monitor import MAX_LISTED_FAULTS, Monitor
 from ..options import MonitorOptions
 from ..transport.zenoh import ZenohTransport
-from .outputs import RunError, RunOutputs
+from .outputs import RunError, RunOutputs, event_log_header
 from .session import DRAIN_TIMEOUT, ProcessError, control, epoch_to_monotonic, open_transport, session_config
 from .wall import lag_summary, on_loop
 
@@ -171,7 +171,8 @@ def monitor_main(opts: MonitorOptions) -> dict:
     z = opts.zenoh
     transport = open_transport(session_config(z.connect, z.listen, z.config))
     try:
-        monitor = outputs.open()
+        monitor = outputs.open(event_log_header(sc, opts.overrides, opts.injected,
+                                                opts.telemetry_rate, "processes"))
     except RunError as exc:
         transport.close()
         raise ProcessError(str(exc)) from None

@@ -243,6 +243,20 @@ def run_outputs(scenario_name: str, run_name: str | None, out_dir: Path | None,
     return outputs.check()
 
 
+def event_log_header(sc: Scenario, overrides, injected, telemetry_rate: float, mode: str) -> dict:
+    """The event log's first record: what ``ppcnet replay`` needs to rebuild
+    the run's scenario and network (the scenario file's text as it was read
+    now, its overrides, the injected link model and seed)."""
+    from .. import __version__
+    try:
+        text = Path(sc.source).read_text()
+    except (OSError, UnicodeDecodeError):
+        text = None
+    return {"type": "header", "ppcnet": __version__, "mode": mode, "scenario_file": str(sc.source),
+            "scenario_yaml": text, "overrides": list(overrides), "injected": injected.summary(),
+            "telemetry_rate": telemetry_rate}
+
+
 class RunOutputs:
     """The outputs of ``run`` and ``monitor``, in three steps: construction
     checks them and the --serve port (RunError, nothing created); ``open()``
@@ -265,7 +279,8 @@ class RunOutputs:
         """The run's name: as given, else the folder's (known once opened)."""
         return self._run_name or self.files.name
 
-    def open(self) -> Monitor:
+    def open(self, header: dict | None = None) -> Monitor:
+        """``header``: the event log's first record (event_log_header)."""
         from ..viewer import RerunSink
         try:
             self.paths = json_path, log_path, rrd_path = self.files.make()
@@ -273,6 +288,8 @@ class RunOutputs:
                 self.log = LineWriter(log_path)
             except OSError as exc:
                 raise RunError(f"{log_path}: cannot write: {exc.strerror or exc}") from None
+            if header is not None:
+                self.log.write(header)
             try:
                 self.sink = RerunSink(self.sc, self.cert, rrd=rrd_path, serve_port=self.serve_port,
                                       spawn=self.options.spawn, recording_id=self.run_name,

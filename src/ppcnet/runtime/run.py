@@ -14,7 +14,7 @@ from ..flow import StepError
 from ..keys import Keys
 from ..options import RunOptions
 from .agent import build_agents
-from .outputs import RunError, RunOutputs
+from .outputs import RunError, RunOutputs, event_log_header
 from .wall import SWITCH_INTERVAL, install_stop
 
 
@@ -60,7 +60,8 @@ def execute(opts: RunOptions) -> dict:
         except TransportError as exc:
             raise RunError(str(exc)) from None
     try:
-        monitor = outputs.open()
+        monitor = outputs.open(event_log_header(sc, opts.overrides, opts.injected,
+                                                opts.telemetry_rate, opts.clock))
     except BaseException:
         if transport is not None:
             transport.close()
