@@ -86,10 +86,37 @@ def _quantiles(a: np.ndarray) -> dict:
             "max": float(a.max())}
 
 
+def read_states(rrd: str | Path, period: float) -> dict[int, dict[int, float]]:
+    """The followers' states the run recorded on its telemetry grid:
+    {follower: {grid index k (t = k period): z}} from ``states/follower_<i>``
+    of its recording (sim_time in ns, hence the index)."""
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+    out: dict[int, dict[int, float]] = defaultdict(dict)
+    for chunk in RrdReader(str(rrd)).stream():
+        path = chunk.entity_path.strip("/")
+        if not path.startswith("states/follower_"):
+            continue
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        scal = [n for n in names if n.endswith("Scalars:scalars")]
+        if not scal or "sim_time" not in names:
+            continue
+        node = int(path.rsplit("_", 1)[1])
+        ts = batch.column("sim_time").cast(pa.int64()).to_pylist()
+        for t, v in zip(ts, batch.column(scal[0]).to_pylist()):
+            if v:
+                out[node][round(t * 1e-9 / period)] = float(v[0])
+    return out
+
+
 def replay(sc: Scenario, broadcasts: list[Broadcast], receptions: list[dict],
-           rejoined: set[int] = frozenset()) -> dict:
+           rejoined: set[int] = frozenset(), states: dict | None = None,
+           period: float | None = None) -> dict:
     """The comparison of the run's broadcasts with what every node's exact
-    core computes from the samples the run applied (see the module text)."""
+    core computes from the samples the run applied (see the module text);
+    with ``states`` (read_states) and ``period``, also the largest deviation
+    of the recorded states from the exact ones on the telemetry grid."""
     value = {(b.node, b.seq): b.value for b in broadcasts}
     emulated = defaultdict(list)
     for b in broadcasts:
@@ -105,8 +132,9 @@ def replay(sc: Scenario, broadcasts: list[Broadcast], receptions: list[dict],
         if q in rejoined:
             nodes[str(q)] = {"replayed": False, "why": "rejoined: its core restarted mid-run"}
             continue
-        exact = _exact_broadcasts(core, sorted(by_node.get(q, []), key=lambda r: r["t"]),  # stable
-                                  value, sc.horizon)
+        grid = (states or {}).get(q, {}) if isinstance(core, FollowerCore) else {}
+        exact, dz = _exact_broadcasts(core, sorted(by_node.get(q, []), key=lambda r: r["t"]),
+                                      value, sc.horizon, grid, period)
         if exact is None:
             nodes[str(q)] = {"replayed": False,
                              "why": "a reception of a sample whose broadcast is not in the log"}
@@ -121,38 +149,60 @@ def replay(sc: Scenario, broadcasts: list[Broadcast], receptions: list[dict],
                          "trigger_error": _quantiles(np.abs(dt)),
                          "trigger_error_signed_max": float(dt[np.argmax(np.abs(dt))]) if dt.size
                          else None,
-                         "value_deviation_max": float(dv.max()) if dv.size else None}
+                         "value_deviation_max": float(dv.max()) if dv.size else None,
+                         "state_deviation_max": dz, "grid_instants": len(grid)}
     done = [v for v in nodes.values() if v["replayed"]]
     worst = [v["trigger_error"]["max"] for v in done if v["trigger_error"]["max"] is not None]
     dev = [v["value_deviation_max"] for v in done if v["value_deviation_max"] is not None]
+    zs = [v["state_deviation_max"] for v in done if v.get("state_deviation_max") is not None]
     return {"nodes": nodes,
             "trigger_error_max": max(worst, default=None),
             "value_deviation_max": max(dev, default=None),
+            "state_deviation_max": max(zs, default=None),
             "tx_difference": sum(v["tx_difference"] for v in done)}
 
 
-def _exact_broadcasts(core, receptions: list[dict], value: dict, horizon: float):
-    """The broadcasts after t = 0 of ``core`` fed ``receptions`` at their instants."""
-    out: list[Broadcast] = []
+def _exact_broadcasts(core, receptions: list[dict], value: dict, horizon: float,
+                      grid: dict[int, float], period: float | None):
+    """The broadcasts after t = 0 of ``core`` fed ``receptions`` at their
+    instants, and the largest |z recorded - z exact| over the grid instants
+    of ``grid`` ({k: z}; a reception at an instant comes before its
+    telemetry, as in the agent), None without any."""
     if isinstance(core, LeaderCore):
         core.start()
-        return core.advance(horizon)
+        return [b for b in core.advance(horizon) if b.t > 0], None
     assert isinstance(core, FollowerCore)
+    out: list[Broadcast] = []
+    ks = sorted(grid) if period else []
+    dz = None
+    g = 0
+
+    def sample_grid(until: float, inclusive: bool) -> None:
+        nonlocal g, dz
+        while g < len(ks) and (ks[g] * period < until or inclusive and ks[g] * period <= until):
+            t = ks[g] * period
+            out.extend(core.advance(t))
+            d = abs(grid[ks[g]] - core.state(t))
+            dz = d if dz is None else max(dz, d)
+            g += 1
+
     k = 0
     while k < len(receptions):
         # one aggregate update: the records of one reception instant and one
         # s jump (a late agent can apply two updates at one instant)
         first = receptions[k]
         t, key = first["t"], (first["t"], first["s_before"], first["s_after"])
+        sample_grid(t, inclusive=False)
         batch = []
         while k < len(receptions) and (receptions[k]["t"], receptions[k]["s_before"],
                                        receptions[k]["s_after"]) == key:
             r = receptions[k]
             v = value.get((r["sender"], r["seq"]))
             if v is None:
-                return None
+                return None, None
             batch.append(Sample(r["sender"], v, r["seq"], r["t_sent"]))
             k += 1
         out += core.receive(batch, t)
+    sample_grid(horizon, inclusive=True)
     out += core.advance(horizon)
-    return [b for b in out if b.t > 0]
+    return [b for b in out if b.t > 0], dz

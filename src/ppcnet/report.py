@@ -298,7 +298,7 @@ def format_replay(out: dict) -> str:
     """``ppcnet replay``: per node the run's broadcasts against its exact core's."""
     lines = [f"replay of {out['log']}: every node's exact core fed the samples it applied",
              f"  {'node':>4} {'tx run':>7} {'tx exact':>8} {'trigger error p50':>18} {'p99':>10} "
-             f"{'max [s sim]':>12} {'value dev max':>14}"]
+             f"{'max [s sim]':>12} {'value dev max':>14} {'state dev max':>14}"]
     for q, v in out["nodes"].items():
         if not v["replayed"]:
             lines.append(f"  {q:>4} not replayed: {v['why']}")
@@ -306,8 +306,12 @@ def format_replay(out: dict) -> str:
         te = v["trigger_error"]
         lines.append(f"  {q:>4} {v['tx_emulated']:>7} {v['tx_exact']:>8} {_fmt(te['p50']):>18} "
                      f"{_fmt(te['p99']):>10} {_fmt(te['max']):>12} "
-                     f"{_fmt(v['value_deviation_max']):>14}")
+                     f"{_fmt(v['value_deviation_max']):>14} "
+                     f"{_fmt(v.get('state_deviation_max')):>14}")
     net = out["network"]
+    lines.append("  (value dev: broadcast values, the states at the triggers; state dev: the "
+                 "recorded states on the telemetry grid against the exact ones"
+                 + ("" if out.get("recording") else "; no recording.rrd here: not computed") + ")")
     lines += [f"  network (broadcast instant to application instant, simulated): delay max "
               f"{net['delay_max'] * 1e3:.4g} ms, jitter max {net['jitter_max'] * 1e3:.4g} ms, "
               f"longest loss run {net['losses_max_consecutive']} (per edge: --json)",

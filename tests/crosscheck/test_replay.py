@@ -31,6 +31,9 @@ def test_a_virtual_run_replays_exactly(tmp_path, capsys):
     r = replayed(capsys, run, tmp_path)
     assert r["trigger_error_max"] <= 1e-9 and r["value_deviation_max"] <= 1e-9
     assert r["tx_difference"] == 0 and all(v["replayed"] for v in r["nodes"].values())
+    # the recorded states on the telemetry grid (0.01 s over 10 s) equal the exact ones
+    assert r["state_deviation_max"] <= 1e-9 and r["recording"]
+    assert all(r["nodes"][str(i)]["grid_instants"] == 1001 for i in range(1, 7))
     assert 0.005 <= r["network"]["delay_max"] <= 0.007 and r["network"]["losses_max_consecutive"] >= 1
 
 

@@ -324,7 +324,7 @@ def cmd_simulate(args) -> int:
 
 def cmd_replay(args) -> int:
     from ..network_measure import measure, summary as network_summary_of
-    from ..replay import ReplayError, read_log, replay, scenario_of
+    from ..replay import ReplayError, read_log, read_states, replay, scenario_of
     from ..report import format_replay, json_text
     path = Path(args.run_dir)
     log = path / "events.jsonl" if path.is_dir() else path
@@ -340,7 +340,11 @@ def cmd_replay(args) -> int:
             rejoined = {int(q) for q in json.loads(summary_file.read_text()).get("rejoins") or {}}
         except (ValueError, TypeError, AttributeError):
             rejoined = set()
-    out = replay(sc, broadcasts, receptions, rejoined)
+    period = 1.0 / float(header.get("telemetry_rate") or 100.0)
+    rrd = log.parent / "recording.rrd"
+    states = read_states(rrd, period) if rrd.is_file() else None
+    out = replay(sc, broadcasts, receptions, rejoined, states, period)
+    out["recording"] = str(rrd) if states is not None else None
     out["network"] = network_summary_of(measure(
         (r["sender"], r["node"], r["seq"], r["t_sent"], r["t"]) for r in receptions))
     out["log"] = str(log)
