@@ -267,10 +267,10 @@ class Monitor:
         lat = np.array([r.latency_wall for r in self.receptions if math.isfinite(r.latency_wall)])
         inj = np.array([r.latency_injected for r in self.receptions])
         lags = self.grid.data[:, :, 7][self.grid.have]
-        out["latency"] = _quantiles(lat)
-        out["trigger_error"] = _quantiles(np.array(self.trigger_errors))
-        out["latency_injected_sim"] = _quantiles(inj)
-        out["lag"] = {k: v for k, v in _quantiles(lags).items() if k in ("p99", "max")}
+        out["latency"] = quantiles(lat)
+        out["trigger_error"] = quantiles(np.array(self.trigger_errors))
+        out["latency_injected_sim"] = quantiles(inj)
+        out["lag"] = {k: v for k, v in quantiles(lags).items() if k in ("p99", "max")}
         out["edges"] = self.per_edge(in_flight)
         out["telemetry"] = {"period": self.period, "instants": int(smp.t.size),
                             "incomplete_instants": missing}
@@ -290,7 +290,8 @@ def _finite(x: float):
     return x if math.isfinite(x) else None
 
 
-def _quantiles(a: np.ndarray) -> dict:
+def quantiles(a: np.ndarray) -> dict:
+    """p50, p99 and max of ``a`` (None each when it is empty)."""
     if a.size == 0:
         return {"p50": None, "p99": None, "max": None}
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),

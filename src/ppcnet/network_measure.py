@@ -64,14 +64,19 @@ def _by_edge(receptions: Iterable[Reception]) -> dict[tuple[int, int], list[tupl
     return edges
 
 
+def _missing_runs(rows: list[tuple[int, float]]) -> list[int]:
+    """The lengths of the runs of sequence numbers missing before each
+    applied one (from seq 1 on)."""
+    seqs = sorted({s for s, _ in rows})
+    return [b - a - 1 for a, b in zip([0, *seqs], seqs)]
+
+
 def measure(receptions: Iterable[Reception]) -> dict[tuple[int, int], EdgeMeasure]:
     """The measured network per edge that carried a sample after t = 0."""
     out = {}
     for edge, rows in sorted(_by_edge(receptions).items()):
-        rows.sort()
         delays = [d for _, d in rows]
-        seqs = sorted({s for s, _ in rows})
-        gaps = [b - a - 1 for a, b in zip([0, *seqs], seqs)]
+        gaps = _missing_runs(rows)
         out[edge] = EdgeMeasure(len(rows), min(delays), max(delays), max(gaps, default=0),
                                 sum(gaps))
     return out
@@ -112,15 +117,13 @@ def outside_budget(receptions: Iterable[Reception], budget: NetworkBudget) -> di
     delay_bad = loss_bad = 0
     for (q, i), rows in _by_edge(receptions).items():
         e = budget.on(q, i)
-        rows.sort()
         delays = sorted(d for _, d in rows)
         inside = [d for d in delays if -ROUNDING <= d <= e.delay + ROUNDING]
         best = 0
         for k, lo in enumerate(inside):            # the window starting at each sample
             best = max(best, bisect.bisect_right(inside, lo + e.jitter + ROUNDING) - k)
         delay_bad += len(delays) - best
-        seqs = sorted({s for s, _ in rows})
-        loss_bad += sum(g for g in (b - a - 1 for a, b in zip([0, *seqs], seqs)) if g > e.losses)
+        loss_bad += sum(g for g in _missing_runs(rows) if g > e.losses)
     return {"delay": delay_bad, "losses": loss_bad}
 
 

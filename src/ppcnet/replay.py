@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .monitor import quantiles
 from .node import FollowerCore, LeaderCore, Sample, build_cores
 from .scenario import Scenario, loads
 from .trace import Broadcast
@@ -77,13 +78,6 @@ def read_log(path: str | Path) -> tuple[dict, list[Broadcast], list[dict]]:
 def scenario_of(header: dict) -> Scenario:
     return loads(header["scenario_yaml"], header.get("scenario_file", "<event log>"),
                  header.get("overrides", ()))
-
-
-def _quantiles(a: np.ndarray) -> dict:
-    if a.size == 0:
-        return {"p50": None, "p99": None, "max": None}
-    return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)),
-            "max": float(a.max())}
 
 
 def read_states(rrd: str | Path, period: float) -> dict[int, dict[int, float]]:
@@ -146,7 +140,7 @@ def replay(sc: Scenario, broadcasts: list[Broadcast], receptions: list[dict],
         dv = np.array([abs(em[k].value - ex[k].value) for k in both])
         nodes[str(q)] = {"replayed": True, "tx_emulated": len(em), "tx_exact": len(ex),
                          "tx_difference": len(em) - len(ex),
-                         "trigger_error": _quantiles(np.abs(dt)),
+                         "trigger_error": quantiles(np.abs(dt)),
                          "trigger_error_signed_max": float(dt[np.argmax(np.abs(dt))]) if dt.size
                          else None,
                          "value_deviation_max": float(dv.max()) if dv.size else None,

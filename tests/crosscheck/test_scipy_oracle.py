@@ -14,42 +14,59 @@ from ppcnet.reference import simulate
 HORIZON = 2.0
 
 
-def oracle(sc, horizon):
+def network(sc):
+    """ids, their index, specs, in-weights, h_i and Delta_i of sc's followers."""
     ids = list(sc.graph.ids)
-    n = len(ids)
-    k_of = {i: k for k, i in enumerate(ids)}
-    fol = [sc.follower[i] for i in ids]
     inw = [sc.graph.in_weights(i) for i in ids]
-    h = np.array([sum(w.values()) for w in inw])
-    delta = [sum(w * sc.thresholds[q] for q, w in inw[k].items()) for k in range(n)]
-    z0 = sc.leader
-    zhat = {0: z0(0.0), **{i: sc.follower[i].z0 for i in ids}}
-    y = np.array([f.z0 for f in fol] + [0.0] * n)   # z_1..z_N, s_1..s_N
-    t = 0.0
-    events = []
+    delta = [sum(w * sc.thresholds[q] for q, w in inw[k].items()) for k in range(len(ids))]
+    return (ids, len(ids), {i: k for k, i in enumerate(ids)}, [sc.follower[i] for i in ids], inw,
+            np.array([sum(w.values()) for w in inw]), delta)
+
+
+def right_hand_side(fol, inw, h, held_by):
+    """The network's flow, y = (z_1..z_N, s_1..s_N): each follower's barrier
+    law on the samples ``held_by(k)`` it holds, and s_i's decay."""
+    n = len(fol)
 
     def rhs(tt, yy):
         out = np.empty(2 * n)
         for k, f in enumerate(fol):
-            r = sum(w * zhat[q] for q, w in inw[k].items())
+            held = held_by(k)
+            r = sum(w * held[q] for q, w in inw[k].items())
             rho = (f.rho0 - f.rho_inf) * math.exp(-f.decay * tt) + f.rho_inf
             vr = rho + yy[n + k]
             xi = (h[k] * yy[k] - r) / vr
             out[k] = -(f.gain / vr) * math.atanh(xi) / (1 - xi * xi)
             out[n + k] = -f.theta * yy[n + k]
         return out
+    return rhs
+
+
+def trigger_events(sc, k_of, last):
+    """One solve_ivp event per node: |z_q - last[q]| reaches c_q."""
+    z0 = sc.leader
 
     def trigger(q):
         c = sc.thresholds[q]
         if q == 0:
-            fn = lambda tt, yy: abs(z0(tt) - zhat[0]) - c * (1 - 1e-9)  # noqa: E731
+            fn = lambda tt, yy: abs(z0(tt) - last[0]) - c * (1 - 1e-9)  # noqa: E731
         else:
-            fn = lambda tt, yy: abs(yy[k_of[q]] - zhat[q]) - c * (1 - 1e-9)  # noqa: E731
+            fn = lambda tt, yy: abs(yy[k_of[q]] - last[q]) - c * (1 - 1e-9)  # noqa: E731
         fn.terminal, fn.direction = True, 1
         return fn
+    return [trigger(q) for q in [0, *sc.graph.ids]]
 
+
+def oracle(sc, horizon):
+    ids, n, k_of, fol, inw, h, delta = network(sc)
+    z0 = sc.leader
+    zhat = {0: z0(0.0), **{i: sc.follower[i].z0 for i in ids}}
+    y = np.array([f.z0 for f in fol] + [0.0] * n)   # z_1..z_N, s_1..s_N
+    t = 0.0
+    events = []
+    rhs = right_hand_side(fol, inw, h, lambda k: zhat)
     nodes = [0, *ids]
-    fns = [trigger(q) for q in nodes]
+    fns = trigger_events(sc, k_of, zhat)
     while t < horizon:
         sol = solve_ivp(rhs, (t, horizon), y, method="DOP853", rtol=1e-12, atol=1e-14,
                         events=fns)
@@ -96,13 +113,7 @@ def oracle_delayed(sc, horizon, delay):
     delivery due at one instant is one aggregate update at its receiver
     (eq:sample_reset, eq:s_reset); solve_ivp is restarted at every
     broadcast and every delivery."""
-    ids = list(sc.graph.ids)
-    n = len(ids)
-    k_of = {i: k for k, i in enumerate(ids)}
-    fol = [sc.follower[i] for i in ids]
-    inw = [sc.graph.in_weights(i) for i in ids]
-    h = np.array([sum(w.values()) for w in inw])
-    delta = [sum(w * sc.thresholds[q] for q, w in inw[k].items()) for k in range(n)]
+    ids, n, k_of, fol, inw, h, delta = network(sc)
     z0 = sc.leader
     own = {0: z0(0.0), **{i: sc.follower[i].z0 for i in ids}}       # each sender's last broadcast
     held = [{q: own[q] for q in inw[k]} for k in range(n)]           # what each receiver holds
@@ -112,25 +123,7 @@ def oracle_delayed(sc, horizon, delay):
     events = []
     pending = []                                                     # (t, receiver k, sender, value)
 
-    def rhs(tt, yy):
-        res = np.empty(2 * n)
-        for k, f in enumerate(fol):
-            r = sum(w * held[k][q] for q, w in inw[k].items())
-            rho = (f.rho0 - f.rho_inf) * math.exp(-f.decay * tt) + f.rho_inf
-            vr = rho + yy[n + k]
-            xi = (h[k] * yy[k] - r) / vr
-            res[k] = -(f.gain / vr) * math.atanh(xi) / (1 - xi * xi)
-            res[n + k] = -f.theta * yy[n + k]
-        return res
-
-    def trigger(q):
-        c = sc.thresholds[q]
-        if q == 0:
-            fn = lambda tt, yy: abs(z0(tt) - own[0]) - c * (1 - 1e-9)  # noqa: E731
-        else:
-            fn = lambda tt, yy: abs(yy[k_of[q]] - own[q]) - c * (1 - 1e-9)  # noqa: E731
-        fn.terminal, fn.direction = True, 1
-        return fn
+    rhs = right_hand_side(fol, inw, h, lambda k: held[k])
 
     def deliver(te):
         due = [p for p in pending if p[0] <= te + 1e-12]
@@ -146,7 +139,7 @@ def oracle_delayed(sc, horizon, delay):
                 y[n + k] += delta[k]
 
     nodes = [0, *ids]
-    fns = [trigger(q) for q in nodes]
+    fns = trigger_events(sc, k_of, own)
     while t < horizon:
         t_next = min([p[0] for p in pending] + [horizon])
         if t_next > t:

@@ -309,9 +309,8 @@ class RunOutputs:
     def record_network(self, summary: dict) -> None:
         """Give the recording the network-aware certificate the summary was
         audited against (before close())."""
-        net = getattr(self.monitor, "network", None)
-        if self.sink is not None and net is not None and "network" in summary:
-            self.sink.network(net, summary["network"]["source"])
+        if self.sink is not None and self.monitor.network is not None and "network" in summary:
+            self.sink.network(self.monitor.network, summary["network"]["source"])
 
     def close(self) -> None:
         if self.sink is not None:
