@@ -119,10 +119,10 @@ class RunOptions:
 
 @dataclass(frozen=True)
 class AgentOptions:
-    """``ppcnet agent``: one node as its own process."""
+    """``ppcnet agent``: one node (or a group of nodes) as its own process."""
 
     scenario: Scenario
-    node: int
+    nodes: tuple[int, ...]
     run: str
     zenoh: ZenohOptions = field(default_factory=ZenohOptions)
     injected: Injected = field(default_factory=Injected)
@@ -162,3 +162,4 @@ class LaunchOptions:
     alive_timeout: float = 30.0
     budget: object = None       # handed to the monitor (--budget), None: the measured network
     strict: bool = False        # handed to the monitor (--strict)
+    agents_per_process: int = 1  # nodes hosted by each agent process

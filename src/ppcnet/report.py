@@ -284,6 +284,13 @@ def format_emulation(summary: dict) -> str:
         "  dropped packets (malformed, forged or replayed, rejected on arrival): "
         + (", ".join(f"{k} {n}" for k, n in sorted(dropped.items())) if dropped else "none"),
     ]
+    tel = summary.get("telemetry") or {}
+    if tel.get("rows_shed") or tel.get("incomplete_instants"):
+        # telemetry is sent at low priority with congestion control DROP (transport/zenoh.py)
+        shed = (f"{tel['rows_shed']} of {tel['rows_announced']} rows shed under load (low "
+                "priority, congestion control DROP); " if "rows_shed" in tel else "")
+        lines.append(f"  telemetry: {shed}the audit left out {tel.get('incomplete_instants', 0)} "
+                     "grid instants that some node did not report")
     return "\n".join(lines)
 
 

@@ -44,9 +44,12 @@ def answers(run: str, who: str) -> list[str]:
     return {"monitor": [keys.state("*")], "control": [keys.ctl("start")]}.get(who, [])
 
 
-def own_keys(run: str, who: str) -> list[str]:
-    """The keys ``who`` may publish on (and declare its token on)."""
+def own_keys(run: str, who: str, groups: dict[str, list[int]] | None = None) -> list[str]:
+    """The keys ``who`` may publish on (and declare its token on); a group
+    of ``groups`` (one process for several nodes) those of each of its nodes."""
     keys = Keys(run)
+    if groups and who in groups:
+        return [k for q in groups[who] for k in own_keys(run, f"agent{q}")]
     if who == "monitor":
         return [keys.alive("monitor")]
     if who == "control":
@@ -58,7 +61,8 @@ def own_keys(run: str, who: str) -> list[str]:
             keys.ctl(f"done/{q}"), keys.alive(q)]
 
 
-def access_control(run: str, participants: list[str]) -> dict:
+def access_control(run: str, participants: list[str],
+                   groups: dict[str, list[int]] | None = None) -> dict:
     rules = [
         {"id": "receive", "permission": "allow", "flows": ["egress"], "messages": ALL_MESSAGES,
          "key_exprs": [Keys(run).all()]},
@@ -69,9 +73,10 @@ def access_control(run: str, participants: list[str]) -> dict:
     policies = [{"rules": ["receive", "listen"], "subjects": ["everyone"]}]
     for who in participants:
         mine = []
-        if own_keys(run, who):
+        if own_keys(run, who, groups):
             rules.append({"id": f"publish-{who}", "permission": "allow", "flows": ["ingress"],
-                          "messages": ["put", "liveliness_token"], "key_exprs": own_keys(run, who)})
+                          "messages": ["put", "liveliness_token"],
+                          "key_exprs": own_keys(run, who, groups)})
             mine.append(f"publish-{who}")
         if answers(run, who):
             rules.append({"id": f"answer-{who}", "permission": "allow", "flows": ["ingress"],
@@ -86,12 +91,16 @@ def access_control(run: str, participants: list[str]) -> dict:
 
 
 def write_secure_configs(sc: Scenario, run: str, out: Path, host: str, port: int,
-                         tls: tuple[str, str, str] | None = None) -> dict[str, Path]:
+                         tls: tuple[str, str, str] | None = None,
+                         groups: dict[str, list[int]] | None = None) -> dict[str, Path]:
     """Write the files described above; ``tls`` is (CA certificate, router
-    certificate, router key) paths. Returns {name: path}."""
+    certificate, router key) paths; ``groups`` ({name: nodes}, the launcher's
+    processes of several nodes) replaces those nodes' ``agent<q>`` by one
+    participant each, allowed the keys of all its nodes. Returns {name: path}."""
     out.mkdir(parents=True, exist_ok=True)
-    participants = [f"agent{q}" for q in [LEADER, *sc.graph.ids]] + ["monitor", "control",
-                                                                      "watcher"]
+    grouped = {q for nodes in (groups or {}).values() for q in nodes}
+    participants = ([f"agent{q}" for q in [LEADER, *sc.graph.ids] if q not in grouped]
+                    + list(groups or {}) + ["monitor", "control", "watcher"])
     passwords = {who: secrets.token_urlsafe(18) for who in participants}
     users = out / "users.txt"
     users.write_text("".join(f"{who}:{pw}\n" for who, pw in passwords.items()))
@@ -104,7 +113,7 @@ def write_secure_configs(sc: Scenario, run: str, out: Path, host: str, port: int
         "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": False}},
         "transport": {"auth": {"usrpwd": {"dictionary_file": str(users.resolve())}},
                       "link": {"tx": {"lease": LEASE_MS}}},
-        "access_control": access_control(run, participants),
+        "access_control": access_control(run, participants, groups),
     }
     if tls:
         ca, cert, key = (str(Path(p).resolve()) for p in tls)

@@ -87,6 +87,15 @@ def _count(option: str):
     return _number(option, "an integer >= 0", lambda x: x >= 0, integer=True)
 
 
+def _nodes(text: str) -> tuple[int, ...]:
+    """``--node``: a node id, or several separated by commas (one process for a group)."""
+    one = _count("--node")
+    nodes = tuple(one(part) for part in text.split(","))
+    if len(set(nodes)) != len(nodes):
+        raise UsageError(f"ppcnet: --node must list each node once (got {text})")
+    return nodes
+
+
 def _latency(text: str):
     """--latency DELAY[,JITTER[,LOSS]]: a LinkModel."""
     from ..transport.latency import parse_link
@@ -289,6 +298,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lookahead", type=_positive("--lookahead"), default=None, metavar="SECONDS",
                    help="simulated look-ahead of each agent's integrator (default: 0.05 s of wall "
                    "time; 0.02 s on the virtual clock)")
+    p.add_argument("--workers", type=_number("--workers", "an integer >= 1", lambda x: x >= 1,
+                                             integer=True), default=1, metavar="K",
+                   help="shard the agents over K processes (one asyncio loop and one Zenoh session "
+                   "each; the monitor in its own process, as ppcnet launch --agents-per-process "
+                   "does); raise it for large fleets in real time. 1: everything in this process")
 
     p = sub.add_parser("replay", help="re-simulate a finished run from its event log: each "
                        "node's exact triggers given the samples it really applied, and the "
@@ -299,7 +313,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("agent", help="one node as its own process")
     scenario_args(p)
-    p.add_argument("--node", type=_count("--node"), required=True, help="node id (0 is the leader)")
+    p.add_argument("--node", type=_nodes, required=True, metavar="ID[,ID...]",
+                   help="node id (0 is the leader), or several separated by commas: one process "
+                   "for the group, as launch --agents-per-process starts them")
     run_name_arg(p)
     zenoh_args(p)
     injected_args(p)
@@ -327,6 +343,10 @@ def build_parser() -> argparse.ArgumentParser:
     output_args(p)
     injected_args(p)
     verdict_args(p)
+    p.add_argument("--agents-per-process", type=_number("--agents-per-process", "an integer >= 1",
+                                                        lambda x: x >= 1, integer=True),
+                   default=1, metavar="K", help="nodes hosted by each agent process (one asyncio "
+                   "loop, one Zenoh session); raise it when the fleet has more nodes than cores")
 
     p = sub.add_parser("start", help="wait for a run's monitor and nodes, then start it "
                        "(fleets started by hand or on several hosts)")

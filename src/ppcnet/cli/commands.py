@@ -58,7 +58,7 @@ def cmd_agent(args) -> int:
     opts = AgentOptions(sc, args.node, args.run_name, zenoh=zenoh(args),
                         injected=injected(args, sc), telemetry_rate=args.telemetry_rate,
                         start_timeout=args.start_timeout, rejoin=args.rejoin)
-    with one_line(f"ppcnet agent {args.node}: "):
+    with one_line(f"ppcnet agent {','.join(map(str, args.node))}: "):
         return agent_main(opts)
 
 
@@ -95,7 +95,8 @@ def cmd_launch(args) -> int:
     telemetry_grid(args.telemetry_rate, sc)
     opts = LaunchOptions(args.scenario, tuple(args.overrides), sc, time_scale=args.time_scale,
                          run=args.run_name, outputs=outputs(args), injected=injected(args, sc),
-                         telemetry_rate=args.telemetry_rate, budget=args.budget, strict=args.strict)
+                         telemetry_rate=args.telemetry_rate, budget=args.budget, strict=args.strict,
+                         agents_per_process=args.agents_per_process)
     with one_line("ppcnet launch: "):
         return launch_main(opts)
 
@@ -125,6 +126,8 @@ def cmd_run(args) -> int:
     if args.clock == "virtual" and args.time_scale is not None:
         raise UsageError(f"ppcnet: --time-scale applies to the wall clock only; --clock virtual "
                          f"runs as fast as it computes (got --time-scale {args.time_scale:g})")
+    if args.workers > 1:
+        return _run_sharded(args)
     sc = load(args.scenario, args.overrides)
     telemetry_grid(args.telemetry_rate, sc)
     opts = RunOptions(sc, clock=args.clock, time_scale=args.time_scale or 1.0,
@@ -138,6 +141,32 @@ def cmd_run(args) -> int:
         _report(summary, certify(sc))
         print(wrote(summary["_paths"].values()))
     return _exit(args, summary, 0 if summary["complete"] else 130)
+
+
+def _run_sharded(args) -> int:
+    """``run --workers K``: the agents in K processes and the monitor in its
+    own, over a router in this process: launch's code path, with
+    ceil(nodes / K) nodes to a process."""
+    from ..options import LaunchOptions
+    from ..runtime.launcher import launch_main
+    from ..scenario import load
+    given = [flag for flag, on in (("--clock virtual", args.clock == "virtual"),
+                                   ("--spawn", args.spawn), ("--listen", args.listen),
+                                   ("--connect", args.connect), ("--zenoh-config", args.zenoh_config),
+                                   ("--lookahead", args.lookahead is not None),
+                                   ("--json -", args.json == "-")) if on]
+    if given:
+        raise UsageError(f"ppcnet run: --workers {args.workers} runs the agents in their own "
+                         f"processes over the run's own router; it does not take {given[0]}")
+    sc = load(args.scenario, args.overrides)
+    telemetry_grid(args.telemetry_rate, sc)
+    nodes = len(sc.graph.ids) + 1
+    opts = LaunchOptions(args.scenario, tuple(args.overrides), sc, time_scale=args.time_scale or 1.0,
+                         run=args.run_name, outputs=outputs(args), injected=injected(args, sc),
+                         telemetry_rate=args.telemetry_rate, budget=args.budget, strict=args.strict,
+                         agents_per_process=-(-nodes // args.workers))
+    with one_line("ppcnet run: "):
+        return launch_main(opts)
 
 
 def _examples() -> dict:

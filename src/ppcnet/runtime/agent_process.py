@@ -1,4 +1,4 @@
-"""``ppcnet agent``: one node as its own OS process.
+"""``ppcnet agent``: one node (or a group of nodes) as its own OS process.
 
 The agent subscribes to its in-neighbours' broadcasts and to the run's
 control keys, declares its liveliness token, waits for the start barrier
@@ -38,23 +38,29 @@ from .wall import SWITCH_INTERVAL, AgentTask, lag_stats, on_loop, run_precise
 
 def agent_main(opts: AgentOptions) -> int:
     sc = opts.scenario
-    if opts.node != 0 and opts.node not in sc.follower:
-        raise ProcessError(f"--node {opts.node}: no such node in {sc.source} "
-                           f"(nodes: 0, {', '.join(map(str, sc.graph.ids))})")
-    if opts.rejoin and opts.node == 0:
+    for node in opts.nodes:
+        if node != 0 and node not in sc.follower:
+            raise ProcessError(f"--node {node}: no such node in {sc.source} "
+                               f"(nodes: 0, {', '.join(map(str, sc.graph.ids))})")
+    if opts.rejoin and 0 in opts.nodes:
         raise ProcessError("--rejoin: only a follower can rejoin (the leader's state is z_0(t))")
+    if opts.rejoin and len(opts.nodes) != 1:
+        raise ProcessError("--rejoin: one follower per process")
     z = opts.zenoh
     transport = open_transport(session_config(z.connect, z.listen, z.config))
     # Zenoh callbacks need the GIL promptly: ask a busy loop to yield it sooner
     sys.setswitchinterval(SWITCH_INTERVAL)
     try:
-        return run_precise(_agent(opts, transport))
+        return run_precise(_agents(opts, transport))
     finally:
         transport.close()
 
 
-async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
-    sc, node = opts.scenario, opts.node
+async def _agents(opts: AgentOptions, transport: ZenohTransport) -> int:
+    """The process's nodes (``--node``: one, or a group with
+    ``launch --agents-per-process`` / ``run --workers``), each an AgentTask
+    on one loop, one Zenoh session and one clock."""
+    sc, nodes = opts.scenario, opts.nodes
     keys = Keys(opts.run)
     loop = asyncio.get_running_loop()
     stop, start = control(loop, transport, keys)
@@ -62,6 +68,7 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
     latency = opts.injected.latency_model()
     rejoined = None
     if opts.rejoin:
+        node = nodes[0]
         state = _query_state(transport, keys, node, opts.start_timeout)
         try:
             epoch, scale = float(state["epoch_unix"]), float(state["time_scale"])
@@ -72,14 +79,16 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
         except (KeyError, ValueError, TypeError, ArithmeticError) as exc:
             raise ProcessError(f"--rejoin: the state the monitor of run '{keys.run}' gave for node "
                                f"{node} is malformed ({type(exc).__name__}: {exc})") from None
+        agents = {node: agent}
     else:
-        agent = build_agents(sc, latency, period, lookahead=0.05, nodes={node},
-                             telemetry_wake_every=10)[node]
+        agents = build_agents(sc, latency, period, lookahead=0.05, nodes=set(nodes),
+                              telemetry_wake_every=10)
     clock = ScaledWallClock()              # started once the run's epoch is known
-    task = AgentTask(agent, keys, transport.put, clock)
+    tasks = {q: AgentTask(a, keys, transport.put, clock) for q, a in agents.items()}
 
-    for q in agent.in_neighbours:
-        transport.subscribe(keys.bcast(q), on_loop(loop, task.on_sample))
+    for q, agent in agents.items():
+        for j in agent.in_neighbours:
+            transport.subscribe(keys.bcast(j), on_loop(loop, tasks[q].on_sample))
     # in-neighbours announce the end of their broadcasts with their last sequence
     # number (ctl/end/<q>); once each one's last sample is here, nothing is in
     # flight. (The marker may overtake the sample: another subscriber, another thread.)
@@ -93,14 +102,15 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
     transport.subscribe(keys.ctl("end/*"), on_loop(loop, on_end))
 
     def all_in() -> bool:
-        return all(q in last_seq_of and agent.last_seq(q) >= last_seq_of[q]
-                   for q in agent.in_neighbours)
-    token = transport.session.liveliness().declare_token(keys.alive(node))
+        return all(j in last_seq_of and agent.last_seq(j) >= last_seq_of[j]
+                   for agent in agents.values() for j in agent.in_neighbours)
+    tokens = [transport.session.liveliness().declare_token(keys.alive(q)) for q in agents]
+    who = nodes[0] if len(nodes) == 1 else ",".join(map(str, nodes))
     try:
         if opts.rejoin:
             clock.start(epoch_to_monotonic(epoch), scale)
         else:
-            start.fetch(transport.session, keys.ctl("start"), node)
+            start.fetch(transport.session, keys.ctl("start"), nodes[0])
             waiter = asyncio.ensure_future(stop.wait())
             done, _ = await asyncio.wait({start.future, waiter}, timeout=opts.start_timeout,
                                          return_when=asyncio.FIRST_COMPLETED)
@@ -108,42 +118,53 @@ async def _agent(opts: AgentOptions, transport: ZenohTransport) -> int:
             if stop.is_set():
                 return 130
             if start.future not in done:
-                print(f"ppcnet agent {node}: no start from the launcher within "
+                print(f"ppcnet agent {who}: no start from the launcher within "
                       f"{opts.start_timeout:g} s (run '{opts.run}'); is everyone connected?",
                       file=sys.stderr)
                 return 2
             epoch, scale = start.future.result()
             clock.start(epoch_to_monotonic(epoch), scale)
-        agent.core.set_lookahead(0.05 * clock.time_scale)
-        runner = asyncio.ensure_future(task.run())
+        for agent in agents.values():
+            agent.core.set_lookahead(0.05 * clock.time_scale)
+        runners = [asyncio.ensure_future(t.run()) for t in tasks.values()]
         stopper = asyncio.ensure_future(stop.wait())
-        await asyncio.wait({runner, stopper}, return_when=asyncio.FIRST_COMPLETED)
-        complete = runner.done() and not stop.is_set()
-        runner.cancel()
+        pending = set(runners)
+        while pending and not stop.is_set():
+            done, pending = await asyncio.wait(pending | {stopper},
+                                               return_when=asyncio.FIRST_COMPLETED)
+            pending.discard(stopper)
+            for r in done:
+                if r is not stopper and not r.cancelled() and r.exception():
+                    raise r.exception()
+        complete = not stop.is_set() and all(r.done() for r in runners)
+        for r in runners:
+            r.cancel()
         stopper.cancel()
-        if runner.done() and not runner.cancelled() and runner.exception():
-            raise runner.exception()
-        transport.put(keys.ctl(f"end/{node}"), json.dumps({"seq": agent.core.seq}).encode())
+        for q, agent in agents.items():
+            transport.put(keys.ctl(f"end/{q}"), json.dumps({"seq": agent.core.seq}).encode())
         if complete:
             # samples still arriving from in-neighbours are counted as held past the horizon
             # (a condition; the deadline only bounds a wait for a crashed in-neighbour)
             deadline = clock.wall() + DRAIN_TIMEOUT
             while not all_in() and clock.wall() < deadline:
                 await asyncio.sleep(0.005)
-        task.outbox.flush()
-        done_msg = {"node": node, "complete": complete, "sent": agent.sent,
-                    "telemetry": agent.telemetry_rows, "records": agent.records,
-                    "dropped": dict(agent.dropped),
-                    "lost_injected": agent.lost_injected,
-                    "in_flight": {str(q): n for q, n in agent.in_flight().items()},
-                    "lag": lag_stats(np.array(task.lags)), "rejoined": rejoined,
-                    "faults": agent.faults()[:MAX_LISTED_FAULTS],
-                    "barrier_faults": len(agent.faults())}
-        transport.put(keys.ctl(f"done/{node}"), json.dumps(json_safe(done_msg)).encode())
+        for q, agent in agents.items():
+            task = tasks[q]
+            task.outbox.flush()
+            done_msg = {"node": q, "complete": complete, "sent": agent.sent,
+                        "telemetry": agent.telemetry_rows, "records": agent.records,
+                        "dropped": dict(agent.dropped),
+                        "lost_injected": agent.lost_injected,
+                        "in_flight": {str(j): n for j, n in agent.in_flight().items()},
+                        "lag": lag_stats(np.array(task.lags)), "rejoined": rejoined,
+                        "faults": agent.faults()[:MAX_LISTED_FAULTS],
+                        "barrier_faults": len(agent.faults())}
+            transport.put(keys.ctl(f"done/{q}"), json.dumps(json_safe(done_msg)).encode())
         return 0 if complete else 130
     finally:
         start.close()
-        token.undeclare()
+        for token in tokens:
+            token.undeclare()
 
 
 def _query_state(transport: ZenohTransport, keys: Keys, node: int, timeout: float) -> dict:

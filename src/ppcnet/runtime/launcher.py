@@ -63,8 +63,10 @@ def launch_main(opts: LaunchOptions) -> int:
     # per-run credentials and access control (as `ppcnet secure` writes them), in a
     # private folder (mode 0700) that lives as long as the launcher
     secret = Path(tempfile.mkdtemp(prefix="ppcnet-launch-"))
+    groups = process_groups([0, *sc.graph.ids], opts.agents_per_process)
     try:
-        creds = write_secure_configs(sc, run, secret, "127.0.0.1", port)
+        creds = write_secure_configs(sc, run, secret, "127.0.0.1", port,
+                                     groups={g: nodes for g, nodes in groups.items() if len(nodes) > 1})
         router = open_transport(make_config(None, None, str(creds["router"]), mode="router"))
     except BaseException:
         shutil.rmtree(secret, ignore_errors=True)
@@ -94,26 +96,27 @@ def launch_main(opts: LaunchOptions) -> int:
              *monitor_outputs,
              *(["--serve", str(opts.outputs.serve)] if opts.outputs.serve is not None else [])],
             start_new_session=True)
-        for q in [0, *sc.graph.ids]:
-            procs[str(q)] = subprocess.Popen([*base, "agent", *common, *creds_of(f"agent{q}"),
-                                              "--node", str(q), *child_args],
-                                             stdout=subprocess.DEVNULL, start_new_session=True)
-        want = set(procs)
+        for g, nodes in groups.items():
+            procs[g] = subprocess.Popen([*base, "agent", *common, *creds_of(g),
+                                         "--node", ",".join(map(str, nodes)), *child_args],
+                                        stdout=subprocess.DEVNULL, start_new_session=True)
+        # every node declares its own liveliness token, whichever process it is in
+        want = {"monitor", *map(str, [0, *sc.graph.ids])}
         deadline = time.monotonic() + opts.alive_timeout
         while not want <= present:
             if stop_requested.is_set():
                 break
-            dead = [k for k, p in procs.items() if p.poll() is not None]
+            dead = [_name(k, groups) for k, p in procs.items() if p.poll() is not None]
             if dead:
-                raise ProcessError(f"{', '.join(dead)} exited before the start "
-                                   f"(exit codes {[procs[k].returncode for k in dead]})")
+                raise ProcessError(f"{', '.join(dead)} exited before the start (exit codes "
+                                   f"{[p.returncode for p in procs.values() if p.poll() is not None]})")
             if time.monotonic() > deadline:
                 raise ProcessError(f"not alive after {opts.alive_timeout:g} s: "
                                    f"{', '.join(sorted(want - present))}")
             time.sleep(0.01)
         if not stop_requested.is_set():
             start = barrier.announce(opts.time_scale)
-            pids = " ".join(f"{k}={p.pid}" for k, p in procs.items())
+            pids = " ".join(f"{_name(k, groups)}={p.pid}" for k, p in procs.items())
             print(f"ppcnet launch: run '{run}' via router {endpoint}; started at UNIX time "
                   f"{start['epoch_unix']:.3f}, time scale {opts.time_scale:g}; pids {pids}",
                   flush=True)
@@ -142,6 +145,24 @@ def launch_main(opts: LaunchOptions) -> int:
             signal.signal(s, h)
         if code == 2:
             outputs.discard()       # the monitor wrote no summary: no run to keep
+
+
+def _name(proc: str, groups: dict[str, list[int]]) -> str:
+    """How a process is named in messages: ``monitor``, a node id, or its nodes."""
+    nodes = groups.get(proc)
+    if nodes is None:
+        return proc
+    if len(nodes) > 2 and nodes == list(range(nodes[0], nodes[-1] + 1)):
+        return f"{nodes[0]}-{nodes[-1]}"
+    return ",".join(map(str, nodes))
+
+
+def process_groups(nodes: list[int], per_process: int) -> dict[str, list[int]]:
+    """The launcher's agent processes: ``nodes`` in order, ``per_process`` to
+    a process; a process of one node is ``agent<q>`` (as before), one of
+    several ``group<k>``."""
+    chunks = [nodes[k:k + per_process] for k in range(0, len(nodes), per_process)]
+    return {(f"agent{c[0]}" if len(c) == 1 else f"group{k}"): c for k, c in enumerate(chunks)}
 
 
 def _stop_all(router, run: str, procs: dict, timeout: float = 1.2) -> None:

@@ -41,6 +41,10 @@ from .wall import lag_summary, on_loop
 #: within this many wall seconds (the two travel on different keys)
 LOSS_SETTLE = 0.3
 
+#: at the end, telemetry still missing is given up for dropped after this many
+#: wall seconds without a new row
+TELEMETRY_QUIET = 0.5
+
 
 def parse_done(payload: bytes, key_node: int | None, nodes) -> dict:
     """An agent's final report (ctl/done/<node>), checked field by field
@@ -214,6 +218,9 @@ class MonitorProcess:
         self.last_wall: dict[int, float] = {}         # each node's last message (monotonic)
         self.done_msgs: dict[int, dict] = {}
         self.changed = asyncio.Event()                # a done message or a token changed
+        self._counted = (0, 0)                        # receptions, broadcasts counted so far
+        self._records: Counter = Counter()            # ... per node
+        self._sent: Counter = Counter()
         self.book = FaultBook(monitor.sink, self.sc.horizon, self.done_msgs,
                               schedule or _call_later)
 
@@ -285,14 +292,36 @@ class MonitorProcess:
         finally:
             query.drop()
 
-    def arrived(self, q: int, msg: dict) -> bool:
+    def arrived(self, q: int, msg: dict, telemetry: bool = True) -> bool:
         """Has everything node q announced in its done message arrived? (a
         rejoined node's counts cover its second life only, hence >=)"""
         monitor = self.monitor
-        records = sum(1 for r in monitor.receptions if r.node == q)
-        sent = sum(1 for b in monitor.broadcasts if b.node == q)
-        return (monitor.grid.count(q) >= msg.get("telemetry", 0)
-                and records >= msg.get("records", 0) and sent >= msg.get("sent", 0))
+        n = len(monitor.receptions)       # counted once each, as they come
+        for r in monitor.receptions[self._counted[0]:n]:
+            self._records[r.node] += 1
+        m = len(monitor.broadcasts)
+        for b in monitor.broadcasts[self._counted[1]:m]:
+            self._sent[b.node] += 1
+        self._counted = (n, m)
+        return ((not telemetry or monitor.grid.count(q) >= msg.get("telemetry", 0))
+                and self._records[q] >= msg.get("records", 0) and self._sent[q] >= msg.get("sent", 0))
+
+    async def _drain(self) -> None:
+        """Wait for what each node announced in its done message: broadcasts
+        and reception records (BLOCK: they arrive) until the drain deadline;
+        telemetry (DROP: it may not, transport/zenoh.py) until it is complete
+        or TELEMETRY_QUIET wall seconds bring no new row."""
+        clock, done_msgs, grid = self.clock, self.done_msgs, self.monitor.grid
+        deadline = clock.wall() + DRAIN_TIMEOUT
+        while (not all(self.arrived(q, m, telemetry=False) for q, m in done_msgs.items())
+               and clock.wall() < deadline):
+            await asyncio.sleep(0.01)
+        rows, quiet_from = grid.total(), clock.wall()
+        while (not all(self.arrived(q, m) for q, m in done_msgs.items())
+               and clock.wall() < min(deadline, quiet_from + TELEMETRY_QUIET)):
+            await asyncio.sleep(0.01)
+            if grid.total() != rows:
+                rows, quiet_from = grid.total(), clock.wall()
 
     # -- the run -------------------------------------------------------------------------
     async def run(self) -> dict:
@@ -339,11 +368,19 @@ class MonitorProcess:
         nodes, done_msgs, lost, changed = self.nodes, self.done_msgs, self.book.lost, self.changed
         clock = self.clock
         end_wall = clock.to_wall(self.sc.horizon) + self.opts.grace
+        settled = None          # when the nodes gone without a done message count as lost
         while not stop.is_set():
             if all(q in done_msgs for q in nodes):
                 break
             if clock.wall() > end_wall and all(q in done_msgs or q in lost for q in nodes):
-                break
+                # a token's DELETE can overtake the done message sent before it (a
+                # process of many nodes sends many): give them LOSS_SETTLE to arrive
+                if settled is None:
+                    settled = clock.wall() + LOSS_SETTLE
+                elif clock.wall() >= settled:
+                    break
+            else:
+                settled = None
             changed.clear()
             try:
                 await asyncio.wait_for(changed.wait(), timeout=0.2)
@@ -353,10 +390,7 @@ class MonitorProcess:
                                               for q in nodes))
         # an agent's last batches travel ahead of its done message, but on other
         # keys, whose callbacks may run later here: wait for what each announced
-        deadline = clock.wall() + DRAIN_TIMEOUT
-        while (not all(self.arrived(q, m) for q, m in done_msgs.items())
-               and clock.wall() < deadline):
-            await asyncio.sleep(0.01)
+        await self._drain()
         return complete
 
     def summary(self, complete: bool, wall_time: float) -> dict:
@@ -382,6 +416,11 @@ class MonitorProcess:
                                   in_flight=in_flight if len(in_flight) == len(self.nodes) else None,
                                   budget=opts.budget)
         summary["lag"] = lag_summary(lags)
+        # telemetry travels with congestion control DROP: what the agents sent and never came
+        announced = {q: int(m.get("telemetry", 0)) for q, m in done_msgs.items()}
+        summary["telemetry"].update(
+            rows_announced=sum(announced.values()), rows_received=monitor.grid.total(),
+            rows_shed=sum(max(0, n - monitor.grid.count(q)) for q, n in announced.items()))
         scale = self.clock.time_scale if self.clock is not None else 1.0
         summary["latency_sim"] = {k: None if v is None else v * scale
                                   for k, v in summary["latency"].items()}

@@ -12,11 +12,13 @@ for) is measured per agent and reported.
 from __future__ import annotations
 
 import asyncio
+import collections
 import gc
 import math
 import selectors
 import signal
 import time
+import weakref
 from collections.abc import Callable
 
 import numpy as np
@@ -93,14 +95,55 @@ class AgentTask:
             self.publish(agent.wake(now, lag))
 
 
+class _Inbox:
+    """Samples from Zenoh's threads to one loop, in arrival order: each is
+    queued, and the loop is woken (call_soon_threadsafe, a write to its
+    self-pipe) only when the queue was not already waiting to be drained, so a
+    burst of samples costs one wake-up instead of one each. (The flag is
+    cleared before the queue is drained: a sample queued while the loop
+    drains is either drained now or wakes it again; never left behind.)"""
+
+    def __init__(self, loop: asyncio.AbstractEventLoop):
+        self.loop = loop
+        self.queue: collections.deque = collections.deque()
+        self.scheduled = False
+
+    def post(self, fn, key, payload, wall) -> None:
+        self.queue.append((fn, key, payload, wall))
+        if not self.scheduled:
+            self.scheduled = True
+            try:
+                self.loop.call_soon_threadsafe(self.drain)
+            except RuntimeError:
+                pass               # the loop has closed: the run is over
+
+    def drain(self) -> None:
+        self.scheduled = False
+        queue = self.queue
+        while queue:
+            fn, key, payload, wall = queue.popleft()
+            try:
+                fn(key, payload, wall)
+            except Exception as exc:  # noqa: BLE001 - as the loop reports a callback's
+                self.loop.call_exception_handler({"message": f"exception in {fn!r}",
+                                                  "exception": exc})
+
+
+_inboxes: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+
 def on_loop(loop: asyncio.AbstractEventLoop, fn):
     """A Zenoh callback(key, payload, wall) that runs fn with the same
-    arguments on ``loop``'s thread; after the loop has closed it does nothing."""
+    arguments on ``loop``'s thread (through the loop's one _Inbox, in arrival
+    order across all its subscriptions); after the loop has closed it does
+    nothing."""
+    inbox = _inboxes.get(loop)
+    if inbox is None:
+        inbox = _inboxes[loop] = _Inbox(loop)
+    post = inbox.post
+
     def callback(key, payload, wall):
-        try:
-            loop.call_soon_threadsafe(fn, key, payload, wall)
-        except RuntimeError:
-            pass                   # the loop has closed: the run is over
+        post(fn, key, payload, wall)
     return callback
 
 

@@ -5,10 +5,16 @@ off, so nothing outside the run's explicit endpoints is found (``listen=[]``:
 no listening endpoint at all, as ``ppcnet run`` does unless ``--listen``; the
 session still delivers its own puts to its own subscribers). A user json5
 config file, or ``--connect``/``--listen`` endpoints, override it.
-Broadcasts are RELIABLE with congestion control BLOCK (the default DROP
-loses samples under load) and express (no batching). Subscriber callbacks run
-on Zenoh's threads: the payload is copied to bytes there and handed on with
-the monotonic reception time.
+Traffic classes (``traffic_class``, by the key's kind): broadcasts, the
+protocol's own traffic, go at priority REAL_TIME with congestion control
+BLOCK (the default DROP loses samples under load) and express (no batching);
+telemetry batches, which only the monitor reads, at DATA_LOW with DROP and
+batching, so that under load they yield to the broadcasts and are dropped
+rather than delay them (the monitor counts the rows announced against the
+rows received and reports the difference); reception records and control
+messages, which the audit and the run's end need whole, at DATA with BLOCK.
+All are RELIABLE. Subscriber callbacks run on Zenoh's threads: the payload
+is copied to bytes there and handed on with the monotonic reception time.
 
 Every put carries an encoding (docs/wire.md): the binary messages
 ``zenoh/bytes`` with a schema naming the struct and its version
@@ -80,6 +86,21 @@ def make_config(listen: list[str] | None = None, connect: list[str] | None = Non
     return cfg
 
 
+#: (priority, congestion control, express) per key kind; anything else: DATA, BLOCK, express
+TRAFFIC_CLASSES = {
+    "bcast": (zenoh.Priority.REAL_TIME, zenoh.CongestionControl.BLOCK, True),
+    "telemetry": (zenoh.Priority.DATA_LOW, zenoh.CongestionControl.DROP, False),
+}
+_DEFAULT_CLASS = (zenoh.Priority.DATA, zenoh.CongestionControl.BLOCK, True)
+
+
+def traffic_class(key: str) -> tuple:
+    """(priority, congestion control, express) of what is published on ``key``
+    (``.../<kind>/<node>``)."""
+    chunks = key.split("/")
+    return TRAFFIC_CLASSES.get(chunks[-2], _DEFAULT_CLASS) if len(chunks) >= 2 else _DEFAULT_CLASS
+
+
 class ZenohTransport:
     """One Zenoh session; ``put`` on declared publishers, ``subscribe`` with a
     callback(key, payload, t_wall_received) run on a Zenoh thread."""
@@ -97,10 +118,11 @@ class ZenohTransport:
         string; default: the one of the key's kind, messages.encoding_of_key)."""
         pub = self._pubs.get(key)
         if pub is None:
+            priority, congestion, express = traffic_class(key)
             pub = self._pubs[key] = self.session.declare_publisher(
                 key, encoding=zenoh.Encoding(encoding or encoding_of_key(key)),
-                congestion_control=zenoh.CongestionControl.BLOCK,
-                reliability=zenoh.Reliability.RELIABLE, express=True)
+                priority=priority, congestion_control=congestion,
+                reliability=zenoh.Reliability.RELIABLE, express=express)
         if encoding is None:
             pub.put(payload)
         else:
