@@ -65,3 +65,43 @@ def test_the_task_takes_every_time_from_its_clock(paper):
     ref = [b for b in simulate(sc).broadcasts if b.node == 0 and b.t > 0]
     assert agent.core.seq == len(ref) == ref[-1].seq
     assert task.lags and all(0 <= lag < 1 for lag in task.lags)    # wall seconds late
+
+
+def test_samples_from_zenoh_threads_reach_the_loop_in_order_with_few_wakeups():
+    import threading
+
+    from ppcnet.runtime import wall
+
+    async def main():
+        loop = asyncio.get_running_loop()
+        got: list[tuple[str, int]] = []
+        all_in = asyncio.Event()
+        n_threads, n_each = 3, 2000
+
+        def fn(key, payload, t):
+            got.append((key, payload))
+            if len(got) == n_threads * n_each:
+                all_in.set()
+        callbacks = [wall.on_loop(loop, fn) for _ in range(n_threads)]   # one subscription each
+        inbox = wall._inboxes[loop]
+        drains = 0
+        drain = inbox.drain
+
+        def counting_drain():
+            nonlocal drains
+            drains += 1
+            drain()
+        inbox.drain = counting_drain
+        threads = [threading.Thread(target=lambda k=k: [callbacks[k](f"k{k}", i, 0.0)
+                                                         for i in range(n_each)])
+                   for k in range(n_threads)]
+        for t in threads:
+            t.start()
+        await asyncio.wait_for(all_in.wait(), timeout=30)
+        for t in threads:
+            t.join()
+        return got, drains
+    got, drains = asyncio.run(main())
+    for k in range(3):            # each subscription's samples in their order, none lost
+        assert [p for key, p in got if key == f"k{k}"] == list(range(2000))
+    assert drains < len(got)      # bursts share a wake-up

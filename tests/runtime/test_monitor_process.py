@@ -108,3 +108,26 @@ def test_a_vanished_token_is_a_fault_unless_the_node_had_finished(paper):
         assert [(f["node"], f["kind"]) for f in mp.book.faults] == [(3, "lost"), (3, "rejoined")]
         assert mp.monitor.sink.faults == [(3, "lost liveliness"), (3, "rejoined")]
     asyncio.run(main())
+
+
+def test_telemetry_shed_on_the_way_is_given_up_after_a_quiet_spell(paper):
+    # telemetry travels with congestion control DROP: rows announced in a done
+    # message may never come; the monitor waits for them only while rows still
+    # arrive (TELEMETRY_QUIET), not the whole drain deadline
+    from ppcnet.runtime.monitor_process import TELEMETRY_QUIET
+    from ppcnet.runtime.session import DRAIN_TIMEOUT
+
+    async def main():
+        mp, _ = monitor_process(paper)
+        keys = Keys("r")
+        mp.started(time.time() - 1.0, 1.0)
+        mp.on_data(keys.telemetry(3), encode_telemetry(
+            [Telemetry(3, 0.01 * k, 2.0, 2.0, 0.1, 0.05, 1.0, 0.0) for k in range(3)]), 11.0)
+        mp.done_msgs[3] = json.loads(done(3, telemetry=5))
+        assert mp.arrived(3, mp.done_msgs[3], telemetry=False)
+        assert not mp.arrived(3, mp.done_msgs[3])
+        t0 = time.monotonic()
+        await mp._drain()
+        return time.monotonic() - t0
+    waited = asyncio.run(main())
+    assert TELEMETRY_QUIET <= waited < DRAIN_TIMEOUT / 2

@@ -26,3 +26,26 @@ def test_the_access_list_is_built_from_the_same_keys():
     assert answer == {"answer-monitor": [k.state("*")], "answer-control": [k.ctl("start")]}
     assert {tuple(r["key_exprs"]) for r in acl["rules"] if r["id"] in ("receive", "listen")} == {
         (k.all(),)}
+
+
+def test_a_group_may_publish_on_the_keys_of_each_of_its_nodes():
+    k = Keys("lab1")
+    groups = {"group0": [0, 1, 2]}
+    assert own_keys("lab1", "group0", groups) == [*own_keys("lab1", "agent0"),
+                                                  *own_keys("lab1", "agent1"),
+                                                  *own_keys("lab1", "agent2")]
+    acl = access_control("lab1", ["group0", "monitor"], groups)
+    rule = next(r for r in acl["rules"] if r["id"] == "publish-group0")
+    assert k.bcast(1) in rule["key_exprs"] and k.bcast(3) not in rule["key_exprs"]
+
+
+def test_traffic_classes_put_broadcasts_first_and_let_telemetry_yield():
+    import zenoh
+
+    from ppcnet.transport.zenoh import traffic_class
+    k = Keys("lab1")
+    assert traffic_class(k.bcast(3)) == (zenoh.Priority.REAL_TIME, zenoh.CongestionControl.BLOCK, True)
+    assert traffic_class(k.telemetry(3)) == (zenoh.Priority.DATA_LOW, zenoh.CongestionControl.DROP,
+                                             False)
+    for key in (k.event(3), k.ctl("done/3"), k.ctl("start")):
+        assert traffic_class(key) == (zenoh.Priority.DATA, zenoh.CongestionControl.BLOCK, True)
