@@ -12,7 +12,7 @@ from ppcnet.trace import Broadcast
 from ppcnet.messages import encode_broadcast
 from ppcnet.performance import rho
 from ppcnet.runtime.agent_process import _rejoining_agent
-from ppcnet.runtime.monitor_process import parse_done
+from ppcnet.runtime.faults import parse_done
 from ppcnet.transport.latency import LatencyModel, LinkModel
 from ppcnet.transport.zenoh import make_config
 from tests.processes.conftest import wait_for

@@ -7,7 +7,7 @@ import time
 import pytest
 import zenoh
 
-from ppcnet.runtime.monitor_process import parse_done
+from ppcnet.runtime.faults import parse_done
 from ppcnet.runtime.session import Start
 from tests.processes.conftest import wait_for
 from tests.runtime.test_virtual import garbage_mix

@@ -2,7 +2,7 @@
 the sink alike, only when its node did not finish, whatever the order in
 which the DELETE and the node's done message arrive."""
 
-from ppcnet.runtime.monitor_process import LOSS_SETTLE, FaultBook
+from ppcnet.runtime.faults import LOSS_SETTLE, FaultBook
 
 HORIZON = 30.0
 

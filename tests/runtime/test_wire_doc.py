@@ -11,7 +11,7 @@ import pytest
 
 from ppcnet import messages
 from ppcnet.trace import Broadcast
-from ppcnet.runtime.monitor_process import parse_done
+from ppcnet.runtime.faults import parse_done
 from ppcnet.runtime.session import Start
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "wire.md"

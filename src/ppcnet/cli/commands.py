@@ -86,18 +86,20 @@ def cmd_monitor(args) -> int:
     return _exit(args, summary, 0 if summary["complete"] else 130)
 
 
-def cmd_launch(args) -> int:
+def cmd_launch(args, workers: int | None = None) -> int:
+    """``ppcnet launch``; ``run --workers K`` too (``workers``: ceil(nodes / K) a process)."""
     from ..options import LaunchOptions
     from ..runtime.launcher import launch_main
     from ..scenario import load
     no_stdout_json(args)
     sc = load(args.scenario, args.overrides)
     telemetry_grid(args.telemetry_rate, sc)
-    opts = LaunchOptions(args.scenario, tuple(args.overrides), sc, time_scale=args.time_scale,
+    per_process = args.agents_per_process if workers is None else -(-(len(sc.graph.ids) + 1) // workers)
+    opts = LaunchOptions(args.scenario, tuple(args.overrides), sc, time_scale=args.time_scale or 1.0,
                          run=args.run_name, outputs=outputs(args), injected=injected(args, sc),
                          telemetry_rate=args.telemetry_rate, budget=args.budget, strict=args.strict,
-                         agents_per_process=args.agents_per_process)
-    with one_line("ppcnet launch: "):
+                         agents_per_process=per_process)
+    with one_line("ppcnet launch: " if workers is None else "ppcnet run: "):
         return launch_main(opts)
 
 
@@ -145,11 +147,7 @@ def cmd_run(args) -> int:
 
 def _run_sharded(args) -> int:
     """``run --workers K``: the agents in K processes and the monitor in its
-    own, over a router in this process: launch's code path, with
-    ceil(nodes / K) nodes to a process."""
-    from ..options import LaunchOptions
-    from ..runtime.launcher import launch_main
-    from ..scenario import load
+    own, over a router in this process: launch's code path."""
     given = [flag for flag, on in (("--clock virtual", args.clock == "virtual"),
                                    ("--spawn", args.spawn), ("--listen", args.listen),
                                    ("--connect", args.connect), ("--zenoh-config", args.zenoh_config),
@@ -158,15 +156,7 @@ def _run_sharded(args) -> int:
     if given:
         raise UsageError(f"ppcnet run: --workers {args.workers} runs the agents in their own "
                          f"processes over the run's own router; it does not take {given[0]}")
-    sc = load(args.scenario, args.overrides)
-    telemetry_grid(args.telemetry_rate, sc)
-    nodes = len(sc.graph.ids) + 1
-    opts = LaunchOptions(args.scenario, tuple(args.overrides), sc, time_scale=args.time_scale or 1.0,
-                         run=args.run_name, outputs=outputs(args), injected=injected(args, sc),
-                         telemetry_rate=args.telemetry_rate, budget=args.budget, strict=args.strict,
-                         agents_per_process=-(-nodes // args.workers))
-    with one_line("ppcnet run: "):
-        return launch_main(opts)
+    return cmd_launch(args, workers=args.workers)
 
 
 def _examples() -> dict:
