@@ -33,7 +33,7 @@ from ..scenario import Scenario
 from ..transport.zenoh import ZenohTransport
 from .agent import Agent, build_agents
 from .session import DRAIN_TIMEOUT, ProcessError, control, epoch_to_monotonic, open_transport, session_config
-from .wall import SWITCH_INTERVAL, AgentTask, lag_stats, on_loop, run_precise
+from .wall import SWITCH_INTERVAL, AgentTask, lag_stats, on_loop, run_precise, subscribe_broadcasts
 
 
 def agent_main(opts: AgentOptions) -> int:
@@ -86,9 +86,7 @@ async def _agents(opts: AgentOptions, transport: ZenohTransport) -> int:
     clock = ScaledWallClock()              # started once the run's epoch is known
     tasks = {q: AgentTask(a, keys, transport.put, clock) for q, a in agents.items()}
 
-    for q, agent in agents.items():
-        for j in agent.in_neighbours:
-            transport.subscribe(keys.bcast(j), on_loop(loop, tasks[q].on_sample))
+    subscribe_broadcasts(transport, keys, loop, tasks)
     # in-neighbours announce the end of their broadcasts with their last sequence
     # number (ctl/end/<q>); once each one's last sample is here, nothing is in
     # flight. (The marker may overtake the sample: another subscriber, another thread.)

@@ -147,6 +147,25 @@ def on_loop(loop: asyncio.AbstractEventLoop, fn):
     return callback
 
 
+def subscribe_broadcasts(transport, keys: Keys, loop, tasks: dict[int, "AgentTask"]) -> None:
+    """One subscription per broadcasting node the tasks hear (not one per
+    edge): its samples go to every task that hears it, in arrival order, with
+    one Zenoh callback, one copy of the payload and one wake-up per burst."""
+    hearing: dict[int, list[AgentTask]] = {}
+    for task in tasks.values():
+        for q in task.agent.in_neighbours:
+            hearing.setdefault(q, []).append(task)
+    for q, listeners in hearing.items():
+        if len(listeners) == 1:
+            transport.subscribe(keys.bcast(q), on_loop(loop, listeners[0].on_sample))
+            continue
+
+        def fan_out(key, payload, wall, listeners=listeners):
+            for task in listeners:
+                task.on_sample(key, payload, wall)
+        transport.subscribe(keys.bcast(q), on_loop(loop, fan_out))
+
+
 def run_precise(coro):
     """asyncio.run on a select()-based loop: select() takes its timeout in
     microseconds, where epoll rounds it up to whole milliseconds, so timers
@@ -193,9 +212,7 @@ async def run_inprocess(agents: dict[int, Agent], keys: Keys, transport, clock_s
     clock = ScaledWallClock(clock_scale)
     tasks = {q: AgentTask(a, keys, transport.put, clock) for q, a in agents.items()}
 
-    for i, agent in agents.items():
-        for q in agent.in_neighbours:
-            transport.subscribe(keys.bcast(q), on_loop(loop, tasks[i].on_sample))
+    subscribe_broadcasts(transport, keys, loop, tasks)
     if monitor is not None:
         transport.subscribe(keys.everything(), on_loop(loop, monitor.on_payload))
 
