@@ -55,7 +55,8 @@ CHEAP = {  # command -> its numeric options
     "run": ["--telemetry-rate", "--lookahead", "--seed", "--latency", "--edge-latency"],
 }
 NOT_STARTED = {   # bad values only
-    "--time-scale": bad_number, "--telemetry-rate": bad_number, "--seed": bad_int,
+    "--time-scale": bad_number, "--telemetry-rate": bad_number,
+    "--seed": bad_int.filter(lambda s: s != "99999999"),     # a valid seed (bad for a port)
     "--serve": st.sampled_from(["-1", "65536", "nan", "1.5", "x"]), "--latency": bad_link,
     "--edge-latency": bad_link.map(lambda t: f"0-1={t}"),
 }

@@ -352,11 +352,42 @@ def build_parser() -> argparse.ArgumentParser:
                    help="e.g. tcp/0.0.0.0:7447 (repeatable)")
     p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh json5 config file")
 
+    generate_parser(sub)
+
     p = sub.add_parser("example", help="copy a bundled scenario to a file (no NAME: list them)")
     p.add_argument("name", nargs="?", metavar="NAME", help="e.g. paper")
     p.add_argument("--out", metavar="FILE", help="where to write it (default: ./NAME.yaml; "
                    "'-' for stdout); never overwritten")
     return parser
+
+
+def _scenario_name(text: str) -> str:
+    if not re.fullmatch(r"[a-z0-9_-]+", text):
+        raise UsageError(f"ppcnet: --name must match [a-z0-9_-]+ (got {text!r})")
+    return text
+
+
+def generate_parser(sub) -> None:
+    """ppcnet generate (generate.py)."""
+    from ..generate import TOPOLOGIES
+    p = sub.add_parser("generate", help="write a valid scenario of any size: a leader-rooted "
+                       "spanning tree, generic values, deterministic for a seed")
+    p.add_argument("--followers", required=True, metavar="N",
+                   type=_number("--followers", "an integer 1-100000", lambda x: 1 <= x <= 100_000,
+                                integer=True), help="number of followers")
+    p.add_argument("--topology", required=True, choices=TOPOLOGIES,
+                   help="tree: each follower hears a random earlier node; random: that, plus "
+                   "extra in-neighbours; ring; grid; complete")
+    p.add_argument("--seed", type=_count("--seed"), default=0, help="seed of every drawn value")
+    p.add_argument("--extra-edges", type=_count("--extra-edges"), default=None, metavar="K",
+                   help="0 to K further random in-neighbours per follower (default: 2 for "
+                   "random, 0 for the other topologies)")
+    p.add_argument("--horizon", type=_positive("--horizon"), default=10.0, metavar="S",
+                   help="simulated seconds")
+    p.add_argument("--name", type=_scenario_name, default=None, help="the scenario's name "
+                   "(default: gen-TOPOLOGY-N-sSEED)")
+    p.add_argument("--out", metavar="FILE", help="write the scenario here (default: stdout); "
+                   "an existing file is never overwritten")
 
 
 # -- the frozen options, built once from the arguments -------------------------------------

@@ -1,0 +1,615 @@
+# 200 followers, topology random (404 edges, up to 2 extra in-neighbours per follower), seed 1: generic values.
+# Written by: ppcnet generate --followers 200 --topology random --seed 1 --name fleet200
+name: fleet200
+horizon: 10.0
+leader:
+  trajectory: "0.707491*sin(0.638973*t + 4.79894)"
+  threshold: 0.00902028
+  bounds: [-0.707491, 0.707491]
+  max_rate: 0.45252
+followers:
+  - {id: 1, z0: -0.931771, rho0: 0.784694, rho_inf: 0.0909262, decay: 0.588121, gain: 1.01681, theta: 10.2857, threshold: 0.0117071}
+  - {id: 2, z0: -1.1424, rho0: 0.969711, rho_inf: 0.0935899, decay: 0.521795, gain: 0.81049, theta: 8.29834, threshold: 0.00873186}
+  - {id: 3, z0: -0.529262, rho0: 3.07683, rho_inf: 0.0906431, decay: 0.557701, gain: 0.862204, theta: 11.8884, threshold: 0.0113041}
+  - {id: 4, z0: -0.117804, rho0: 0.994419, rho_inf: 0.0978713, decay: 0.62676, gain: 1.09443, theta: 11.6506, threshold: 0.0101509}
+  - {id: 5, z0: -0.64642, rho0: 1.37949, rho_inf: 0.0756317, decay: 0.696432, gain: 1.1629, theta: 10.6491, threshold: 0.0093699}
+  - {id: 6, z0: 0.422929, rho0: 2.21226, rho_inf: 0.069566, decay: 0.692065, gain: 0.870243, theta: 10.3414, threshold: 0.0100525}
+  - {id: 7, z0: -1.27519, rho0: 4.93791, rho_inf: 0.077097, decay: 0.644925, gain: 1.08012, theta: 10.7625, threshold: 0.0106142}
+  - {id: 8, z0: 1.51964, rho0: 2.46706, rho_inf: 0.0814702, decay: 0.523819, gain: 1.05756, theta: 9.54795, threshold: 0.0102399}
+  - {id: 9, z0: 0.776685, rho0: 2.24858, rho_inf: 0.0856575, decay: 0.547839, gain: 0.804867, theta: 11.821, threshold: 0.00924803}
+  - {id: 10, z0: 0.139053, rho0: 3.10835, rho_inf: 0.0711229, decay: 0.697223, gain: 1.08301, theta: 9.27328, threshold: 0.0101388}
+  - {id: 11, z0: -1.76735, rho0: 2.35347, rho_inf: 0.0779474, decay: 0.533524, gain: 0.958194, theta: 9.55636, threshold: 0.00880288}
+  - {id: 12, z0: -0.695973, rho0: 3.93005, rho_inf: 0.0926767, decay: 0.613375, gain: 1.13794, theta: 11.1222, threshold: 0.0104882}
+  - {id: 13, z0: 0.760429, rho0: 1.55221, rho_inf: 0.0892415, decay: 0.551002, gain: 0.939741, theta: 9.11654, threshold: 0.00987105}
+  - {id: 14, z0: 0.580257, rho0: 1.3423, rho_inf: 0.0659613, decay: 0.539301, gain: 1.12068, theta: 10.1502, threshold: 0.00879364}
+  - {id: 15, z0: 1.24782, rho0: 5.48463, rho_inf: 0.0771687, decay: 0.610783, gain: 0.956527, theta: 8.78335, threshold: 0.0105016}
+  - {id: 16, z0: 1.56603, rho0: 6.08095, rho_inf: 0.063086, decay: 0.649269, gain: 0.953052, theta: 10.7296, threshold: 0.010364}
+  - {id: 17, z0: -0.738535, rho0: 0.639335, rho_inf: 0.065167, decay: 0.548244, gain: 0.952668, theta: 9.14268, threshold: 0.010647}
+  - {id: 18, z0: -0.0250773, rho0: 1.43807, rho_inf: 0.0994734, decay: 0.54502, gain: 1.08373, theta: 9.39088, threshold: 0.0101415}
+  - {id: 19, z0: -0.679834, rho0: 6.83647, rho_inf: 0.0635433, decay: 0.592691, gain: 0.916118, theta: 11.2408, threshold: 0.0103704}
+  - {id: 20, z0: -1.48831, rho0: 3.31725, rho_inf: 0.0846074, decay: 0.51165, gain: 1.13142, theta: 9.26242, threshold: 0.0112491}
+  - {id: 21, z0: -1.43953, rho0: 7.78844, rho_inf: 0.0982656, decay: 0.670797, gain: 1.05337, theta: 8.9836, threshold: 0.00883149}
+  - {id: 22, z0: -0.974122, rho0: 1.6619, rho_inf: 0.0803089, decay: 0.641572, gain: 1.12771, theta: 9.53528, threshold: 0.0116928}
+  - {id: 23, z0: -1.64788, rho0: 2.2073, rho_inf: 0.0653582, decay: 0.500726, gain: 0.848357, theta: 8.80618, threshold: 0.0110534}
+  - {id: 24, z0: 0.155302, rho0: 1.22366, rho_inf: 0.075122, decay: 0.553532, gain: 1.05537, theta: 10.6863, threshold: 0.0116855}
+  - {id: 25, z0: 0.81169, rho0: 2.12074, rho_inf: 0.0801147, decay: 0.653779, gain: 0.968477, theta: 9.08792, threshold: 0.00839093}
+  - {id: 26, z0: 0.25229, rho0: 4.05962, rho_inf: 0.0932411, decay: 0.590786, gain: 0.817939, theta: 8.85735, threshold: 0.0112916}
+  - {id: 27, z0: 0.739067, rho0: 3.17294, rho_inf: 0.0815464, decay: 0.518806, gain: 1.07125, theta: 8.17063, threshold: 0.00969067}
+  - {id: 28, z0: -1.09501, rho0: 6.99284, rho_inf: 0.077671, decay: 0.538, gain: 1.0039, theta: 10.0873, threshold: 0.0087883}
+  - {id: 29, z0: -1.20238, rho0: 6.61319, rho_inf: 0.0743893, decay: 0.655373, gain: 0.825801, theta: 11.6235, threshold: 0.00983384}
+  - {id: 30, z0: 0.270299, rho0: 3.08394, rho_inf: 0.0933622, decay: 0.681332, gain: 0.914209, theta: 8.17222, threshold: 0.0100042}
+  - {id: 31, z0: 1.53714, rho0: 0.995922, rho_inf: 0.0996227, decay: 0.698615, gain: 1.11867, theta: 11.3683, threshold: 0.0105844}
+  - {id: 32, z0: -0.310942, rho0: 1.07169, rho_inf: 0.0757753, decay: 0.686928, gain: 1.02088, theta: 11.6394, threshold: 0.00990863}
+  - {id: 33, z0: -1.98305, rho0: 6.63855, rho_inf: 0.0770728, decay: 0.52988, gain: 1.03573, theta: 11.4039, threshold: 0.0091111}
+  - {id: 34, z0: -1.91979, rho0: 8.04545, rho_inf: 0.0946009, decay: 0.583026, gain: 1.1995, theta: 11.1635, threshold: 0.0103026}
+  - {id: 35, z0: -0.778782, rho0: 7.54274, rho_inf: 0.0645404, decay: 0.680442, gain: 0.934679, theta: 9.47338, threshold: 0.0102035}
+  - {id: 36, z0: 0.461497, rho0: 1.82996, rho_inf: 0.0854986, decay: 0.626871, gain: 1.13886, theta: 9.78484, threshold: 0.0100003}
+  - {id: 37, z0: -1.66174, rho0: 2.0555, rho_inf: 0.0924139, decay: 0.565006, gain: 0.885575, theta: 11.584, threshold: 0.00859286}
+  - {id: 38, z0: -1.10196, rho0: 1.07296, rho_inf: 0.0643155, decay: 0.664296, gain: 1.19826, theta: 11.4075, threshold: 0.0104354}
+  - {id: 39, z0: 0.722762, rho0: 1.24687, rho_inf: 0.0615041, decay: 0.663976, gain: 0.906205, theta: 11.8769, threshold: 0.0102015}
+  - {id: 40, z0: 1.93997, rho0: 6.54072, rho_inf: 0.0829508, decay: 0.534078, gain: 1.17448, theta: 9.06918, threshold: 0.00833317}
+  - {id: 41, z0: -0.635709, rho0: 1.25605, rho_inf: 0.0712972, decay: 0.542116, gain: 0.910852, theta: 9.92169, threshold: 0.0109502}
+  - {id: 42, z0: 0.404556, rho0: 3.07745, rho_inf: 0.0720529, decay: 0.664403, gain: 0.83005, theta: 9.26183, threshold: 0.0117031}
+  - {id: 43, z0: 0.0737193, rho0: 2.16949, rho_inf: 0.0943754, decay: 0.572788, gain: 1.09899, theta: 8.11484, threshold: 0.00926191}
+  - {id: 44, z0: -1.9075, rho0: 4.06557, rho_inf: 0.0899912, decay: 0.617671, gain: 1.06544, theta: 11.4917, threshold: 0.00969832}
+  - {id: 45, z0: -0.680662, rho0: 0.861635, rho_inf: 0.098922, decay: 0.526009, gain: 1.03469, theta: 8.48976, threshold: 0.00906639}
+  - {id: 46, z0: -1.44224, rho0: 2.88354, rho_inf: 0.0678521, decay: 0.566985, gain: 1.18561, theta: 10.8929, threshold: 0.00887908}
+  - {id: 47, z0: -0.996713, rho0: 1.95532, rho_inf: 0.0973019, decay: 0.506453, gain: 0.901325, theta: 10.2078, threshold: 0.00803671}
+  - {id: 48, z0: 1.07992, rho0: 2.84891, rho_inf: 0.0905885, decay: 0.507021, gain: 1.01126, theta: 8.83775, threshold: 0.00915506}
+  - {id: 49, z0: 0.72481, rho0: 1.03349, rho_inf: 0.0796194, decay: 0.630686, gain: 0.878097, theta: 8.726, threshold: 0.0107376}
+  - {id: 50, z0: -1.83591, rho0: 4.45744, rho_inf: 0.0718785, decay: 0.594804, gain: 0.809268, theta: 8.08262, threshold: 0.00841907}
+  - {id: 51, z0: -1.6905, rho0: 2.4299, rho_inf: 0.0850251, decay: 0.586494, gain: 1.08307, theta: 9.37441, threshold: 0.00829625}
+  - {id: 52, z0: 0.899717, rho0: 5.17266, rho_inf: 0.0768074, decay: 0.690397, gain: 1.13287, theta: 10.2545, threshold: 0.0102015}
+  - {id: 53, z0: -1.58716, rho0: 3.06866, rho_inf: 0.0800438, decay: 0.615141, gain: 1.14286, theta: 9.8003, threshold: 0.0098847}
+  - {id: 54, z0: -0.73192, rho0: 6.08298, rho_inf: 0.0932832, decay: 0.612689, gain: 1.12228, theta: 10.4295, threshold: 0.0090366}
+  - {id: 55, z0: -0.922649, rho0: 2.08569, rho_inf: 0.0724097, decay: 0.591515, gain: 1.15676, theta: 8.92858, threshold: 0.00977662}
+  - {id: 56, z0: -1.80093, rho0: 1.28425, rho_inf: 0.0879802, decay: 0.625166, gain: 0.953558, theta: 9.74944, threshold: 0.0105678}
+  - {id: 57, z0: -1.87532, rho0: 16.1521, rho_inf: 0.0742528, decay: 0.650284, gain: 1.09682, theta: 9.22576, threshold: 0.00805984}
+  - {id: 58, z0: -1.44386, rho0: 3.97601, rho_inf: 0.0735264, decay: 0.674073, gain: 0.883425, theta: 8.32695, threshold: 0.00847954}
+  - {id: 59, z0: -0.402691, rho0: 1.33045, rho_inf: 0.0995619, decay: 0.638153, gain: 1.18379, theta: 10.4297, threshold: 0.00893029}
+  - {id: 60, z0: 1.73482, rho0: 0.78148, rho_inf: 0.0984956, decay: 0.653244, gain: 1.00167, theta: 10.2962, threshold: 0.00946315}
+  - {id: 61, z0: 0.553513, rho0: 1.38758, rho_inf: 0.0717501, decay: 0.592289, gain: 1.14651, theta: 8.29682, threshold: 0.00879596}
+  - {id: 62, z0: -1.03176, rho0: 3.92096, rho_inf: 0.0975002, decay: 0.62595, gain: 0.897398, theta: 9.57872, threshold: 0.00884059}
+  - {id: 63, z0: 0.718577, rho0: 1.98718, rho_inf: 0.0660793, decay: 0.675827, gain: 0.800585, theta: 10.8179, threshold: 0.00922905}
+  - {id: 64, z0: -0.905467, rho0: 6.30752, rho_inf: 0.0799164, decay: 0.574152, gain: 1.02156, theta: 11.4975, threshold: 0.0100528}
+  - {id: 65, z0: 0.0609521, rho0: 1.85805, rho_inf: 0.0727033, decay: 0.558458, gain: 1.01922, theta: 9.10449, threshold: 0.00804517}
+  - {id: 66, z0: -0.712689, rho0: 1.12015, rho_inf: 0.072429, decay: 0.60023, gain: 1.14809, theta: 10.9916, threshold: 0.0109975}
+  - {id: 67, z0: 1.79468, rho0: 3.30126, rho_inf: 0.0995858, decay: 0.546111, gain: 0.840995, theta: 10.0609, threshold: 0.0100453}
+  - {id: 68, z0: -0.59055, rho0: 1.54369, rho_inf: 0.065189, decay: 0.513661, gain: 0.801268, theta: 8.24719, threshold: 0.0109269}
+  - {id: 69, z0: 1.21425, rho0: 4.45733, rho_inf: 0.0941009, decay: 0.607589, gain: 0.933085, theta: 8.07495, threshold: 0.0080352}
+  - {id: 70, z0: 0.564772, rho0: 0.863818, rho_inf: 0.0684544, decay: 0.610133, gain: 0.900552, theta: 8.93407, threshold: 0.008843}
+  - {id: 71, z0: 1.3733, rho0: 3.07486, rho_inf: 0.09548, decay: 0.590527, gain: 0.932562, theta: 9.62704, threshold: 0.00806396}
+  - {id: 72, z0: 0.424641, rho0: 4.07629, rho_inf: 0.0674019, decay: 0.543674, gain: 0.870612, theta: 11.6228, threshold: 0.00839112}
+  - {id: 73, z0: 1.48154, rho0: 3.08812, rho_inf: 0.0917944, decay: 0.666595, gain: 0.860023, theta: 8.17243, threshold: 0.00914493}
+  - {id: 74, z0: -0.379348, rho0: 1.24603, rho_inf: 0.0737729, decay: 0.658691, gain: 1.06591, theta: 8.47678, threshold: 0.00880947}
+  - {id: 75, z0: 0.716011, rho0: 4.16769, rho_inf: 0.0898465, decay: 0.662312, gain: 0.887935, theta: 9.14445, threshold: 0.0090085}
+  - {id: 76, z0: 0.482549, rho0: 3.56562, rho_inf: 0.0769138, decay: 0.550353, gain: 0.877919, theta: 9.3997, threshold: 0.00981706}
+  - {id: 77, z0: 0.110935, rho0: 1.21045, rho_inf: 0.0949725, decay: 0.672906, gain: 0.954613, theta: 9.70438, threshold: 0.00897798}
+  - {id: 78, z0: 0.25776, rho0: 1.50404, rho_inf: 0.0932081, decay: 0.620985, gain: 0.845535, theta: 8.28907, threshold: 0.0111901}
+  - {id: 79, z0: 0.143048, rho0: 5.27779, rho_inf: 0.0954186, decay: 0.686155, gain: 1.1019, theta: 9.48218, threshold: 0.00982537}
+  - {id: 80, z0: -0.424917, rho0: 4.30419, rho_inf: 0.0740754, decay: 0.503422, gain: 0.850938, theta: 8.67206, threshold: 0.0102673}
+  - {id: 81, z0: 1.59328, rho0: 3.7407, rho_inf: 0.0948644, decay: 0.591537, gain: 1.05092, theta: 8.54076, threshold: 0.00831876}
+  - {id: 82, z0: 0.530918, rho0: 1.22954, rho_inf: 0.0844815, decay: 0.534309, gain: 1.14236, theta: 9.23896, threshold: 0.00971344}
+  - {id: 83, z0: 0.196492, rho0: 6.31778, rho_inf: 0.0819987, decay: 0.668958, gain: 1.07381, theta: 8.27675, threshold: 0.00874716}
+  - {id: 84, z0: -1.78424, rho0: 1.89471, rho_inf: 0.0813843, decay: 0.538333, gain: 0.942399, theta: 11.8499, threshold: 0.010031}
+  - {id: 85, z0: 0.0341125, rho0: 1.54652, rho_inf: 0.0948127, decay: 0.625408, gain: 1.06634, theta: 9.36831, threshold: 0.00848166}
+  - {id: 86, z0: -1.29941, rho0: 1.33037, rho_inf: 0.0979424, decay: 0.622779, gain: 1.18597, theta: 8.84067, threshold: 0.00898788}
+  - {id: 87, z0: -1.13991, rho0: 2.89393, rho_inf: 0.0939163, decay: 0.571948, gain: 0.819781, theta: 11.7673, threshold: 0.0107909}
+  - {id: 88, z0: -0.261551, rho0: 0.695727, rho_inf: 0.060273, decay: 0.573777, gain: 1.15613, theta: 8.56344, threshold: 0.00891231}
+  - {id: 89, z0: 0.183827, rho0: 2.17952, rho_inf: 0.0724577, decay: 0.607891, gain: 1.16142, theta: 10.1677, threshold: 0.0097285}
+  - {id: 90, z0: -0.998351, rho0: 6.37041, rho_inf: 0.0948585, decay: 0.60249, gain: 0.942252, theta: 9.73241, threshold: 0.00829663}
+  - {id: 91, z0: -0.916262, rho0: 1.05016, rho_inf: 0.0682087, decay: 0.54165, gain: 0.865437, theta: 9.45153, threshold: 0.00819715}
+  - {id: 92, z0: 0.120585, rho0: 1.25239, rho_inf: 0.0744132, decay: 0.673469, gain: 0.834831, theta: 10.5753, threshold: 0.00878526}
+  - {id: 93, z0: -0.107064, rho0: 1.41165, rho_inf: 0.073697, decay: 0.634122, gain: 1.19412, theta: 8.07179, threshold: 0.00926436}
+  - {id: 94, z0: -0.38685, rho0: 1.84971, rho_inf: 0.0792145, decay: 0.573354, gain: 1.02366, theta: 8.54206, threshold: 0.00827322}
+  - {id: 95, z0: -1.58499, rho0: 7.64506, rho_inf: 0.0727535, decay: 0.699361, gain: 1.04204, theta: 11.5616, threshold: 0.0102916}
+  - {id: 96, z0: -0.506089, rho0: 2.67438, rho_inf: 0.0792368, decay: 0.512586, gain: 1.06336, theta: 11.4367, threshold: 0.00807619}
+  - {id: 97, z0: 0.617685, rho0: 2.73408, rho_inf: 0.0672091, decay: 0.666839, gain: 0.90096, theta: 9.22485, threshold: 0.00995034}
+  - {id: 98, z0: 0.176796, rho0: 1.25133, rho_inf: 0.0980323, decay: 0.50972, gain: 0.972576, theta: 11.7089, threshold: 0.00886962}
+  - {id: 99, z0: 0.179011, rho0: 5.987, rho_inf: 0.0742585, decay: 0.615206, gain: 1.04342, theta: 10.7015, threshold: 0.00929066}
+  - {id: 100, z0: 1.37527, rho0: 7.6459, rho_inf: 0.0740686, decay: 0.6134, gain: 1.14959, theta: 9.58334, threshold: 0.00979699}
+  - {id: 101, z0: 0.892652, rho0: 8.77426, rho_inf: 0.0933062, decay: 0.646086, gain: 0.899045, theta: 10.9645, threshold: 0.00815411}
+  - {id: 102, z0: 0.738357, rho0: 1.27988, rho_inf: 0.0802851, decay: 0.683406, gain: 1.11804, theta: 10.2523, threshold: 0.0099887}
+  - {id: 103, z0: -1.87835, rho0: 7.12341, rho_inf: 0.0605291, decay: 0.64842, gain: 0.866159, theta: 10.3546, threshold: 0.00820633}
+  - {id: 104, z0: -0.767488, rho0: 1.02681, rho_inf: 0.089036, decay: 0.637537, gain: 1.06492, theta: 9.21439, threshold: 0.00835298}
+  - {id: 105, z0: 0.729649, rho0: 3.13839, rho_inf: 0.0903199, decay: 0.588441, gain: 1.13318, theta: 11.8167, threshold: 0.0102694}
+  - {id: 106, z0: -1.37691, rho0: 1.08921, rho_inf: 0.0987943, decay: 0.501675, gain: 0.893587, theta: 11.5062, threshold: 0.00823757}
+  - {id: 107, z0: 1.65389, rho0: 4.03908, rho_inf: 0.0861772, decay: 0.698719, gain: 0.849336, theta: 9.04829, threshold: 0.0119657}
+  - {id: 108, z0: -1.43229, rho0: 4.29123, rho_inf: 0.0731978, decay: 0.623444, gain: 0.923263, theta: 10.2175, threshold: 0.00970963}
+  - {id: 109, z0: 1.51649, rho0: 7.75805, rho_inf: 0.0783194, decay: 0.623121, gain: 1.18207, theta: 10.3682, threshold: 0.01115}
+  - {id: 110, z0: -1.13493, rho0: 5.69629, rho_inf: 0.0713014, decay: 0.696264, gain: 0.847625, theta: 9.52006, threshold: 0.0106189}
+  - {id: 111, z0: 1.36636, rho0: 11.3944, rho_inf: 0.089384, decay: 0.662987, gain: 0.976944, theta: 11.3412, threshold: 0.0082161}
+  - {id: 112, z0: 1.39292, rho0: 4.80503, rho_inf: 0.0888804, decay: 0.588677, gain: 0.872795, theta: 9.79579, threshold: 0.0114116}
+  - {id: 113, z0: -0.658141, rho0: 1.53707, rho_inf: 0.0614563, decay: 0.589993, gain: 0.955894, theta: 11.6506, threshold: 0.0111035}
+  - {id: 114, z0: 1.55437, rho0: 3.15837, rho_inf: 0.0669409, decay: 0.655144, gain: 1.02257, theta: 11.1944, threshold: 0.00825971}
+  - {id: 115, z0: -1.36093, rho0: 1.4469, rho_inf: 0.0971202, decay: 0.588319, gain: 1.15554, theta: 8.40657, threshold: 0.00821517}
+  - {id: 116, z0: 1.39644, rho0: 4.43282, rho_inf: 0.0787315, decay: 0.601494, gain: 0.865677, theta: 10.1641, threshold: 0.00970883}
+  - {id: 117, z0: -0.473062, rho0: 1.07328, rho_inf: 0.0955166, decay: 0.529791, gain: 0.858382, theta: 11.885, threshold: 0.0104441}
+  - {id: 118, z0: -0.24113, rho0: 2.74781, rho_inf: 0.0689989, decay: 0.590799, gain: 1.15087, theta: 8.41361, threshold: 0.00841181}
+  - {id: 119, z0: -1.52856, rho0: 2.82558, rho_inf: 0.0621033, decay: 0.564329, gain: 0.912049, theta: 8.05665, threshold: 0.00994847}
+  - {id: 120, z0: 0.404021, rho0: 4.86772, rho_inf: 0.0778148, decay: 0.616237, gain: 0.925258, theta: 11.012, threshold: 0.00869658}
+  - {id: 121, z0: -0.920977, rho0: 4.22132, rho_inf: 0.079574, decay: 0.607623, gain: 1.01446, theta: 9.26539, threshold: 0.0112964}
+  - {id: 122, z0: 0.667517, rho0: 5.82778, rho_inf: 0.0980595, decay: 0.644729, gain: 0.927923, theta: 10.3692, threshold: 0.00985036}
+  - {id: 123, z0: 1.19755, rho0: 9.603, rho_inf: 0.0793773, decay: 0.543627, gain: 0.896409, theta: 8.80064, threshold: 0.010378}
+  - {id: 124, z0: 0.414736, rho0: 2.70424, rho_inf: 0.0698132, decay: 0.651945, gain: 0.931313, theta: 11.7705, threshold: 0.00937713}
+  - {id: 125, z0: -1.96726, rho0: 13.1001, rho_inf: 0.0744626, decay: 0.581768, gain: 1.11467, theta: 11.4141, threshold: 0.00915443}
+  - {id: 126, z0: 1.80934, rho0: 7.02499, rho_inf: 0.0689841, decay: 0.633965, gain: 0.870251, theta: 9.55479, threshold: 0.0116074}
+  - {id: 127, z0: 1.67872, rho0: 2.74041, rho_inf: 0.0983962, decay: 0.667961, gain: 0.888877, theta: 8.26353, threshold: 0.0104454}
+  - {id: 128, z0: 0.571741, rho0: 1.65479, rho_inf: 0.0753877, decay: 0.586792, gain: 1.12332, theta: 8.37299, threshold: 0.00963137}
+  - {id: 129, z0: -0.481975, rho0: 2.8974, rho_inf: 0.0661297, decay: 0.697437, gain: 1.10139, theta: 8.577, threshold: 0.00974802}
+  - {id: 130, z0: 0.247655, rho0: 1.29313, rho_inf: 0.0816876, decay: 0.694661, gain: 1.17688, theta: 8.83424, threshold: 0.00863354}
+  - {id: 131, z0: 1.53125, rho0: 4.49683, rho_inf: 0.0988013, decay: 0.523967, gain: 1.03398, theta: 8.51953, threshold: 0.0085352}
+  - {id: 132, z0: -0.161885, rho0: 1.27562, rho_inf: 0.0733533, decay: 0.563455, gain: 0.854835, theta: 9.43451, threshold: 0.0086966}
+  - {id: 133, z0: 1.11687, rho0: 1.657, rho_inf: 0.0694007, decay: 0.684522, gain: 0.835904, theta: 10.1316, threshold: 0.0102592}
+  - {id: 134, z0: 0.394236, rho0: 1.47963, rho_inf: 0.0657108, decay: 0.678728, gain: 0.939417, theta: 8.25941, threshold: 0.0099007}
+  - {id: 135, z0: -0.310883, rho0: 1.30025, rho_inf: 0.0811615, decay: 0.541228, gain: 1.16334, theta: 8.02023, threshold: 0.0107888}
+  - {id: 136, z0: 1.73411, rho0: 12.9385, rho_inf: 0.0616863, decay: 0.659457, gain: 1.12537, theta: 11.0859, threshold: 0.0084406}
+  - {id: 137, z0: -0.366276, rho0: 1.29464, rho_inf: 0.0760113, decay: 0.698812, gain: 1.00909, theta: 10.6079, threshold: 0.0106682}
+  - {id: 138, z0: 0.423116, rho0: 5.23084, rho_inf: 0.0657087, decay: 0.650125, gain: 0.964554, theta: 9.47219, threshold: 0.010196}
+  - {id: 139, z0: -1.7869, rho0: 4.59485, rho_inf: 0.0682377, decay: 0.50417, gain: 1.06778, theta: 9.82704, threshold: 0.0104666}
+  - {id: 140, z0: -0.116945, rho0: 1.39779, rho_inf: 0.0827101, decay: 0.663774, gain: 0.803035, theta: 9.72074, threshold: 0.0111429}
+  - {id: 141, z0: -1.85034, rho0: 13.6724, rho_inf: 0.0766178, decay: 0.632126, gain: 1.16231, theta: 11.1158, threshold: 0.0103399}
+  - {id: 142, z0: 0.816531, rho0: 1.25063, rho_inf: 0.0618921, decay: 0.604632, gain: 1.03389, theta: 9.39741, threshold: 0.0113648}
+  - {id: 143, z0: -1.99764, rho0: 3.13142, rho_inf: 0.0698175, decay: 0.529748, gain: 0.807631, theta: 8.51968, threshold: 0.00915286}
+  - {id: 144, z0: -1.83174, rho0: 3.83714, rho_inf: 0.0788946, decay: 0.659282, gain: 1.19209, theta: 9.72403, threshold: 0.00987915}
+  - {id: 145, z0: -1.5555, rho0: 4.40204, rho_inf: 0.0841078, decay: 0.634804, gain: 1.17771, theta: 10.5727, threshold: 0.0101796}
+  - {id: 146, z0: -1.4417, rho0: 2.02222, rho_inf: 0.0764049, decay: 0.595518, gain: 1.09351, theta: 9.75146, threshold: 0.00826901}
+  - {id: 147, z0: 0.0323135, rho0: 0.952987, rho_inf: 0.0836733, decay: 0.519235, gain: 0.842285, theta: 11.6253, threshold: 0.00844436}
+  - {id: 148, z0: -0.574846, rho0: 2.61341, rho_inf: 0.0861681, decay: 0.682239, gain: 0.893789, theta: 9.22949, threshold: 0.0104454}
+  - {id: 149, z0: -0.916387, rho0: 0.974975, rho_inf: 0.082939, decay: 0.508179, gain: 1.03809, theta: 9.10707, threshold: 0.0104817}
+  - {id: 150, z0: 1.93449, rho0: 1.5733, rho_inf: 0.0775155, decay: 0.564327, gain: 1.18842, theta: 9.91084, threshold: 0.0101361}
+  - {id: 151, z0: 1.636, rho0: 5.64632, rho_inf: 0.0707553, decay: 0.591109, gain: 1.03407, theta: 8.73038, threshold: 0.0100399}
+  - {id: 152, z0: 0.619449, rho0: 1.25289, rho_inf: 0.0863474, decay: 0.582758, gain: 1.0741, theta: 10.3875, threshold: 0.00990962}
+  - {id: 153, z0: 1.20835, rho0: 4.26495, rho_inf: 0.085212, decay: 0.529567, gain: 1.18909, theta: 11.5708, threshold: 0.0113081}
+  - {id: 154, z0: 1.27883, rho0: 4.95714, rho_inf: 0.0703669, decay: 0.608242, gain: 0.921194, theta: 8.42733, threshold: 0.0119912}
+  - {id: 155, z0: -1.01931, rho0: 1.21713, rho_inf: 0.099951, decay: 0.645928, gain: 1.1642, theta: 10.168, threshold: 0.00850051}
+  - {id: 156, z0: 1.23314, rho0: 1.36868, rho_inf: 0.0990508, decay: 0.624502, gain: 0.82591, theta: 9.84787, threshold: 0.0080479}
+  - {id: 157, z0: -1.04075, rho0: 1.98795, rho_inf: 0.070636, decay: 0.613138, gain: 0.844817, theta: 10.741, threshold: 0.0104218}
+  - {id: 158, z0: 0.249426, rho0: 1.85187, rho_inf: 0.0854985, decay: 0.589473, gain: 1.0444, theta: 10.119, threshold: 0.0103561}
+  - {id: 159, z0: -0.569132, rho0: 0.642719, rho_inf: 0.0871737, decay: 0.523266, gain: 0.817084, theta: 10.2204, threshold: 0.00922044}
+  - {id: 160, z0: -1.36536, rho0: 4.94711, rho_inf: 0.0913859, decay: 0.673121, gain: 0.835868, theta: 9.41154, threshold: 0.0107602}
+  - {id: 161, z0: 1.10742, rho0: 0.717205, rho_inf: 0.0825085, decay: 0.615549, gain: 0.899248, theta: 11.4244, threshold: 0.00905941}
+  - {id: 162, z0: 1.66537, rho0: 5.94741, rho_inf: 0.0973239, decay: 0.556468, gain: 0.989845, theta: 9.74607, threshold: 0.0112364}
+  - {id: 163, z0: -0.745206, rho0: 3.69443, rho_inf: 0.0674105, decay: 0.627348, gain: 1.12947, theta: 9.71764, threshold: 0.0113963}
+  - {id: 164, z0: 1.51905, rho0: 5.68671, rho_inf: 0.0741913, decay: 0.698079, gain: 1.11567, theta: 8.91784, threshold: 0.0117694}
+  - {id: 165, z0: -0.614976, rho0: 3.74157, rho_inf: 0.0746214, decay: 0.543528, gain: 0.903083, theta: 10.7637, threshold: 0.0119182}
+  - {id: 166, z0: 0.630221, rho0: 1.26556, rho_inf: 0.0808381, decay: 0.679711, gain: 1.11261, theta: 8.00735, threshold: 0.00924874}
+  - {id: 167, z0: 1.98316, rho0: 3.34886, rho_inf: 0.0910611, decay: 0.679637, gain: 1.11929, theta: 10.7582, threshold: 0.0095222}
+  - {id: 168, z0: 1.08828, rho0: 7.33961, rho_inf: 0.0614002, decay: 0.673, gain: 0.852712, theta: 11.4286, threshold: 0.0105817}
+  - {id: 169, z0: -1.77733, rho0: 7.88146, rho_inf: 0.0954451, decay: 0.603204, gain: 0.839343, theta: 8.96994, threshold: 0.0102998}
+  - {id: 170, z0: -0.260509, rho0: 1.21029, rho_inf: 0.0671112, decay: 0.618949, gain: 1.15753, theta: 9.73282, threshold: 0.0102146}
+  - {id: 171, z0: -0.494787, rho0: 3.77855, rho_inf: 0.0768737, decay: 0.68907, gain: 0.856592, theta: 8.50881, threshold: 0.00916992}
+  - {id: 172, z0: -0.824273, rho0: 7.57438, rho_inf: 0.0846502, decay: 0.554283, gain: 1.03817, theta: 9.05752, threshold: 0.0113196}
+  - {id: 173, z0: 1.26454, rho0: 7.8929, rho_inf: 0.0642638, decay: 0.64284, gain: 1.11284, theta: 11.7737, threshold: 0.0116083}
+  - {id: 174, z0: -0.235919, rho0: 1.4714, rho_inf: 0.0609794, decay: 0.654056, gain: 0.981672, theta: 11.0011, threshold: 0.00913636}
+  - {id: 175, z0: 0.796961, rho0: 8.74314, rho_inf: 0.0921234, decay: 0.505578, gain: 1.03309, theta: 8.51979, threshold: 0.0110646}
+  - {id: 176, z0: 0.539725, rho0: 8.47232, rho_inf: 0.0988201, decay: 0.546603, gain: 0.811257, theta: 11.2129, threshold: 0.00964218}
+  - {id: 177, z0: 0.0759831, rho0: 1.46447, rho_inf: 0.0633617, decay: 0.516757, gain: 1.04432, theta: 9.39045, threshold: 0.00816977}
+  - {id: 178, z0: -1.77588, rho0: 7.51549, rho_inf: 0.0629288, decay: 0.561577, gain: 1.01498, theta: 10.483, threshold: 0.0114017}
+  - {id: 179, z0: 0.692141, rho0: 2.87505, rho_inf: 0.0942492, decay: 0.675332, gain: 0.899963, theta: 10.412, threshold: 0.0119531}
+  - {id: 180, z0: 1.56553, rho0: 3.06754, rho_inf: 0.0853755, decay: 0.698503, gain: 1.13258, theta: 9.29104, threshold: 0.00920719}
+  - {id: 181, z0: -1.3112, rho0: 1.4336, rho_inf: 0.0601919, decay: 0.656983, gain: 0.859021, theta: 8.96671, threshold: 0.00864494}
+  - {id: 182, z0: 0.570978, rho0: 0.939679, rho_inf: 0.0703854, decay: 0.610636, gain: 1.1657, theta: 11.4184, threshold: 0.0104853}
+  - {id: 183, z0: -0.0502426, rho0: 3.12988, rho_inf: 0.0726478, decay: 0.507736, gain: 0.886402, theta: 11.1603, threshold: 0.0108027}
+  - {id: 184, z0: -0.636062, rho0: 3.71665, rho_inf: 0.072432, decay: 0.602304, gain: 1.11764, theta: 9.78337, threshold: 0.00833369}
+  - {id: 185, z0: 0.841707, rho0: 2.67911, rho_inf: 0.0628182, decay: 0.642949, gain: 1.02245, theta: 8.0391, threshold: 0.0118118}
+  - {id: 186, z0: 1.9008, rho0: 5.20907, rho_inf: 0.0783264, decay: 0.548678, gain: 0.885672, theta: 10.4258, threshold: 0.0116347}
+  - {id: 187, z0: -1.91334, rho0: 8.82309, rho_inf: 0.0705647, decay: 0.505817, gain: 0.804201, theta: 11.1239, threshold: 0.0119101}
+  - {id: 188, z0: 1.58922, rho0: 2.75212, rho_inf: 0.0616956, decay: 0.560846, gain: 0.898653, theta: 11.4791, threshold: 0.00877227}
+  - {id: 189, z0: -0.467045, rho0: 1.19097, rho_inf: 0.0677871, decay: 0.637208, gain: 1.06734, theta: 8.10316, threshold: 0.0119118}
+  - {id: 190, z0: 1.33539, rho0: 1.50467, rho_inf: 0.0611506, decay: 0.667523, gain: 1.17978, theta: 8.03536, threshold: 0.00855355}
+  - {id: 191, z0: -1.30115, rho0: 5.65283, rho_inf: 0.0606391, decay: 0.516941, gain: 1.01566, theta: 8.77937, threshold: 0.00803165}
+  - {id: 192, z0: 0.866366, rho0: 6.16882, rho_inf: 0.0711885, decay: 0.674754, gain: 1.01204, theta: 10.1331, threshold: 0.00911578}
+  - {id: 193, z0: -1.60121, rho0: 0.961172, rho_inf: 0.0671978, decay: 0.680343, gain: 0.883309, theta: 8.10254, threshold: 0.00820669}
+  - {id: 194, z0: -0.657559, rho0: 1.16849, rho_inf: 0.0726862, decay: 0.676053, gain: 1.09127, theta: 10.3736, threshold: 0.0113278}
+  - {id: 195, z0: 1.87963, rho0: 8.41795, rho_inf: 0.0951629, decay: 0.526222, gain: 0.964305, theta: 9.55845, threshold: 0.00908639}
+  - {id: 196, z0: 0.626462, rho0: 1.26814, rho_inf: 0.0617753, decay: 0.691465, gain: 1.16383, theta: 8.09151, threshold: 0.0102783}
+  - {id: 197, z0: 1.1381, rho0: 15.694, rho_inf: 0.0676286, decay: 0.532477, gain: 0.835172, theta: 9.92169, threshold: 0.00821046}
+  - {id: 198, z0: -0.154778, rho0: 1.3213, rho_inf: 0.0936423, decay: 0.660173, gain: 1.13548, theta: 8.15898, threshold: 0.0103486}
+  - {id: 199, z0: -0.115332, rho0: 1.39779, rho_inf: 0.0789953, decay: 0.613261, gain: 1.12494, theta: 11.7405, threshold: 0.0118795}
+  - {id: 200, z0: -0.0294994, rho0: 0.732847, rho_inf: 0.0865048, decay: 0.56758, gain: 0.989936, theta: 10.0488, threshold: 0.00947028}
+edges:
+  - {from: 0, to: 1, weight: 1.28541}
+  - {from: 0, to: 2, weight: 0.689901}
+  - {from: 1, to: 3, weight: 1.12589}
+  - {from: 157, to: 3, weight: 0.66563}
+  - {from: 69, to: 3, weight: 1.47305}
+  - {from: 3, to: 4, weight: 0.943577}
+  - {from: 0, to: 5, weight: 1.41315}
+  - {from: 168, to: 5, weight: 1.22825}
+  - {from: 187, to: 5, weight: 1.10626}
+  - {from: 0, to: 6, weight: 0.761984}
+  - {from: 177, to: 6, weight: 1.02659}
+  - {from: 5, to: 7, weight: 0.63862}
+  - {from: 98, to: 7, weight: 0.638098}
+  - {from: 198, to: 7, weight: 1.21575}
+  - {from: 3, to: 8, weight: 0.86109}
+  - {from: 6, to: 9, weight: 1.25138}
+  - {from: 18, to: 9, weight: 0.740494}
+  - {from: 36, to: 9, weight: 1.21816}
+  - {from: 0, to: 10, weight: 1.21848}
+  - {from: 44, to: 10, weight: 0.805496}
+  - {from: 153, to: 10, weight: 0.606385}
+  - {from: 4, to: 11, weight: 0.897008}
+  - {from: 169, to: 11, weight: 0.992362}
+  - {from: 8, to: 12, weight: 0.599974}
+  - {from: 69, to: 12, weight: 0.686761}
+  - {from: 2, to: 13, weight: 0.555343}
+  - {from: 13, to: 14, weight: 1.09751}
+  - {from: 122, to: 14, weight: 1.38888}
+  - {from: 191, to: 14, weight: 0.716558}
+  - {from: 13, to: 15, weight: 0.534713}
+  - {from: 28, to: 15, weight: 1.20392}
+  - {from: 112, to: 15, weight: 1.31491}
+  - {from: 0, to: 16, weight: 1.46412}
+  - {from: 0, to: 17, weight: 1.11318}
+  - {from: 9, to: 18, weight: 0.842443}
+  - {from: 17, to: 19, weight: 1.33787}
+  - {from: 158, to: 19, weight: 0.618067}
+  - {from: 167, to: 19, weight: 1.19264}
+  - {from: 7, to: 20, weight: 0.595231}
+  - {from: 124, to: 20, weight: 0.899706}
+  - {from: 4, to: 21, weight: 0.995023}
+  - {from: 77, to: 21, weight: 0.877894}
+  - {from: 116, to: 21, weight: 0.668598}
+  - {from: 9, to: 22, weight: 0.731717}
+  - {from: 0, to: 23, weight: 1.32015}
+  - {from: 5, to: 24, weight: 0.962576}
+  - {from: 10, to: 25, weight: 1.07993}
+  - {from: 114, to: 25, weight: 0.711907}
+  - {from: 186, to: 25, weight: 1.21494}
+  - {from: 12, to: 26, weight: 0.830117}
+  - {from: 57, to: 26, weight: 1.09362}
+  - {from: 6, to: 27, weight: 1.40949}
+  - {from: 166, to: 27, weight: 1.49439}
+  - {from: 2, to: 27, weight: 0.546218}
+  - {from: 6, to: 28, weight: 1.29744}
+  - {from: 19, to: 28, weight: 1.35759}
+  - {from: 24, to: 28, weight: 0.819574}
+  - {from: 6, to: 29, weight: 0.883148}
+  - {from: 8, to: 29, weight: 1.08025}
+  - {from: 50, to: 29, weight: 1.41884}
+  - {from: 13, to: 30, weight: 0.899929}
+  - {from: 85, to: 30, weight: 1.38003}
+  - {from: 23, to: 30, weight: 1.25856}
+  - {from: 8, to: 31, weight: 0.652273}
+  - {from: 0, to: 32, weight: 1.41368}
+  - {from: 27, to: 33, weight: 0.515181}
+  - {from: 20, to: 33, weight: 0.645178}
+  - {from: 183, to: 33, weight: 1.16481}
+  - {from: 18, to: 34, weight: 0.55712}
+  - {from: 195, to: 34, weight: 0.87949}
+  - {from: 22, to: 35, weight: 0.629979}
+  - {from: 60, to: 35, weight: 0.962889}
+  - {from: 52, to: 35, weight: 1.33998}
+  - {from: 6, to: 36, weight: 1.40608}
+  - {from: 20, to: 36, weight: 0.53547}
+  - {from: 36, to: 37, weight: 0.560852}
+  - {from: 7, to: 37, weight: 1.34062}
+  - {from: 32, to: 38, weight: 0.542815}
+  - {from: 4, to: 39, weight: 0.77359}
+  - {from: 60, to: 39, weight: 0.617437}
+  - {from: 121, to: 39, weight: 0.591038}
+  - {from: 13, to: 40, weight: 0.527623}
+  - {from: 64, to: 40, weight: 1.13751}
+  - {from: 29, to: 41, weight: 1.24461}
+  - {from: 29, to: 42, weight: 1.18677}
+  - {from: 194, to: 42, weight: 1.34562}
+  - {from: 195, to: 42, weight: 1.16302}
+  - {from: 40, to: 43, weight: 0.889702}
+  - {from: 18, to: 44, weight: 1.13106}
+  - {from: 37, to: 45, weight: 1.46959}
+  - {from: 197, to: 45, weight: 1.1416}
+  - {from: 30, to: 46, weight: 0.743092}
+  - {from: 138, to: 46, weight: 0.560184}
+  - {from: 14, to: 47, weight: 1.43517}
+  - {from: 53, to: 47, weight: 1.0905}
+  - {from: 28, to: 48, weight: 0.849615}
+  - {from: 63, to: 48, weight: 1.10535}
+  - {from: 43, to: 49, weight: 1.06026}
+  - {from: 42, to: 50, weight: 1.02217}
+  - {from: 25, to: 51, weight: 0.560805}
+  - {from: 30, to: 52, weight: 0.853228}
+  - {from: 91, to: 52, weight: 0.91265}
+  - {from: 132, to: 52, weight: 0.699368}
+  - {from: 1, to: 53, weight: 1.38011}
+  - {from: 189, to: 53, weight: 0.92412}
+  - {from: 13, to: 54, weight: 1.16239}
+  - {from: 63, to: 54, weight: 1.21355}
+  - {from: 43, to: 55, weight: 1.24328}
+  - {from: 23, to: 56, weight: 1.22112}
+  - {from: 9, to: 57, weight: 1.25221}
+  - {from: 179, to: 57, weight: 0.751581}
+  - {from: 61, to: 57, weight: 1.4764}
+  - {from: 31, to: 58, weight: 0.65101}
+  - {from: 110, to: 58, weight: 1.41865}
+  - {from: 41, to: 59, weight: 1.35457}
+  - {from: 120, to: 59, weight: 1.35216}
+  - {from: 40, to: 60, weight: 0.552811}
+  - {from: 22, to: 61, weight: 0.591218}
+  - {from: 27, to: 62, weight: 1.31306}
+  - {from: 32, to: 63, weight: 0.969167}
+  - {from: 49, to: 64, weight: 0.870253}
+  - {from: 14, to: 64, weight: 1.48469}
+  - {from: 33, to: 65, weight: 0.540118}
+  - {from: 25, to: 66, weight: 1.03147}
+  - {from: 58, to: 66, weight: 0.94335}
+  - {from: 32, to: 67, weight: 0.628203}
+  - {from: 100, to: 67, weight: 0.895188}
+  - {from: 173, to: 67, weight: 1.20765}
+  - {from: 2, to: 68, weight: 1.38232}
+  - {from: 3, to: 69, weight: 0.52462}
+  - {from: 160, to: 69, weight: 1.02451}
+  - {from: 49, to: 70, weight: 0.590377}
+  - {from: 69, to: 71, weight: 1.30039}
+  - {from: 34, to: 71, weight: 0.585785}
+  - {from: 156, to: 71, weight: 0.534193}
+  - {from: 42, to: 72, weight: 0.884236}
+  - {from: 165, to: 72, weight: 1.23261}
+  - {from: 64, to: 72, weight: 0.813207}
+  - {from: 28, to: 73, weight: 0.630005}
+  - {from: 12, to: 74, weight: 1.29457}
+  - {from: 184, to: 74, weight: 1.30692}
+  - {from: 37, to: 75, weight: 1.35586}
+  - {from: 74, to: 76, weight: 0.803744}
+  - {from: 28, to: 76, weight: 0.92483}
+  - {from: 183, to: 76, weight: 0.74539}
+  - {from: 59, to: 77, weight: 1.05718}
+  - {from: 42, to: 78, weight: 0.830107}
+  - {from: 67, to: 79, weight: 0.838663}
+  - {from: 161, to: 79, weight: 1.28362}
+  - {from: 182, to: 79, weight: 1.4563}
+  - {from: 18, to: 80, weight: 1.08414}
+  - {from: 150, to: 80, weight: 0.604688}
+  - {from: 138, to: 80, weight: 1.15257}
+  - {from: 41, to: 81, weight: 0.948612}
+  - {from: 78, to: 82, weight: 1.48803}
+  - {from: 31, to: 82, weight: 1.21938}
+  - {from: 47, to: 83, weight: 1.33479}
+  - {from: 134, to: 83, weight: 1.20129}
+  - {from: 51, to: 83, weight: 1.03562}
+  - {from: 38, to: 84, weight: 1.39682}
+  - {from: 22, to: 85, weight: 1.33162}
+  - {from: 162, to: 85, weight: 0.791326}
+  - {from: 110, to: 85, weight: 0.657032}
+  - {from: 47, to: 86, weight: 0.870352}
+  - {from: 171, to: 86, weight: 1.02108}
+  - {from: 83, to: 87, weight: 0.59738}
+  - {from: 78, to: 87, weight: 0.845379}
+  - {from: 0, to: 88, weight: 1.07491}
+  - {from: 52, to: 88, weight: 0.543575}
+  - {from: 69, to: 89, weight: 1.31495}
+  - {from: 73, to: 90, weight: 1.15112}
+  - {from: 83, to: 90, weight: 0.81365}
+  - {from: 80, to: 91, weight: 0.798321}
+  - {from: 12, to: 91, weight: 0.852616}
+  - {from: 68, to: 92, weight: 0.825289}
+  - {from: 27, to: 92, weight: 1.24851}
+  - {from: 75, to: 93, weight: 1.00106}
+  - {from: 48, to: 94, weight: 1.02613}
+  - {from: 53, to: 95, weight: 0.648756}
+  - {from: 80, to: 95, weight: 1.41442}
+  - {from: 81, to: 95, weight: 0.825573}
+  - {from: 40, to: 96, weight: 0.827564}
+  - {from: 47, to: 96, weight: 0.568846}
+  - {from: 5, to: 97, weight: 1.47941}
+  - {from: 85, to: 98, weight: 0.979698}
+  - {from: 101, to: 98, weight: 1.41288}
+  - {from: 56, to: 99, weight: 1.42762}
+  - {from: 88, to: 99, weight: 1.46975}
+  - {from: 19, to: 100, weight: 1.31563}
+  - {from: 147, to: 100, weight: 1.42544}
+  - {from: 48, to: 100, weight: 1.42229}
+  - {from: 50, to: 101, weight: 1.30137}
+  - {from: 96, to: 101, weight: 0.634581}
+  - {from: 49, to: 102, weight: 1.02371}
+  - {from: 36, to: 103, weight: 1.0756}
+  - {from: 113, to: 103, weight: 1.4925}
+  - {from: 35, to: 104, weight: 1.28395}
+  - {from: 184, to: 104, weight: 1.20292}
+  - {from: 55, to: 104, weight: 1.24665}
+  - {from: 56, to: 105, weight: 0.861578}
+  - {from: 9, to: 105, weight: 1.44231}
+  - {from: 66, to: 106, weight: 1.1435}
+  - {from: 65, to: 107, weight: 0.902575}
+  - {from: 176, to: 107, weight: 0.964572}
+  - {from: 49, to: 108, weight: 1.47975}
+  - {from: 3, to: 109, weight: 1.03213}
+  - {from: 177, to: 109, weight: 0.667798}
+  - {from: 62, to: 109, weight: 0.648355}
+  - {from: 25, to: 110, weight: 1.18724}
+  - {from: 170, to: 110, weight: 1.06278}
+  - {from: 74, to: 110, weight: 1.40681}
+  - {from: 19, to: 111, weight: 0.6846}
+  - {from: 148, to: 111, weight: 0.911109}
+  - {from: 119, to: 111, weight: 1.22796}
+  - {from: 65, to: 112, weight: 0.550105}
+  - {from: 180, to: 112, weight: 0.599222}
+  - {from: 193, to: 112, weight: 1.04571}
+  - {from: 97, to: 113, weight: 0.765729}
+  - {from: 35, to: 113, weight: 0.606938}
+  - {from: 91, to: 114, weight: 0.761698}
+  - {from: 91, to: 115, weight: 1.13214}
+  - {from: 94, to: 116, weight: 1.02638}
+  - {from: 152, to: 116, weight: 0.578497}
+  - {from: 29, to: 117, weight: 0.572811}
+  - {from: 99, to: 118, weight: 1.35063}
+  - {from: 144, to: 118, weight: 1.14324}
+  - {from: 68, to: 118, weight: 0.673367}
+  - {from: 80, to: 119, weight: 1.36183}
+  - {from: 32, to: 119, weight: 0.521849}
+  - {from: 9, to: 120, weight: 0.868105}
+  - {from: 8, to: 120, weight: 1.34763}
+  - {from: 197, to: 120, weight: 1.21028}
+  - {from: 2, to: 121, weight: 0.783752}
+  - {from: 127, to: 121, weight: 1.39128}
+  - {from: 53, to: 121, weight: 1.09808}
+  - {from: 1, to: 122, weight: 1.36549}
+  - {from: 192, to: 122, weight: 1.39279}
+  - {from: 28, to: 122, weight: 0.925444}
+  - {from: 92, to: 123, weight: 1.1756}
+  - {from: 169, to: 123, weight: 1.04448}
+  - {from: 132, to: 123, weight: 1.44474}
+  - {from: 30, to: 124, weight: 1.29816}
+  - {from: 89, to: 124, weight: 1.22582}
+  - {from: 186, to: 124, weight: 1.31403}
+  - {from: 13, to: 125, weight: 1.49816}
+  - {from: 77, to: 125, weight: 0.756561}
+  - {from: 161, to: 125, weight: 0.701364}
+  - {from: 78, to: 126, weight: 1.24678}
+  - {from: 32, to: 126, weight: 1.27033}
+  - {from: 43, to: 127, weight: 1.01428}
+  - {from: 8, to: 128, weight: 0.987076}
+  - {from: 20, to: 129, weight: 0.903743}
+  - {from: 192, to: 129, weight: 1.3827}
+  - {from: 24, to: 129, weight: 1.29623}
+  - {from: 68, to: 130, weight: 1.0846}
+  - {from: 82, to: 130, weight: 0.540119}
+  - {from: 22, to: 131, weight: 1.35114}
+  - {from: 36, to: 132, weight: 0.958454}
+  - {from: 94, to: 133, weight: 0.689761}
+  - {from: 60, to: 134, weight: 0.799354}
+  - {from: 0, to: 134, weight: 1.19133}
+  - {from: 38, to: 134, weight: 0.505507}
+  - {from: 43, to: 135, weight: 0.620045}
+  - {from: 4, to: 135, weight: 0.802654}
+  - {from: 64, to: 136, weight: 1.38719}
+  - {from: 121, to: 136, weight: 1.24686}
+  - {from: 3, to: 137, weight: 1.47079}
+  - {from: 42, to: 137, weight: 1.04303}
+  - {from: 58, to: 137, weight: 1.07197}
+  - {from: 53, to: 138, weight: 1.05138}
+  - {from: 55, to: 138, weight: 1.02563}
+  - {from: 58, to: 139, weight: 1.04204}
+  - {from: 49, to: 139, weight: 1.31857}
+  - {from: 26, to: 140, weight: 1.45337}
+  - {from: 159, to: 140, weight: 0.908301}
+  - {from: 163, to: 140, weight: 1.12997}
+  - {from: 15, to: 141, weight: 0.807759}
+  - {from: 109, to: 141, weight: 0.80191}
+  - {from: 98, to: 141, weight: 1.00632}
+  - {from: 127, to: 142, weight: 1.08627}
+  - {from: 155, to: 142, weight: 1.04999}
+  - {from: 112, to: 142, weight: 1.47658}
+  - {from: 72, to: 143, weight: 0.662971}
+  - {from: 56, to: 143, weight: 1.13666}
+  - {from: 30, to: 144, weight: 1.49453}
+  - {from: 87, to: 145, weight: 1.23614}
+  - {from: 23, to: 145, weight: 1.06591}
+  - {from: 150, to: 145, weight: 0.868363}
+  - {from: 119, to: 146, weight: 0.902139}
+  - {from: 194, to: 146, weight: 1.43652}
+  - {from: 3, to: 147, weight: 1.39533}
+  - {from: 195, to: 147, weight: 1.16968}
+  - {from: 28, to: 147, weight: 1.39875}
+  - {from: 2, to: 148, weight: 1.42516}
+  - {from: 114, to: 148, weight: 1.34634}
+  - {from: 21, to: 149, weight: 0.883416}
+  - {from: 107, to: 150, weight: 0.964365}
+  - {from: 71, to: 150, weight: 1.29591}
+  - {from: 24, to: 151, weight: 0.872633}
+  - {from: 0, to: 151, weight: 1.24936}
+  - {from: 107, to: 152, weight: 0.98142}
+  - {from: 89, to: 152, weight: 0.836541}
+  - {from: 103, to: 153, weight: 0.956148}
+  - {from: 83, to: 154, weight: 0.616509}
+  - {from: 157, to: 154, weight: 0.854497}
+  - {from: 34, to: 155, weight: 0.915194}
+  - {from: 98, to: 155, weight: 0.518164}
+  - {from: 130, to: 155, weight: 0.672074}
+  - {from: 152, to: 156, weight: 0.760233}
+  - {from: 40, to: 156, weight: 1.35788}
+  - {from: 125, to: 157, weight: 1.08958}
+  - {from: 81, to: 158, weight: 0.787145}
+  - {from: 35, to: 159, weight: 1.49773}
+  - {from: 177, to: 159, weight: 0.757921}
+  - {from: 103, to: 160, weight: 1.01379}
+  - {from: 101, to: 160, weight: 1.23952}
+  - {from: 198, to: 160, weight: 1.19132}
+  - {from: 63, to: 161, weight: 0.933503}
+  - {from: 168, to: 161, weight: 1.277}
+  - {from: 93, to: 162, weight: 0.985794}
+  - {from: 149, to: 162, weight: 1.21547}
+  - {from: 52, to: 163, weight: 0.991377}
+  - {from: 61, to: 163, weight: 1.47149}
+  - {from: 33, to: 163, weight: 1.21618}
+  - {from: 103, to: 164, weight: 0.591377}
+  - {from: 106, to: 164, weight: 0.62947}
+  - {from: 9, to: 165, weight: 1.46651}
+  - {from: 0, to: 165, weight: 0.729228}
+  - {from: 49, to: 166, weight: 0.526136}
+  - {from: 85, to: 166, weight: 0.753224}
+  - {from: 161, to: 167, weight: 0.979787}
+  - {from: 173, to: 167, weight: 1.45217}
+  - {from: 147, to: 168, weight: 0.89913}
+  - {from: 146, to: 168, weight: 1.22351}
+  - {from: 51, to: 169, weight: 1.33436}
+  - {from: 150, to: 169, weight: 0.589162}
+  - {from: 98, to: 169, weight: 1.11189}
+  - {from: 145, to: 170, weight: 1.49578}
+  - {from: 127, to: 170, weight: 1.0496}
+  - {from: 129, to: 170, weight: 1.03449}
+  - {from: 53, to: 171, weight: 0.846703}
+  - {from: 81, to: 171, weight: 1.44611}
+  - {from: 161, to: 172, weight: 1.4696}
+  - {from: 126, to: 172, weight: 0.60317}
+  - {from: 128, to: 173, weight: 1.05283}
+  - {from: 156, to: 173, weight: 0.919629}
+  - {from: 169, to: 173, weight: 1.17165}
+  - {from: 72, to: 174, weight: 0.618647}
+  - {from: 163, to: 174, weight: 0.765334}
+  - {from: 120, to: 174, weight: 0.778753}
+  - {from: 44, to: 175, weight: 0.979713}
+  - {from: 53, to: 175, weight: 1.29328}
+  - {from: 1, to: 176, weight: 1.35785}
+  - {from: 174, to: 176, weight: 1.28642}
+  - {from: 108, to: 176, weight: 1.17681}
+  - {from: 155, to: 177, weight: 0.587193}
+  - {from: 6, to: 178, weight: 0.889717}
+  - {from: 97, to: 178, weight: 1.1687}
+  - {from: 93, to: 178, weight: 0.794248}
+  - {from: 146, to: 179, weight: 1.00782}
+  - {from: 173, to: 180, weight: 1.40508}
+  - {from: 148, to: 180, weight: 0.616157}
+  - {from: 103, to: 181, weight: 1.35388}
+  - {from: 70, to: 181, weight: 0.60583}
+  - {from: 31, to: 182, weight: 0.886364}
+  - {from: 3, to: 182, weight: 1.40539}
+  - {from: 158, to: 183, weight: 0.7012}
+  - {from: 190, to: 183, weight: 1.02074}
+  - {from: 179, to: 184, weight: 0.916604}
+  - {from: 79, to: 184, weight: 1.38795}
+  - {from: 137, to: 184, weight: 1.49206}
+  - {from: 130, to: 185, weight: 0.788593}
+  - {from: 41, to: 185, weight: 0.992477}
+  - {from: 94, to: 186, weight: 1.39501}
+  - {from: 70, to: 187, weight: 1.0448}
+  - {from: 53, to: 187, weight: 0.714625}
+  - {from: 14, to: 187, weight: 1.25966}
+  - {from: 65, to: 188, weight: 0.837089}
+  - {from: 105, to: 188, weight: 0.985974}
+  - {from: 73, to: 188, weight: 0.508562}
+  - {from: 38, to: 189, weight: 1.48897}
+  - {from: 147, to: 189, weight: 1.15728}
+  - {from: 128, to: 190, weight: 1.42581}
+  - {from: 82, to: 191, weight: 1.46869}
+  - {from: 142, to: 191, weight: 0.767534}
+  - {from: 37, to: 192, weight: 1.04054}
+  - {from: 54, to: 192, weight: 0.940251}
+  - {from: 122, to: 192, weight: 1.25986}
+  - {from: 20, to: 193, weight: 1.34239}
+  - {from: 129, to: 194, weight: 0.72856}
+  - {from: 34, to: 194, weight: 0.774565}
+  - {from: 57, to: 195, weight: 1.20626}
+  - {from: 173, to: 195, weight: 0.911643}
+  - {from: 66, to: 195, weight: 0.630202}
+  - {from: 97, to: 196, weight: 0.695311}
+  - {from: 64, to: 197, weight: 1.06085}
+  - {from: 141, to: 197, weight: 1.09849}
+  - {from: 169, to: 197, weight: 1.46007}
+  - {from: 172, to: 198, weight: 1.03278}
+  - {from: 179, to: 199, weight: 1.10898}
+  - {from: 123, to: 199, weight: 0.648855}
+  - {from: 62, to: 199, weight: 0.913802}
+  - {from: 3, to: 200, weight: 0.779791}
+  - {from: 152, to: 200, weight: 1.19542}
