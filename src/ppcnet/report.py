@@ -319,3 +319,29 @@ def format_replay(out: dict) -> str:
               "timing shows in the network's delays, not here; an error here is a core that did "
               "not follow the protocol given its inputs)"]
     return "\n".join(lines)
+
+
+def format_communication(c: dict) -> str:
+    """simulate --baseline: the 'communication' block (baseline.compare) as text."""
+    kind, et, base = c["baseline"], c["event_triggered"], c[c["baseline"]]
+    if kind == "continuous":
+        sent = "continuous: every neighbour's state always known"
+    else:
+        saved = c["transmissions_saved"]
+        sent = (f"periodic every {c['period']:.6g} s: {base['transmissions']} (saved {saved}, "
+                f"{100 * c['saved_fraction']:.1f} % of the periodic)")
+    cp = c["certified_periodic"]
+    cert = "" if cp["transmissions"] is None else (
+        f"; the periodic schedule of the same certificate (every node at tau_q): "
+        f"{cp['transmissions']:.4g} (saved {cp['saved']:.4g})")
+    v = base["violations"]
+    return "\n".join([
+        f"  communication: event-triggered {et['transmissions']} transmissions; {sent}{cert}",
+        f"  performance, event-triggered vs {kind}: |e_i|/rho_i RMS {et['rms_error_over_rho']:.6g} vs "
+        f"{base['rms_error_over_rho']:.6g}, max over the second half "
+        f"{et['late_max_error_over_rho']:.6g} vs {base['late_max_error_over_rho']:.6g}; "
+        f"max |ehat_i|/(rho_i+s_i) {et['max_normalized']['sampled']:.6g} vs "
+        f"{base['max_normalized']['sampled']:.6g}",
+        f"  {kind}: {base['barrier_faults']} broken barriers; violations: eq:sampled_local "
+        f"{v['sampled']}, eq:actual_local {v['continuous']}, s_i <= sbar_i {v['s_bound']}, "
+        f"eq:leader_result {v['leader_bound']}"])

@@ -105,6 +105,15 @@ def _budget(text: str):
         raise UsageError(f"ppcnet: --budget {exc} (got {text!r})") from None
 
 
+def _baseline(text: str):
+    """--baseline continuous|periodic[:PERIOD]: a baseline.Spec."""
+    from ..baseline import parse
+    try:
+        return parse(text)
+    except ValueError as exc:
+        raise UsageError(f"ppcnet: --baseline must be {exc} (got {text!r})") from None
+
+
 def _edge_latency(text: str):
     """--edge-latency FROM-TO=DELAY[,JITTER[,LOSS]]: ((from, to), LinkModel)."""
     from ..transport.latency import parse_link
@@ -267,6 +276,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="metric grid spacing in simulated seconds; jumps are audited at every event")
     p.add_argument("--rrd", metavar="PATH", help="write the run as a Rerun recording (.rrd), "
                    "in the same entity layout as ppcnet run")
+    p.add_argument("--baseline", type=_baseline, default=None, metavar="continuous|periodic[:PERIOD]",
+                   help="also run the same controller with continuous communication, or with "
+                   "every node broadcasting every PERIOD s (default: the event-triggered run's mean "
+                   "inter-event time per node), and compare: the summary's 'communication' block")
 
     p = sub.add_parser("run", help="every agent as an asyncio task over Zenoh (or the virtual "
                        "clock), the monitor streaming to Rerun")

@@ -251,7 +251,7 @@ def cmd_simulate(args) -> int:
     from ..flow import DEFAULT_ATOL, DEFAULT_RTOL, StepError
     from ..metrics import signals, summarize
     from ..reference import simulate
-    from ..report import format_injected, format_summary, json_text, wrote
+    from ..report import format_communication, format_injected, format_summary, json_text, wrote
     from ..runtime.outputs import Outputs, RunError
     from ..scenario import load
     from ..trace import sample_reference, save_npz
@@ -261,6 +261,9 @@ def cmd_simulate(args) -> int:
     inj = injected(args, sc)
     latency = inj.latency_model()
     network = not latency.is_zero            # a zero link model: the ideal run, unchanged
+    if network and args.baseline is not None:
+        raise UsageError(f"ppcnet: --baseline compares over the ideal network, not with --latency "
+                         f"or --edge-latency (got --baseline {args.baseline})")
     outputs = Outputs((args.json, args.trace, args.rrd))
     try:                      # checked before the simulation, made after it
         outputs.check()
@@ -286,6 +289,11 @@ def cmd_simulate(args) -> int:
         summary.update(network_summary(inj, trace))
     if net is not None:
         summary["network"] = net_info
+    if args.baseline is not None:           # the same controller, another way to communicate
+        from ..baseline import run as run_baseline
+        summary["communication"] = run_baseline(sc, args.baseline, (smp, summary), args.grid,
+                                                args.rtol or DEFAULT_RTOL,
+                                                args.atol or DEFAULT_ATOL)["communication"]
     try:
         outputs.make()
         if args.json == "-":
@@ -314,6 +322,8 @@ def cmd_simulate(args) -> int:
         print(format_summary(summary, cert))
         if network:
             print(format_injected(summary))
+        if "communication" in summary:
+            print(format_communication(summary["communication"]))
         print(f"  integrator: {trace.stats['steps']} steps ({trace.stats['rejected']} rejected), "
               f"simulation {trace.wall_time:.3f} s")
         line = wrote([args.json, args.trace, args.rrd])
