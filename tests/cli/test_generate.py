@@ -112,3 +112,31 @@ def test_an_existing_file_is_refused_and_kept(tmp_path, capsys):
     assert err == f"ppcnet generate: {path}: already exists; not overwritten (remove it or " \
                   "choose another --out)\n"
     assert path.read_text() == "mine\n"
+
+
+def _sequence(sc):
+    from ppcnet.reference import simulate
+    return [(b.node, b.seq) for b in simulate(sc).broadcasts]   # the instants move by ~1e-9
+
+
+def test_no_threshold_contact_is_tangential(monkeypatch):
+    """Generic values: the broadcasts do not change when threshold contacts
+    up to round-off stop counting (flow.TRIGGER_RTOL = 0), where the paper's
+    lattice (sin(0.5 t) touches 1 with zhat_0 = 0.99) does."""
+    import ppcnet.flow as flow
+    from ppcnet.scenario import load
+    scenarios = [loads(text(8, top, seed, horizon=4.0), "g") for top, seed in
+                 (("random", 3), ("grid", 5), ("ring", 1))]
+    paper = load(CONFIGS / "paper.yaml", ["horizon=4"])
+    before = [_sequence(sc) for sc in [paper, *scenarios]]
+    monkeypatch.setattr(flow, "TRIGGER_RTOL", 0.0)
+    after = [_sequence(sc) for sc in [paper, *scenarios]]
+    assert before[0] != after[0]                 # the control: the paper's lattice
+    assert before[1:] == after[1:]
+
+
+@pytest.mark.parametrize("topology, n", [("tree", 300), ("random", 300), ("ring", 300),
+                                         ("grid", 300), ("complete", 40)])
+def test_large_scenarios_validate(topology, n):
+    sc = from_dict(scenario(n, topology, 11))
+    assert sc.graph.n == n and sc.graph.unreachable() == []
