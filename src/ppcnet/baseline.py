@@ -112,7 +112,13 @@ def continuous(sc: Scenario, grid: float = 1e-3, rtol: float = DEFAULT_RTOL,
     integrator statistics (steps, rejected)."""
     g = sc.graph
     fs = [sc.follower[i] for i in g.ids]
-    h, A, b = g.h, g.A, g.b
+    h, b = g.h, g.b
+    # A z over the follower-to-follower edges, O(edges) (a dense A is N^2)
+    ff = [(g.index[q], g.index[i], w) for q, i, w in g.edges if q != LEADER]
+    src = np.array([e[0] for e in ff], dtype=int)
+    dst = np.array([e[1] for e in ff], dtype=int)
+    w = np.array([e[2] for e in ff], dtype=float)
+    n = g.n
     gain = np.array([f.gain for f in fs])
     rho0 = np.array([f.rho0 for f in fs])
     rinf = np.array([f.rho_inf for f in fs])
@@ -120,7 +126,7 @@ def continuous(sc: Scenario, grid: float = 1e-3, rtol: float = DEFAULT_RTOL,
     leader = sc.leader
 
     def rate(t: float, z: np.ndarray) -> np.ndarray:
-        e = h * z - A @ z - b * leader(t)
+        e = h * z - np.bincount(dst, w * z[src], n) - b * leader(t)
         r = (rho0 - rinf) * np.exp(-decay * t) + rinf
         xi = e / r
         if not np.all(np.abs(xi) < 1.0):
