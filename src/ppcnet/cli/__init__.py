@@ -11,8 +11,9 @@ from __future__ import annotations
 import sys
 
 from .args import UsageError, build_parser, version_text
-from .commands import (cmd_agent, cmd_certify, cmd_example, cmd_launch, cmd_monitor, cmd_replay,
-                       cmd_router, cmd_run, cmd_secure, cmd_simulate, cmd_start, cmd_validate)
+from .commands import (cmd_agent, cmd_certify, cmd_launch, cmd_monitor, cmd_replay, cmd_router,
+                       cmd_run, cmd_secure, cmd_simulate, cmd_start, cmd_validate)
+from .example import cmd_example
 from .generate import cmd_generate
 
 __all__ = ["main", "build_parser", "version_text", "UsageError"]
