@@ -224,7 +224,7 @@ def _link_models(inj: dict) -> str:
 
 def format_injected(summary: dict) -> str:
     """simulate over an injected network: the model and what became of the
-    samples sent after t = 0 (cli.commands.network_summary)."""
+    samples sent after t = 0 (api.network_summary)."""
     inj = summary["injected"]
     return (f"  injected per edge: {_link_models(inj)} (seed {inj['seed']}); samples after t = 0: "
             f"{summary['delivered']} applied, {summary['in_flight']} held past the horizon, "

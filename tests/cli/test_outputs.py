@@ -9,7 +9,7 @@ from ppcnet.cli import main
 from tests.conftest import CONFIGS
 
 KEYS = ["scenario", "mode", "horizon", "wall_time", "transmissions", "min_inter_event",
-        "max_normalized", "max_s", "adverse_receptions", "violations", "leader_error"]
+        "max_normalized", "max_s", "adverse_receptions", "violations", "leader_error", "provenance"]
 
 
 def test_simulate_writes_the_summary_and_trace(tmp_path, capsys):

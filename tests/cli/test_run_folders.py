@@ -65,7 +65,8 @@ def test_an_empty_out_folder_is_used(tmp_path, capsys):
     (tmp_path / "o").mkdir()
     (tmp_path / "o" / "notes.txt").write_text("mine")
     assert main(["run", PAPER, "--clock", "virtual", *SHORT, "--out", str(tmp_path / "o")]) == 0
-    assert files_under(tmp_path / "o") == ["events.jsonl", "notes.txt", "recording.rrd", "summary.json"]
+    assert files_under(tmp_path / "o") == ["events.jsonl", "notes.txt", "recording.rrd", "scenario.yaml",
+                                             "summary.json"]
     capsys.readouterr()
 
 

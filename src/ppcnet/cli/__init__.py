@@ -23,7 +23,12 @@ COMMANDS = {"validate": cmd_validate, "certify": cmd_certify, "simulate": cmd_si
 
 
 def main(argv: list[str] | None = None) -> int:
+    import shlex
+
+    from .. import COMMAND
     from ..scenario import ScenarioError
+    # the command line, for the summaries' provenance: for this command only
+    token = COMMAND.set(shlex.join(["ppcnet", *(sys.argv[1:] if argv is None else argv)]))
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
@@ -39,3 +44,5 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 1
+    finally:
+        COMMAND.reset(token)

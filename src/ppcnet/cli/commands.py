@@ -6,7 +6,6 @@ from __future__ import annotations
 import json
 import re
 import sys
-import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -234,85 +233,23 @@ def cmd_certify(args) -> int:
     return 0
 
 
-def network_summary(inj, trace) -> dict:
-    """simulate's keys for an injected network: "injected" (as in run,
-    options.Injected.summary()) and what became of the samples after t = 0,
-    over all edges: lost by the injected loss, applied by the horizon, held
-    past it."""
-    horizon = trace.scenario.horizon
-    lost = sum(d.release is None for d in trace.deliveries)
-    late = sum(d.release is not None and d.release > horizon for d in trace.deliveries)
-    return {"injected": inj.summary(), "lost_injected": lost,
-            "delivered": len(trace.deliveries) - lost - late, "in_flight": late}
-
-
 def cmd_simulate(args) -> int:
+    from ..api import reference
     from ..certificate import certify
-    from ..flow import DEFAULT_ATOL, DEFAULT_RTOL, StepError
-    from ..metrics import signals, summarize
-    from ..reference import simulate
-    from ..report import format_injected, format_summary, json_text, wrote
-    from ..runtime.outputs import Outputs, RunError
+    from ..report import format_injected, format_summary, wrote
     from ..scenario import load
-    from ..trace import sample_reference, save_npz
 
     sc = load(args.scenario, args.overrides)
     grid_limit("--grid", args.grid, args.grid, sc)
     inj = injected(args, sc)
-    latency = inj.latency_model()
-    network = not latency.is_zero            # a zero link model: the ideal run, unchanged
-    outputs = Outputs((args.json, args.trace, args.rrd))
-    try:                      # checked before the simulation, made after it
-        outputs.check()
-    except RunError as exc:
-        raise UsageError(str(exc)) from None
-    wall0 = time.perf_counter()
-    try:
-        trace = simulate(sc, args.rtol or DEFAULT_RTOL, args.atol or DEFAULT_ATOL,
-                         latency if network else None)
-    except StepError as exc:
-        raise UsageError(f"{sc.source}: {exc}") from None
-    cert = certify(sc)
-    smp = sample_reference(trace, args.grid)
-    net = None
-    if network or args.budget is not None:     # the network-aware verdict too
-        from ..network_measure import evaluate
-        applied = [(d.sender, d.receiver, d.seq, d.t_sent, d.release) for d in trace.deliveries
-                   if d.release is not None and d.release <= sc.horizon]
-        net, net_info = evaluate(sc, cert, applied, args.budget)
-    summary = summarize(sc, cert, smp, trace.broadcasts, trace.updates, "reference",
-                        time.perf_counter() - wall0, network=net)
-    if network:
-        summary.update(network_summary(inj, trace))
-    if net is not None:
-        summary["network"] = net_info
-    try:
-        outputs.make()
-        if args.json == "-":
-            sys.stdout.write(json_text(summary))
-        elif args.json:
-            Path(args.json).write_text(json_text(summary))
-        if args.trace:
-            save_npz(args.trace, trace, smp, signals(sc, smp))
-        if args.rrd:
-            from ..viewer import RerunSink, log_reference
-            try:
-                sink = RerunSink(sc, cert, rrd=args.rrd, recording_id=f"{sc.name}-reference")
-            except RuntimeError as exc:
-                raise RunError(f"{args.rrd}: cannot write: {exc}") from None
-            log_reference(sink, trace, smp)
-            if net is not None:
-                sink.network(net, net_info["source"])
-            sink.close()
-    except (RunError, OSError) as exc:
-        outputs.discard()
-        if isinstance(exc, OSError):
-            raise UsageError(f"{exc.filename or 'output'}: cannot write: "
-                             f"{exc.strerror or exc}") from None
-        raise UsageError(str(exc)) from None
+    with one_line():          # the API's one code path: files checked first, made after
+        result = reference(sc, inj, budget=args.budget, grid=args.grid, rtol=args.rtol,
+                           atol=args.atol, json=args.json, trace=args.trace, rrd=args.rrd,
+                           overrides=args.overrides)
+    summary, trace = result.summary, result.reference
     if args.json != "-":
-        print(format_summary(summary, cert))
-        if network:
+        print(format_summary(summary, certify(sc)))
+        if not inj.latency_model().is_zero:
             print(format_injected(summary))
         print(f"  integrator: {trace.stats['steps']} steps ({trace.stats['rejected']} rejected), "
               f"simulation {trace.wall_time:.3f} s")

@@ -54,7 +54,7 @@ def launch_main(opts: LaunchOptions) -> int:
     try:
         # the folder (a new runs/<run> unless --out) and the monitor's files, claimed here;
         # the monitor is handed all three paths
-        json_path, log_path, rrd_path = outputs.make()
+        json_path, log_path, rrd_path, *_ = outputs.make()     # (and scenario.yaml: the monitor's)
     except RunError as exc:
         raise ProcessError(str(exc)) from None
     run = opts.run or outputs.name

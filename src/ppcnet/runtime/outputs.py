@@ -20,6 +20,7 @@ from pathlib import Path
 from ..certificate import Certificate
 from ..monitor import LineWriter, Monitor
 from ..options import OutputOptions
+from ..provenance import provenance, scenario_yaml
 from ..report import json_text
 from ..scenario import Scenario
 
@@ -232,14 +233,18 @@ def serve_port(port: int | None) -> int | None:
 def run_outputs(scenario_name: str, run_name: str | None, out_dir: Path | None,
                 explicit: tuple[str | None, str | None, str | None]) -> Outputs:
     """The summary, event log and recording of a run (explicit paths, else
-    OUTPUT_FILES in out_dir, default runs/<run name>), checked (RunError)
-    but not made yet: see Outputs."""
+    OUTPUT_FILES in out_dir, default runs/<run name>) and, when the run has a
+    folder (one of them defaults into it), the resolved scenario there,
+    scenario.yaml: checked (RunError) but not made yet: see Outputs."""
+    folder = any(p is None for p in explicit)
+    defaults = OUTPUT_FILES + (("scenario.yaml",) if folder else ())
+    explicit = tuple(explicit) + ((None,) if folder else ())
     if run_name is None:
         def draw() -> str:
             return default_run_name(scenario_name)
-        outputs = Outputs(explicit, out_dir, OUTPUT_FILES, name=draw(), new_name=draw)
+        outputs = Outputs(explicit, out_dir, defaults, name=draw(), new_name=draw)
     else:
-        outputs = Outputs(explicit, out_dir, OUTPUT_FILES, name=run_name)
+        outputs = Outputs(explicit, out_dir, defaults, name=run_name)
     return outputs.check()
 
 
@@ -273,6 +278,8 @@ class RunOutputs:
         self.serve_port = serve_port(options.serve)
         self.paths: tuple[str | None, ...] = (None, None, None)
         self.log = self.sink = self.monitor = None
+        self.header: dict | None = None
+        self.scenario_path: str | None = None
 
     @property
     def run_name(self) -> str:
@@ -282,8 +289,11 @@ class RunOutputs:
     def open(self, header: dict | None = None) -> Monitor:
         """``header``: the event log's first record (event_log_header)."""
         from ..viewer import RerunSink
+        self.header = header
         try:
-            self.paths = json_path, log_path, rrd_path = self.files.make()
+            made = self.files.make()
+            self.paths = json_path, log_path, rrd_path = made[:3]
+            self.scenario_path = made[3] if len(made) > 3 else None
             try:
                 self.log = LineWriter(log_path)
             except OSError as exc:
@@ -323,14 +333,63 @@ class RunOutputs:
         self.files.discard()
 
     def finish(self, summary: dict) -> dict:
-        """Close the log and the sink, write ``summary`` (to stdout for
-        ``--json -``); the summary with ``_paths`` added."""
+        """Close the log and the sink, write ``summary`` with its provenance
+        (to stdout for ``--json -``) and, beside a summary.json, the resolved
+        scenario as scenario.yaml; the summary with ``_paths`` added."""
         self.close()
         json_path, log_path, rrd_path = self.paths
+        h = self.header or {}
+        summary["provenance"] = provenance(self.sc, h.get("overrides", ()), h.get("injected", {}),
+                                           h.get("mode", "unknown"))
         text = json_text(summary)
+        scenario_path = self.scenario_path
         if json_path == "-":
             sys.stdout.write(text)
         else:
             Path(json_path).write_text(text)
-        summary["_paths"] = {"summary": json_path, "events": log_path, "rrd": rrd_path}
+            if scenario_path is None and os.path.basename(json_path) == "summary.json":
+                # launch's monitor: the launcher made the folder and claimed the file (empty)
+                beside = os.path.join(os.path.dirname(json_path), "scenario.yaml")
+                if os.path.isfile(beside) and os.path.getsize(beside) == 0:
+                    scenario_path = beside
+        if scenario_path is not None:
+            Path(scenario_path).write_text(scenario_yaml(self.sc))
+        summary["_paths"] = {"summary": json_path, "events": log_path, "rrd": rrd_path,
+                             "scenario": scenario_path}
+        return summary
+
+
+class MemoryOutputs:
+    """RunOutputs' steps for a run kept in memory (the Python API without
+    ``out=``): no folder, no file, no viewer; the Monitor alone."""
+
+    paths: tuple[str | None, ...] = (None, None, None)
+    sink = log = None
+
+    def __init__(self, scenario: Scenario, cert: Certificate, run_name: str | None,
+                 telemetry_rate: float):
+        self.sc, self.cert, self.telemetry_rate = scenario, cert, telemetry_rate
+        self.run_name = run_name or default_run_name(scenario.name)
+        self.header: dict | None = None
+        self.monitor: Monitor | None = None
+
+    def open(self, header: dict | None = None) -> Monitor:
+        self.header = header
+        self.monitor = Monitor(self.sc, self.cert, 1.0 / self.telemetry_rate)
+        return self.monitor
+
+    def record_network(self, summary: dict) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def discard(self) -> None:
+        pass
+
+    def finish(self, summary: dict) -> dict:
+        h = self.header or {}
+        summary["provenance"] = provenance(self.sc, h.get("overrides", ()), h.get("injected", {}),
+                                           h.get("mode", "unknown"))
+        summary["_paths"] = {}
         return summary

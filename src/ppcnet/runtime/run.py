@@ -5,16 +5,19 @@ virtual clock (runtime/virtual.py)."""
 from __future__ import annotations
 
 import asyncio
+import gc
 import sys
 import time
 from collections import Counter
+from contextlib import contextmanager
 
 from ..certificate import certify
 from ..flow import StepError
 from ..keys import Keys
 from ..options import RunOptions
 from .agent import build_agents
-from .outputs import RunError, RunOutputs, event_log_header
+from ..monitor import Monitor
+from .outputs import MemoryOutputs, RunError, RunOutputs, event_log_header
 from .wall import SWITCH_INTERVAL, install_stop
 
 
@@ -44,72 +47,142 @@ class Progress:
 
 
 def execute(opts: RunOptions) -> dict:
-    sc = opts.scenario
-    cert = certify(sc)
-    # every check before anything is made: outputs, --serve, the Zenoh session
-    outputs = RunOutputs(sc, cert, opts.run_name, opts.outputs, opts.telemetry_rate)
-    transport = None
-    if opts.clock != "virtual":
-        from ..transport.zenoh import TransportError, ZenohTransport, make_config
-        z = opts.zenoh
-        try:
-            # one process needs no listening endpoint: nothing outside can connect
-            # unless --listen (or a config file) asks for it
-            listen = z.listen if z.listen is not None or z.config else []
-            transport = ZenohTransport(make_config(listen, z.connect, z.config))
-        except TransportError as exc:
-            raise RunError(str(exc)) from None
-    try:
-        monitor = outputs.open(event_log_header(sc, opts.overrides, opts.injected,
-                                                opts.telemetry_rate, opts.clock))
-    except BaseException:
-        if transport is not None:
-            transport.close()
-        raise
-    run_name = outputs.run_name
-    period = 1.0 / opts.telemetry_rate
-    latency = opts.injected.latency_model()
-    keys = Keys(run_name)
-    progress = Progress(sc.horizon, opts.progress)
-    extra: dict = {"run": run_name, "injected": opts.injected.summary()}
-    failed = None
-    try:
+    """Run ``opts`` (checked first: RunError, nothing made) to its summary."""
+    return emulation(opts)[0]
+
+
+def emulation(opts: RunOptions) -> tuple[dict, Monitor]:
+    """Run ``opts``: its summary and the Monitor that holds the run's signals.
+    A wall-clock run needs a thread without a running event loop (see
+    emulation_async)."""
+    run = _Run(opts)
+    with run.guard():
+        stats = run.virtual() if opts.clock == "virtual" else run.wall_blocking()
+        summary = run.summarize(stats)
+    return run.outputs.finish(summary), run.monitor
+
+
+async def emulation_async(opts: RunOptions) -> tuple[dict, Monitor]:
+    """emulation() from inside a running event loop (Jupyter's): the wall
+    clock runs on that loop (its own SIGINT handling left alone), the
+    virtual clock in a worker thread."""
+    run = _Run(opts)
+    with run.guard():
         if opts.clock == "virtual":
-            from .virtual import run_virtual
-            agents = build_agents(sc, latency, period, lookahead=opts.lookahead or 0.02,
-                                  telemetry_wake_every=0)
-            stats = run_virtual(agents, keys, monitor, injections=opts.injections,
-                                progress=progress)
-            stats["complete"] = True
-            mode = "virtual"
+            stats = await asyncio.to_thread(run.virtual)
         else:
-            from .wall import run_precise
-            # simulated look-ahead worth about 50 ms of wall time
-            lookahead = opts.lookahead or 0.05 * opts.time_scale
-            # telemetry goes out in batches of 10 instants (0.1 simulated s at 100 Hz)
-            agents = build_agents(sc, latency, period, lookahead=lookahead,
-                                  telemetry_wake_every=10)
-            old_interval = sys.getswitchinterval()
-            sys.setswitchinterval(SWITCH_INTERVAL)
+            stats = await run.wall(signals=False)
+        summary = run.summarize(stats)
+    return run.outputs.finish(summary), run.monitor
+
+
+class _Run:
+    """One run of ``ppcnet run`` (or of the Python API): constructed once every
+    check has passed (outputs, --serve, the Zenoh session) with its outputs
+    open; then a driver (virtual, wall), summarize, and the outputs' finish."""
+
+    def __init__(self, opts: RunOptions):
+        sc = self.sc = opts.scenario
+        self.opts = opts
+        cert = self.cert = certify(sc)
+        # every check before anything is made: outputs, --serve, the Zenoh session
+        if opts.outputs is None:          # in memory (the Python API without out=)
+            outputs = self.outputs = MemoryOutputs(sc, cert, opts.run_name, opts.telemetry_rate)
+        else:
+            outputs = self.outputs = RunOutputs(sc, cert, opts.run_name, opts.outputs,
+                                                opts.telemetry_rate)
+        self.transport = None
+        if opts.clock != "virtual":
+            from ..transport.zenoh import TransportError, ZenohTransport, make_config
+            z = opts.zenoh
             try:
-                stats = run_precise(_run_wall(agents, keys, transport, opts.time_scale, monitor,
-                                              progress))
-            finally:
-                sys.setswitchinterval(old_interval)
-            mode = "inprocess"
-        progress.done()
-        summary = _summary(mode, agents, monitor, stats, extra, opts.time_scale, opts.budget)
-        outputs.record_network(summary)
-    except StepError as exc:
-        failed = exc
-    finally:
-        if transport is not None:
-            transport.close()
-        outputs.close()
-    if failed is not None:      # nothing to audit: the run could not be computed
-        outputs.discard()
-        raise RunError(f"{sc.source}: {failed}") from None
-    return outputs.finish(summary)
+                # one process needs no listening endpoint: nothing outside can connect
+                # unless --listen (or a config file) asks for it
+                listen = z.listen if z.listen is not None or z.config else []
+                self.transport = ZenohTransport(make_config(listen, z.connect, z.config))
+            except TransportError as exc:
+                raise RunError(str(exc)) from None
+        try:
+            self.monitor = outputs.open(event_log_header(sc, opts.overrides, opts.injected,
+                                                         opts.telemetry_rate, opts.clock))
+        except BaseException:
+            if self.transport is not None:
+                self.transport.close()
+            raise
+        self.run_name = outputs.run_name
+        self.period = 1.0 / opts.telemetry_rate
+        self.latency = opts.injected.latency_model()
+        self.keys = Keys(self.run_name)
+        self.progress = Progress(sc.horizon, opts.progress)
+        self.agents: dict = {}
+        self.mode = "virtual" if opts.clock == "virtual" else "inprocess"
+
+    @contextmanager
+    def guard(self):
+        """Around the driver: the transport and the outputs closed whatever
+        happens; a run that could not be computed (StepError) leaves nothing."""
+        failed = None
+        try:
+            yield
+        except StepError as exc:
+            failed = exc
+        finally:
+            if self.transport is not None:
+                self.transport.close()
+            self.outputs.close()
+        if failed is not None:      # nothing to audit: the run could not be computed
+            self.outputs.discard()
+            raise RunError(f"{self.sc.source}: {failed}") from None
+
+    def virtual(self) -> dict:
+        from .virtual import run_virtual
+        opts = self.opts
+        self.agents = build_agents(self.sc, self.latency, self.period,
+                                   lookahead=opts.lookahead or 0.02, telemetry_wake_every=0)
+        stats = run_virtual(self.agents, self.keys, self.monitor, injections=opts.injections,
+                            progress=self.progress)
+        stats["complete"] = True
+        return stats
+
+    def wall_blocking(self) -> dict:
+        """The wall clock on a loop of its own (run_precise); the collector's
+        freeze it makes is undone after (a caller's own freeze is kept)."""
+        from .wall import run_precise
+        frozen = gc.get_freeze_count()
+        try:
+            return run_precise(self.wall(signals=True))
+        finally:
+            if not frozen:
+                gc.unfreeze()
+
+    async def wall(self, signals: bool) -> dict:
+        from .wall import run_inprocess
+        opts = self.opts
+        # simulated look-ahead worth about 50 ms of wall time
+        lookahead = opts.lookahead or 0.05 * opts.time_scale
+        # telemetry goes out in batches of 10 instants (0.1 simulated s at 100 Hz)
+        self.agents = build_agents(self.sc, self.latency, self.period, lookahead=lookahead,
+                                   telemetry_wake_every=10)
+        old_interval = sys.getswitchinterval()
+        sys.setswitchinterval(SWITCH_INTERVAL)
+        try:
+            stop = asyncio.Event()
+            if signals:
+                install_stop(asyncio.get_running_loop(), stop)
+            if self.monitor.sink is not None:
+                self.monitor.sink.start_background()
+            return await run_inprocess(self.agents, self.keys, self.transport, opts.time_scale,
+                                       self.monitor, progress=self.progress, stop=stop)
+        finally:
+            sys.setswitchinterval(old_interval)
+
+    def summarize(self, stats: dict) -> dict:
+        self.progress.done()
+        extra: dict = {"run": self.run_name, "injected": self.opts.injected.summary()}
+        summary = _summary(self.mode, self.agents, self.monitor, stats, extra,
+                           self.opts.time_scale, self.opts.budget)
+        self.outputs.record_network(summary)
+        return summary
 
 
 def _summary(mode: str, agents: dict, monitor, stats: dict, extra: dict, time_scale: float,
@@ -138,12 +211,3 @@ def _summary(mode: str, agents: dict, monitor, stats: dict, extra: dict, time_sc
         summary["latency"] = {"p50": None, "p99": None, "max": None}
         summary["lag"] = {"p99": None, "max": None}
     return summary
-
-
-async def _run_wall(agents, keys, transport, scale, monitor, progress):
-    from .wall import run_inprocess
-    stop = asyncio.Event()
-    install_stop(asyncio.get_running_loop(), stop)
-    monitor.sink.start_background()
-    return await run_inprocess(agents, keys, transport, scale, monitor, progress=progress,
-                               stop=stop)

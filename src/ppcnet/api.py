@@ -1,0 +1,349 @@
+"""The Python API: load a scenario, simulate it exactly, emulate it (virtual
+clock, or the scaled wall clock over real Zenoh), in memory.
+
+    import ppcnet
+    sc = ppcnet.load("configs/paper.yaml", overrides={"horizon": 10})
+    ref = ppcnet.simulate(sc, latency="0.005,0.002", seed=1)
+    emu = ppcnet.emulate(sc, clock="virtual")
+    ref.summary["transmissions"]["total"]; ref.trace.t; ref.trace.z
+
+Every result stays in memory unless ``out=`` names a folder; a call leaves
+no global state behind (the wall clock's GC freeze and GIL switch interval
+are undone, no signal handler is left). Errors are exceptions carrying the
+command line's one-line message: ``ScenarioError`` for a bad scenario or
+argument, ``RunError`` for a run that cannot start, be computed or be
+written. The ``ppcnet`` commands call these same functions (``reference``
+for ``simulate``, ``run.emulation`` for ``run``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+import json as _json
+import os
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .certificate import Certificate, certify
+from .options import Injected, OutputOptions, RunOptions
+from .provenance import provenance, scenario_yaml
+from .runtime.outputs import Outputs, RunError
+from .scenario import Scenario, ScenarioError
+from .trace import Broadcast, Samples, Trace, Update
+
+__all__ = ["load", "simulate", "emulate", "emulate_async", "certify", "Result", "Scenario",
+           "ScenarioError", "RunError", "reference"]
+
+
+@dataclass(frozen=True)
+class Result:
+    """One run. ``summary`` is the dict summary.json holds; ``trace`` the
+    signals on a time grid (``t``; ``z``, ``zhat``, ``s``, ``ehat``: one row
+    per follower, in ``ids`` order; ``z0``, ``zhat0``: the leader): the
+    reference's uniform grid, or an emulation's telemetry grid (the
+    monitor's). ``broadcasts`` and ``updates`` are the run's events;
+    ``paths`` the files written (empty without ``out=``); ``reference`` the
+    raw trace of a simulation (integration steps, deliveries), else None."""
+
+    summary: dict
+    trace: Samples
+    scenario: Scenario
+    broadcasts: list[Broadcast] = field(default_factory=list, repr=False)
+    updates: list[Update] = field(default_factory=list, repr=False)
+    paths: dict = field(default_factory=dict)
+    reference: Trace | None = field(default=None, repr=False)
+
+    @property
+    def ids(self) -> tuple[int, ...]:
+        """The follower ids, the rows of ``trace.z``."""
+        return self.scenario.graph.ids
+
+    def __repr__(self) -> str:
+        s = self.summary
+        return (f"Result({s.get('mode')!r}, scenario {self.scenario.name!r}, "
+                f"{s.get('transmissions', {}).get('total')} transmissions, "
+                f"{self.trace.t.size} grid instants)")
+
+
+# -- arguments: checked by the command line's own type functions, same messages -----------------
+
+def _as_error(exc: Exception) -> ScenarioError:
+    """A UsageError's one line as a ScenarioError with the same text."""
+    head, _, tail = str(exc).partition(": ")
+    return ScenarioError(head, "", tail) if tail else ScenarioError("ppcnet", "", head)
+
+
+def _checked(parse, value):
+    from .cli.args import UsageError
+    try:
+        return parse(value)
+    except UsageError as exc:
+        raise _as_error(exc) from None
+
+
+def _number_text(value) -> str:
+    if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+        raise ScenarioError("ppcnet", "", f"expected a number (got {value!r})")
+    return repr(value) if isinstance(value, float) else str(value)
+
+
+def _link(value, option: str = "--latency"):
+    """A LinkModel from 'D[,J[,L]]', a number (a delay), a (D, J, L)
+    sequence, a LinkModel or None."""
+    from .cli.args import _latency
+    from .transport.latency import LinkModel
+    if value is None or isinstance(value, LinkModel):
+        return value
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        value = repr(float(value))
+    elif isinstance(value, Sequence) and not isinstance(value, str):
+        value = ",".join(_number_text(v) for v in value)
+    if not isinstance(value, str):
+        raise ScenarioError("ppcnet", "", f"{option} must be DELAY[,JITTER[,LOSS]] (got {value!r})")
+    return _checked(_latency, value)
+
+
+def _injected(sc: Scenario, latency, seed, edge_latency) -> Injected:
+    from .cli.args import _count
+    seed = _checked(_count("--seed"), _number_text(seed))
+    edges = {}
+    for key, model in (edge_latency or {}).items():
+        q, i = (map(int, key.split("-")) if isinstance(key, str) else key)
+        if (q, i) not in {(a, b) for a, b, _ in sc.graph.edges}:
+            raise ScenarioError("ppcnet", "", f"--edge-latency {q}-{i}: no such edge in {sc.source}")
+        edges[q, i] = _link(model, "--edge-latency")
+    return Injected.of(_link(latency), edges, seed)
+
+
+def _budget(budget):
+    from .cli.args import _budget as parse
+    if budget is None or not isinstance(budget, (str, Sequence)):
+        return budget                   # None or a NetworkBudget
+    if not isinstance(budget, str):
+        budget = ",".join(_number_text(v) for v in budget)
+    return _checked(parse, budget)
+
+
+def _positive(option: str, value) -> float:
+    from .cli.args import _positive as rule
+    return _checked(rule(option), _number_text(value))
+
+
+def _grid(option: str, value: float, period: float, sc: Scenario) -> None:
+    from .cli.args import UsageError, grid_limit
+    try:
+        grid_limit(option, value, period, sc)
+    except UsageError as exc:
+        raise _as_error(exc) from None
+
+
+# -- the calls ----------------------------------------------------------------------------------
+
+def load(path: str | os.PathLike, overrides: Mapping[str, object] | Sequence[str] | None = None
+         ) -> Scenario:
+    """Read and validate a scenario file. ``overrides``: a mapping of paths
+    to values, ``{"horizon": 10, "followers[0].gain": 2}``, or the
+    command line's ``--set`` items, ``["horizon=10"]``."""
+    from .scenario import load as load_file
+    items = _override_items(overrides)
+    sc = load_file(path, items)
+    object.__setattr__(sc, "_overrides", tuple(items))   # for the summaries' provenance
+    return sc
+
+
+def _override_items(overrides) -> list[str]:
+    if overrides is None:
+        return []
+    if isinstance(overrides, Mapping):
+        # JSON is YAML: numbers, strings, lists and mappings keep their meaning
+        return [f"{k}={_json.dumps(v)}" for k, v in overrides.items()]
+    if isinstance(overrides, str):
+        return [overrides]
+    return list(overrides)
+
+
+def _overrides_of(sc: Scenario) -> tuple[str, ...]:
+    return getattr(sc, "_overrides", ())
+
+
+def simulate(sc: Scenario, latency=None, seed: int = 0, *, edge_latency=None, budget=None,
+             grid: float = 1e-3, rtol: float | None = None, atol: float | None = None,
+             out: str | os.PathLike | None = None) -> Result:
+    """The exact reference simulation (``ppcnet simulate``). ``latency``:
+    the link model on every edge, 'DELAY[,JITTER[,LOSS]]' (simulated
+    seconds, a probability) or a (D, J, L) tuple; ``seed`` its draws;
+    ``edge_latency``: {"from-to": model}; ``budget``: the network-aware
+    verdict's 'D,J[,L]' (default: the network the run had). ``out``: a new
+    folder for summary.json, scenario.yaml, trace.npz and recording.rrd."""
+    inj = _injected(sc, latency, seed, edge_latency)
+    _positive("--grid", grid)
+    _grid("--grid", grid, grid, sc)
+    return reference(sc, inj, budget=_budget(budget), grid=grid, rtol=rtol, atol=atol,
+                     out_dir=None if out is None else Path(out), overrides=_overrides_of(sc))
+
+
+def reference(sc: Scenario, inj: Injected, *, budget=None, grid: float = 1e-3,
+              rtol: float | None = None, atol: float | None = None, json: str | None = None,
+              trace: str | None = None, rrd: str | None = None, out_dir: Path | None = None,
+              overrides: Sequence[str] = ()) -> Result:
+    """simulate's one code path (the command's too): the explicit files
+    ``json`` ('-': stdout), ``trace`` and ``rrd``, or those of ``out_dir``,
+    checked before the simulation and made after it (RunError: one line,
+    nothing left behind)."""
+    from .flow import DEFAULT_ATOL, DEFAULT_RTOL, StepError
+    from .metrics import signals, summarize
+    from .reference import simulate as run_reference
+    from .trace import sample_reference, save_npz
+
+    latency = inj.latency_model()
+    network = not latency.is_zero            # a zero link model: the ideal run, unchanged
+    if out_dir is not None:
+        outputs = Outputs((json, trace, rrd, None), out_dir,
+                          ("summary.json", "trace.npz", "recording.rrd", "scenario.yaml"))
+    else:
+        outputs = Outputs((json, trace, rrd))
+    outputs.check()                 # checked before the simulation, made after it
+    json, trace, rrd, *more = outputs.paths
+    wall0 = time.perf_counter()
+    try:
+        raw = run_reference(sc, rtol or DEFAULT_RTOL, atol or DEFAULT_ATOL,
+                            latency if network else None)
+    except StepError as exc:
+        raise RunError(f"{sc.source}: {exc}") from None
+    cert = certify(sc)
+    smp = sample_reference(raw, grid)
+    net = None
+    if network or budget is not None:     # the network-aware verdict too
+        from .network_measure import evaluate
+        applied = [(d.sender, d.receiver, d.seq, d.t_sent, d.release) for d in raw.deliveries
+                   if d.release is not None and d.release <= sc.horizon]
+        net, net_info = evaluate(sc, cert, applied, budget)
+    summary = summarize(sc, cert, smp, raw.broadcasts, raw.updates, "reference",
+                        time.perf_counter() - wall0, network=net)
+    if network:
+        summary.update(network_summary(inj, raw))
+    if net is not None:
+        summary["network"] = net_info
+    summary["provenance"] = provenance(sc, overrides, inj.summary(), "reference")
+    paths = {}
+    try:
+        outputs.make()
+        if json == "-":
+            sys.stdout.write(_json_text(summary))
+        elif json:
+            Path(json).write_text(_json_text(summary))
+        if trace:
+            save_npz(trace, raw, smp, signals(sc, smp))
+        if rrd:
+            _write_rrd(sc, cert, rrd, raw, smp, net, net_info if net is not None else None)
+        if more and more[0]:
+            Path(more[0]).write_text(scenario_yaml(sc))
+        paths = {k: p for k, p in zip(("summary", "trace", "rrd", "scenario"), (json, trace, rrd,
+                                                                             *more)) if p}
+    except (RunError, OSError) as exc:
+        outputs.discard()
+        if isinstance(exc, OSError):
+            raise RunError(f"{exc.filename or 'output'}: cannot write: "
+                           f"{exc.strerror or exc}") from None
+        raise
+    return Result(summary, smp, sc, raw.broadcasts, raw.updates, paths, raw)
+
+
+def _json_text(summary: dict) -> str:
+    from .report import json_text
+    return json_text(summary)
+
+
+def _write_rrd(sc: Scenario, cert: Certificate, rrd: str, raw: Trace, smp: Samples, net,
+               net_info) -> None:
+    from .viewer import RerunSink, log_reference
+    try:
+        sink = RerunSink(sc, cert, rrd=rrd, recording_id=f"{sc.name}-reference")
+    except RuntimeError as exc:
+        raise RunError(f"{rrd}: cannot write: {exc}") from None
+    log_reference(sink, raw, smp)
+    if net is not None:
+        sink.network(net, net_info["source"])
+    sink.close()
+
+
+def network_summary(inj: Injected, trace: Trace) -> dict:
+    """simulate's keys for an injected network: "injected" (as in run,
+    options.Injected.summary()) and what became of the samples after t = 0,
+    over all edges: lost by the injected loss, applied by the horizon, held
+    past it."""
+    horizon = trace.scenario.horizon
+    lost = sum(d.release is None for d in trace.deliveries)
+    late = sum(d.release is not None and d.release > horizon for d in trace.deliveries)
+    return {"injected": inj.summary(), "lost_injected": lost,
+            "delivered": len(trace.deliveries) - lost - late, "in_flight": late}
+
+
+def _run_options(sc: Scenario, clock: str, time_scale, latency, seed, edge_latency, budget,
+                 telemetry_rate, out, lookahead) -> RunOptions:
+    if clock not in ("virtual", "wall"):
+        raise ScenarioError("ppcnet", "", f"--clock must be virtual or wall (got {clock!r})")
+    if clock == "virtual" and time_scale is not None:
+        raise ScenarioError("ppcnet", "", "--time-scale applies to the wall clock only; --clock "
+                            f"virtual runs as fast as it computes (got --time-scale {time_scale:g})")
+    scale = 1.0 if time_scale is None else _positive("--time-scale", time_scale)
+    rate = _positive("--telemetry-rate", telemetry_rate)
+    _grid("--telemetry-rate", rate, 1.0 / rate, sc)
+    outputs = None if out is None else OutputOptions(out_dir=Path(out))
+    return RunOptions(sc, clock=clock, time_scale=scale,
+                      injected=_injected(sc, latency, seed, edge_latency), telemetry_rate=rate,
+                      outputs=outputs, progress=False,
+                      lookahead=None if lookahead is None else _positive("--lookahead", lookahead),
+                      budget=_budget(budget), overrides=_overrides_of(sc))
+
+
+def _result(sc: Scenario, summary: dict, monitor) -> Result:
+    paths = {k: v for k, v in summary.pop("_paths", {}).items() if v}
+    return Result(summary, monitor.samples()[0], sc, list(monitor.broadcasts), monitor.updates(),
+                  paths)
+
+
+def emulate(sc: Scenario, clock: str = "virtual", time_scale: float | None = None, latency=None,
+            seed: int = 0, *, edge_latency=None, budget=None, telemetry_rate: float = 100.0,
+            out: str | os.PathLike | None = None, lookahead: float | None = None) -> Result:
+    """The emulator (``ppcnet run``): every agent and the monitor in this
+    process, on the virtual clock (deterministic, as fast as it computes) or
+    on the wall clock over real Zenoh, ``time_scale`` times faster than real
+    time. The trace is the monitor's telemetry grid (``telemetry_rate`` per
+    simulated second). ``out``: a new folder for summary.json, events.jsonl,
+    recording.rrd and scenario.yaml. From a thread with a running event loop
+    (Jupyter) the wall clock runs in a worker thread: prefer emulate_async."""
+    from .runtime.run import emulation
+    opts = _run_options(sc, clock, time_scale, latency, seed, edge_latency, budget,
+                        telemetry_rate, out, lookahead)
+    try:
+        asyncio.get_running_loop()
+        running = True
+    except RuntimeError:
+        running = False
+    if running and clock == "wall":
+        with concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="ppcnet") as pool:
+            summary, monitor = pool.submit(emulation, opts).result()
+    else:
+        summary, monitor = emulation(opts)
+    return _result(sc, summary, monitor)
+
+
+async def emulate_async(sc: Scenario, clock: str = "virtual", time_scale: float | None = None,
+                        latency=None, seed: int = 0, *, edge_latency=None, budget=None,
+                        telemetry_rate: float = 100.0, out: str | os.PathLike | None = None,
+                        lookahead: float | None = None) -> Result:
+    """emulate() inside a running event loop (a notebook): the wall clock's
+    agents run as tasks on that loop (its signal handling left alone), the
+    virtual clock in a worker thread; ``await ppcnet.emulate_async(sc,
+    clock="wall", time_scale=10)``."""
+    from .runtime.run import emulation_async
+    opts = _run_options(sc, clock, time_scale, latency, seed, edge_latency, budget,
+                        telemetry_rate, out, lookahead)
+    summary, monitor = await emulation_async(opts)
+    return _result(sc, summary, monitor)
+

@@ -1,0 +1,44 @@
+"""Where a run's results came from: the summaries' "provenance" (the ppcnet
+version, the command line, the scenario file, its overrides, the seed and
+link model) and the resolved scenario, as a mapping and as the run folder's
+scenario.yaml (scenario.from_dict reads either back into an equal Scenario)."""
+
+from __future__ import annotations
+
+from .scenario import Scenario
+
+
+def resolved_scenario(sc: Scenario) -> dict:
+    """The scenario as it ran, every default applied and every override in:
+    a mapping that scenario.from_dict validates back into an equal Scenario
+    (the leader's bounds and rate only where the file gave them; else they
+    are estimated again, to the same values)."""
+    lead = sc.leader
+    leader: dict = {"trajectory": lead.text, "threshold": sc.leader_threshold}
+    if not lead.bounds_estimated:
+        leader["bounds"] = [lead.z_min, lead.z_max]
+    if not lead.rate_estimated:
+        leader["max_rate"] = lead.max_rate
+    return {"name": sc.name, "horizon": sc.horizon, "leader": leader,
+            "followers": [{"id": f.id, "z0": f.z0, "rho0": f.rho0, "rho_inf": f.rho_inf,
+                           "decay": f.decay, "gain": f.gain, "theta": f.theta,
+                           "threshold": f.threshold} for f in sc.followers],
+            "edges": [{"from": q, "to": i, "weight": w} for q, i, w in sc.graph.edges]}
+
+
+def scenario_yaml(sc: Scenario) -> str:
+    """resolved_scenario as YAML (floats by repr: they round-trip)."""
+    import yaml
+    return (f"# the scenario as it ran (ppcnet resolved it from {sc.source}: defaults and "
+            "overrides applied)\n" + yaml.safe_dump(resolved_scenario(sc), sort_keys=False,
+                                                     default_flow_style=None, width=100))
+
+
+def provenance(sc: Scenario, overrides, link: dict, mode: str, command: str | None = None) -> dict:
+    """The summary's "provenance": what it takes to run it again (the ppcnet
+    version, the command line, the scenario file, its overrides, the seed and
+    link model, and the resolved scenario). ``link``: Injected.summary()."""
+    from . import COMMAND, __version__
+    return {"ppcnet": __version__, "command": command if command is not None else COMMAND.get(),
+            "mode": mode, "scenario_file": str(sc.source), "overrides": list(overrides),
+            "seed": link.get("seed", 0), "link": link, "scenario": resolved_scenario(sc)}
