@@ -6,6 +6,7 @@ import subprocess
 
 import pytest
 
+from ppcnet.scenario import load
 from tests.conftest import CONFIGS
 from tests.processes.conftest import PPCNET, stop_processes
 
@@ -29,6 +30,9 @@ def test_two_default_launches_at_once_get_their_own_folders(tmp_path):
         assert folder.name.startswith("paper-")
         summary = json.loads((folder / "summary.json").read_text())
         assert summary["run"] == folder.name and summary["complete"] is True
+        # the launcher claimed scenario.yaml with the folder, the monitor wrote it
+        assert load(folder / "scenario.yaml") == load(PAPER, ["horizon=1"])
+        assert summary["provenance"]["overrides"] == ["horizon=1"]
         events = [json.loads(line) for line in (folder / "events.jsonl").read_text().splitlines()]
         # one t = 0 broadcast per node: nothing of the other run
         assert sum(1 for e in events if e["type"] == "broadcast" and e["t"] == 0.0) == 7

@@ -2,6 +2,7 @@
 passed, never an earlier run's overwritten, nothing left by a failed command."""
 
 import json
+import shlex
 import socket
 
 import pytest
@@ -179,3 +180,32 @@ def test_simulate_writes_its_outputs_only_after_every_check(tmp_path, monkeypatc
 def test_certify_says_what_it_wrote(tmp_path, capsys):
     assert main(["certify", PAPER, "--json", str(tmp_path / "c.json")]) == 0
     assert capsys.readouterr().out.endswith(f"\n  wrote {tmp_path / 'c.json'}\n")
+
+
+def test_the_run_folder_carries_provenance_and_the_resolved_scenario(tmp_path, monkeypatch, capsys):
+    from ppcnet import __version__
+    from ppcnet.scenario import load
+    monkeypatch.chdir(tmp_path)
+    argv = ["run", PAPER, "--clock", "virtual", *SHORT, "--set", "followers[1].gain=2",
+            "--latency", "0.01,0.002,0.1", "--seed", "7"]
+    assert main(argv) == 0
+    capsys.readouterr()
+    [folder] = (tmp_path / "runs").iterdir()
+    prov = json.loads((folder / "summary.json").read_text())["provenance"]
+    assert prov["ppcnet"] == __version__ and prov["command"] == shlex.join(["ppcnet", *argv])
+    assert prov["overrides"] == ["horizon=0.3", "followers[1].gain=2"] and prov["seed"] == 7
+    assert prov["link"] == {"delay": 0.01, "jitter": 0.002, "loss": 0.1, "seed": 7}
+    assert prov["mode"] == "virtual" and prov["scenario_file"] == PAPER
+    sc = load(PAPER, ["horizon=0.3", "followers[1].gain=2"])
+    assert sc.follower[2].gain == 2.0
+    assert load(folder / "scenario.yaml") == sc                     # the scenario as it ran
+    assert prov["scenario"]["followers"][1]["gain"] == 2.0 and prov["scenario"]["horizon"] == 0.3
+
+
+def test_a_folder_that_holds_a_scenario_yaml_is_refused_not_overwritten(tmp_path, capsys):
+    (tmp_path / "o").mkdir()
+    (tmp_path / "o" / "scenario.yaml").write_text("mine")
+    assert main(["run", PAPER, "--clock", "virtual", *SHORT, "--out", str(tmp_path / "o")]) == 2
+    assert "already holds a run's outputs (scenario.yaml)" in capsys.readouterr().err
+    assert files_under(tmp_path / "o") == ["scenario.yaml"]
+    assert (tmp_path / "o" / "scenario.yaml").read_text() == "mine"
