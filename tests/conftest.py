@@ -14,6 +14,9 @@ from hypothesis.configuration import set_hypothesis_home_dir
 from ppcnet.reference import simulate
 from ppcnet.scenario import load
 
+#: pytester runs pytest on a user's test file (tests/api/test_testing.py)
+pytest_plugins = ["pytester"]
+
 ROOT = Path(__file__).resolve().parent.parent
 CONFIGS = ROOT / "configs"
 

@@ -47,7 +47,9 @@ class Result:
     reference's uniform grid, or an emulation's telemetry grid (the
     monitor's). ``broadcasts`` and ``updates`` are the run's events;
     ``paths`` the files written (empty without ``out=``); ``reference`` the
-    raw trace of a simulation (integration steps, deliveries), else None."""
+    raw trace of a simulation (integration steps, deliveries), else None;
+    ``network`` the network-aware constants (network_certificate) the
+    summary's second verdict used, None without one."""
 
     summary: dict
     trace: Samples
@@ -56,6 +58,7 @@ class Result:
     updates: list[Update] = field(default_factory=list, repr=False)
     paths: dict = field(default_factory=dict)
     reference: Trace | None = field(default=None, repr=False)
+    network: object = field(default=None, repr=False)    # the network-aware constants audited
 
     @property
     def ids(self) -> tuple[int, ...]:
@@ -250,7 +253,7 @@ def reference(sc: Scenario, inj: Injected, *, budget=None, grid: float = 1e-3,
             raise RunError(f"{exc.filename or 'output'}: cannot write: "
                            f"{exc.strerror or exc}") from None
         raise
-    return Result(summary, smp, sc, raw.broadcasts, raw.updates, paths, raw)
+    return Result(summary, smp, sc, raw.broadcasts, raw.updates, paths, raw, net)
 
 
 def _json_text(summary: dict) -> str:
@@ -304,7 +307,7 @@ def _run_options(sc: Scenario, clock: str, time_scale, latency, seed, edge_laten
 def _result(sc: Scenario, summary: dict, monitor) -> Result:
     paths = {k: v for k, v in summary.pop("_paths", {}).items() if v}
     return Result(summary, monitor.samples()[0], sc, list(monitor.broadcasts), monitor.updates(),
-                  paths)
+                  paths, network=monitor.network)
 
 
 def emulate(sc: Scenario, clock: str = "virtual", time_scale: float | None = None, latency=None,

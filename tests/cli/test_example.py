@@ -20,7 +20,7 @@ def test_the_top_level_configs_is_the_package_data():
     assert bundled() == sorted(p.stem for p in CONFIGS.glob("*.yaml"))
     assert "paper" in bundled()
     pyproject = (ROOT / "pyproject.toml").read_text()
-    assert '[tool.setuptools.package-data]\n' in pyproject and 'ppcnet = ["configs/*.yaml"]' in pyproject
+    assert '[tool.setuptools.package-data]\n' in pyproject and 'ppcnet = ["configs/*.yaml", "py.typed"]' in pyproject
 
 
 def test_no_name_lists_them(capsys):

@@ -158,13 +158,19 @@ def test_a_zero_link_model_gives_back_the_ideal_run_byte_identical(tmp_path, cap
     assert main(["simulate", sc, *ov, "--json", str(tmp_path / "a.json")]) == 0
     assert main(["simulate", sc, *ov, "--latency", "0,0,0", "--seed", "7",
                  "--json", str(tmp_path / "b.json")]) == 0
-    assert summary_of(tmp_path / "a.json") == summary_of(tmp_path / "b.json")
+    a, b = summary_of(tmp_path / "a.json"), summary_of(tmp_path / "b.json")
+    # the provenance names each run's own command line, link model and seed
+    pa, pb = a.pop("provenance"), b.pop("provenance")
+    assert (pa["seed"], pb["seed"]) == (0, 7) and pa.pop("command") != pb.pop("command")
+    assert pa.pop("link") != pb.pop("link") and pa.pop("seed") != pb.pop("seed") and pa == pb
+    assert a == b
     for name, extra in (("c", []), ("d", ["--latency", "0,0,0", "--edge-latency", "0-1=0"])):
         assert main(["run", sc, *ov, "--clock", "virtual", *extra, "--out", str(tmp_path / name),
                      "--run-name", "v", "--no-progress"]) == 0
     c, d = (summary_of(tmp_path / n / "summary.json") for n in "cd")
     for s in (c, d):
-        for k in [k for k in s if "wall" in k or k in ("run", "lag", "latency", "_paths")]:
+        for k in [k for k in s if "wall" in k or k in ("run", "lag", "latency", "_paths",
+                                                       "provenance")]:
             s.pop(k)
         s.get("injected", {}).pop("edges", None)
     assert c == d
