@@ -13,13 +13,14 @@ import sys
 from .args import UsageError, build_parser, version_text
 from .commands import (cmd_agent, cmd_certify, cmd_example, cmd_launch, cmd_monitor, cmd_replay,
                        cmd_router, cmd_run, cmd_secure, cmd_simulate, cmd_start, cmd_validate)
+from .sweep import cmd_sweep
 
 __all__ = ["main", "build_parser", "version_text", "UsageError"]
 
 COMMANDS = {"validate": cmd_validate, "certify": cmd_certify, "simulate": cmd_simulate,
             "run": cmd_run, "agent": cmd_agent, "monitor": cmd_monitor, "launch": cmd_launch,
             "start": cmd_start, "secure": cmd_secure, "router": cmd_router,
-            "example": cmd_example, "replay": cmd_replay}
+            "example": cmd_example, "replay": cmd_replay, "sweep": cmd_sweep}
 
 
 def main(argv: list[str] | None = None) -> int:

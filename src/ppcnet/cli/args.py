@@ -356,6 +356,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("name", nargs="?", metavar="NAME", help="e.g. paper")
     p.add_argument("--out", metavar="FILE", help="where to write it (default: ./NAME.yaml; "
                    "'-' for stdout); never overwritten")
+
+    from .sweep import sweep_parser
+    sweep_parser(sub)
     return parser
 
 

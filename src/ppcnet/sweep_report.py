@@ -1,0 +1,102 @@
+"""What ``ppcnet sweep`` shows of its rows: the summary table (one line per
+point) and the trade-off plots as PNG (matplotlib, Agg backend: the [plot]
+extra), transmissions against each threshold axis and the max normalized
+errors against the injected delay."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from .sweep import Spec
+
+
+TABLE_FIGURES = (("transmissions", "tx", "d"), ("max_normalized_sampled", "max|ehat|/(rho+s)", ".4f"),
+                 ("max_normalized_continuous", "max|e|/(rho+D+s)", ".4f"),
+                 ("verdict_ideal", "ideal", ""), ("verdict_network", "network", ""))
+
+
+def summary_table(spec: Spec, rows: list[dict]) -> str:
+    """One line per point: its parameters, transmissions, max normalized
+    errors, both verdicts (or its error)."""
+    heads = [a for a in spec.axes] + [h for _, h, _ in TABLE_FIGURES]
+    body = []
+    for row in rows:
+        cells = [_show(row.get(f"param:{a}")) for a in spec.axes]
+        if row["status"] == "ok":
+            for key, _, fmt in TABLE_FIGURES:
+                v = row.get(key)
+                cells.append("-" if v is None else ("held" if v else "VIOLATED") if fmt == ""
+                             else format(v, fmt))
+        else:
+            cells.append(f"failed: {row['error']}")
+        body.append(cells)
+    widths = [max(len(h), *(len(c[k]) for c in body if k < len(c))) for k, h in enumerate(heads)]
+    line = lambda cells: "  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip()  # noqa: E731
+    out = [line(heads)] + [line(c) if len(c) == len(heads) else
+                           line(c[:-1]) + "  " + c[-1] for c in body]
+    ok = [r for r in rows if r["status"] == "ok"]
+    out.append(f"{len(rows)} points: {len(ok)} done, {len(rows) - len(ok)} failed; ideal verdict "
+               f"held in {sum(bool(r['verdict_ideal']) for r in ok)}, network-aware in "
+               f"{sum(bool(r['verdict_network']) for r in ok if r['verdict_network'] is not None)}")
+    return "\n".join(out) + "\n"
+
+
+def _show(v) -> str:
+    return f"{v:.6g}" if isinstance(v, float) else str(v)
+
+
+def plots(spec: Spec, rows: list[dict], out: Path) -> list[Path]:
+    """The trade-off PNGs (matplotlib, Agg): transmissions against each
+    threshold axis; max normalized error against the link delay, when it
+    varies. Nothing without matplotlib (the [plot] extra)."""
+    try:
+        import matplotlib
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return []
+    ok = [r for r in rows if r["status"] == "ok"]
+    made = []
+    for axis in (a for a in spec.axes if a.endswith("threshold")):
+        pts = [(float(r[f"param:{axis}"]), r["transmissions"]) for r in ok
+               if isinstance(r.get(f"param:{axis}"), (int, float))]
+        if len({x for x, _ in pts}) < 2:
+            continue
+        fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
+        ax.scatter(*zip(*pts), s=18, alpha=0.6, label="points (seeds, other axes)")
+        xs = sorted({x for x, _ in pts})
+        mean = [sum(y for x, y in pts if x == xv) / sum(1 for x, _ in pts if x == xv) for xv in xs]
+        ax.plot(xs, mean, "o-", color="C3", label="mean")
+        ax.set(xscale="log", xlabel=f"{axis} c (state units)",
+               ylabel="transmissions after t = 0 (all nodes)",
+               title=f"{Path(spec.scenario).stem}: communication against threshold ({spec.mode})")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend(loc="upper right")
+        fig.tight_layout()
+        path = out / f"transmissions_vs_{_slug(axis)}.png"
+        fig.savefig(path)
+        plt.close(fig)
+        made.append(path)
+    delays = {r["delay"] for r in ok}
+    if len(delays) >= 2:
+        fig, ax = plt.subplots(figsize=(6.4, 4.2), dpi=120)
+        pts = [(r["delay"] * 1e3, r["max_normalized_continuous"]) for r in ok]
+        ax.scatter(*zip(*pts), s=18, alpha=0.6, label="max |e_i| / (rho_i + Delta_i + s_i)")
+        pts = [(r["delay"] * 1e3, r["max_normalized_sampled"]) for r in ok]
+        ax.scatter(*zip(*pts), s=18, alpha=0.6, marker="x", label="max |ehat_i| / (rho_i + s_i)")
+        ax.axhline(1.0, color="k", lw=0.8, ls="--", label="bound (eq:sampled_local, eq:actual_local)")
+        ax.set(xlabel="injected delay per edge (simulated ms)", ylabel="max normalized error",
+               title=f"{Path(spec.scenario).stem}: performance against delay ({spec.mode})")
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="center")
+        fig.tight_layout()
+        path = out / "max_normalized_vs_delay.png"
+        fig.savefig(path)
+        plt.close(fig)
+        made.append(path)
+    return made
+
+
+def _slug(axis: str) -> str:
+    import re
+    return re.sub(r"[^A-Za-z0-9]+", "_", axis).strip("_")
