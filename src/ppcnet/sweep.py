@@ -64,11 +64,18 @@ class Spec:
     points: tuple[dict, ...]
     telemetry_rate: float = 100.0
     axes: tuple[str, ...] = field(default=())
+    context: str = ""
+
+    def id(self, params: dict) -> str:
+        return point_id(params, self.context)
 
 
-def point_id(params: dict) -> str:
-    """A point's stable id: the same parameters, the same id, in every run."""
-    text = json.dumps(params, sort_keys=True, separators=(",", ":"))
+def point_id(params: dict, context: str = "") -> str:
+    """A point's stable id: the same parameters in the same context (the
+    scenario file's text, the mode, the fixed overrides, the telemetry
+    rate: see load_spec), the same id, in every run; a change of any of
+    them makes new points (nothing stale is skipped)."""
+    text = json.dumps({"params": params, "context": context}, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
@@ -121,11 +128,14 @@ def load_spec(path: str | os.PathLike) -> Spec:
     for combo in product(*(values for _, values in axes)):
         for draw in draws:
             points.append({**dict(zip((k for k, _ in axes), combo)), **draw})
-    ids = [point_id(p) for p in points]
+    context = hashlib.sha256(json.dumps([Path(scenario).read_text(), mode, fixed, float(rate)])
+                             .encode()).hexdigest()
+    ids = [point_id(p, context) for p in points]
     if len(set(ids)) != len(ids):
         raise ScenarioError(name, "grid", "lists one point twice")
     names = tuple(dict.fromkeys([k for k, _ in axes] + [k for d in draws for k in d]))
-    return Spec(name, str(scenario), mode, tuple(fixed), tuple(points), float(rate), names)
+    return Spec(name, str(scenario), mode, tuple(fixed), tuple(points), float(rate), names,
+                context)
 
 
 def _check_axis(spec: str, where: str, key, base, value=1.0) -> None:
@@ -206,10 +216,11 @@ def expand(key: str, value, raw) -> list[str]:
 # -- one point ----------------------------------------------------------------------------------
 
 def run_point(scenario: str, fixed: tuple[str, ...], mode: str, params: dict,
-              telemetry_rate: float = 100.0) -> dict:
-    """One point: its row (parameters, figures, verdicts; or its error). A
-    top-level function of plain arguments: it travels to any worker."""
-    row: dict = {"point": point_id(params), **{f"param:{k}": _cell(v) for k, v in params.items()}}
+              telemetry_rate: float = 100.0, pid: str | None = None) -> dict:
+    """One point (id ``pid``): its row (parameters, figures, verdicts; or its
+    error). A top-level function of plain arguments: it travels to any worker."""
+    row: dict = {"point": pid or point_id(params),
+                 **{f"param:{k}": _cell(v) for k, v in params.items()}}
     t0 = time.perf_counter()
     try:
         from . import api
@@ -309,9 +320,9 @@ def run_sweep(spec: Spec, out: Path, executor: concurrent.futures.Executor,
     number of points skipped)."""
     (out / "points").mkdir(parents=True, exist_ok=True)
     done = done_points(out)
-    todo = [p for p in spec.points if point_id(p) not in done]
+    todo = [p for p in spec.points if spec.id(p) not in done]
     futures = [executor.submit(run_point, spec.scenario, spec.fixed, spec.mode, p,
-                               spec.telemetry_rate) for p in todo]
+                               spec.telemetry_rate, spec.id(p)) for p in todo]
     rows = dict(done)
     for fut in concurrent.futures.as_completed(futures):
         row = fut.result()
@@ -319,7 +330,7 @@ def run_sweep(spec: Spec, out: Path, executor: concurrent.futures.Executor,
         rows[row["point"]] = row
         if progress:
             progress(row["status"] == "ok")
-    return [rows[point_id(p)] for p in spec.points], len(spec.points) - len(todo)
+    return [rows[spec.id(p)] for p in spec.points], len(spec.points) - len(todo)
 
 
 def _write_atomic(path: Path, text: str) -> None:

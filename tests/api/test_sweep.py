@@ -11,7 +11,7 @@ import shutil
 import pytest
 
 from ppcnet.cli import main
-from ppcnet.sweep import load_spec, point_id
+from ppcnet.sweep import load_spec
 from tests.conftest import CONFIGS
 
 pq = pytest.importorskip("pyarrow.parquet")
@@ -51,8 +51,8 @@ def test_local_pool_and_dask_give_the_same_rows_and_a_rerun_skips_every_point(tm
     local = rows_of(tmp_path / "local")
     assert len(local) == 9 and all(r["status"] == "ok" for r in local)
     # one row per point, in the spec's order, with its parameters and figures
-    points = load_spec(spec).points
-    assert [r["point"] for r in local] == [point_id(p) for p in points]
+    loaded = load_spec(spec)
+    assert [r["point"] for r in local] == [loaded.id(p) for p in loaded.points]
     assert [(r["param:followers[*].threshold"], r["param:seed"]) for r in local] == [
         (c, s) for c in (0.005, 0.01, 0.02) for s in (1, 2, 3)]
     assert all(r["delay"] == 0.005 and r["verdict_network"] is not None for r in local)
@@ -97,6 +97,11 @@ def test_a_failed_point_is_recorded_and_the_sweep_goes_on(tmp_path, capsys):
                  "--no-progress"]) == 0
     assert "2 points, 1 skipped" in capsys.readouterr().out
     assert json.loads((tmp_path / "o" / "points" / f"{rows[0]['point']}.json").read_text()) == done
+    # another mode in the same folder: other points, none skipped
+    spec.write_text(spec.read_text().replace("mode: virtual", "mode: simulate"))
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--workers", "1",
+                 "--no-progress"]) == 0
+    assert "2 points, 0 skipped" in capsys.readouterr().out
 
 
 def test_random_points_and_simulate_mode(tmp_path, capsys):
