@@ -32,7 +32,8 @@ edge_link = st.tuples(st.integers(0, 8), st.integers(0, 8), link).map(lambda t: 
 bad_number = st.one_of(st.sampled_from(["nan", "-nan", "inf", "-inf", "1e400", "-1", "-0.5", "0",
                                         "x", "", "1,5"]),
                        st.floats(max_value=-1e-3, allow_nan=False, allow_infinity=False).map(repr))
-bad_int = st.one_of(st.sampled_from(["nan", "inf", "1.5", "1e3", "-1", "x", "", "99999999"]),
+# (not 99999999: a valid seed, which launch and run would start with)
+bad_int = st.one_of(st.sampled_from(["nan", "inf", "1.5", "1e3", "-1", "x", ""]),
                     st.integers(max_value=-1).map(str))
 bad_link = st.one_of(st.sampled_from(["nan", "inf", "-1", "0,nan", "0,0,1", "0,0,-0.1", "0,0,2",
                                       "1,2,3,4", "a", ""]),
