@@ -58,7 +58,9 @@ def test_local_pool_and_dask_give_the_same_rows_and_a_rerun_skips_every_point(tm
     assert all(r["delay"] == 0.005 and r["verdict_network"] is not None for r in local)
     tx = [r["transmissions"] for r in local]
     assert tx[0] > tx[3] > tx[6] > 0            # a larger threshold: fewer transmissions
-    assert len({r["transmissions"] for r in local[:3]}) >= 1
+    # the seeds reach the runs: other jitter draws, other errors (the counts barely move:
+    # 1791 for each seed at c = 0.005 over 2 s)
+    assert len({r["max_normalized_sampled"] for r in local[:3]}) == 3
 
     # on 127.0.0.1 over TCP (as a remote scheduler is reached), workers as threads; torn down after
     with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
