@@ -15,17 +15,24 @@ from .commands import (cmd_agent, cmd_certify, cmd_launch, cmd_monitor, cmd_repl
                        cmd_run, cmd_secure, cmd_simulate, cmd_start, cmd_validate)
 from .example import cmd_example
 from .generate import cmd_generate
+from .sweep import cmd_sweep
 
 __all__ = ["main", "build_parser", "version_text", "UsageError"]
 
 COMMANDS = {"validate": cmd_validate, "certify": cmd_certify, "simulate": cmd_simulate,
             "run": cmd_run, "agent": cmd_agent, "monitor": cmd_monitor, "launch": cmd_launch,
             "start": cmd_start, "secure": cmd_secure, "router": cmd_router,
-            "example": cmd_example, "replay": cmd_replay, "generate": cmd_generate}
+            "example": cmd_example, "replay": cmd_replay, "generate": cmd_generate,
+            "sweep": cmd_sweep}
 
 
 def main(argv: list[str] | None = None) -> int:
+    import shlex
+
+    from .. import COMMAND
     from ..scenario import ScenarioError
+    # the command line, for the summaries' provenance: for this command only
+    token = COMMAND.set(shlex.join(["ppcnet", *(sys.argv[1:] if argv is None else argv)]))
     try:
         parser = build_parser()
         args = parser.parse_args(argv)
@@ -41,3 +48,5 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 1
+    finally:
+        COMMAND.reset(token)
