@@ -34,11 +34,23 @@ def scenario_yaml(sc: Scenario) -> str:
                                                      default_flow_style=None, width=100))
 
 
+#: the environment variable by which the launcher hands its command line to its processes
+LAUNCH_COMMAND = "PPCNET_LAUNCH_COMMAND"
+
+
 def provenance(sc: Scenario, overrides, link: dict, mode: str, command: str | None = None) -> dict:
     """The summary's "provenance": what it takes to run it again (the ppcnet
     version, the command line, the scenario file, its overrides, the seed and
-    link model, and the resolved scenario). ``link``: Injected.summary()."""
+    link model, and the resolved scenario). ``link``: Injected.summary().
+    In a process that ``ppcnet launch`` (or ``run --workers``) started, the
+    command is the launcher's (LAUNCH_COMMAND in the environment), and the
+    process's own is ``process_command``."""
+    import os
+
     from . import COMMAND, __version__
-    return {"ppcnet": __version__, "command": command if command is not None else COMMAND.get(),
+    own = command if command is not None else COMMAND.get()
+    launched = os.environ.get(LAUNCH_COMMAND)
+    return {"ppcnet": __version__, "command": launched or own,
+            **({"process_command": own} if launched else {}),
             "mode": mode, "scenario_file": str(sc.source), "overrides": list(overrides),
             "seed": link.get("seed", 0), "link": link, "scenario": resolved_scenario(sc)}

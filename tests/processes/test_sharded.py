@@ -43,6 +43,10 @@ def test_agents_per_process_groups_the_nodes(grouped, paper_trace):
     tel = summary["telemetry"]
     assert tel["rows_shed"] == 0 and tel["rows_received"] == tel["rows_announced"] > 0
     assert pids_of("grouped-test") == []
+    # the provenance names the launch the user typed, and the monitor's own command apart
+    prov = summary["provenance"]
+    assert prov["command"].startswith(f"ppcnet launch {PAPER} --time-scale 5")
+    assert prov["process_command"].startswith("ppcnet monitor ")
 
 
 def test_run_workers_shards_over_processes(tmp_path, paper_trace):

@@ -30,9 +30,11 @@ import threading
 import time
 from pathlib import Path
 
+from .. import COMMAND
 from ..keys import Keys
 from ..network_measure import budget_text
 from ..options import LaunchOptions
+from ..provenance import LAUNCH_COMMAND
 from ..scenario import Scenario
 from ..security import write_secure_configs
 from ..transport.zenoh import make_config
@@ -83,6 +85,8 @@ def launch_main(opts: LaunchOptions) -> int:
     def creds_of(who: str) -> list[str]:
         return ["--zenoh-config", str(creds[who])]
     procs: dict[str, subprocess.Popen] = {}
+    # the summary's provenance names the command the user typed, not the monitor's
+    env = {**os.environ, LAUNCH_COMMAND: COMMAND.get() or ""}
     stop_requested = threading.Event()          # SIGINT or SIGTERM
     old = {s: signal.signal(s, lambda signum, frame: stop_requested.set())
            for s in (signal.SIGINT, signal.SIGTERM)}
@@ -95,7 +99,7 @@ def launch_main(opts: LaunchOptions) -> int:
             [*base, "monitor", *common, *creds_of("monitor"), "--out", str(out), *child_args, *verdict_args,
              *monitor_outputs,
              *(["--serve", str(opts.outputs.serve)] if opts.outputs.serve is not None else [])],
-            start_new_session=True)
+            start_new_session=True, env=env)
         for g, nodes in groups.items():
             procs[g] = subprocess.Popen([*base, "agent", *common, *creds_of(g),
                                          "--node", ",".join(map(str, nodes)), *child_args],
