@@ -10,6 +10,7 @@ A spec (YAML)::
       followers[*].threshold: [0.005, 0.01, 0.02]    # [*]: every element of the list
       latency: ["0", "0.005,0.002"]                  # link models, DELAY[,JITTER[,LOSS]]
       seed: [1, 2, 3]                                # the link model's seed
+      baseline: ["periodic", "continuous"]           # mode simulate: compared, as --baseline
     random:                         # and/or n draws, uniform in [low, high] (combined with the grid)
       n: 4
       seed: 0                       # the draws' own seed
@@ -49,7 +50,7 @@ from .scenario_file import ScenarioError, apply_override, read_raw
 
 MODES = ("simulate", "virtual")
 SPEC_FIELDS = ("scenario", "mode", "set", "grid", "random", "telemetry_rate")
-SPECIAL = ("latency", "seed")          # axes that are not --set paths
+SPECIAL = ("latency", "seed", "baseline")          # axes that are not --set paths
 
 
 @dataclass(frozen=True)
@@ -118,6 +119,9 @@ def load_spec(path: str | os.PathLike) -> Spec:
         for v in values:
             _check_value(name, f"grid.{key}", key, v)
         axes.append((key, values))
+    if mode != "simulate" and "baseline" in grid:
+        raise ScenarioError(name, "grid.baseline", "needs mode simulate (a baseline is a reference "
+                            "run)", mode)
     draws: list[dict] = [{}]
     rnd = raw.get("random")
     if rnd is not None:
@@ -144,7 +148,7 @@ def _check_axis(spec: str, where: str, key, base, value=1.0) -> None:
     bad one is that point's recorded error)."""
     from .scenario import from_dict
     if not isinstance(key, str):
-        raise ScenarioError(spec, where, "must be a --set path, latency or seed", key)
+        raise ScenarioError(spec, where, "must be a --set path, latency, seed or baseline", key)
     if key in SPECIAL:
         return
     try:
@@ -168,6 +172,12 @@ def _check_value(spec: str, where: str, key: str, v) -> None:
             parse_link(str(v))
         except ValueError as exc:
             raise ScenarioError(spec, where, f"latency {exc}", v) from None
+    elif key == "baseline":
+        from .baseline import parse
+        try:
+            parse(str(v))
+        except ValueError as exc:
+            raise ScenarioError(spec, where, f"baseline must be {exc}", v) from None
     elif isinstance(v, bool) or not isinstance(v, (int, float, str)):
         raise ScenarioError(spec, where, "values must be numbers or strings", v)
 
@@ -235,7 +245,9 @@ def run_point(scenario: str, fixed: tuple[str, ...], mode: str, params: dict,
         latency, seed = params.get("latency"), params.get("seed", 0)
         latency = None if latency is None else str(latency)
         if mode == "simulate":
-            res = api.simulate(sc, latency=latency, seed=seed)
+            baseline = params.get("baseline")
+            res = api.simulate(sc, latency=latency, seed=seed,
+                               baseline=None if baseline is None else str(baseline))
         else:
             res = api.emulate(sc, clock="virtual", latency=latency, seed=seed,
                               telemetry_rate=telemetry_rate)
@@ -275,6 +287,14 @@ def figures(summary: dict) -> dict:
     out["max_normalized_network_continuous"] = mn.get("continuous")
     for k in v:
         out[f"violations_network_{k}"] = None if vn is None else int(vn[k])
+    comm = summary.get("communication")
+    if comm is not None:              # a baseline point: what event-triggering saved, and cost
+        base = comm[comm["baseline"]]
+        out.update(baseline_transmissions=base["transmissions"],
+                   transmissions_saved=comm["transmissions_saved"],
+                   baseline_max_normalized_sampled=base["max_normalized"]["sampled"],
+                   rms_error_over_rho=comm["event_triggered"]["rms_error_over_rho"],
+                   baseline_rms_error_over_rho=base["rms_error_over_rho"])
     return out
 
 

@@ -127,7 +127,29 @@ random: {n: 2, seed: 5, ranges: {defaults.theta: [5, 20]}}
     assert (tmp_path / "o" / "max_normalized_vs_delay.png").is_file()
 
 
+def test_a_baseline_axis_compares_the_communication(tmp_path, capsys):
+    spec = spec_file(tmp_path, """\
+scenario: paper.yaml
+mode: simulate
+set: ["horizon=2"]
+grid: {baseline: ["periodic:0.05", "periodic:0.2"]}
+""")
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--workers", "1",
+                 "--no-progress"]) == 0
+    capsys.readouterr()
+    rows = pq.read_table(tmp_path / "o" / "results.parquet").to_pylist()
+    assert [r["param:baseline"] for r in rows] == ["periodic:0.05", "periodic:0.2"]
+    # every node every period over 2 s: 7 x 40 and 7 x 10; the event-triggered run is the same
+    assert [r["baseline_transmissions"] for r in rows] == [280, 70]
+    assert rows[0]["transmissions"] == rows[1]["transmissions"]
+    assert [r["transmissions_saved"] for r in rows] == [280 - rows[0]["transmissions"],
+                                                        70 - rows[0]["transmissions"]]
+
+
 @pytest.mark.parametrize("text, message", [
+    ("scenario: paper.yaml\nmode: virtual\ngrid: {baseline: [continuous]}\n",
+     "spec.yaml: grid.baseline: needs mode simulate (a baseline is a reference run) (got 'virtual')"),
+    ("scenario: paper.yaml\ngrid: {baseline: [hourly]}\n", "spec.yaml: grid.baseline: baseline must be"),
     ("scenario: paper.yaml\nmode: fast\ngrid: {seed: [1]}\n", "spec.yaml: mode: must be one of simulate, virtual (got 'fast')"),
     ("scenario: paper.yaml\ngrid:\n  followers[*].nope: [1]\n",
      "spec.yaml: grid.followers[*].nope: unknown key; allowed: id, z0"),
