@@ -203,10 +203,57 @@ static PyObject *first_crossing(PyObject *self, PyObject *const *args, Py_ssize_
         t0 + h * bracketed_root(&D, lo, hi, g_lo, g_hi, 1e-15 * (fabs(zhat) + c_eff), 1e-15));
 }
 
+/* trace.grid_filler's fill, compiled: the same arithmetic as trace.dense_states.
+ *
+ * fill(z, t, row, g, step, end) -> g'
+ * z: C-contiguous (N, T) float64 array, t: the (T,) grid; writes z[row, j] for
+ * j = g, g + 1, ... while t[j] < end from step's dense output (th clipped to
+ * [0, 1]) and returns the first j not written. */
+static PyObject *fill(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 6 || !PyTuple_Check(args[4]) || PyTuple_GET_SIZE(args[4]) != 10) {
+        PyErr_SetString(PyExc_TypeError, "fill(z, t, row, g, step, end)");
+        return NULL;
+    }
+    Py_ssize_t row = PyLong_AsSsize_t(args[2]), g = PyLong_AsSsize_t(args[3]);
+    double end = PyFloat_AsDouble(args[5]);
+    double v[10];
+    for (int i = 0; i < 10; i++) v[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(args[4], i));
+    if (PyErr_Occurred()) return NULL;
+    Py_buffer zb, tb;
+    if (PyObject_GetBuffer(args[0], &zb, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) return NULL;
+    if (PyObject_GetBuffer(args[1], &tb, PyBUF_C_CONTIGUOUS) < 0) {
+        PyBuffer_Release(&zb);
+        return NULL;
+    }
+    Py_ssize_t size = tb.len / (Py_ssize_t)sizeof(double);
+    if (row < 0 || g < 0 || (row + 1) * size * (Py_ssize_t)sizeof(double) > zb.len) {
+        PyBuffer_Release(&zb);
+        PyBuffer_Release(&tb);
+        PyErr_SetString(PyExc_IndexError, "fill: row outside the grid array");
+        return NULL;
+    }
+    const double *t = (const double *)tb.buf;
+    double *out = (double *)zb.buf + row * size;
+    double t0 = v[0], h = v[1], z0 = v[2], q0 = v[6], q1 = v[7], q2 = v[8], q3 = v[9];
+    double hh = h > 0.0 ? h : 1.0;
+    while (g < size && t[g] < end) {
+        double th = (t[g] - t0) / hh;
+        if (th < 0.0) th = 0.0;
+        if (th > 1.0) th = 1.0;
+        out[g] = z0 + h * th * (q0 + th * (q1 + th * (q2 + th * q3)));
+        g++;
+    }
+    PyBuffer_Release(&zb);
+    PyBuffer_Release(&tb);
+    return PyLong_FromSsize_t(g);
+}
+
 static PyMethodDef methods[] = {
     {"step", (PyCFunction)(void (*)(void))step, METH_FASTCALL, "One Dormand-Prince 5(4) step."},
     {"first_crossing", (PyCFunction)(void (*)(void))first_crossing, METH_FASTCALL,
      "The first trigger crossing in a step's dense output, or None."},
+    {"fill", (PyCFunction)(void (*)(void))fill, METH_FASTCALL,
+     "A step's dense output on the metric grid."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -41,12 +41,14 @@ import itertools
 import math
 import time
 
+import numpy as np
+
 from .flow import DEFAULT_ATOL, DEFAULT_RTOL, FollowerFlow, Step, effective_threshold, first_crossing
 from .graph import LEADER
 from .leader import next_crossing
 from .node import apply_samples, held_input, law_of, search_step, sequence_steps, trigger_sample
 from .scenario import Scenario
-from .trace import Broadcast, Delivery, Trace
+from .trace import DEFAULT_GRID, Broadcast, Delivery, GridStates, Trace, grid_filler, uniform_grid
 from .transport.latency import LatencyModel, release
 
 __all__ = ["SIMULTANEOUS", "simulate"]
@@ -56,32 +58,50 @@ SIMULTANEOUS = 1e-12
 
 
 class _Follower:
-    __slots__ = ("id", "flow", "steps", "zhat", "c_eff", "search_from", "trigger",
-                 "weights", "delta", "seq", "held", "held_seq")
+    __slots__ = ("id", "flow", "buf", "last", "g", "row", "zhat", "c_eff", "search_from",
+                 "trigger", "version", "weights", "delta", "seq", "held", "held_seq", "kept")
 
-    def __init__(self, fid, flow, zhat, c_eff, weights, delta, held):
+    def __init__(self, fid, row, flow, zhat, c_eff, weights, delta, held, kept):
         self.id = fid
+        self.row = row                                # its row in the grid arrays
         self.flow = flow
-        self.steps: list[Step] = []
+        self.buf: list[Step] = []                     # steps not yet final (not sampled)
+        self.last: Step | None = None                 # the last final step
+        self.g = 0                                    # the first grid index not yet sampled
         self.zhat = zhat
         self.c_eff = c_eff
         self.search_from = 0.0
         self.trigger = math.inf
+        self.version = 0                              # heap entries of older versions are stale
         self.weights = weights
         self.delta = delta
         self.seq = 0
         self.held = held                              # zhat_q as received here (eq:sample_hold)
         self.held_seq = {q: 0 for q in held}          # ... and its sequence number
+        self.kept = kept                              # every final step (keep_steps), or None
+
+
+#: A follower's unsampled steps are checked for finality when it holds this many.
+_BUFFER = 64
 
 
 def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
-             latency: LatencyModel | None = None) -> Trace:
+             latency: LatencyModel | None = None, grid: float = DEFAULT_GRID,
+             keep_steps: bool = False) -> Trace:
     """The exact hybrid solution of ``scenario``; with ``latency`` (a
     LatencyModel), over that network (see the module docstring): every
     sample after t = 0 reaches each out-neighbour at its release instant,
     or is lost; ``trace.network`` is then the model and ``trace.deliveries``
     lists every sample on every edge (trace.Delivery, release None: lost;
-    a release past the horizon: still in flight at the end)."""
+    a release past the horizon: still in flight at the end).
+
+    Every follower's state is sampled on the uniform grid of spacing
+    ``grid`` (trace.uniform_grid) from each integrator step's dense output
+    once the step is final (no later reception can cut it): ``trace.grid``
+    (trace.GridStates), what trace.dense_states would give on the final
+    steps, bit for bit. The steps themselves are kept only with
+    ``keep_steps`` (``trace.steps``, as before; for tests and ad-hoc
+    resampling)."""
     wall0 = time.perf_counter()
     sc = scenario
     horizon = sc.horizon
@@ -91,16 +111,34 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
     for q in [LEADER, *sc.graph.ids]:
         trace.broadcasts.append(Broadcast(0.0, q, z_init[q], 0))
 
+    gt = uniform_grid(horizon, grid)
+    gz = np.empty((sc.graph.n, gt.size))
+    fill = grid_filler(gt, gz)
     out = {q: sc.graph.out_neighbours(q) for q in [LEADER, *sc.graph.ids]}
     fol: dict[int, _Follower] = {}
-    for fid in sc.graph.ids:
+    for row, fid in enumerate(sc.graph.ids):
         weights = sc.graph.in_weights(fid)
         held = {q: z_init[q] for q in weights}       # the t = 0 samples, known to all
         flow = FollowerFlow(law_of(sc, fid), rtol, atol)
         flow.reset(0.0, z_init[fid], held_input(weights, held), 0.0)
-        fol[fid] = _Follower(fid, flow, z_init[fid], effective_threshold(sc.follower[fid].threshold),
-                             weights, sc.delta[fid], held)
+        fol[fid] = _Follower(fid, row, flow, z_init[fid],
+                             effective_threshold(sc.follower[fid].threshold),
+                             weights, sc.delta[fid], held, [] if keep_steps else None)
     order = list(fol.values())
+    position = {f.id: k for k, f in enumerate(order)}
+
+    def final(f: _Follower, k: int, end: float) -> None:
+        """f.buf[:k] are final, the last of them followed by a step from ``end``."""
+        buf = f.buf
+        g, row = f.g, f.row
+        for j in range(k):
+            step = buf[j]
+            g = fill(row, g, step, buf[j + 1].t0 if j + 1 < k else end)
+        f.g = g
+        f.last = buf[k - 1]
+        if f.kept is not None:
+            f.kept.extend(buf[:k])
+        del buf[:k]
 
     c0_eff = effective_threshold(sc.leader_threshold)
     leader_seq = 0
@@ -114,29 +152,55 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
     pending: list = []
     counter = itertools.count()
     last_release: dict[tuple[int, int], float] = {}
+    # the followers whose next trigger is unknown, by how far they are
+    # integrated (flow.t), and the known triggers; (key, position, version):
+    # an entry whose version is not the follower's is stale
+    behind: list = [(0.0, k, 0) for k in range(len(order))]
+    triggers: list = []
+    t_done = 0.0                                  # every event up to here is processed
+    heappush, heappop = heapq.heappush, heapq.heappop
 
     while True:
-        # advance every follower whose next trigger is unknown until it has one
-        # or has passed the earliest known event; then that event is certain
-        # (each follower's flow depends on its own receptions only, so the
-        # order in which they are advanced does not change any step)
+        # advance every follower whose next trigger is unknown and which is
+        # behind the earliest known event until it has one or has passed it;
+        # then that event is certain. Each follower's flow depends on its own
+        # receptions only, and its steps do not depend on how far it is
+        # advanced, so neither the order nor the reach changes any step.
         t_ev = leader_next
         if pending and pending[0][0] < t_ev:
             t_ev = pending[0][0]
-        for f in order:
-            if f.trigger < t_ev:
-                t_ev = f.trigger
-        for f in order:
-            if f.trigger != math.inf:
+        while triggers:
+            t_tr, k, v = triggers[0]
+            if order[k].version != v:
+                heappop(triggers)
                 continue
-            flow, steps, zhat, c_eff, t_from = f.flow, f.steps, f.zhat, f.c_eff, f.search_from
+            if t_tr < t_ev:
+                t_ev = t_tr
+            break
+        while behind and behind[0][0] < t_ev:
+            _, k, v = heappop(behind)
+            f = order[k]
+            if f.version != v:
+                continue
+            flow, steps, zhat, c_eff, t_from = f.flow, f.buf, f.zhat, f.c_eff, f.search_from
+            hit = None
             while flow.t < t_ev and flow.t < horizon:
                 hit = search_step(flow, steps, t_from, zhat, c_eff, horizon)
                 if hit is not None:
-                    f.trigger = hit
-                    if hit < t_ev:
-                        t_ev = hit
                     break
+            if hit is not None:
+                f.trigger = hit
+                heappush(triggers, (hit, k, v))
+                if hit < t_ev:
+                    t_ev = hit
+            elif flow.t < horizon:
+                heappush(behind, (flow.t, k, v))
+            if len(steps) >= _BUFFER:                 # bound the unsampled steps
+                n = 0
+                while n + 1 < len(steps) and steps[n + 1].t0 <= t_done:
+                    n += 1
+                if n:
+                    final(f, n, steps[n].t0)
         if t_ev > horizon:
             break
 
@@ -148,15 +212,20 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
             leader_value = sc.leader(leader_next)
             trace.broadcasts.append(Broadcast(t_ev, LEADER, leader_value, leader_seq))
             fired.append((LEADER, leader_seq, leader_value))
-        for f in order:
-            if f.trigger <= cutoff:
-                value = trigger_sample(f.steps[-1], f.trigger)  # the trigger lies in the last step
-                f.seq += 1
-                f.zhat = value
-                trace.broadcasts.append(Broadcast(t_ev, f.id, value, f.seq))
-                fired.append((f.id, f.seq, value))
-                f.trigger = math.inf
-                f.search_from = t_ev
+        firing = []
+        while triggers and triggers[0][0] <= cutoff:
+            _, k, v = heappop(triggers)
+            if order[k].version == v:
+                firing.append(k)
+        for k in sorted(firing):
+            f = order[k]
+            value = trigger_sample(f.buf[-1], f.trigger)  # the trigger lies in the last step
+            f.seq += 1
+            f.zhat = value
+            trace.broadcasts.append(Broadcast(t_ev, f.id, value, f.seq))
+            fired.append((f.id, f.seq, value))
+            f.trigger = math.inf
+            f.search_from = t_ev
 
         # each sample to each out-neighbour: at its release, or lost
         for q, seq, value in fired:
@@ -169,23 +238,24 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
                 last_release[q, i] = t_rel
                 if network:
                     trace.deliveries.append(Delivery(q, i, seq, t_ev, t_rel))
-                heapq.heappush(pending, (t_rel, next(counter), i, q, seq, value))
+                heappush(pending, (t_rel, next(counter), i, q, seq, value))
 
         # receptions: every delivery due now, aggregated per receiver; eq:s_reset
         due: dict[int, dict[int, tuple[int, float]]] = {}
         while pending and pending[0][0] <= cutoff:
-            t_rel, _, i, q, seq, value = heapq.heappop(pending)
+            t_rel, _, i, q, seq, value = heappop(pending)
             due.setdefault(i, {})[q] = (seq, value)     # in order per edge: the newest is held
         for i in sorted(due):
             f = fol[i]
             flow = f.flow
-            steps = f.steps
+            steps = f.buf
             while steps and steps[-1].t0 >= t_ev:
                 steps.pop()
             if steps:
-                sub = flow.land(steps[-1], t_ev)
-                steps[-1] = sub
+                steps[-1] = flow.land(steps[-1], t_ev)
+                final(f, len(steps), t_ev)          # the landed step and those before: final
             f.trigger = math.inf
+            f.version += 1                          # its heap entries are stale now
             f.search_from = t_ev
             newest = {q: seq for q, (seq, _) in due[i].items()}
             m = sequence_steps(f.held_seq, newest)
@@ -195,6 +265,8 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
             trace.updates.append(apply_samples(
                 flow, i, t_ev, flow.z, held_input(f.weights, f.held), newest, f.delta, None,
                 tuple(newest.values()), m))
+            if flow.t < horizon:
+                heappush(behind, (flow.t, position[i], f.version))
 
         # the new samples move every broadcaster's own trigger reference
         for q, _, _ in fired:
@@ -203,12 +275,27 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
                 leader_next = math.inf if nxt is None else nxt
             else:
                 f = fol[q]
-                if f.trigger == math.inf and f.steps and f.steps[-1].t1 > t_ev:
-                    hit = first_crossing(f.steps[-1], t_ev, f.zhat, f.c_eff)
-                    if hit is not None:
-                        f.trigger = hit
+                if f.trigger != math.inf:
+                    continue
+                k = position[q]
+                hit = None
+                if f.buf and f.buf[-1].t1 > t_ev:
+                    hit = first_crossing(f.buf[-1], t_ev, f.zhat, f.c_eff)
+                if hit is not None:
+                    f.trigger = hit
+                    heappush(triggers, (hit, k, f.version))
+                elif f.flow.t < horizon and q not in due:
+                    heappush(behind, (f.flow.t, k, f.version))
+        t_done = t_ev
 
-    trace.steps = {f.id: f.steps for f in order}
+    for f in order:                                 # the rest of every trajectory is final
+        if f.buf:
+            final(f, len(f.buf), math.inf)
+        elif f.last is not None:
+            f.g = fill(f.row, f.g, f.last, math.inf)
+    trace.grid = GridStates(grid, gt, gz)
+    if keep_steps:
+        trace.steps = {f.id: f.kept for f in order}
     trace.stats = {"steps": sum(f.flow.n_steps for f in order),
                    "rejected": sum(f.flow.n_rejected for f in order)}
     if network:

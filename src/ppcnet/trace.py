@@ -2,7 +2,9 @@
 
 A ``Trace`` is the raw record: broadcasts (t = 0 included), the aggregate
 receptions applied by each follower, and, for the reference simulator, every
-integration step with its dense output. ``Samples`` holds the signals of the
+follower's state on a uniform grid (``GridStates``: sampled from the
+integrator's dense output as the run goes, so no step is kept) and, on
+request only, every integration step with its dense output. ``Samples`` holds the signals of the
 paper's figures on a time grid; the metrics (metrics.py) read only Samples
 and the event lists, so the reference simulator and the emulator's telemetry
 are audited by the same code.
@@ -16,7 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .flow import Step
+from .flow import Step, _flowc
 from .graph import LEADER
 from .performance import is_adverse, s_decay
 from .scenario import Scenario
@@ -76,10 +78,28 @@ class Delivery(NamedTuple):
     release: float | None
 
 
+#: The metric grid's default spacing, seconds of simulated time.
+DEFAULT_GRID = 1e-3
+
+
+@dataclass
+class GridStates:
+    """Every follower's state on the uniform grid ``t`` (uniform_grid(horizon,
+    dt)): ``z[k]`` is follower ``scenario.graph.ids[k]``, bit for bit what
+    dense_states gives on its final steps at ``t``."""
+
+    dt: float
+    t: np.ndarray
+    z: np.ndarray
+
+
 @dataclass
 class Trace:
     """``network``: the LatencyModel of a reference run with delivery (None:
-    the ideal network), whose samples are all in ``deliveries``."""
+    the ideal network), whose samples are all in ``deliveries``. ``grid``:
+    the reference's follower states on its metric grid (GridStates);
+    ``steps``: its integrator steps per follower, only where asked for
+    (reference.simulate(keep_steps=True))."""
 
     scenario: Scenario
     mode: str
@@ -90,6 +110,7 @@ class Trace:
     stats: dict = field(default_factory=dict)
     network: object = None
     deliveries: list[Delivery] = field(default_factory=list)
+    grid: GridStates | None = None
 
 
 @dataclass
@@ -127,11 +148,53 @@ def dense_states(steps: list[Step], t: np.ndarray) -> np.ndarray:
     return z0[k] + h[k] * th * (q0[k] + th * (q1[k] + th * (q2[k] + th * q3[k])))
 
 
-def sample_reference(trace: Trace, dt: float = 1e-3) -> Samples:
+def grid_filler(t: np.ndarray, z: np.ndarray):
+    """fill(row, g, step, end) -> g': writes z[row, j] for j = g, g + 1, ...
+    while t[j] < end from ``step``'s dense output, exactly as dense_states
+    evaluates it (th clipped to [0, 1]), and returns the first j not
+    written. ``t`` is the grid and ``z`` a C-contiguous (N, t.size) float64
+    array; compiled where the kernel is built (_flowc.fill), else Python."""
+    if _flowc is not None and hasattr(_flowc, "fill"):
+        c_fill = _flowc.fill
+        return lambda row, g, step, end: c_fill(z, t, row, g, step, end)
+    grid = t.tolist()
+    size = len(grid)
+
+    def fill(row: int, g: int, step: Step, end: float) -> int:
+        t0, h, z0 = step[0], step[1], step[2]
+        q0, q1, q2, q3 = step[6], step[7], step[8], step[9]
+        hh = h if h > 0 else 1.0
+        out = z[row]
+        start = g
+        vals = []
+        while g < size and grid[g] < end:
+            th = (grid[g] - t0) / hh
+            th = 0.0 if th < 0.0 else 1.0 if th > 1.0 else th
+            vals.append(z0 + h * th * (q0 + th * (q1 + th * (q2 + th * q3))))
+            g += 1
+        if vals:
+            out[start:g] = vals
+        return g
+    return fill
+
+
+def sample_reference(trace: Trace, dt: float = DEFAULT_GRID) -> Samples:
     """Samples of a reference trace on a uniform grid of spacing <= dt (the
-    jumps at events are audited from the Update records, see metrics.py)."""
+    jumps at events are audited from the Update records, see metrics.py):
+    the states from ``trace.grid`` (simulated with this dt) or, where the
+    steps were kept, from them. Raises ValueError if neither is there."""
     sc = trace.scenario
-    t = uniform_grid(sc.horizon, dt)
+    if trace.grid is not None and trace.grid.dt == dt:
+        t, z = trace.grid.t, trace.grid.z
+    elif trace.steps:
+        t = uniform_grid(sc.horizon, dt)
+        z = np.empty((sc.graph.n, t.size))
+        for k, fid in enumerate(sc.graph.ids):
+            z[k] = dense_states(trace.steps[fid], t)
+    else:
+        have = "no grid" if trace.grid is None else f"a {trace.grid.dt:g} s grid"
+        raise ValueError(f"the trace has {have} and no steps: simulate it with grid={dt:g} "
+                         f"(or keep_steps=True) to sample it on a {dt:g} s grid")
     by_node: dict[int, tuple[list[float], list[float]]] = {}
     for b in trace.broadcasts:
         ts, vs = by_node.setdefault(b.node, ([], []))
@@ -139,11 +202,12 @@ def sample_reference(trace: Trace, dt: float = 1e-3) -> Samples:
         vs.append(b.value)
     held = {q: _held(np.array(ts), np.array(vs), t) for q, (ts, vs) in by_node.items()}
     n = sc.graph.n
-    z = np.empty((n, t.size))
     s = np.empty((n, t.size))
+    by_follower: dict[int, list[Update]] = {fid: [] for fid in sc.graph.ids}
+    for u in trace.updates:
+        by_follower[u.node].append(u)
     for k, fid in enumerate(sc.graph.ids):
-        z[k] = dense_states(trace.steps[fid], t)
-        ups = [u for u in trace.updates if u.node == fid]
+        ups = by_follower[fid]
         tu = np.array([0.0] + [u.t for u in ups])
         su = np.array([0.0] + [u.s_after for u in ups])
         kk = np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)
@@ -162,16 +226,18 @@ def _held_ehat(trace: Trace, t: np.ndarray, z: np.ndarray) -> np.ndarray:
     value = {(b.node, b.seq): b.value for b in trace.broadcasts}
     z_init = sc.initial_state()
     ehat = np.empty_like(z)
+    by_follower: dict[int, list[Update]] = {fid: [] for fid in sc.graph.ids}
+    for u in trace.updates:
+        by_follower[u.node].append(u)
     for k, fid in enumerate(sc.graph.ids):
         weights = sc.graph.in_weights(fid)
         held = {q: z_init[q] for q in weights}
         tu, ru = [0.0], [sum(w * held[q] for q, w in weights.items())]
-        for u in trace.updates:
-            if u.node == fid:
-                for q, seq in zip(u.senders, u.seqs):
-                    held[q] = value[q, seq]
-                tu.append(u.t)
-                ru.append(sum(w * held[q] for q, w in weights.items()))
+        for u in by_follower[fid]:
+            for q, seq in zip(u.senders, u.seqs):
+                held[q] = value[q, seq]
+            tu.append(u.t)
+            ru.append(sum(w * held[q] for q, w in weights.items()))
         r = np.array(ru)[np.clip(np.searchsorted(np.array(tu), t, "right") - 1, 0, None)]
         ehat[k] = sum(weights.values()) * z[k] - r
     return ehat

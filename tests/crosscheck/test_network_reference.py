@@ -201,7 +201,7 @@ def test_sample_reference_takes_ehat_from_the_samples_each_receiver_held(paper, 
     senders' own last broadcasts (Samples.ehat None), which the same
     function reproduces on the ideal trace."""
     sc = load(CONFIGS / "paper.yaml", ["horizon=10"])
-    ref = simulate(sc, latency=LatencyModel(LinkModel(0.01, 0.02, 0.05), seed=1))
+    ref = simulate(sc, latency=LatencyModel(LinkModel(0.01, 0.02, 0.05), seed=1), keep_steps=True)
     smp = sample_reference(ref)
     assert smp.ehat is not None and smp.ehat.shape == smp.z.shape
     for k, i in enumerate(sc.graph.ids):

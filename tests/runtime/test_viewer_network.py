@@ -129,7 +129,7 @@ def test_the_certificate_entity_names_the_measured_network(virtual_recording):
 def test_without_network_the_recording_names_the_ideal_certificate(tmp_path):
     sc = load(CONFIGS / "paper.yaml", ["horizon=3"])
     path = tmp_path / "ideal.rrd"
-    trace = simulate(sc)
+    trace = simulate(sc, grid=0.05)
     smp = sample_reference(trace, 0.05)
     sink = RerunSink(sc, certify(sc), rrd=str(path))
     log_reference(sink, trace, smp)
@@ -144,7 +144,7 @@ def test_a_declared_budget_at_the_start_and_the_reference_delays(tmp_path):
     # before anything is logged, so its envelope comes with every grid() call
     sc = load(CONFIGS / "paper.yaml", ["horizon=5"])
     link = LatencyModel(LinkModel(0.004, 0.002, 0.1), seed=3)
-    trace = simulate(sc, latency=link)
+    trace = simulate(sc, latency=link, grid=0.05)
     smp = sample_reference(trace, 0.05)
     budget = NetworkBudget(0.006, 0.002, 3)
     cert = certify(sc, network=budget)
@@ -188,7 +188,7 @@ def test_a_zero_measured_network_is_recorded_as_the_ideal_constants(tmp_path):
     cert = certify(sc)
     assert certify(sc, network=NetworkBudget(0.0)).network is None
     path = tmp_path / "zero.rrd"
-    trace = simulate(sc)
+    trace = simulate(sc, grid=0.05)
     sink = RerunSink(sc, cert, rrd=str(path))
     log_reference(sink, trace, sample_reference(trace, 0.05))
     sink.network(None, "measured")

@@ -7,6 +7,7 @@ from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from ppcnet.flow import FollowerFlow, FollowerLaw, first_crossing
+from ppcnet.reference import simulate
 
 LAW = FollowerLaw(gain=1.0, h=1.0, rho0=2.5, rho_inf=0.08, decay=0.6, theta=10.0)
 
@@ -91,14 +92,14 @@ def test_the_compiled_step_computes_what_the_python_step_computes():
     assert a.land(sa, mid) == pytest.approx(b.land(sb, mid), rel=1e-13, abs=1e-15)
 
 
-def test_the_compiled_trigger_search_finds_what_the_python_one_finds(paper_trace):
+def test_the_compiled_trigger_search_finds_what_the_python_one_finds(paper):
     from ppcnet import flow as flow_mod
     if flow_mod._c_first_crossing is None:
         pytest.skip("the C kernel is not built here (no compiler at install)")
     c_fc, py_fc = flow_mod._c_first_crossing, flow_mod._py_first_crossing
     rng = np.random.default_rng(7)
     hits = misses = 0
-    for steps in paper_trace.steps.values():
+    for steps in simulate(paper, keep_steps=True).steps.values():
         for step in steps[::7]:
             # thresholds around the step's own drift: found inside, at an
             # interior extremum, at its end, or not at all

@@ -269,7 +269,7 @@ def cmd_simulate(args) -> int:
     wall0 = time.perf_counter()
     try:
         trace = simulate(sc, args.rtol or DEFAULT_RTOL, args.atol or DEFAULT_ATOL,
-                         latency if network else None)
+                         latency if network else None, grid=args.grid)
     except StepError as exc:
         raise UsageError(f"{sc.source}: {exc}") from None
     cert = certify(sc)
