@@ -9,6 +9,8 @@
  *   -> (h, z1, k7, q1, q2, q3, h_next, rejected)
  * fixed != 0: one trial of size h, no error control (raises ArithmeticError
  * if a stage leaves the barrier domain).
+ * advance(...): FollowerFlow.advance's loop (steps and trigger search) in one call;
+ * fill(...): trace.grid_filler's dense output on the metric grid.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -65,34 +67,19 @@ static int trial(const law_t *L, double t, double z, double f0, double h, double
     return 1;
 }
 
-static PyObject *step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    double v[17];
-    if (nargs != 17) {
-        PyErr_SetString(PyExc_TypeError, "step() takes 17 arguments");
-        return NULL;
-    }
-    for (int i = 0; i < 17; i++) {
-        v[i] = PyFloat_AsDouble(args[i]);
-        if (v[i] == -1.0 && PyErr_Occurred()) return NULL;
-    }
-    double t = v[0], z = v[1], f0 = v[2], h = v[3], t_end = v[4], rtol = v[5], atol = v[6];
-    int fixed = v[7] != 0.0;
-    law_t L = {v[8], v[9], v[10], v[11], v[12], v[13], v[14], v[15], v[16]};
+/* one step: out = (h, z1, k7, q1, q2, q3, h_next, rejected); 0 on failure
+ * (a fixed trial leaving the barrier domain, or the step size underflowing) */
+static int do_step(const law_t *L, double t, double z, double f0, double h, double t_end,
+                   double rtol, double atol, int fixed, double out[8]) {
     double k[8], h_next = h;
     long rejected = 0;
     if (fixed) {
-        if (!trial(&L, t, z, f0, h, k)) {
-            PyErr_SetString(PyExc_ArithmeticError, "sub-step left the barrier domain");
-            return NULL;
-        }
+        if (!trial(L, t, z, f0, h, k)) return 0;
     } else {
         if (t_end - t < h) h = t_end - t;
         for (;;) {
-            if (!(h > 0.0) || rejected > 10000) {
-                PyErr_SetString(PyExc_ArithmeticError, "step size underflow");
-                return NULL;
-            }
-            if (!trial(&L, t, z, f0, h, k)) {
+            if (!(h > 0.0) || rejected > 10000) return 0;
+            if (!trial(L, t, z, f0, h, k)) {
                 rejected++;
                 h *= 0.25;
                 continue;
@@ -110,11 +97,32 @@ static PyObject *step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
             h *= fmax(0.2, 0.9 * pow(errn, -0.2));
         }
     }
-    double q[3];
+    out[0] = h; out[1] = k[7]; out[2] = k[6];
     for (int j = 1; j < 4; j++)
-        q[j - 1] = P[0][j] * k[0] + P[2][j] * k[2] + P[3][j] * k[3] + P[4][j] * k[4]
-                   + P[5][j] * k[5] + P[6][j] * k[6];
-    return Py_BuildValue("(dddddddl)", h, k[7], k[6], q[0], q[1], q[2], h_next, rejected);
+        out[2 + j] = P[0][j] * k[0] + P[2][j] * k[2] + P[3][j] * k[3] + P[4][j] * k[4]
+                     + P[5][j] * k[5] + P[6][j] * k[6];
+    out[6] = h_next; out[7] = (double)rejected;
+    return 1;
+}
+
+static PyObject *step(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    double v[17];
+    if (nargs != 17) {
+        PyErr_SetString(PyExc_TypeError, "step() takes 17 arguments");
+        return NULL;
+    }
+    for (int i = 0; i < 17; i++) {
+        v[i] = PyFloat_AsDouble(args[i]);
+        if (v[i] == -1.0 && PyErr_Occurred()) return NULL;
+    }
+    law_t L = {v[8], v[9], v[10], v[11], v[12], v[13], v[14], v[15], v[16]};
+    double o[8];
+    if (!do_step(&L, v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7] != 0.0, o)) {
+        PyErr_SetString(PyExc_ArithmeticError, v[7] != 0.0 ? "sub-step left the barrier domain"
+                                                           : "step size underflow");
+        return NULL;
+    }
+    return Py_BuildValue("(dddddddl)", o[0], o[1], o[2], o[3], o[4], o[5], o[6], (long)o[7]);
 }
 
 /* flow.first_crossing, compiled: the same arithmetic in the same order as
@@ -169,6 +177,33 @@ static double bracketed_root(const dense_t *D, double a, double b, double fa, do
     return b;
 }
 
+/* the first crossing in step v (t0, h, z0, z1, f0, f1, q0, q1, q2, q3) from t_from:
+ * 1 and *hit, or 0 */
+static int crossing(const double v[10], double t_from, double zhat, double c_eff, double *hit) {
+    double t0 = v[0], h = v[1];
+    dense_t D = {v[2], h, v[6], v[7], v[8], v[9], zhat, c_eff};
+    double lo = t_from > t0 ? (t_from - t0) / h : 0.0;
+    if (lo >= 1.0) return 0;
+    double g_hi = fabs(v[3] - zhat) - c_eff;
+    double d_hi = D.q0 + 2.0 * D.q1 + 3.0 * D.q2 + 4.0 * D.q3;
+    double d_lo = D.q0 + lo * (2.0 * D.q1 + lo * (3.0 * D.q2 + lo * 4.0 * D.q3));
+    if (g_hi < 0.0 && d_lo * d_hi > 0.0) return 0;
+    double g_lo = g_of(&D, lo);
+    if (g_lo >= 0.0) {
+        *hit = t0 + lo * h;
+        return 1;
+    }
+    double hi = 1.0;
+    if (g_hi < 0.0) {
+        if (d_lo * d_hi >= 0.0) return 0;
+        hi = sign_change(&D, lo, 1.0, d_lo, 1e-15);
+        g_hi = g_of(&D, hi);
+        if (g_hi < 0.0) return 0;
+    }
+    *hit = t0 + h * bracketed_root(&D, lo, hi, g_lo, g_hi, 1e-15 * (fabs(zhat) + c_eff), 1e-15);
+    return 1;
+}
+
 static PyObject *first_crossing(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (nargs != 4 || !PyTuple_Check(args[0]) || PyTuple_GET_SIZE(args[0]) != 10) {
         PyErr_SetString(PyExc_TypeError, "first_crossing(step, t_from, zhat, c_eff)");
@@ -182,43 +217,96 @@ static PyObject *first_crossing(PyObject *self, PyObject *const *args, Py_ssize_
     double t_from = PyFloat_AsDouble(args[1]), zhat = PyFloat_AsDouble(args[2]),
            c_eff = PyFloat_AsDouble(args[3]);
     if (PyErr_Occurred()) return NULL;
-    double t0 = v[0], h = v[1];
-    dense_t D = {v[2], h, v[6], v[7], v[8], v[9], zhat, c_eff};
-    double lo = t_from > t0 ? (t_from - t0) / h : 0.0;
-    if (lo >= 1.0) Py_RETURN_NONE;
-    double g_hi = fabs(v[3] - zhat) - c_eff;
-    double d_hi = D.q0 + 2.0 * D.q1 + 3.0 * D.q2 + 4.0 * D.q3;
-    double d_lo = D.q0 + lo * (2.0 * D.q1 + lo * (3.0 * D.q2 + lo * 4.0 * D.q3));
-    if (g_hi < 0.0 && d_lo * d_hi > 0.0) Py_RETURN_NONE;
-    double g_lo = g_of(&D, lo);
-    if (g_lo >= 0.0) return PyFloat_FromDouble(t0 + lo * h);
-    double hi = 1.0;
-    if (g_hi < 0.0) {
-        if (d_lo * d_hi >= 0.0) Py_RETURN_NONE;
-        hi = sign_change(&D, lo, 1.0, d_lo, 1e-15);
-        g_hi = g_of(&D, hi);
-        if (g_hi < 0.0) Py_RETURN_NONE;
+    double hit;
+    if (!crossing(v, t_from, zhat, c_eff, &hit)) Py_RETURN_NONE;
+    return PyFloat_FromDouble(hit);
+}
+
+/* FollowerFlow.advance, compiled: search_step (one FollowerFlow.step towards t_end,
+ * then first_crossing) repeated while t < t_stop and t < t_end, until a crossing.
+ *
+ * advance(t, z, f0, h_next, t_end, t_stop, rtol, atol,
+ *         a, rho_inf, decay, theta, gain, hh, r, s_seg, t_seg,
+ *         t_from, zhat, c_eff, step_type, steps)
+ *   -> (hit or None, t, z, f, h_next, n_steps, n_rejected, failed)
+ * Every step is appended to the list ``steps`` as a step_type (flow.Step);
+ * failed: the step from the returned t could not be taken (FollowerFlow raises
+ * StepError). */
+static PyObject *advance(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    double v[20];
+    if (nargs != 22 || !PyType_Check(args[20]) || !PyList_Check(args[21])) {
+        PyErr_SetString(PyExc_TypeError, "advance() takes 20 floats, the Step type and a list");
+        return NULL;
     }
-    return PyFloat_FromDouble(
-        t0 + h * bracketed_root(&D, lo, hi, g_lo, g_hi, 1e-15 * (fabs(zhat) + c_eff), 1e-15));
+    for (int i = 0; i < 20; i++) {
+        v[i] = PyFloat_AsDouble(args[i]);
+        if (v[i] == -1.0 && PyErr_Occurred()) return NULL;
+    }
+    PyTypeObject *type = (PyTypeObject *)args[20];
+    PyObject *steps = args[21];
+    double t = v[0], z = v[1], f0 = v[2], h_next = v[3], t_end = v[4], t_stop = v[5];
+    double rtol = v[6], atol = v[7], t_from = v[17], zhat = v[18], c_eff = v[19];
+    law_t L = {v[8], v[9], v[10], v[11], v[12], v[13], v[14], v[15], v[16]};
+    long n_steps = 0, n_rejected = 0;
+    int failed = 0, found = 0;
+    double hit = 0.0, o[8], snap = 1e-12 * fmax(1.0, fabs(t_end));
+    while (t < t_stop && t < t_end) {
+        if (!do_step(&L, t, z, f0, h_next, t_end, rtol, atol, 0, o)) {
+            failed = 1;
+            break;
+        }
+        h_next = o[6];
+        n_rejected += (long)o[7];
+        double t1 = t + o[0];
+        if (t_end - t1 <= snap) t1 = t_end;
+        double sv[10] = {t, t1 - t, z, o[1], f0, o[2], f0, o[3], o[4], o[5]};
+        PyObject *st = type->tp_alloc(type, 10);
+        if (st == NULL) return NULL;
+        for (int i = 0; i < 10; i++) {
+            PyObject *x = PyFloat_FromDouble(sv[i]);
+            if (x == NULL) {
+                Py_DECREF(st);
+                return NULL;
+            }
+            PyTuple_SET_ITEM(st, i, x);
+        }
+        int bad = PyList_Append(steps, st);
+        Py_DECREF(st);
+        if (bad) return NULL;
+        t = t1; z = o[1]; f0 = o[2];
+        n_steps++;
+        if (crossing(sv, t_from, zhat, c_eff, &hit)) {
+            found = 1;
+            break;
+        }
+    }
+    PyObject *h = found ? PyFloat_FromDouble(hit) : Py_NewRef(Py_None);
+    if (h == NULL) return NULL;
+    return Py_BuildValue("(Nddddlli)", h, t, z, f0, h_next, n_steps, n_rejected, failed);
 }
 
 /* trace.grid_filler's fill, compiled: the same arithmetic as trace.dense_states.
  *
- * fill(z, t, row, g, step, end) -> g'
- * z: C-contiguous (N, T) float64 array, t: the (T,) grid; writes z[row, j] for
- * j = g, g + 1, ... while t[j] < end from step's dense output (th clipped to
- * [0, 1]) and returns the first j not written. */
+ * fill(z, t, row, g, steps, k, end) -> g'
+ * z: C-contiguous (N, T) float64 array, t: the (T,) grid; for each of the first
+ * k steps of the list ``steps`` (flow.Step tuples) in turn, writes z[row, j] for
+ * j = g, g + 1, ... while t[j] is before the next step's t0 (``end`` after the
+ * k-th) from that step's dense output (th clipped to [0, 1]); returns the first
+ * j not written. */
 static PyObject *fill(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 6 || !PyTuple_Check(args[4]) || PyTuple_GET_SIZE(args[4]) != 10) {
-        PyErr_SetString(PyExc_TypeError, "fill(z, t, row, g, step, end)");
+    if (nargs != 7 || !PyList_Check(args[4])) {
+        PyErr_SetString(PyExc_TypeError, "fill(z, t, row, g, steps, k, end)");
         return NULL;
     }
     Py_ssize_t row = PyLong_AsSsize_t(args[2]), g = PyLong_AsSsize_t(args[3]);
-    double end = PyFloat_AsDouble(args[5]);
-    double v[10];
-    for (int i = 0; i < 10; i++) v[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(args[4], i));
+    Py_ssize_t k = PyLong_AsSsize_t(args[5]);
+    double end = PyFloat_AsDouble(args[6]);
     if (PyErr_Occurred()) return NULL;
+    PyObject *steps = args[4];
+    if (k < 0 || k > PyList_GET_SIZE(steps)) {
+        PyErr_SetString(PyExc_IndexError, "fill: k outside the list of steps");
+        return NULL;
+    }
     Py_buffer zb, tb;
     if (PyObject_GetBuffer(args[0], &zb, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) return NULL;
     if (PyObject_GetBuffer(args[1], &tb, PyBUF_C_CONTIGUOUS) < 0) {
@@ -234,17 +322,44 @@ static PyObject *fill(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     }
     const double *t = (const double *)tb.buf;
     double *out = (double *)zb.buf + row * size;
-    double t0 = v[0], h = v[1], z0 = v[2], q0 = v[6], q1 = v[7], q2 = v[8], q3 = v[9];
-    double hh = h > 0.0 ? h : 1.0;
-    while (g < size && t[g] < end) {
-        double th = (t[g] - t0) / hh;
-        if (th < 0.0) th = 0.0;
-        if (th > 1.0) th = 1.0;
-        out[g] = z0 + h * th * (q0 + th * (q1 + th * (q2 + th * q3)));
-        g++;
+    double v[10], next_t0 = 0.0;
+    int ok = 1;
+    for (Py_ssize_t n = 0; n < k && ok; n++) {
+        PyObject *st = PyList_GET_ITEM(steps, n);
+        if (!PyTuple_Check(st) || PyTuple_GET_SIZE(st) != 10) {
+            PyErr_SetString(PyExc_TypeError, "fill: a step is not a 10-tuple");
+            ok = 0;
+            break;
+        }
+        for (int i = 0; i < 10; i++) v[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(st, i));
+        double stop = end;
+        if (n + 1 < k) {
+            PyObject *nx = PyList_GET_ITEM(steps, n + 1);
+            if (!PyTuple_Check(nx) || PyTuple_GET_SIZE(nx) != 10) {
+                PyErr_SetString(PyExc_TypeError, "fill: a step is not a 10-tuple");
+                ok = 0;
+                break;
+            }
+            next_t0 = PyFloat_AsDouble(PyTuple_GET_ITEM(nx, 0));
+            stop = next_t0;
+        }
+        if (PyErr_Occurred()) {
+            ok = 0;
+            break;
+        }
+        double t0 = v[0], h = v[1], z0 = v[2], q0 = v[6], q1 = v[7], q2 = v[8], q3 = v[9];
+        double hh = h > 0.0 ? h : 1.0;
+        while (g < size && t[g] < stop) {
+            double th = (t[g] - t0) / hh;
+            if (th < 0.0) th = 0.0;
+            if (th > 1.0) th = 1.0;
+            out[g] = z0 + h * th * (q0 + th * (q1 + th * (q2 + th * q3)));
+            g++;
+        }
     }
     PyBuffer_Release(&zb);
     PyBuffer_Release(&tb);
+    if (!ok) return NULL;
     return PyLong_FromSsize_t(g);
 }
 
@@ -252,6 +367,8 @@ static PyMethodDef methods[] = {
     {"step", (PyCFunction)(void (*)(void))step, METH_FASTCALL, "One Dormand-Prince 5(4) step."},
     {"first_crossing", (PyCFunction)(void (*)(void))first_crossing, METH_FASTCALL,
      "The first trigger crossing in a step's dense output, or None."},
+    {"advance", (PyCFunction)(void (*)(void))advance, METH_FASTCALL,
+     "Steps with the trigger search until a crossing or t_stop."},
     {"fill", (PyCFunction)(void (*)(void))fill, METH_FASTCALL,
      "A step's dense output on the metric grid."},
     {NULL, NULL, 0, NULL},

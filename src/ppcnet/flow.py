@@ -61,6 +61,7 @@ except ImportError:  # pragma: no cover - exercised where no compiler is availab
     _flowc = None
 _c_step = getattr(_flowc, "step", None)
 _c_first_crossing = getattr(_flowc, "first_crossing", None)
+_c_advance = getattr(_flowc, "advance", None)
 
 DEFAULT_RTOL = 1e-9
 DEFAULT_ATOL = 1e-11
@@ -131,12 +132,13 @@ class FollowerFlow:
     """
 
     __slots__ = ("law", "rtol", "atol", "t", "z", "f", "r", "s_seg", "t_seg",
-                 "h_next", "n_steps", "n_rejected", "_a", "_c", "_k")
+                 "h_next", "n_steps", "n_rejected", "_a", "_c", "_adv", "_k")
 
     def __init__(self, law: FollowerLaw, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
                  compiled: bool = True):
         self.law = law
         self._c = _c_step if compiled else None
+        self._adv = _c_advance if compiled and _c_first_crossing is not None else None
         self.rtol = rtol
         self.atol = atol
         self._a = law.rho0 - law.rho_inf
@@ -232,6 +234,31 @@ class FollowerFlow:
         self.t, self.z, self.f = t1, z1, k7
         self.n_steps += 1
         return Step(t, t1 - t, z, z1, f0, k7, f0, q1, q2, q3)
+
+    def advance(self, steps: list[Step], t_stop: float, t_end: float, t_from: float,
+                zhat: float, c_eff: float) -> float | None:
+        """Steps towards ``t_end`` (appended to ``steps``), each searched for the
+        first instant from ``t_from`` on where |z - zhat| reaches ``c_eff``
+        (first_crossing), while t < t_stop and t < t_end: the crossing, or
+        None. Exactly step() and first_crossing() in a loop (node.search_step
+        repeated); one call of the compiled kernel where it is built."""
+        if self._adv is None:
+            while self.t < t_stop and self.t < t_end:
+                step = self.step(t_end)
+                steps.append(step)
+                hit = first_crossing(step, t_from, zhat, c_eff)
+                if hit is not None:
+                    return hit
+            return None
+        t = self.t
+        hit, self.t, self.z, self.f, self.h_next, n, rejected, failed = self._adv(
+            t, self.z, self.f, self.h_next, t_end, t_stop, self.rtol, self.atol, *self._k,
+            t_from, zhat, c_eff, Step, steps)
+        self.n_steps += n
+        self.n_rejected += rejected
+        if failed:
+            raise StepError(self.t, t_end)
+        return hit
 
     def _py_step(self, t_end: float) -> Step:
         t, z, f0 = self.t, self.z, self.f

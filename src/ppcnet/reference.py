@@ -24,7 +24,8 @@ The event scheduler is this module's own (the fast path, written for whole
 networks at once): it does not use the node cores of node.py, whose drivers
 schedule one node at a time. The protocol steps it takes are node.py's, the
 same functions FollowerCore calls: the held input r_i (held_input), one
-adaptive step with its trigger search (search_step), the sample at a trigger
+adaptive step with its trigger search (search_step, repeated in one call:
+FollowerFlow.advance, the compiled kernel's loop), the sample at a trigger
 (trigger_sample), the sequence steps m (sequence_steps) and the aggregate
 update with eq:s_reset and the restart of the flow (apply_samples); with the
 single-follower integrator (flow.py) they are the whole protocol, so the
@@ -46,7 +47,7 @@ import numpy as np
 from .flow import DEFAULT_ATOL, DEFAULT_RTOL, FollowerFlow, Step, effective_threshold, first_crossing
 from .graph import LEADER
 from .leader import next_crossing
-from .node import apply_samples, held_input, law_of, search_step, sequence_steps, trigger_sample
+from .node import apply_samples, held_input, law_of, sequence_steps, trigger_sample
 from .scenario import Scenario
 from .trace import DEFAULT_GRID, Broadcast, Delivery, GridStates, Trace, grid_filler, uniform_grid
 from .transport.latency import LatencyModel, release
@@ -80,6 +81,13 @@ class _Follower:
         self.held_seq = {q: 0 for q in held}          # ... and its sequence number
         self.kept = kept                              # every final step (keep_steps), or None
 
+
+#: How far (a fraction of the horizon) a follower is advanced at a time while
+#: the earliest event is not known: the followers behind it take turns, the
+#: least advanced first, so that one with no trigger for long is not
+#: integrated far past a reception that restarts it (steps are the same for
+#: any value: only the work wasted past receptions depends on it).
+REACH = 1e-4
 
 #: A follower's unsampled steps are checked for finality when it holds this many.
 _BUFFER = 64
@@ -130,11 +138,7 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
     def final(f: _Follower, k: int, end: float) -> None:
         """f.buf[:k] are final, the last of them followed by a step from ``end``."""
         buf = f.buf
-        g, row = f.g, f.row
-        for j in range(k):
-            step = buf[j]
-            g = fill(row, g, step, buf[j + 1].t0 if j + 1 < k else end)
-        f.g = g
+        f.g = fill(f.row, f.g, buf, k, end)
         f.last = buf[k - 1]
         if f.kept is not None:
             f.kept.extend(buf[:k])
@@ -159,6 +163,7 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
     triggers: list = []
     t_done = 0.0                                  # every event up to here is processed
     heappush, heappop = heapq.heappush, heapq.heappop
+    reach = horizon * REACH
 
     while True:
         # advance every follower whose next trigger is unknown and which is
@@ -178,16 +183,13 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
                 t_ev = t_tr
             break
         while behind and behind[0][0] < t_ev:
-            _, k, v = heappop(behind)
+            key, k, v = heappop(behind)
             f = order[k]
             if f.version != v:
                 continue
             flow, steps, zhat, c_eff, t_from = f.flow, f.buf, f.zhat, f.c_eff, f.search_from
-            hit = None
-            while flow.t < t_ev and flow.t < horizon:
-                hit = search_step(flow, steps, t_from, zhat, c_eff, horizon)
-                if hit is not None:
-                    break
+            t_stop = key + reach if key + reach < t_ev else t_ev
+            hit = flow.advance(steps, t_stop, horizon, t_from, zhat, c_eff)
             if hit is not None:
                 f.trigger = hit
                 heappush(triggers, (hit, k, v))
@@ -292,7 +294,7 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
         if f.buf:
             final(f, len(f.buf), math.inf)
         elif f.last is not None:
-            f.g = fill(f.row, f.g, f.last, math.inf)
+            f.g = fill(f.row, f.g, [f.last], 1, math.inf)
     trace.grid = GridStates(grid, gt, gz)
     if keep_steps:
         trace.steps = {f.id: f.kept for f in order}

@@ -13,6 +13,7 @@ are audited by the same code.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 from itertools import chain
 from typing import NamedTuple
 
@@ -149,33 +150,37 @@ def dense_states(steps: list[Step], t: np.ndarray) -> np.ndarray:
 
 
 def grid_filler(t: np.ndarray, z: np.ndarray):
-    """fill(row, g, step, end) -> g': writes z[row, j] for j = g, g + 1, ...
-    while t[j] < end from ``step``'s dense output, exactly as dense_states
-    evaluates it (th clipped to [0, 1]), and returns the first j not
-    written. ``t`` is the grid and ``z`` a C-contiguous (N, t.size) float64
+    """fill(row, g, steps, k, end) -> g': for each of steps[:k] in turn, writes
+    z[row, j] for j = g, g + 1, ... while t[j] is before the next step's t0
+    (``end`` after steps[k - 1]) from that step's dense output, exactly as
+    dense_states evaluates it (th clipped to [0, 1]), and returns the first j
+    not written. ``t`` is the grid, ``z`` a C-contiguous (N, t.size) float64
     array; compiled where the kernel is built (_flowc.fill), else Python."""
     if _flowc is not None and hasattr(_flowc, "fill"):
         c_fill = _flowc.fill
-        return lambda row, g, step, end: c_fill(z, t, row, g, step, end)
-    grid = t.tolist()
-    size = len(grid)
+        return lambda row, g, steps, k, end: c_fill(z, t, row, g, steps, k, end)
+    return partial(py_fill, z, t.tolist())
 
-    def fill(row: int, g: int, step: Step, end: float) -> int:
-        t0, h, z0 = step[0], step[1], step[2]
-        q0, q1, q2, q3 = step[6], step[7], step[8], step[9]
+
+def py_fill(z: np.ndarray, grid: list[float], row: int, g: int, steps: list[Step], k: int,
+            end: float) -> int:
+    """grid_filler's fill in Python (the compiled one computes the same)."""
+    size = len(grid)
+    out = z[row]
+    start = g
+    vals = []
+    for n in range(k):
+        t0, h, z0, _, _, _, q0, q1, q2, q3 = steps[n]
+        stop = steps[n + 1][0] if n + 1 < k else end
         hh = h if h > 0 else 1.0
-        out = z[row]
-        start = g
-        vals = []
-        while g < size and grid[g] < end:
+        while g < size and grid[g] < stop:
             th = (grid[g] - t0) / hh
             th = 0.0 if th < 0.0 else 1.0 if th > 1.0 else th
             vals.append(z0 + h * th * (q0 + th * (q1 + th * (q2 + th * q3))))
             g += 1
-        if vals:
-            out[start:g] = vals
-        return g
-    return fill
+    if vals:
+        out[start:g] = vals
+    return g
 
 
 def sample_reference(trace: Trace, dt: float = DEFAULT_GRID) -> Samples:
