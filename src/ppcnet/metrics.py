@@ -73,60 +73,116 @@ def event_stats(sc: Scenario, broadcasts: list[Broadcast], updates: list[Update]
     }
 
 
-def summarize(sc: Scenario, cert: Certificate, smp: Samples, broadcasts: list[Broadcast],
+#: The audit takes the grid this many values (followers x instants) at a time.
+CHUNK = 1 << 18
+
+
+def summarize(sc: Scenario, cert: Certificate, smp, broadcasts: list[Broadcast],
               updates: list[Update], mode: str, wall_time: float, network=None) -> dict:
     """The summary (the keys of ``ppcnet simulate --json``). With ``network``
     (network_certificate.NetworkConstants) the same audit is made a second
     time against the network-aware bounds (docs/network.md): eq:sampled_local
     as it is, eq:actual_local and eq:leader_result with Delta_i^net, eq:s_result
-    with sbar_i^net: ``violations_network``."""
-    sig = signals(sc, smp)
-    sbar = np.array([cert.sbar[i] for i in sc.graph.ids])[:, None]
-    bound = cert.leader_bound(sig["rho"])
+    with sbar_i^net: ``violations_network``.
+
+    ``smp`` is a Samples or anything with the grid ``t`` and ``columns(a,
+    b)`` giving the Samples of columns a:b (trace.ReferenceSamples): the
+    grid is audited CHUNK values at a time, every figure combined exactly
+    (maxima, counts), so memory does not grow with the grid."""
+    ids = sc.graph.ids
+    n = len(ids)
+    size = smp.t.size
+    width = max(1, CHUNK // max(n, 1))
+    sbar = np.array([cert.sbar[i] for i in ids])[:, None]
     # the sampled error jumps at receptions: audit both sides of every jump
-    sampled = np.concatenate([sig["sampled_norm"].ravel(), jump_samples(sc, updates)])
-    continuous = sig["continuous_norm"]
-    sampled_bad = ~(sampled < 1.0)          # NaN counts as a violation
-    continuous_bad = ~(continuous < 1.0)
-    s_bad = smp.s > sbar
-    # s_i peaks right after its jumps: audit those instants too
-    s_after: dict[int, list[float]] = {i: [] for i in sc.graph.ids}
+    jumps = jump_samples(sc, updates)
+    s_after: dict[int, list[float]] = {i: [] for i in ids}
     for u in updates:
         s_after[u.node].append(u.s_after)
+    if network is not None:
+        by_id = {f.id: f for f in network.followers}
+        delta_net = np.array([by_id[i].delta_net for i in ids])[:, None]
+        sbar_net = {i: by_id[i].sbar_net for i in ids}
+        sbar_net_col = np.array([sbar_net[i] for i in ids])[:, None]
+    acc = _Maxima()
+    counts = Counter()
+    max_s = np.full(n, -np.inf)
+    leader_final = math.nan
+    for a in range(0, size, width):
+        part = smp.columns(a, min(size, a + width))
+        sig = signals(sc, part)
+        sampled = sig["sampled_norm"]
+        continuous = sig["continuous_norm"]
+        acc.add("sampled", sampled)
+        acc.add("continuous", continuous)
+        counts["sampled"] += int((~(sampled < 1.0)).sum())     # NaN counts as a violation
+        counts["continuous"] += int((~(continuous < 1.0)).sum())
+        counts["s_bound"] += int((part.s > sbar).sum())
+        counts["leader_bound"] += int((sig["leader_error"] > cert.leader_bound(sig["rho"])).sum())
+        max_s = np.maximum(max_s, part.s.max(axis=1))
+        acc.add("leader_error", sig["leader_error"])
+        leader_final = sig["leader_error"][-1]
+        if network is not None:
+            continuous_net = np.abs(sig["e"]) / (sig["rho"] + part.s + delta_net)
+            acc.add("continuous_net", continuous_net)
+            counts["continuous_net"] += int((~(continuous_net < 1.0)).sum())
+            counts["s_net"] += int(np.sum(part.s > sbar_net_col))
+            net_bound = network.leader_bound(sig["rho"], cert.sigma_min)
+            counts["leader_net"] += int((sig["leader_error"] > net_bound).sum())
+    acc.add("sampled", jumps)
+    counts["sampled"] += int((~(jumps < 1.0)).sum())
+    # s_i peaks right after its jumps: audit those instants too
     s_jump_bad = sum(int(np.sum(np.array(v) > cert.sbar[i])) for i, v in s_after.items())
-    leader_bad = sig["leader_error"] > bound
     out = {
         "scenario": sc.name,
         "mode": mode,
         "horizon": sc.horizon,
         "wall_time": wall_time,
         **event_stats(sc, broadcasts, updates),
-        "max_normalized": {"sampled": _max(sampled), "continuous": _max(continuous)},
-        "max_s": {str(i): float(max(smp.s[k].max(), max(s_after[i], default=0.0)))
-                  for k, i in enumerate(sc.graph.ids)},
-        "violations": {"sampled": int(sampled_bad.sum()), "continuous": int(continuous_bad.sum()),
-                       "s_bound": int(s_bad.sum()) + s_jump_bad,
-                       "leader_bound": int(leader_bad.sum())},
-        "leader_error": {"max": float(sig["leader_error"].max()),
-                         "final": float(sig["leader_error"][-1])},
+        "max_normalized": {"sampled": acc.max("sampled"), "continuous": acc.max("continuous")},
+        "max_s": {str(i): float(max(max_s[k], max(s_after[i], default=0.0)))
+                  for k, i in enumerate(ids)},
+        "violations": {"sampled": counts["sampled"], "continuous": counts["continuous"],
+                       "s_bound": counts["s_bound"] + s_jump_bad,
+                       "leader_bound": counts["leader_bound"]},
+        "leader_error": {"max": acc.plain_max("leader_error"), "final": float(leader_final)},
     }
     keys = ["scenario", "mode", "horizon", "wall_time", "transmissions", "min_inter_event",
             "max_normalized", "max_s", "adverse_receptions", "violations", "leader_error"]
     if network is not None:
-        by_id = {f.id: f for f in network.followers}
-        delta_net = np.array([by_id[i].delta_net for i in sc.graph.ids])[:, None]
-        sbar_net = {i: by_id[i].sbar_net for i in sc.graph.ids}
-        continuous_net = np.abs(sig["e"]) / (sig["rho"] + smp.s + delta_net)
-        s_net_bad = int(np.sum(smp.s > np.array([sbar_net[i] for i in sc.graph.ids])[:, None]))
+        s_net_bad = counts["s_net"]
         s_net_bad += sum(int(np.sum(np.array(v) > sbar_net[i])) for i, v in s_after.items())
-        net_bound = network.leader_bound(sig["rho"], cert.sigma_min)
-        out["max_normalized_network"] = {"sampled": _max(sampled),
-                                         "continuous": _max(continuous_net)}
+        out["max_normalized_network"] = {"sampled": acc.max("sampled"),
+                                         "continuous": acc.max("continuous_net")}
         out["violations_network"] = {
-            "sampled": int(sampled_bad.sum()), "continuous": int((~(continuous_net < 1.0)).sum()),
-            "s_bound": s_net_bad, "leader_bound": int((sig["leader_error"] > net_bound).sum())}
+            "sampled": counts["sampled"], "continuous": counts["continuous_net"],
+            "s_bound": s_net_bad, "leader_bound": counts["leader_net"]}
         keys[10:10] = ["max_normalized_network", "violations_network"]
     return {k: out[k] for k in keys}
+
+
+class _Maxima:
+    """Running maxima of arrays given in parts: max() is _max of them all
+    joined (NaN if any part holds one), plain_max() float(max) of them all."""
+
+    def __init__(self):
+        self._max: dict[str, float] = {}
+        self._nan: set[str] = set()
+
+    def add(self, key: str, a: np.ndarray) -> None:
+        if a.size == 0:
+            return
+        if np.isnan(a).any():
+            self._nan.add(key)
+        m = a.max()
+        old = self._max.get(key)
+        self._max[key] = m if old is None or m > old or (m != m) else old
+
+    def max(self, key: str) -> float:
+        return math.nan if key in self._nan else float(self._max[key])
+
+    def plain_max(self, key: str) -> float:
+        return float(self._max[key])
 
 
 def jump_samples(sc: Scenario, updates: list[Update]) -> np.ndarray:

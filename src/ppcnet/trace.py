@@ -131,6 +131,59 @@ class Samples:
     ehat: np.ndarray | None = None
 
 
+    def columns(self, a: int, b: int) -> Samples:
+        """The grid columns a:b (views)."""
+        return Samples(self.t[a:b], self.z0[a:b], self.zhat0[a:b], self.z[:, a:b],
+                       self.zhat[:, a:b], self.s[:, a:b],
+                       None if self.ehat is None else self.ehat[:, a:b])
+
+
+class ReferenceSamples:
+    """A reference trace's Samples computed a block of grid columns at a time
+    (``columns(a, b)``), so that the audit of a large run holds one N x T
+    array (the states, trace.grid) instead of one per signal: zhat, s and,
+    over a network, ehat are made per block from the event records, each
+    value exactly as sample_reference makes it. ``t`` is the whole grid."""
+
+    def __init__(self, trace: Trace, dt: float = DEFAULT_GRID):
+        sc = trace.scenario
+        if trace.grid is None or trace.grid.dt != dt:
+            raise ValueError(f"the trace was not simulated on a {dt:g} s grid")
+        self.t, self._z = trace.grid.t, trace.grid.z
+        self.z0 = sc.leader.values(self.t)
+        bt: dict[int, list[float]] = {}
+        bv: dict[int, list[float]] = {}
+        for b in trace.broadcasts:
+            bt.setdefault(b.node, []).append(b.t)
+            bv.setdefault(b.node, []).append(b.value)
+        self._held = {q: (np.array(bt[q]), np.array(bv[q])) for q in bt}
+        self.zhat0 = _held(*self._held[LEADER], self.t)
+        by_follower: dict[int, list[Update]] = {fid: [] for fid in sc.graph.ids}
+        for u in trace.updates:
+            by_follower[u.node].append(u)
+        self._s = [(np.array([0.0] + [u.t for u in by_follower[fid]]),
+                    np.array([0.0] + [u.s_after for u in by_follower[fid]]),
+                    sc.follower[fid].theta) for fid in sc.graph.ids]
+        self._ids = sc.graph.ids
+        self._r = None if trace.network is None else _held_inputs(trace, by_follower)
+
+    def columns(self, a: int, b: int) -> Samples:
+        t = self.t[a:b]
+        n = len(self._ids)
+        z = self._z[:, a:b]
+        zhat = np.vstack([_held(*self._held[fid], t) for fid in self._ids])
+        s = np.empty((n, t.size))
+        for k, (tu, su, theta) in enumerate(self._s):
+            kk = np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)
+            s[k] = s_decay(su[kk], t - tu[kk], theta)
+        ehat = None
+        if self._r is not None:
+            ehat = np.empty((n, t.size))
+            for k, (h, tu, ru) in enumerate(self._r):
+                ehat[k] = h * z[k] - ru[np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)]
+        return Samples(t, self.z0[a:b], self.zhat0[a:b], z, zhat, s, ehat)
+
+
 def _held(times: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
     """Piecewise-constant, right-continuous signal sampled at t."""
     return values[np.clip(np.searchsorted(times, t, "right") - 1, 0, None)]
@@ -222,19 +275,16 @@ def sample_reference(trace: Trace, dt: float = DEFAULT_GRID) -> Samples:
     return Samples(t, sc.leader.values(t), held[LEADER], z, zhat, s, ehat)
 
 
-def _held_ehat(trace: Trace, t: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """ehat_i on the grid from the samples follower i held (a reference with
-    a network, where they lag the senders' own last broadcasts): r_i =
-    sum_q a_iq zhat_q^(i) replayed through its Update records (senders and
-    seqs), summed in the order of its in-weights, as the simulator did."""
+def _held_inputs(trace: Trace, by_follower: dict[int, list[Update]]):
+    """Per follower (h_i, update instants, r_i from each on): r_i = sum_q
+    a_iq zhat_q^(i) on the samples follower i held, replayed through its
+    Update records (senders and seqs), summed in the order of its
+    in-weights, as the simulator did."""
     sc = trace.scenario
     value = {(b.node, b.seq): b.value for b in trace.broadcasts}
     z_init = sc.initial_state()
-    ehat = np.empty_like(z)
-    by_follower: dict[int, list[Update]] = {fid: [] for fid in sc.graph.ids}
-    for u in trace.updates:
-        by_follower[u.node].append(u)
-    for k, fid in enumerate(sc.graph.ids):
+    out = []
+    for fid in sc.graph.ids:
         weights = sc.graph.in_weights(fid)
         held = {q: z_init[q] for q in weights}
         tu, ru = [0.0], [sum(w * held[q] for q, w in weights.items())]
@@ -243,8 +293,20 @@ def _held_ehat(trace: Trace, t: np.ndarray, z: np.ndarray) -> np.ndarray:
                 held[q] = value[q, seq]
             tu.append(u.t)
             ru.append(sum(w * held[q] for q, w in weights.items()))
-        r = np.array(ru)[np.clip(np.searchsorted(np.array(tu), t, "right") - 1, 0, None)]
-        ehat[k] = sum(weights.values()) * z[k] - r
+        out.append((sum(weights.values()), np.array(tu), np.array(ru)))
+    return out
+
+
+def _held_ehat(trace: Trace, t: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """ehat_i on the grid from the samples follower i held (a reference with
+    a network, where they lag the senders' own last broadcasts): h_i z_i -
+    r_i with r_i from _held_inputs."""
+    by_follower: dict[int, list[Update]] = {fid: [] for fid in trace.scenario.graph.ids}
+    for u in trace.updates:
+        by_follower[u.node].append(u)
+    ehat = np.empty_like(z)
+    for k, (h, tu, ru) in enumerate(_held_inputs(trace, by_follower)):
+        ehat[k] = h * z[k] - ru[np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)]
     return ehat
 
 

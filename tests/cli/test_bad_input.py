@@ -176,7 +176,11 @@ def test_a_grid_too_fine_for_memory_is_refused(capsys):
     paper = str(CONFIGS / "paper.yaml")
     code, _, err = run_cli(capsys, "simulate", paper, "--grid", "1e-9")
     assert (code, err) == (2, "ppcnet: --grid gives 2.1e+11 grid rows over 30 s for 7 nodes, "
-                              "at most 1e+07 (got 1e-09)\n")
+                              "at most 5e+07 (got 1e-09)\n")
+    # simulate keeps the whole grid of every signal only for --trace and --rrd
+    code, _, err = run_cli(capsys, "simulate", paper, "--grid", "1e-6", "--trace", "t.npz")
+    assert (code, err) == (2, "ppcnet: --grid gives 2.1e+08 grid rows over 30 s for 7 nodes, "
+                              "at most 1e+07 (got 1e-06)\n")
     code, _, err = run_cli(capsys, "run", paper, "--clock", "virtual", "--telemetry-rate", "1e9")
     assert code == 2 and err.startswith("ppcnet: --telemetry-rate gives 2.1e+11 grid rows")
 

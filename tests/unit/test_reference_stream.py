@@ -136,3 +136,39 @@ def test_the_python_fallback_gives_the_same_run(monkeypatch):
     py = simulate(sc)
     assert py.broadcasts == compiled.broadcasts and py.updates == compiled.updates
     assert py.grid.z.tobytes() == compiled.grid.z.tobytes()
+
+
+@pytest.mark.parametrize("latency", [None, LatencyModel(LinkModel(0.01, 0.005, 0.05), seed=2)])
+def test_the_audit_a_block_at_a_time_is_the_audit_of_the_whole_grid(latency, monkeypatch):
+    """summarize over blocks of 77 values (maxima and counts combined) and
+    over ReferenceSamples (zhat, s, ehat made per block) gives the summary
+    of the whole grid at once, to the last bit; a wrong block (one column
+    of s raised) shows."""
+    from ppcnet import metrics
+    from ppcnet.certificate import certify
+    from ppcnet.network_measure import evaluate
+    from ppcnet.trace import ReferenceSamples
+    sc = load(CONFIGS / "paper.yaml", ["horizon=4"])
+    tr = simulate(sc, latency=latency)
+    cert = certify(sc)
+    net = None
+    if latency is not None:
+        applied = [(d.sender, d.receiver, d.seq, d.t_sent, d.release) for d in tr.deliveries
+                   if d.release is not None and d.release <= sc.horizon]
+        net, _ = evaluate(sc, cert, applied, None)
+    whole = sample_reference(tr)
+    lazy = ReferenceSamples(tr)
+    for k in ("t", "z0", "zhat0", "z", "zhat", "s", "ehat"):
+        x, y = getattr(whole.columns(10, 3001), k), getattr(lazy.columns(10, 3001), k)
+        assert (x is None) == (latency is None and k == "ehat") == (y is None)
+        assert x is None or x.tobytes() == y.tobytes(), k
+    args = (tr.broadcasts, tr.updates, "reference", 0.0)
+    once = metrics.summarize(sc, cert, whole, *args, network=net)
+    assert whole.t.size * sc.graph.n < metrics.CHUNK            # one block: as before
+    monkeypatch.setattr(metrics, "CHUNK", 77)
+    assert metrics.summarize(sc, cert, whole, *args, network=net) == once
+    assert metrics.summarize(sc, cert, lazy, *args, network=net) == once
+    whole.s[2, 1234] = 1e9                                      # above every sbar_i
+    changed = metrics.summarize(sc, cert, whole, *args, network=net)
+    assert changed["violations"]["s_bound"] == once["violations"]["s_bound"] + 1
+    assert changed["max_s"][str(sc.graph.ids[2])] == 1e9

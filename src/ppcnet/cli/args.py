@@ -408,13 +408,19 @@ def no_stdout_json(args) -> None:
 MAX_GRID_ROWS = 10_000_000      # rows of a grid, all nodes together (telemetry: 8 float64 each, 0.64 GB)
 
 
-def grid_limit(name: str, value: float, period: float, sc) -> None:
+#: simulate without --trace or --rrd keeps one float64 per follower and grid
+#: instant (the states; the audit takes the rest a block at a time): 0.4 GB
+MAX_STATE_ROWS = 50_000_000
+
+
+def grid_limit(name: str, value: float, period: float, sc, limit: int = MAX_GRID_ROWS) -> None:
     """A grid of step ``period`` (set by option ``name`` = ``value``) over
-    the horizon must fit in memory."""
+    the horizon must fit in memory: at most ``limit`` rows (grid instants
+    times nodes)."""
     rows = (sc.horizon / period + 1) * (len(sc.graph.ids) + 1)
-    if rows > MAX_GRID_ROWS:
+    if rows > limit:
         raise UsageError(f"ppcnet: {name} gives {rows:.3g} grid rows over {sc.horizon:g} s for "
-                         f"{len(sc.graph.ids) + 1} nodes, at most {MAX_GRID_ROWS:.0e} (got {value:g})")
+                         f"{len(sc.graph.ids) + 1} nodes, at most {limit:.0e} (got {value:g})")
 
 
 def telemetry_grid(rate: float, sc) -> None:

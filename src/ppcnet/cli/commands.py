@@ -10,8 +10,8 @@ import time
 from contextlib import contextmanager
 from pathlib import Path
 
-from .args import (UsageError, grid_limit, injected, no_stdout_json, outputs, telemetry_grid,
-                   zenoh)
+from .args import (MAX_GRID_ROWS, MAX_STATE_ROWS, UsageError, grid_limit, injected,
+                   no_stdout_json, outputs, telemetry_grid, zenoh)
 
 
 @contextmanager
@@ -254,10 +254,11 @@ def cmd_simulate(args) -> int:
     from ..report import format_injected, format_summary, json_text, wrote
     from ..runtime.outputs import Outputs, RunError
     from ..scenario import load
-    from ..trace import sample_reference, save_npz
+    from ..trace import ReferenceSamples, sample_reference, save_npz
 
     sc = load(args.scenario, args.overrides)
-    grid_limit("--grid", args.grid, args.grid, sc)
+    full = bool(args.trace or args.rrd)          # every signal on the grid, for these only
+    grid_limit("--grid", args.grid, args.grid, sc, MAX_GRID_ROWS if full else MAX_STATE_ROWS)
     inj = injected(args, sc)
     latency = inj.latency_model()
     network = not latency.is_zero            # a zero link model: the ideal run, unchanged
@@ -273,7 +274,8 @@ def cmd_simulate(args) -> int:
     except StepError as exc:
         raise UsageError(f"{sc.source}: {exc}") from None
     cert = certify(sc)
-    smp = sample_reference(trace, args.grid)
+    # the audit takes the grid a block at a time; --trace and --rrd want it whole
+    smp = sample_reference(trace, args.grid) if full else ReferenceSamples(trace, args.grid)
     net = None
     if network or args.budget is not None:     # the network-aware verdict too
         from ..network_measure import evaluate
