@@ -49,11 +49,12 @@ from .performance import control, recovered_s, rho, s_decay, s_reset
 from .trace import Broadcast, Update
 
 
-def law_of(scenario, fid: int) -> FollowerLaw:
+def law_of(scenario, fid: int, weights: dict[int, float] | None = None) -> FollowerLaw:
     """The constants of follower ``fid``'s closed loop in ``scenario``
-    (h_i = sum_j a_ij + b_i over its in-neighbours)."""
+    (h_i = sum_j a_ij + b_i over its in-neighbours; ``weights``: its
+    graph.in_weights, where the caller has them)."""
     f = scenario.follower[fid]
-    h = sum(scenario.graph.in_weights(fid).values())
+    h = sum((scenario.graph.in_weights(fid) if weights is None else weights).values())
     return FollowerLaw(gain=f.gain, h=h, rho0=f.rho0, rho_inf=f.rho_inf, decay=f.decay,
                        theta=f.theta)
 

@@ -82,12 +82,17 @@ class _Follower:
         self.kept = kept                              # every final step (keep_steps), or None
 
 
-#: How far (a fraction of the horizon) a follower is advanced at a time while
-#: the earliest event is not known: the followers behind it take turns, the
-#: least advanced first, so that one with no trigger for long is not
-#: integrated far past a reception that restarts it (steps are the same for
-#: any value: only the work wasted past receptions depends on it).
-REACH = 1e-4
+#: How far (a fraction of the horizon) a follower is advanced at a time at
+#: most: the followers behind the earliest known event take turns, the least
+#: advanced first, so that one with no trigger for long is not integrated far
+#: past a reception that restarts it. In the ideal network a follower is
+#: advanced (within this) on to where an in-neighbour may broadcast next (its
+#: known trigger, or how far it is integrated), when that is past the
+#: earliest event: fewer calls, few steps past receptions. Steps and events
+#: are the same for any reach: only the work wasted past receptions (the
+#: integrator's step count) depends on it.
+REACH = 1e-3
+
 
 #: A follower's unsampled steps are checked for finality when it holds this many.
 _BUFFER = 64
@@ -122,12 +127,18 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
     gt = uniform_grid(horizon, grid)
     gz = np.empty((sc.graph.n, gt.size))
     fill = grid_filler(gt, gz)
-    out = {q: sc.graph.out_neighbours(q) for q in [LEADER, *sc.graph.ids]}
+    # graph.in_weights and out_neighbours, for every node in one pass over the edges
+    ins: dict[int, dict[int, float]] = {fid: {} for fid in sc.graph.ids}
+    outs: dict[int, list[int]] = {q: [] for q in [LEADER, *sc.graph.ids]}
+    for src, dst, w in sc.graph.edges:
+        ins[dst][src] = w
+        outs[src].append(dst)
+    out = {q: tuple(sorted(v)) for q, v in outs.items()}
     fol: dict[int, _Follower] = {}
     for row, fid in enumerate(sc.graph.ids):
-        weights = sc.graph.in_weights(fid)
+        weights = ins[fid]
         held = {q: z_init[q] for q in weights}       # the t = 0 samples, known to all
-        flow = FollowerFlow(law_of(sc, fid), rtol, atol)
+        flow = FollowerFlow(law_of(sc, fid, weights), rtol, atol)
         flow.reset(0.0, z_init[fid], held_input(weights, held), 0.0)
         fol[fid] = _Follower(fid, row, flow, z_init[fid],
                              effective_threshold(sc.follower[fid].threshold),
@@ -164,6 +175,7 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
     t_done = 0.0                                  # every event up to here is processed
     heappush, heappop = heapq.heappush, heapq.heappop
     reach = horizon * REACH
+    ideal = not network
 
     while True:
         # advance every follower whose next trigger is unknown and which is
@@ -188,7 +200,21 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
             if f.version != v:
                 continue
             flow, steps, zhat, c_eff, t_from = f.flow, f.buf, f.zhat, f.c_eff, f.search_from
-            t_stop = key + reach if key + reach < t_ev else t_ev
+            t_stop = t_ev
+            if ideal:      # on to where an in-neighbour may broadcast next, if later
+                bound = math.inf
+                for q in f.weights:
+                    if q == LEADER:
+                        e = leader_next
+                    else:
+                        g = fol[q]
+                        e = g.trigger if g.trigger != math.inf else g.flow.t
+                    if e < bound:
+                        bound = e
+                if bound > t_stop:
+                    t_stop = bound
+            if t_stop > key + reach:
+                t_stop = key + reach
             hit = flow.advance(steps, t_stop, horizon, t_from, zhat, c_eff)
             if hit is not None:
                 f.trigger = hit
