@@ -57,10 +57,11 @@ def event_stats(sc: Scenario, broadcasts: list[Broadcast], updates: list[Update]
     nodes = [LEADER, *sc.graph.ids]
     post = Counter(b.node for b in broadcasts if b.t > 0.0)
     times: dict[int, list[float]] = {q: [] for q in nodes}
-    for b in sorted(broadcasts, key=lambda b: (b.t, b.node)):
+    for b in broadcasts:          # each node's instants, sorted below (no copy of the list)
         times.setdefault(b.node, []).append(b.t)
     per_node_gap = {}
     for q in nodes:
+        times[q].sort()
         gaps = np.diff(times[q]) if len(times[q]) > 1 else np.array([])
         per_node_gap[str(q)] = float(gaps.min()) if gaps.size else None
     finite = [v for v in per_node_gap.values() if v is not None]
@@ -190,15 +191,18 @@ def jump_samples(sc: Scenario, updates: list[Update]) -> np.ndarray:
     reception (eq:sampled_local on both sides of the jump)."""
     if not updates:
         return np.zeros(0)
-    node = np.array([u.node for u in updates])
-    t = np.array([u.t for u in updates])
-    f = {i: sc.follower[i] for i in sc.graph.ids}
-    rho0 = np.array([f[i].rho0 for i in node])
-    rinf = np.array([f[i].rho_inf for i in node])
-    decay = np.array([f[i].decay for i in node])
+    n = len(updates)
+    column = lambda key: np.fromiter(map(key, updates), float, n)  # noqa: E731 (no lists)
+    ids = sc.graph.ids
+    row = {i: k for k, i in enumerate(ids)}
+    k = np.fromiter((row[u.node] for u in updates), np.intp, n)
+    t = column(lambda u: u.t)
+    rho0 = np.array([sc.follower[i].rho0 for i in ids])[k]
+    rinf = np.array([sc.follower[i].rho_inf for i in ids])[k]
+    decay = np.array([sc.follower[i].decay for i in ids])[k]
     r = rho(t, rho0, rinf, decay)
-    before = np.abs([u.ehat_before for u in updates]) / (r + [u.s_before for u in updates])
-    after = np.abs([u.ehat_after for u in updates]) / (r + [u.s_after for u in updates])
+    before = np.abs(column(lambda u: u.ehat_before)) / (r + column(lambda u: u.s_before))
+    after = np.abs(column(lambda u: u.ehat_after)) / (r + column(lambda u: u.s_after))
     return np.concatenate([before, after])
 
 
