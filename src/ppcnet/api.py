@@ -197,17 +197,19 @@ def simulate(sc: Scenario, latency=None, seed: int = 0, *, edge_latency=None, bu
 def reference(sc: Scenario, inj: Injected, *, budget=None, grid: float = 1e-3,
               rtol: float | None = None, atol: float | None = None, json: str | None = None,
               trace: str | None = None, rrd: str | None = None, out_dir: Path | None = None,
-              overrides: Sequence[str] = (), baseline=None) -> Result:
+              overrides: Sequence[str] = (), baseline=None, keep_samples: bool = True) -> Result:
     """simulate's one code path (the command's too): the explicit files
     ``json`` ('-': stdout), ``trace`` and ``rrd``, or those of ``out_dir``,
     checked before the simulation and made after it (RunError: one line,
     nothing left behind). ``baseline`` (a baseline.Spec): the same
     controller communicating another way, compared in the summary's
-    ``communication`` block."""
+    ``communication`` block. ``keep_samples``: the Result's trace holds
+    every signal on the grid (the command, which prints the summary only,
+    audits a block at a time instead)."""
     from .flow import DEFAULT_ATOL, DEFAULT_RTOL, StepError
     from .metrics import signals, summarize
     from .reference import simulate as run_reference
-    from .trace import sample_reference, save_npz
+    from .trace import ReferenceSamples, sample_reference, save_npz
 
     latency = inj.latency_model()
     network = not latency.is_zero            # a zero link model: the ideal run, unchanged
@@ -224,11 +226,14 @@ def reference(sc: Scenario, inj: Injected, *, budget=None, grid: float = 1e-3,
     wall0 = time.perf_counter()
     try:
         raw = run_reference(sc, rtol or DEFAULT_RTOL, atol or DEFAULT_ATOL,
-                            latency if network else None)
+                            latency if network else None, grid=grid)
     except StepError as exc:
         raise RunError(f"{sc.source}: {exc}") from None
     cert = certify(sc)
-    smp = sample_reference(raw, grid)
+    # the audit takes the grid a block at a time; the trace, the recording and the
+    # Result want every signal whole (in memory, the API's Result holds them)
+    whole = bool(trace or rrd) or keep_samples or baseline is not None
+    smp = sample_reference(raw, grid) if whole else ReferenceSamples(raw, grid)
     net = None
     if network or budget is not None:     # the network-aware verdict too
         from .network_measure import evaluate

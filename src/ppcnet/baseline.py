@@ -329,7 +329,7 @@ def run(sc: Scenario, spec: Spec | str, event: tuple[Samples, dict] | None = Non
     cert = certify(sc)
     if event is None:
         from .reference import simulate
-        trace = simulate(sc, rtol, atol)
+        trace = simulate(sc, rtol, atol, grid=grid)
         smp = sample_reference(trace, grid)
         event = (smp, summarize(sc, cert, smp, trace.broadcasts, trace.updates, "reference", 0.0))
     ev_smp, ev_summary = event

@@ -1,5 +1,5 @@
-"""What ``ppcnet sweep`` shows of its rows: the summary table (one line per
-point) and the trade-off plots as PNG (matplotlib, Agg backend: the [plot]
+"""What ``ppcnet sweep`` shows of its rows: each point's figures (flat, from
+its summary), the summary table (one line per point) and the trade-off plots as PNG (matplotlib, Agg backend: the [plot]
 extra), transmissions against each threshold axis and the max normalized
 errors against the injected delay."""
 
@@ -100,3 +100,36 @@ def plots(spec: Spec, rows: list[dict], out: Path) -> list[Path]:
 def _slug(axis: str) -> str:
     import re
     return re.sub(r"[^A-Za-z0-9]+", "_", axis).strip("_")
+
+
+def figures(summary: dict) -> dict:
+    """A summary's figures, flat: transmissions, the smallest inter-event
+    time, max normalized errors, violations and both verdicts."""
+    from .report import verdicts
+    v = summary["violations"]
+    vn = summary.get("violations_network")
+    inj = summary.get("injected") or summary.get("provenance", {}).get("link") or {}
+    ideal, network = verdicts(summary)
+    out = {"transmissions": summary["transmissions"]["total"],
+           "min_inter_event": summary["min_inter_event"]["overall"],
+           "max_normalized_sampled": summary["max_normalized"]["sampled"],
+           "max_normalized_continuous": summary["max_normalized"]["continuous"],
+           "leader_error_max": summary["leader_error"]["max"],
+           "delay": float(inj.get("delay", 0.0)), "jitter": float(inj.get("jitter", 0.0)),
+           "loss": float(inj.get("loss", 0.0)),
+           "verdict_ideal": bool(ideal), "verdict_network": None if network is None else bool(network)}
+    for k, n in v.items():
+        out[f"violations_{k}"] = int(n)
+    mn = summary.get("max_normalized_network") or {}
+    out["max_normalized_network_continuous"] = mn.get("continuous")
+    for k in v:
+        out[f"violations_network_{k}"] = None if vn is None else int(vn[k])
+    comm = summary.get("communication")
+    if comm is not None:              # a baseline point: what event-triggering saved, and cost
+        base = comm[comm["baseline"]]
+        out.update(baseline_transmissions=base["transmissions"],
+                   transmissions_saved=comm["transmissions_saved"],
+                   baseline_max_normalized_sampled=base["max_normalized"]["sampled"],
+                   rms_error_over_rho=comm["event_triggered"]["rms_error_over_rho"],
+                   baseline_rms_error_over_rho=base["rms_error_over_rho"])
+    return out

@@ -2,7 +2,9 @@
 
 A ``Trace`` is the raw record: broadcasts (t = 0 included), the aggregate
 receptions applied by each follower, and, for the reference simulator, every
-integration step with its dense output. ``Samples`` holds the signals of the
+follower's state on a uniform grid (``GridStates``: sampled from the
+integrator's dense output as the run goes, so no step is kept) and, on
+request only, every integration step with its dense output. ``Samples`` holds the signals of the
 paper's figures on a time grid; the metrics (metrics.py) read only Samples
 and the event lists, so the reference simulator and the emulator's telemetry
 are audited by the same code.
@@ -11,12 +13,13 @@ are audited by the same code.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import partial
 from itertools import chain
 from typing import NamedTuple
 
 import numpy as np
 
-from .flow import Step
+from .flow import Step, _flowc
 from .graph import LEADER
 from .performance import is_adverse, s_decay
 from .scenario import Scenario
@@ -76,10 +79,28 @@ class Delivery(NamedTuple):
     release: float | None
 
 
+#: The metric grid's default spacing, seconds of simulated time.
+DEFAULT_GRID = 1e-3
+
+
+@dataclass
+class GridStates:
+    """Every follower's state on the uniform grid ``t`` (uniform_grid(horizon,
+    dt)): ``z[k]`` is follower ``scenario.graph.ids[k]``, bit for bit what
+    dense_states gives on its final steps at ``t``."""
+
+    dt: float
+    t: np.ndarray
+    z: np.ndarray
+
+
 @dataclass
 class Trace:
     """``network``: the LatencyModel of a reference run with delivery (None:
-    the ideal network), whose samples are all in ``deliveries``."""
+    the ideal network), whose samples are all in ``deliveries``. ``grid``:
+    the reference's follower states on its metric grid (GridStates);
+    ``steps``: its integrator steps per follower, only where asked for
+    (reference.simulate(keep_steps=True))."""
 
     scenario: Scenario
     mode: str
@@ -90,6 +111,7 @@ class Trace:
     stats: dict = field(default_factory=dict)
     network: object = None
     deliveries: list[Delivery] = field(default_factory=list)
+    grid: GridStates | None = None
 
 
 @dataclass
@@ -107,6 +129,59 @@ class Samples:
     zhat: np.ndarray      # (N, T) their last broadcasts
     s: np.ndarray         # (N, T) correction terms
     ehat: np.ndarray | None = None
+
+
+    def columns(self, a: int, b: int) -> Samples:
+        """The grid columns a:b (views)."""
+        return Samples(self.t[a:b], self.z0[a:b], self.zhat0[a:b], self.z[:, a:b],
+                       self.zhat[:, a:b], self.s[:, a:b],
+                       None if self.ehat is None else self.ehat[:, a:b])
+
+
+class ReferenceSamples:
+    """A reference trace's Samples computed a block of grid columns at a time
+    (``columns(a, b)``), so that the audit of a large run holds one N x T
+    array (the states, trace.grid) instead of one per signal: zhat, s and,
+    over a network, ehat are made per block from the event records, each
+    value exactly as sample_reference makes it. ``t`` is the whole grid."""
+
+    def __init__(self, trace: Trace, dt: float = DEFAULT_GRID):
+        sc = trace.scenario
+        if trace.grid is None or trace.grid.dt != dt:
+            raise ValueError(f"the trace was not simulated on a {dt:g} s grid")
+        self.t, self._z = trace.grid.t, trace.grid.z
+        self.z0 = sc.leader.values(self.t)
+        bt: dict[int, list[float]] = {}
+        bv: dict[int, list[float]] = {}
+        for b in trace.broadcasts:
+            bt.setdefault(b.node, []).append(b.t)
+            bv.setdefault(b.node, []).append(b.value)
+        self._held = {q: (np.array(bt[q]), np.array(bv[q])) for q in bt}
+        self.zhat0 = _held(*self._held[LEADER], self.t)
+        by_follower: dict[int, list[Update]] = {fid: [] for fid in sc.graph.ids}
+        for u in trace.updates:
+            by_follower[u.node].append(u)
+        self._s = [(np.array([0.0] + [u.t for u in by_follower[fid]]),
+                    np.array([0.0] + [u.s_after for u in by_follower[fid]]),
+                    sc.follower[fid].theta) for fid in sc.graph.ids]
+        self._ids = sc.graph.ids
+        self._r = None if trace.network is None else _held_inputs(trace, by_follower)
+
+    def columns(self, a: int, b: int) -> Samples:
+        t = self.t[a:b]
+        n = len(self._ids)
+        z = self._z[:, a:b]
+        zhat = np.vstack([_held(*self._held[fid], t) for fid in self._ids])
+        s = np.empty((n, t.size))
+        for k, (tu, su, theta) in enumerate(self._s):
+            kk = np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)
+            s[k] = s_decay(su[kk], t - tu[kk], theta)
+        ehat = None
+        if self._r is not None:
+            ehat = np.empty((n, t.size))
+            for k, (h, tu, ru) in enumerate(self._r):
+                ehat[k] = h * z[k] - ru[np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)]
+        return Samples(t, self.z0[a:b], self.zhat0[a:b], z, zhat, s, ehat)
 
 
 def _held(times: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -127,11 +202,57 @@ def dense_states(steps: list[Step], t: np.ndarray) -> np.ndarray:
     return z0[k] + h[k] * th * (q0[k] + th * (q1[k] + th * (q2[k] + th * q3[k])))
 
 
-def sample_reference(trace: Trace, dt: float = 1e-3) -> Samples:
+def grid_filler(t: np.ndarray, z: np.ndarray):
+    """fill(row, g, steps, k, end) -> g': for each of steps[:k] in turn, writes
+    z[row, j] for j = g, g + 1, ... while t[j] is before the next step's t0
+    (``end`` after steps[k - 1]) from that step's dense output, exactly as
+    dense_states evaluates it (th clipped to [0, 1]), and returns the first j
+    not written. ``t`` is the grid, ``z`` a C-contiguous (N, t.size) float64
+    array; compiled where the kernel is built (_flowc.fill), else Python."""
+    if _flowc is not None and hasattr(_flowc, "fill"):
+        c_fill = _flowc.fill
+        return lambda row, g, steps, k, end: c_fill(z, t, row, g, steps, k, end)
+    return partial(py_fill, z, t.tolist())
+
+
+def py_fill(z: np.ndarray, grid: list[float], row: int, g: int, steps: list[Step], k: int,
+            end: float) -> int:
+    """grid_filler's fill in Python (the compiled one computes the same)."""
+    size = len(grid)
+    out = z[row]
+    start = g
+    vals = []
+    for n in range(k):
+        t0, h, z0, _, _, _, q0, q1, q2, q3 = steps[n]
+        stop = steps[n + 1][0] if n + 1 < k else end
+        hh = h if h > 0 else 1.0
+        while g < size and grid[g] < stop:
+            th = (grid[g] - t0) / hh
+            th = 0.0 if th < 0.0 else 1.0 if th > 1.0 else th
+            vals.append(z0 + h * th * (q0 + th * (q1 + th * (q2 + th * q3))))
+            g += 1
+    if vals:
+        out[start:g] = vals
+    return g
+
+
+def sample_reference(trace: Trace, dt: float = DEFAULT_GRID) -> Samples:
     """Samples of a reference trace on a uniform grid of spacing <= dt (the
-    jumps at events are audited from the Update records, see metrics.py)."""
+    jumps at events are audited from the Update records, see metrics.py):
+    the states from ``trace.grid`` (simulated with this dt) or, where the
+    steps were kept, from them. Raises ValueError if neither is there."""
     sc = trace.scenario
-    t = uniform_grid(sc.horizon, dt)
+    if trace.grid is not None and trace.grid.dt == dt:
+        t, z = trace.grid.t, trace.grid.z
+    elif trace.steps:
+        t = uniform_grid(sc.horizon, dt)
+        z = np.empty((sc.graph.n, t.size))
+        for k, fid in enumerate(sc.graph.ids):
+            z[k] = dense_states(trace.steps[fid], t)
+    else:
+        have = "no grid" if trace.grid is None else f"a {trace.grid.dt:g} s grid"
+        raise ValueError(f"the trace has {have} and no steps: simulate it with grid={dt:g} "
+                         f"(or keep_steps=True) to sample it on a {dt:g} s grid")
     by_node: dict[int, tuple[list[float], list[float]]] = {}
     for b in trace.broadcasts:
         ts, vs = by_node.setdefault(b.node, ([], []))
@@ -139,11 +260,12 @@ def sample_reference(trace: Trace, dt: float = 1e-3) -> Samples:
         vs.append(b.value)
     held = {q: _held(np.array(ts), np.array(vs), t) for q, (ts, vs) in by_node.items()}
     n = sc.graph.n
-    z = np.empty((n, t.size))
     s = np.empty((n, t.size))
+    by_follower: dict[int, list[Update]] = {fid: [] for fid in sc.graph.ids}
+    for u in trace.updates:
+        by_follower[u.node].append(u)
     for k, fid in enumerate(sc.graph.ids):
-        z[k] = dense_states(trace.steps[fid], t)
-        ups = [u for u in trace.updates if u.node == fid]
+        ups = by_follower[fid]
         tu = np.array([0.0] + [u.t for u in ups])
         su = np.array([0.0] + [u.s_after for u in ups])
         kk = np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)
@@ -153,27 +275,38 @@ def sample_reference(trace: Trace, dt: float = 1e-3) -> Samples:
     return Samples(t, sc.leader.values(t), held[LEADER], z, zhat, s, ehat)
 
 
-def _held_ehat(trace: Trace, t: np.ndarray, z: np.ndarray) -> np.ndarray:
-    """ehat_i on the grid from the samples follower i held (a reference with
-    a network, where they lag the senders' own last broadcasts): r_i =
-    sum_q a_iq zhat_q^(i) replayed through its Update records (senders and
-    seqs), summed in the order of its in-weights, as the simulator did."""
+def _held_inputs(trace: Trace, by_follower: dict[int, list[Update]]):
+    """Per follower (h_i, update instants, r_i from each on): r_i = sum_q
+    a_iq zhat_q^(i) on the samples follower i held, replayed through its
+    Update records (senders and seqs), summed in the order of its
+    in-weights, as the simulator did."""
     sc = trace.scenario
     value = {(b.node, b.seq): b.value for b in trace.broadcasts}
     z_init = sc.initial_state()
-    ehat = np.empty_like(z)
-    for k, fid in enumerate(sc.graph.ids):
+    out = []
+    for fid in sc.graph.ids:
         weights = sc.graph.in_weights(fid)
         held = {q: z_init[q] for q in weights}
         tu, ru = [0.0], [sum(w * held[q] for q, w in weights.items())]
-        for u in trace.updates:
-            if u.node == fid:
-                for q, seq in zip(u.senders, u.seqs):
-                    held[q] = value[q, seq]
-                tu.append(u.t)
-                ru.append(sum(w * held[q] for q, w in weights.items()))
-        r = np.array(ru)[np.clip(np.searchsorted(np.array(tu), t, "right") - 1, 0, None)]
-        ehat[k] = sum(weights.values()) * z[k] - r
+        for u in by_follower[fid]:
+            for q, seq in zip(u.senders, u.seqs):
+                held[q] = value[q, seq]
+            tu.append(u.t)
+            ru.append(sum(w * held[q] for q, w in weights.items()))
+        out.append((sum(weights.values()), np.array(tu), np.array(ru)))
+    return out
+
+
+def _held_ehat(trace: Trace, t: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """ehat_i on the grid from the samples follower i held (a reference with
+    a network, where they lag the senders' own last broadcasts): h_i z_i -
+    r_i with r_i from _held_inputs."""
+    by_follower: dict[int, list[Update]] = {fid: [] for fid in trace.scenario.graph.ids}
+    for u in trace.updates:
+        by_follower[u.node].append(u)
+    ehat = np.empty_like(z)
+    for k, (h, tu, ru) in enumerate(_held_inputs(trace, by_follower)):
+        ehat[k] = h * z[k] - ru[np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)]
     return ehat
 
 

@@ -9,8 +9,8 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-from .args import (UsageError, grid_limit, injected, no_stdout_json, outputs, telemetry_grid,
-                   zenoh)
+from .args import (MAX_GRID_ROWS, MAX_STATE_ROWS, UsageError, grid_limit, injected,
+                   no_stdout_json, outputs, telemetry_grid, zenoh)
 
 
 @contextmanager
@@ -208,12 +208,14 @@ def cmd_simulate(args) -> int:
     from ..scenario import load
 
     sc = load(args.scenario, args.overrides)
-    grid_limit("--grid", args.grid, args.grid, sc)
+    full = bool(args.trace or args.rrd)          # every signal on the grid, for these only
+    grid_limit("--grid", args.grid, args.grid, sc, MAX_GRID_ROWS if full else MAX_STATE_ROWS)
     inj = injected(args, sc)
     with one_line():          # the API's one code path: files checked first, made after
         result = reference(sc, inj, budget=args.budget, grid=args.grid, rtol=args.rtol,
                            atol=args.atol, json=args.json, trace=args.trace, rrd=args.rrd,
-                           overrides=args.overrides, baseline=args.baseline)
+                           overrides=args.overrides, baseline=args.baseline,
+                           keep_samples=False)
     summary, trace = result.summary, result.reference
     if args.json != "-":
         print(format_summary(summary, certify(sc)))
