@@ -16,15 +16,18 @@ trace.Broadcast, the record every mode keeps, and the sender's wall stamp,
                       (for latency measurement on one machine)
     38     1    u8    reserved (= 0)
 
-Telemetry (``.../telemetry/<node>``, kind 2) and reception records
+Telemetry (``.../telemetry/<node>``, kind 4) and reception records
 (``.../event/<node>``, kind 3) travel in batches: a header (u8 version,
-u8 kind, u32 node id, u16 count) followed by ``count`` fixed rows, the
-fields of ``Telemetry`` (8 x f64) and ``ReceptionRecord`` (f64 t, u32 sender,
-u64 seq, f64 t_sent, u8 adverse, 6 x f64). Telemetry is not control traffic
-and is never counted as a transmission.
+u8 kind, u32 node id, u16 count) followed by ``count`` rows. Telemetry is
+columnar: the 8 f64 fields of ``Telemetry`` (t, z, zhat, ehat, s, rho, u,
+lag) as 8 columns of ``count`` values each, so that a batch is encoded and
+decoded as one numpy array (kind 2 was the row-major telemetry of earlier
+versions; it is refused as ``kind``). A reception record row is f64 t,
+u32 sender, u64 seq, f64 t_sent, u8 adverse, 6 x f64. Telemetry is not
+control traffic and is never counted as a transmission.
 
 Every put carries a Zenoh encoding: ``zenoh/bytes`` with the schema
-``ppcnet.bcast.v1``, ``ppcnet.telemetry.v1`` or ``ppcnet.reception.v1``
+``ppcnet.bcast.v1``, ``ppcnet.telemetry_columns.v1`` or ``ppcnet.reception.v1``
 (the version is VERSION) for these structs, ``application/json`` for the
 ``ctl/*`` messages and the monitor's ``state/<node>`` replies. The complete
 reference, for clients in other languages, is docs/wire.md (a test checks it
@@ -35,24 +38,33 @@ from __future__ import annotations
 
 import math
 import struct
+from array import array
 from dataclasses import dataclass
+
+import numpy as np
 
 from .trace import Broadcast
 
 VERSION = 1
-KIND_BROADCAST, KIND_TELEMETRY, KIND_RECEPTION = 1, 2, 3
+KIND_BROADCAST, KIND_TELEMETRY, KIND_RECEPTION = 1, 4, 3
 
 _BCAST = struct.Struct("<BBIQdddB")
 _BATCH = struct.Struct("<BBIH")
-_TELEM_ROW = struct.Struct("<dddddddd")
+_TELEM_ROW = struct.Struct("<dddddddd")      # the fields of one instant; on the wire, columns
 _RECEP_ROW = struct.Struct("<dIQdBdddddd")
+#: a reception batch's rows as one numpy record array (the same packed layout)
+RECEPTION_DTYPE = np.dtype([("t", "<f8"), ("sender", "<u4"), ("seq", "<u8"), ("t_sent", "<f8"),
+                            ("adverse", "u1"), ("ehat_before", "<f8"), ("ehat_after", "<f8"),
+                            ("s_before", "<f8"), ("s_after", "<f8"), ("latency_wall", "<f8"),
+                            ("latency_injected", "<f8")])
+assert RECEPTION_DTYPE.itemsize == _RECEP_ROW.size
 MAX_BATCH = 4096
 
 BROADCAST_SIZE = _BCAST.size
 
 #: Zenoh encodings (as strings, so that this module needs no zenoh import)
 ENCODING_BROADCAST = f"zenoh/bytes;ppcnet.bcast.v{VERSION}"
-ENCODING_TELEMETRY = f"zenoh/bytes;ppcnet.telemetry.v{VERSION}"
+ENCODING_TELEMETRY = f"zenoh/bytes;ppcnet.telemetry_columns.v{VERSION}"
 ENCODING_RECEPTION = f"zenoh/bytes;ppcnet.reception.v{VERSION}"
 ENCODING_JSON = "application/json"
 _ENCODING_OF_KIND = {"bcast": ENCODING_BROADCAST, "telemetry": ENCODING_TELEMETRY,
@@ -139,7 +151,8 @@ def _encode_batch(kind: int, node: int, rows: list, row: struct.Struct, fields) 
     return _BATCH.pack(VERSION, kind, node, len(rows)) + b"".join(row.pack(*fields(r)) for r in rows)
 
 
-def _decode_batch(payload: bytes, kind: int, row: struct.Struct):
+def _decode_header(payload: bytes, kind: int, row_size: int) -> tuple[int, int]:
+    """(node, count) of a batch of ``kind`` whose rows take ``row_size`` bytes."""
     if len(payload) < _BATCH.size:
         raise DecodeError("size")
     version, k, node, count = _BATCH.unpack_from(payload)
@@ -147,27 +160,71 @@ def _decode_batch(payload: bytes, kind: int, row: struct.Struct):
         raise DecodeError("version")
     if k != kind:
         raise DecodeError("kind")
-    if count == 0 or len(payload) != _BATCH.size + count * row.size:
+    if not 0 < count <= MAX_BATCH or len(payload) != _BATCH.size + count * row_size:
         raise DecodeError("size")
-    return node, row.iter_unpack(payload[_BATCH.size:])
+    return node, count
+
+
+class TelemetryRows:
+    """Telemetry rows of one node on their way out, appended one instant at a
+    time (the fields of ``Telemetry`` after ``node``) into one flat float
+    buffer, and encoded as columnar batches (encode_telemetry_rows)."""
+
+    __slots__ = ("node", "buf")
+
+    def __init__(self, node: int):
+        self.node = node
+        self.buf = array("d")
+
+    def add(self, row: tuple) -> None:
+        """One instant: (t, z, zhat, ehat, s, rho, u, lag)."""
+        self.buf.extend(row)
+
+    def extend(self, other: TelemetryRows) -> None:
+        self.buf.extend(other.buf)
+
+    def __len__(self) -> int:
+        return len(self.buf) // 8
+
+    def array(self) -> np.ndarray:
+        """The rows as a (count, 8) float array (a view of the buffer)."""
+        return np.frombuffer(self.buf, dtype=np.float64).reshape(-1, 8)
+
+
+def encode_telemetry_array(node: int, rows: np.ndarray) -> bytes:
+    """One columnar batch of node's telemetry: ``rows`` a (count, 8) float
+    array in Telemetry field order, 1 <= count <= MAX_BATCH."""
+    rows = np.asarray(rows, dtype="<f8")
+    if rows.ndim != 2 or rows.shape[1] != 8:
+        raise ValueError("telemetry rows must be a (count, 8) array")
+    if not 0 < rows.shape[0] <= MAX_BATCH:
+        raise ValueError(f"a batch holds 1 to {MAX_BATCH} rows")
+    return _BATCH.pack(VERSION, KIND_TELEMETRY, node, rows.shape[0]) + rows.T.tobytes()
+
+
+def encode_telemetry_rows(rows: TelemetryRows) -> list[bytes]:
+    """TelemetryRows as batches of at most MAX_BATCH rows each."""
+    a = rows.array()
+    return [encode_telemetry_array(rows.node, a[k:k + MAX_BATCH]) for k in range(0, len(a), MAX_BATCH)]
 
 
 def encode_telemetry(rows: list[Telemetry]) -> bytes:
-    """One batch of telemetry rows of one node."""
-    return _encode_batch(KIND_TELEMETRY, rows[0].node, rows, _TELEM_ROW,
-                         lambda m: (m.t, m.z, m.zhat, m.ehat, m.s, m.rho, m.u, m.lag))
+    """One columnar batch of telemetry rows of one node."""
+    return encode_telemetry_array(rows[0].node, [(m.t, m.z, m.zhat, m.ehat, m.s, m.rho, m.u, m.lag)
+                                                 for m in rows])
 
 
 def decode_telemetry(payload: bytes):
-    """Decode and check a telemetry batch: (node, rows) with the rows as a
-    (count, 8) float array in Telemetry field order (t, z, zhat, ehat, s,
-    rho, u, lag); raises DecodeError(reason) like decode_broadcast."""
-    import numpy as np
-    node, _ = _decode_batch(payload, KIND_TELEMETRY, _TELEM_ROW)
-    rows = np.frombuffer(payload, dtype="<f8", offset=_BATCH.size).reshape(-1, 8)
-    if not (np.all(np.isfinite(rows[:, :2])) and np.all(rows[:, 0] >= 0)):
+    """Decode and check a columnar telemetry batch: (node, rows) with the rows
+    as a (count, 8) float array in Telemetry field order (t, z, zhat, ehat, s,
+    rho, u, lag), a read-only view of the payload; raises DecodeError(reason)
+    like decode_broadcast."""
+    node, count = _decode_header(payload, KIND_TELEMETRY, _TELEM_ROW.size)
+    cols = np.frombuffer(payload, dtype="<f8", offset=_BATCH.size).reshape(8, count)
+    t, z = cols[0], cols[1]
+    if not (np.isfinite(t).all() and np.isfinite(z).all() and (t >= 0).all()):
         raise DecodeError("non_finite")
-    return node, rows
+    return node, cols.T
 
 
 def encode_reception(rows: list[ReceptionRecord]) -> bytes:
@@ -178,10 +235,22 @@ def encode_reception(rows: list[ReceptionRecord]) -> bytes:
                                     m.latency_injected))
 
 
-def decode_reception(payload: bytes) -> list[ReceptionRecord]:
-    node, rows = _decode_batch(payload, KIND_RECEPTION, _RECEP_ROW)
-    out = [ReceptionRecord(node, t, sender, seq, t_sent, bool(adv), eb, ea, sb, sa, lw, li)
-           for (t, sender, seq, t_sent, adv, eb, ea, sb, sa, lw, li) in rows]
-    if not all(math.isfinite(m.t) for m in out):
+def decode_reception_array(payload: bytes) -> tuple[int, np.ndarray]:
+    """Decode and check a reception batch: (receiver, rows) with the rows as
+    a RECEPTION_DTYPE record array (a read-only view of the payload);
+    DecodeError(reason) like decode_broadcast."""
+    node, count = _decode_header(payload, KIND_RECEPTION, _RECEP_ROW.size)
+    rows = np.frombuffer(payload, dtype=RECEPTION_DTYPE, offset=_BATCH.size, count=count)
+    if not np.isfinite(rows["t"]).all():
         raise DecodeError("non_finite")
-    return out
+    return node, rows
+
+
+def reception_records(node: int, rows: np.ndarray) -> list[ReceptionRecord]:
+    """A RECEPTION_DTYPE array of receiver ``node`` as ReceptionRecords."""
+    return [ReceptionRecord(node, t, sender, seq, t_sent, bool(adv), eb, ea, sb, sa, lw, li)
+            for (t, sender, seq, t_sent, adv, eb, ea, sb, sa, lw, li) in rows.tolist()]
+
+
+def decode_reception(payload: bytes) -> list[ReceptionRecord]:
+    return reception_records(*decode_reception_array(payload))

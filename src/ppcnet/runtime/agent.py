@@ -22,8 +22,8 @@ import math
 from collections import Counter
 
 from ..keys import Keys
-from ..messages import (DecodeError, ReceptionRecord, Telemetry, decode_broadcast,
-                        encode_broadcast, encode_reception, encode_telemetry)
+from ..messages import (DecodeError, ReceptionRecord, Telemetry, TelemetryRows, decode_broadcast,
+                        encode_broadcast, encode_reception, encode_telemetry_rows)
 from ..node import FollowerCore, LeaderCore, Sample, build_cores
 from ..scenario import Scenario
 from ..trace import Broadcast
@@ -154,10 +154,12 @@ class Agent:
 
     def wake(self, now: float, lag: float = 0.0) -> list:
         """Process everything due up to ``now`` in time order; returns the
-        messages to publish: Broadcast, Telemetry, ReceptionRecord."""
+        messages to publish: Broadcast, ReceptionRecord and, when telemetry
+        instants were due, one TelemetryRows holding them."""
         out: list = []
         core = self.core
         pending = self._pending
+        tel: TelemetryRows | None = None
         while True:
             t_rel = pending[0][0] if pending else math.inf
             t_tel = self._next_telemetry()
@@ -180,7 +182,10 @@ class Agent:
                                                rec.s_before, rec.s_after, lw, inj))
             else:
                 out += self._broadcasts(core.advance(t_tel))
-                out.append(self.telemetry(t_tel, lag))
+                if tel is None:
+                    tel = TelemetryRows(self.node)
+                    out.append(tel)
+                tel.add(self.telemetry_row(t_tel, lag))
                 self._k_tel += 1
                 self.telemetry_rows += 1
         out += self._broadcasts(core.advance(min(now, self.horizon)))
@@ -190,43 +195,73 @@ class Agent:
         self.sent += len(bs)
         return bs
 
-    def telemetry(self, t: float, lag: float = 0.0) -> Telemetry:
+    def telemetry_row(self, t: float, lag: float = 0.0) -> tuple:
+        """The telemetry of instant t: (t, z, zhat, ehat, s, rho, u, lag)."""
         core = self.core
         if isinstance(core, LeaderCore):
             nan = math.nan
-            return Telemetry(0, t, core.state(t), core.zhat, nan, 0.0, nan, nan, lag)
+            return (t, core.state(t), core.zhat, nan, 0.0, nan, nan, lag)
         v = core.telemetry(t)
-        return Telemetry(self.node, t, v["z"], v["zhat"], v["ehat"], v["s"], v["rho"], v["u"], lag)
+        return (t, v["z"], v["zhat"], v["ehat"], v["s"], v["rho"], v["u"], lag)
+
+    def telemetry(self, t: float, lag: float = 0.0) -> Telemetry:
+        return Telemetry(self.node, *self.telemetry_row(t, lag))
 
 
 class Outbox:
-    """Encodes one agent's outputs onto the run's keys: broadcasts at once,
-    telemetry and reception records in batches of ``batch`` rows (flush()
-    sends what is left)."""
+    """Encodes one agent's outputs onto the run's keys: broadcasts at once;
+    reception records in batches of ``batch`` rows, sent also whenever
+    ``batch`` telemetry instants have passed since the last records went out
+    (a record reaches the monitor within ``batch`` instants, 0.1 simulated s
+    at 100 Hz); telemetry as columnar batches, at those same moments (default)
+    or, with ``telemetry_batch``, at the first of them when it holds at least
+    that many rows (a batch holds at most messages.MAX_BATCH rows; more are
+    split). flush() sends what is left."""
 
-    def __init__(self, put, keys: Keys, node: int, batch: int = 10):
+    def __init__(self, put, keys: Keys, node: int, batch: int = 10,
+                 telemetry_batch: int | None = None):
+        from ..messages import MAX_BATCH
         self.put, self.keys, self.node, self.batch = put, keys, node, batch
-        self._tel: list[Telemetry] = []
+        self.telemetry_batch = telemetry_batch
+        if not 0 < (telemetry_batch or batch) <= MAX_BATCH or not 0 < batch <= MAX_BATCH:
+            raise ValueError(f"batches hold 1 to {MAX_BATCH} rows")
+        self._bcast_key = keys.bcast(node)
+        self._event_key = keys.event(node)
+        self._tel_key = keys.telemetry(node)
+        self._tel = TelemetryRows(node)
+        self._tel_since = 0                # telemetry rows since the records last went out
         self._rec: list[ReceptionRecord] = []
 
     def send(self, messages: list, t_wall: float = 0.0) -> None:
+        put = self.put
         for m in messages:
-            if isinstance(m, Broadcast):
-                self.put(self.keys.bcast(self.node), encode_broadcast(m, t_wall))
-            elif isinstance(m, Telemetry):
-                self._tel.append(m)
+            if type(m) is Broadcast:
+                put(self._bcast_key, encode_broadcast(m, t_wall))
+            elif type(m) is TelemetryRows:
+                self._tel.extend(m)
+                self._tel_since += len(m)
             elif isinstance(m, ReceptionRecord):
                 self._rec.append(m)
-        if len(self._tel) >= self.batch or len(self._rec) >= self.batch:
-            self.flush()
+        if self._tel_since >= self.batch or len(self._rec) >= self.batch:
+            self._send_records()
+            if self.telemetry_batch is None or len(self._tel) >= self.telemetry_batch:
+                self._send_telemetry()
+
+    def _send_records(self) -> None:
+        self._tel_since = 0
+        if self._rec:
+            self.put(self._event_key, encode_reception(self._rec))
+            self._rec = []
+
+    def _send_telemetry(self) -> None:
+        if len(self._tel):
+            tel, self._tel = self._tel, TelemetryRows(self.node)
+            for payload in encode_telemetry_rows(tel):
+                self.put(self._tel_key, payload)
 
     def flush(self) -> None:
-        if self._rec:
-            self.put(self.keys.event(self.node), encode_reception(self._rec))
-            self._rec = []
-        if self._tel:
-            self.put(self.keys.telemetry(self.node), encode_telemetry(self._tel))
-            self._tel = []
+        self._send_records()
+        self._send_telemetry()
 
 
 def build_agents(scenario: Scenario, latency: LatencyModel, telemetry_period: float,

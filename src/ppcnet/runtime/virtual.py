@@ -5,18 +5,43 @@ encoded payloads on the same key names, instantly, to the same subscribers
 (a receiver's out-neighbour keys, the monitor's everything). The injected
 latency model is applied by the receiving agent, as over Zenoh. Runs with
 the same seed produce identical event logs.
+
+The driver is the VirtualClock's discipline (a heap of (t, order) with
+equal instants in scheduling order) written out inline: one heap entry per
+scheduled wake (an agent's next_wake; a later schedule for the same agent
+supersedes the entry, which is skipped when it comes up) or injection, and
+no closure per entry, since at fleet size the scheduling is per-event work.
+Nobody watches telemetry in between, so an agent's telemetry goes out in
+large columnar batches (Outbox ``telemetry_batch``); reception records keep
+the wall-clock cadence, so the event log is the same as ever.
 """
 
 from __future__ import annotations
 
+import heapq
+import itertools
 import math
 import time
 from collections.abc import Callable
 
-from ..clock import VirtualClock
 from ..keys import Keys
 from ..transport.memory import MemoryBus
 from .agent import Agent, Outbox
+
+#: telemetry rows per columnar batch under the virtual clock (messages.MAX_BATCH at most)
+VIRTUAL_TELEMETRY_BATCH = 1024
+
+
+class _SimTime:
+    """The bus's clock: the simulated instant the driver is at."""
+
+    __slots__ = ("t",)
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now(self) -> float:
+        return self.t
 
 
 def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
@@ -25,48 +50,64 @@ def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
     """Run every agent to the horizon on simulated time; ``injections`` are
     (t, key, payload) puts made by an outsider at simulated time t."""
     wall0 = time.perf_counter()
-    clock = VirtualClock()
+    clock = _SimTime()
     bus = MemoryBus(clock)
+    heap: list[tuple[float, int, int, object]] = []   # (t, order, node or -1, version or (key, payload))
+    order = itertools.count()
+    push, pop = heapq.heappush, heapq.heappop
     scheduled: dict[int, float] = {}
     version: dict[int, int] = {q: 0 for q in agents}
+    inf = math.inf
 
     def reschedule(q: int) -> None:
         t = agents[q].next_wake()
-        if t == math.inf or scheduled.get(q) == t:
+        if t == inf or scheduled.get(q) == t:
             return
-        version[q] += 1
-        v = version[q]
+        v = version[q] = version[q] + 1
         scheduled[q] = t
-        clock.call_at(max(t, clock.now()), lambda: wake(q, v))
+        now = clock.t
+        push(heap, (t if t > now else now, next(order), q, v))
 
-    def wake(q: int, v: int) -> None:
-        if v != version[q]:
-            return                   # superseded
-        scheduled.pop(q, None)
-        outbox[q].send(agents[q].wake(clock.now()))
-        reschedule(q)
-        if progress:
-            progress(clock.now())
+    def deliver(i: int, q: int):
+        agent = agents[i]
 
-    def deliver(q: int):
         def cb(key: str, payload: bytes, now: float) -> None:
-            agents[q].on_payload(keys.node_of(key), payload, now)
-            reschedule(q)
+            agent.on_payload(q, payload, now)      # key is keys.bcast(q): its node is q
+            reschedule(i)
         return cb
 
-    outbox = {q: Outbox(bus.put, keys, q) for q in agents}
+    outbox = {q: Outbox(bus.put, keys, q, telemetry_batch=VIRTUAL_TELEMETRY_BATCH)
+              for q in agents}
     for i, agent in agents.items():
         for q in agent.in_neighbours:
-            bus.subscribe(keys.bcast(q), deliver(i))
+            bus.subscribe(keys.bcast(q), deliver(i, q))
     if monitor is not None:
         bus.subscribe(keys.everything(), monitor.on_payload)
     for t, key, payload in injections:
-        clock.call_at(t, lambda key=key, payload=payload: bus.put(key, payload))
+        if t < 0:
+            raise ValueError(f"cannot schedule in the past: {t} < 0")
+        push(heap, (t, next(order), -1, (key, payload)))
     for q, agent in agents.items():
         outbox[q].send(agent.start())
     for q in agents:
         reschedule(q)
-    clock.run()
+    horizon = max((a.horizon for a in agents.values()), default=0.0)
+    tick = horizon / 1000                        # progress at most every 0.1 % of the horizon
+    next_tick = 0.0 if progress else inf
+    while heap:
+        t, _, q, v = pop(heap)
+        clock.t = t
+        if q < 0:                                  # an outsider's put
+            bus.put(*v)
+            continue
+        if v != version[q]:
+            continue                               # superseded
+        del scheduled[q]
+        outbox[q].send(agents[q].wake(t))
+        reschedule(q)
+        if t >= next_tick:
+            next_tick = t + tick
+            progress(t)
     for box in outbox.values():
         box.flush()
-    return {"wall_time": time.perf_counter() - wall0, "t_reached": clock.now()}
+    return {"wall_time": time.perf_counter() - wall0, "t_reached": clock.t}
