@@ -13,14 +13,15 @@ from __future__ import annotations
 import json
 import math
 import threading
-from collections import Counter, defaultdict
+from collections import Counter
 
 import numpy as np
 
 from .certificate import Certificate
 from .graph import LEADER
 from .network_measure import evaluate
-from .messages import DecodeError, Telemetry, decode_broadcast, decode_reception, decode_telemetry
+from .messages import (RECEPTION_DTYPE, DecodeError, ReceptionRecord, Telemetry, decode_broadcast,
+                       decode_reception_array, decode_telemetry, reception_records)
 from .metrics import summarize
 from .scenario import Scenario
 from .trace import Broadcast, Samples, Update
@@ -47,11 +48,18 @@ class LineWriter:
         with self._lock:
             self._lines.append(record)
 
+    def write_text(self, lines: str) -> None:
+        """Lines already formatted (each a JSON object and a newline), in
+        their place among the records written."""
+        with self._lock:
+            self._lines.append(lines)
+
     def _drain(self) -> None:
         with self._lock:
             records, self._lines = self._lines, []
         if records:
-            self._file.write("".join(json.dumps(r) + "\n" for r in records))
+            self._file.write("".join(r if isinstance(r, str) else json.dumps(r) + "\n"
+                                     for r in records))
 
     def _run(self) -> None:
         while not self._stop.wait(self._period):
@@ -65,8 +73,10 @@ class LineWriter:
 
 
 class TelemetryGrid:
-    """Telemetry rows of every node, stored by grid index k = t / period in
-    growable arrays: (node, k, field) with fields in Telemetry order."""
+    """Telemetry rows of every node, stored by grid index k = t / period
+    (rounded) in arrays of a size fixed by the horizon: (node, k, field) with
+    fields in Telemetry order; 8 x 8 bytes (and a flag) per node and instant,
+    the whole run's. ``index(rows)`` is None for rows off the grid."""
 
     def __init__(self, nodes: list[int], period: float, horizon: float):
         self.nodes = list(nodes)
@@ -77,12 +87,18 @@ class TelemetryGrid:
         self.have = np.zeros((len(self.nodes), size), bool)
         self.counts = np.zeros(len(self.nodes), int)
 
-    def add(self, node: int, rows: np.ndarray) -> None:
-        k = np.rint(rows[:, 0] / self.period).astype(np.int64)
-        if k.size and k.max() >= self.have.shape[1]:         # past the planned size: grow
-            grow = max(int(k.max()) + 1 - self.have.shape[1], self.have.shape[1])
-            self.data = np.concatenate([self.data, np.full((len(self.nodes), grow, 8), np.nan)], 1)
-            self.have = np.concatenate([self.have, np.zeros((len(self.nodes), grow), bool)], 1)
+    def index(self, rows: np.ndarray) -> np.ndarray | None:
+        """The grid indices of ``rows`` (t >= 0, finite), or None if one lies
+        past the grid's last instant."""
+        k = np.rint(rows[:, 0] / self.period)
+        return k.astype(np.int64) if k.max() < self.have.shape[1] else None
+
+    def add(self, node: int, rows: np.ndarray, k: np.ndarray | None = None) -> None:
+        """Rows of ``node`` on the grid (IndexError for rows off it)."""
+        if k is None:
+            k = self.index(rows)
+            if k is None:
+                raise IndexError("telemetry past the grid's last instant")
         i = self.row_of[node]
         self.counts[i] += int(np.count_nonzero(~self.have[i, k]))
         self.data[i, k] = rows
@@ -114,7 +130,9 @@ class Monitor:
         self.log = log                       # where JSON lines go (a LineWriter), or None
         self.nodes = [LEADER, *scenario.graph.ids]
         self.broadcasts: list[Broadcast] = []
-        self.receptions = []                 # ReceptionRecord
+        self._rec_chunks: list[tuple[int, np.ndarray]] = []   # (receiver, RECEPTION_DTYPE rows)
+        self._rec_count = 0
+        self._rec_list: list[ReceptionRecord] = []      # receptions, built when asked for
         self.grid = TelemetryGrid(self.nodes, telemetry_period, scenario.horizon)
         self.dropped: Counter[str] = Counter()
         self._last_seq: dict[int, int] = {}
@@ -143,9 +161,9 @@ class Monitor:
             # publication time minus the exact crossing instant on the wall clock
             self.trigger_errors.append(t_wall - self.clock.to_wall(b.t))
         self.broadcasts.append(b)
-        if self.log:
-            self.log.write({"type": "broadcast", "t": b.t, "node": b.node, "seq": b.seq,
-                            "value": b.value})
+        if self.log:      # json.dumps's text (t, value are finite: decode_broadcast checks)
+            self.log.write_text(f'{{"type": "broadcast", "t": {b.t!r}, "node": {b.node}, '
+                                f'"seq": {b.seq}, "value": {b.value!r}}}\n')
         if self.sink:
             self.sink.broadcast(b)
 
@@ -171,31 +189,60 @@ class Monitor:
         if node != key_node or node not in self.grid.row_of:
             self.dropped["telemetry_sender_mismatch"] += 1
             return
-        self.grid.add(node, rows)
+        k = self.grid.index(rows)
+        if k is None:
+            self.dropped["telemetry_out_of_range"] += 1
+            return
+        self.grid.add(node, rows, k)
         self.t_reached = max(self.t_reached, float(rows[-1, 0]))
         if self.sink:
             self.sink.telemetry(node, rows)
 
     def on_reception(self, key_node: int | None, payload: bytes) -> None:
         try:
-            rows = decode_reception(payload)
+            node, rows = decode_reception_array(payload)
         except DecodeError as exc:
             self.dropped["event_" + exc.reason] += 1
             return
-        if rows[0].node != key_node:
+        if node != key_node:
             self.dropped["event_sender_mismatch"] += 1
             return
-        self.receptions += rows
+        self._rec_chunks.append((node, rows))
+        self._rec_count += rows.size
         if self.log:
-            for m in rows:
-                self.log.write({
-                    "type": "reception", "t": m.t, "node": m.node, "sender": m.sender,
-                    "seq": m.seq, "t_sent": m.t_sent, "adverse": m.adverse,
-                    "s_before": m.s_before, "s_after": m.s_after,
-                    "latency_wall": _finite(m.latency_wall),
-                    "latency_injected": m.latency_injected})
+            self.log.write_text(_reception_lines(node, rows))
         if self.sink:
-            self.sink.receptions(rows)
+            self.sink.receptions(reception_records(node, rows))
+
+    @property
+    def n_receptions(self) -> int:
+        """The number of reception records received."""
+        return self._rec_count
+
+    @property
+    def receptions(self) -> list[ReceptionRecord]:
+        """Every reception record received, in arrival order (built from the
+        columnar batches when asked for; use reception_columns() at scale)."""
+        if len(self._rec_list) < self._rec_count:
+            done = len(self._rec_list)
+            seen = 0
+            for node, rows in self._rec_chunks:
+                if seen + rows.size > done:
+                    self._rec_list += reception_records(node, rows[max(0, done - seen):])
+                seen += rows.size
+        return self._rec_list
+
+    def reception_columns(self) -> dict[str, np.ndarray]:
+        """Every reception record's fields as arrays (RECEPTION_DTYPE's and
+        ``node``, the receiver), in arrival order."""
+        if not self._rec_chunks:
+            cols = {name: np.zeros(0, RECEPTION_DTYPE[name]) for name in RECEPTION_DTYPE.names}
+            cols["node"] = np.zeros(0, np.int64)
+            return cols
+        rows = np.concatenate([r for _, r in self._rec_chunks])
+        cols = {name: rows[name] for name in RECEPTION_DTYPE.names}
+        cols["node"] = np.concatenate([np.full(r.size, q, np.int64) for q, r in self._rec_chunks])
+        return cols
 
     def add_faults(self, node: int, faults: list[dict], total: int | None = None) -> None:
         """The barrier faults agent ``node`` reported (Agent.faults(), checked),
@@ -226,23 +273,33 @@ class Monitor:
                       zhat=fol[:, :, 2], s=fol[:, :, 4], ehat=fol[:, :, 3])
         return smp, reported - ks.size
 
-    def updates(self) -> list[Update]:
-        """Reception records grouped into aggregate updates (one per node, instant)."""
-        groups: dict[tuple[int, float], list] = defaultdict(list)
-        for r in self.receptions:
-            groups[r.node, r.t].append(r)
-        out = []
-        for (node, t), recs in sorted(groups.items(), key=lambda kv: (kv[0][1], kv[0][0])):
-            r = recs[0]
-            out.append(Update(t, node, tuple(x.sender for x in recs), r.ehat_before, r.ehat_after,
-                              r.s_before, r.s_after))
-        return out
+    def updates(self, cols: dict | None = None) -> list[Update]:
+        """Reception records grouped into aggregate updates (one per node and
+        instant, its senders in arrival order), sorted by (t, node)."""
+        c = self.reception_columns() if cols is None else cols
+        if c["t"].size == 0:
+            return []
+        order = np.lexsort((c["node"], c["t"]))          # stable: arrival order within a group
+        node, t = c["node"][order], c["t"][order]
+        first = np.flatnonzero(np.r_[True, (node[1:] != node[:-1]) | (t[1:] != t[:-1])])
+        ends = np.r_[first[1:], order.size].tolist()
+        senders = c["sender"][order].tolist()
+        pick = order[first]
+        fields = zip(t[first].tolist(), node[first].tolist(), c["ehat_before"][pick].tolist(),
+                     c["ehat_after"][pick].tolist(), c["s_before"][pick].tolist(),
+                     c["s_after"][pick].tolist(), first.tolist(), ends)
+        return [Update(tt, q, tuple(senders[a:b]), eb, ea, sb, sa)
+                for tt, q, eb, ea, sb, sa, a, b in fields]
 
-    def per_edge(self, in_flight: dict[int, Counter] | None = None) -> dict[str, dict[str, int]]:
+    def per_edge(self, in_flight: dict[int, Counter] | None = None,
+                 cols: dict | None = None) -> dict[str, dict[str, int]]:
         """Broadcasts sent by q, applied by i, and (when the runtime can tell)
         accepted by i but still held at the horizon."""
+        c = self.reception_columns() if cols is None else cols
         sent = Counter(b.node for b in self.broadcasts)
-        got = Counter((r.sender, r.node) for r in self.receptions)
+        pairs, counts = np.unique(np.stack([c["sender"].astype(np.int64), c["node"]]), axis=1,
+                                  return_counts=True) if c["t"].size else (np.zeros((2, 0), int), [])
+        got = dict(zip(zip(pairs[0].tolist(), pairs[1].tolist()), np.asarray(counts).tolist()))
         out = {}
         for q, i, _ in self.sc.graph.edges:
             row = {"sent": int(sent.get(q, 0)), "received": int(got.get((q, i), 0))}
@@ -258,20 +315,22 @@ class Monitor:
         (network_certificate.NetworkBudget) or, by default, under the network
         the receptions measured (network_measure.evaluate)."""
         smp, missing = self.samples()
-        net, network = evaluate(self.sc, self.cert, ((r.sender, r.node, r.seq, r.t_sent, r.t)
-                                                     for r in self.receptions), budget)
+        c = self.reception_columns()
+        net, network = evaluate(self.sc, self.cert, zip(
+            c["sender"].tolist(), c["node"].tolist(), c["seq"].tolist(), c["t_sent"].tolist(),
+            c["t"].tolist()), budget)
         self.network = net
-        out = summarize(self.sc, self.cert, smp, self.broadcasts, self.updates(), mode, wall_time,
+        out = summarize(self.sc, self.cert, smp, self.broadcasts, self.updates(c), mode, wall_time,
                         network=net)
         out["network"] = network
-        lat = np.array([r.latency_wall for r in self.receptions if math.isfinite(r.latency_wall)])
-        inj = np.array([r.latency_injected for r in self.receptions])
+        lat = c["latency_wall"][np.isfinite(c["latency_wall"])]
+        inj = c["latency_injected"]
         lags = self.grid.data[:, :, 7][self.grid.have]
         out["latency"] = quantiles(lat)
         out["trigger_error"] = quantiles(np.array(self.trigger_errors))
         out["latency_injected_sim"] = quantiles(inj)
         out["lag"] = {k: v for k, v in quantiles(lags).items() if k in ("p99", "max")}
-        out["edges"] = self.per_edge(in_flight)
+        out["edges"] = self.per_edge(in_flight, c)
         out["telemetry"] = {"period": self.period, "instants": int(smp.t.size),
                             "incomplete_instants": missing}
         out["t_reached"] = self.t_reached
@@ -288,6 +347,32 @@ class Monitor:
 
 def _finite(x: float):
     return x if math.isfinite(x) else None
+
+
+_RECEPTION_LINE = ('{"type": "reception", "t": %r, "node": %d, "sender": %d, "seq": %d, '
+                   '"t_sent": %r, "adverse": %s, "s_before": %r, "s_after": %r, '
+                   '"latency_wall": %s, "latency_injected": %r}\n')
+
+
+def _reception_lines(node: int, rows: np.ndarray) -> str:
+    """The event log's lines of a batch of reception records: the text
+    json.dumps gives each record's dict (floats as repr, the wall latency
+    null when unknown), formatted over the batch's columns."""
+    floats = [rows[f] for f in ("t", "t_sent", "s_before", "s_after", "latency_injected")]
+    if not all(np.isfinite(a).all() for a in floats):     # NaN, Infinity: json.dumps's way
+        return "".join(json.dumps({
+            "type": "reception", "t": m.t, "node": m.node, "sender": m.sender, "seq": m.seq,
+            "t_sent": m.t_sent, "adverse": m.adverse, "s_before": m.s_before,
+            "s_after": m.s_after, "latency_wall": _finite(m.latency_wall),
+            "latency_injected": m.latency_injected}) + "\n" for m in reception_records(node, rows))
+    lw = rows["latency_wall"]
+    wall = [repr(x) if f else "null" for x, f in zip(lw.tolist(), np.isfinite(lw).tolist())]
+    adverse = ["true" if a else "false" for a in rows["adverse"].tolist()]
+    return "".join(_RECEPTION_LINE % (t, node, q, seq, ts, adv, sb, sa, w, li) for
+                   t, q, seq, ts, adv, sb, sa, w, li in zip(
+                       rows["t"].tolist(), rows["sender"].tolist(), rows["seq"].tolist(),
+                       rows["t_sent"].tolist(), adverse, rows["s_before"].tolist(),
+                       rows["s_after"].tolist(), wall, rows["latency_injected"].tolist()))
 
 
 def quantiles(a: np.ndarray) -> dict:

@@ -160,13 +160,17 @@ class Agent:
         core = self.core
         pending = self._pending
         tel: TelemetryRows | None = None
+        inf = math.inf
+        period, last = self.period, self.horizon + 1e-12
+        k = self._k_tel
+        t_tel = k * period                          # the next telemetry instant (_next_telemetry)
+        if t_tel > last:
+            t_tel = inf
         while True:
-            t_rel = pending[0][0] if pending else math.inf
-            t_tel = self._next_telemetry()
-            t = min(t_rel, t_tel)
-            if t > now or t == math.inf:
-                break
-            if t_rel <= t_tel:
+            t_rel = pending[0][0] if pending else inf
+            if t_rel <= t_tel:                      # a release first (at a tie, too)
+                if t_rel > now or t_rel == inf:
+                    break
                 batch = []
                 while pending and pending[0][0] <= t_rel:
                     batch.append(heapq.heappop(pending))
@@ -180,14 +184,27 @@ class Agent:
                     out.append(ReceptionRecord(self.node, t_apply, m.node, m.seq, m.t,
                                                rec.adverse, rec.ehat_before, rec.ehat_after,
                                                rec.s_before, rec.s_after, lw, inj))
-            else:
-                out += self._broadcasts(core.advance(t_tel))
-                if tel is None:
-                    tel = TelemetryRows(self.node)
-                    out.append(tel)
+                continue
+            if t_tel > now:
+                break
+            if tel is None:
+                tel = TelemetryRows(self.node)
+                out.append(tel)
+            # the telemetry instants before the next release and up to now
+            k0 = k
+            while True:
+                bs = core.advance(t_tel)
+                if bs:
+                    out += self._broadcasts(bs)
                 tel.add(self.telemetry_row(t_tel, lag))
-                self._k_tel += 1
-                self.telemetry_rows += 1
+                k += 1
+                t_tel = k * period
+                if t_tel > last:
+                    t_tel = inf
+                if t_tel > now or t_tel >= t_rel:
+                    break
+            self._k_tel = k
+            self.telemetry_rows += k - k0
         out += self._broadcasts(core.advance(min(now, self.horizon)))
         return out
 

@@ -1,0 +1,126 @@
+"""The vectorised monitor: reception records kept as columns, grouped into
+updates, written to the event log and counted per edge exactly as the
+per-row monitor did; malformed telemetry batches counted and dropped."""
+
+import json
+import math
+import struct
+from collections import Counter, defaultdict
+
+import numpy as np
+import pytest
+
+from ppcnet.certificate import certify
+from ppcnet.messages import ReceptionRecord, Telemetry, encode_reception, encode_telemetry
+from ppcnet.monitor import Monitor
+from ppcnet.trace import Update
+from ppcnet.transport.latency import LinkModel
+from tests.runtime.conftest import virtual_run
+
+
+class Log:
+    def __init__(self):
+        self.lines = []
+
+    def write(self, record):
+        self.lines.append(json.dumps(record) + "\n")
+
+    def write_text(self, text):
+        self.lines.append(text)
+
+
+def per_row_updates(receptions):
+    """The grouping of the per-row monitor this one replaced."""
+    groups = defaultdict(list)
+    for r in receptions:
+        groups[r.node, r.t].append(r)
+    out = []
+    for (node, t), recs in sorted(groups.items(), key=lambda kv: (kv[0][1], kv[0][0])):
+        r = recs[0]
+        out.append(Update(t, node, tuple(x.sender for x in recs), r.ehat_before, r.ehat_after,
+                          r.s_before, r.s_after))
+    return out
+
+
+@pytest.fixture(scope="module")
+def jittered(paper):
+    """Delays and losses: receptions of several senders at one instant, out of order."""
+    return virtual_run(paper, LinkModel(0.01, 0.005, 0.05), seed=3)
+
+
+def test_updates_and_edges_equal_the_per_row_computation(jittered, paper):
+    _, monitor, summary = jittered
+    recs = monitor.receptions
+    assert len(recs) == monitor.n_receptions > 4000
+    ups = monitor.updates()
+    assert ups == per_row_updates(recs)
+    got = Counter((r.sender, r.node) for r in recs)
+    for q, i, _ in paper.graph.edges:
+        assert summary["edges"][f"{q}->{i}"]["received"] == got[q, i]
+
+
+def test_records_of_one_instant_group_in_arrival_order_across_batches(paper):
+    mon = Monitor(paper, certify(paper), 0.01)
+    def rec(node, t, sender, seq, e):
+        return ReceptionRecord(node, t, sender, seq, t - 0.01, False, e, -e, 0.0, 0.0, math.nan, 0.0)
+    batches = {3: [rec(3, 0.5, 1, 4, 0.1), rec(3, 0.5, 2, 7, 0.2), rec(3, 0.25, 2, 6, 0.3)],
+               4: [rec(4, 0.5, 2, 7, 0.4), rec(4, 0.25, 3, 1, 0.5)]}
+    mon.on_payload("ppcnet/r/event/4", encode_reception(batches[4]))
+    mon.on_payload("ppcnet/r/event/3", encode_reception(batches[3]))
+    mon.on_payload("ppcnet/r/event/3", encode_reception([rec(3, 0.5, 9, 1, 0.9)]))
+    ups = mon.updates()
+    assert ups == per_row_updates(mon.receptions)
+    assert [(u.t, u.node, u.senders, u.ehat_before) for u in ups] == [
+        (0.25, 3, (2,), 0.3), (0.25, 4, (3,), 0.5), (0.5, 3, (1, 2, 9), 0.1), (0.5, 4, (2,), 0.4)]
+
+
+def test_reception_lines_are_json_dumps_text(paper):
+    mon = Monitor(paper, certify(paper), 0.01)
+    mon.log = Log()
+    recs = [ReceptionRecord(3, 0.1 * k + 1 / 3, 1, k, 0.1 * k, k % 2 == 0, 0.1, -0.2, 1e-17 * k,
+                            0.05 + k, math.nan if k % 3 else 1e-4 * k, 0.002 * k) for k in range(7)]
+    mon.on_payload("ppcnet/r/event/3", encode_reception(recs))
+    odd = [ReceptionRecord(3, 2.0, 1, 9, 1.9, False, 0.1, -0.2, math.nan, math.inf, 1.0, 0.0)]
+    mon.on_payload("ppcnet/r/event/3", encode_reception(odd))
+    want = "".join(json.dumps({
+        "type": "reception", "t": m.t, "node": m.node, "sender": m.sender, "seq": m.seq,
+        "t_sent": m.t_sent, "adverse": m.adverse, "s_before": m.s_before, "s_after": m.s_after,
+        "latency_wall": m.latency_wall if math.isfinite(m.latency_wall) else None,
+        "latency_injected": m.latency_injected}) + "\n" for m in recs + odd)
+    assert "".join(mon.log.lines) == want
+    assert "NaN" in want and "null" in want and "Infinity" in want
+    assert [r.seq for r in mon.receptions] == [*range(7), 9]
+
+
+def test_broadcast_lines_are_json_dumps_text(paper_virtual):
+    from ppcnet.messages import encode_broadcast
+    from ppcnet.trace import Broadcast
+    sc = paper_virtual[0][1].scenario
+    mon = Monitor(sc, certify(sc), 0.01)
+    mon.log = Log()
+    bs = [Broadcast(0.1 + 1 / 3, 2, -1.0 / 7, 1), Broadcast(1e-300, 2, 5e-324, 2),
+          Broadcast(123456.789, 2, -0.0, 3)]
+    for b in bs:
+        mon.on_payload("ppcnet/r/bcast/2", encode_broadcast(b))
+    assert mon.log.lines == [json.dumps({"type": "broadcast", "t": b.t, "node": b.node,
+                                         "seq": b.seq, "value": b.value}) + "\n" for b in bs]
+
+
+def test_telemetry_off_the_grid_is_counted_and_dropped(paper):
+    mon = Monitor(paper, certify(paper), 0.01)
+    good = [Telemetry(2, 0.01 * k, 1.0, 1.0, 0.0, 0.0, 1.0, 0.0) for k in range(3)]
+    mon.on_payload("ppcnet/r/telemetry/2", encode_telemetry(good))
+    far = [Telemetry(2, 1e12, 1.0, 1.0, 0.0, 0.0, 1.0, 0.0)]        # would allocate 1e14 instants
+    mon.on_payload("ppcnet/r/telemetry/2", encode_telemetry(far))
+    past = [Telemetry(2, paper.horizon + 0.01, 1.0, 1.0, 0.0, 0.0, 1.0, 0.0)]
+    mon.on_payload("ppcnet/r/telemetry/2", encode_telemetry(past))
+    last = [Telemetry(2, paper.horizon, 1.0, 1.0, 0.0, 0.0, 1.0, 0.0)]
+    mon.on_payload("ppcnet/r/telemetry/2", encode_telemetry(last))
+    bad_kind = bytearray(encode_telemetry(good))
+    bad_kind[1] = 2
+    mon.on_payload("ppcnet/r/telemetry/2", bytes(bad_kind))
+    short = struct.pack("<BBIH", 1, 4, 2, 3) + b"\0" * 64
+    mon.on_payload("ppcnet/r/telemetry/2", short)
+    assert mon.dropped == {"telemetry_out_of_range": 2, "telemetry_kind": 1, "telemetry_size": 1}
+    assert mon.grid.count(2) == 4 and mon.grid.data.shape[1] == round(paper.horizon / 0.01) + 1
+    assert np.isclose(mon.grid.last(2).t, paper.horizon)
