@@ -132,6 +132,7 @@ class Monitor:
         self.broadcasts: list[Broadcast] = []
         self._rec_chunks: list[tuple[int, np.ndarray]] = []   # (receiver, RECEPTION_DTYPE rows)
         self._rec_count = 0
+        self._rec_of: Counter[int] = Counter()          # records per receiver
         self._rec_list: list[ReceptionRecord] = []      # receptions, built when asked for
         self.grid = TelemetryGrid(self.nodes, telemetry_period, scenario.horizon)
         self.dropped: Counter[str] = Counter()
@@ -142,6 +143,7 @@ class Monitor:
         self.faults: list[dict] = []         # barrier faults reported by the agents (listed)
         self.fault_totals: dict[int, int] = {}   # ... and their number per node
         self.network = None      # the network-aware constants of the last summary
+        self._routes: dict[str, tuple] = {}      # key -> (handler, node); handler None: a bad key
 
     # -- inputs (payloads as they arrive on a run's keys) --------------------------------
     def on_broadcast(self, key_node: int | None, payload: bytes) -> None:
@@ -168,17 +170,27 @@ class Monitor:
             self.sink.broadcast(b)
 
     def on_payload(self, key: str, payload: bytes, *_ignored) -> None:
-        """Dispatch a payload from any of the run's keys (``.../<kind>/<node>``)."""
-        parts = key.rsplit("/", 2)
-        if len(parts) != 3 or not parts[2].isdigit():
-            self.dropped["bad_key"] += 1
-            return
-        handler = {"bcast": self.on_broadcast, "telemetry": self.on_telemetry,
-                   "event": self.on_reception}.get(parts[1])
+        """Dispatch a payload from any of the run's keys (``.../<kind>/<node>``;
+        a key's route is parsed once, for the first 65536 keys)."""
+        route = self._routes.get(key)
+        if route is None:
+            route = self._route(key)
+        handler, node = route
         if handler is None:
             self.dropped["bad_key"] += 1
             return
-        handler(int(parts[2]), payload)
+        handler(node, payload)
+
+    def _route(self, key: str):
+        parts = key.rsplit("/", 2)
+        handler = None
+        if len(parts) == 3 and parts[2].isdigit():
+            handler = {"bcast": self.on_broadcast, "telemetry": self.on_telemetry,
+                       "event": self.on_reception}.get(parts[1])
+        route = (handler, None if handler is None else int(parts[2]))
+        if len(self._routes) < 1 << 16:
+            self._routes[key] = route
+        return route
 
     def on_telemetry(self, key_node: int | None, payload: bytes) -> None:
         try:
@@ -209,6 +221,7 @@ class Monitor:
             return
         self._rec_chunks.append((node, rows))
         self._rec_count += rows.size
+        self._rec_of[node] += rows.size
         if self.log:
             self.log.write_text(_reception_lines(node, rows))
         if self.sink:
@@ -218,6 +231,10 @@ class Monitor:
     def n_receptions(self) -> int:
         """The number of reception records received."""
         return self._rec_count
+
+    def n_receptions_of(self, node: int) -> int:
+        """The number of reception records received from receiver ``node``."""
+        return self._rec_of[node]
 
     @property
     def receptions(self) -> list[ReceptionRecord]:

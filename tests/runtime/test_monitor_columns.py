@@ -52,6 +52,8 @@ def test_updates_and_edges_equal_the_per_row_computation(jittered, paper):
     _, monitor, summary = jittered
     recs = monitor.receptions
     assert len(recs) == monitor.n_receptions > 4000
+    for i in paper.graph.ids:
+        assert monitor.n_receptions_of(i) == sum(r.node == i for r in recs) > 0
     ups = monitor.updates()
     assert ups == per_row_updates(recs)
     got = Counter((r.sender, r.node) for r in recs)

@@ -30,7 +30,7 @@ from ..trace import Broadcast
 from ..transport.latency import LatencyModel, release
 
 
-def plausible_range(scenario: Scenario) -> tuple[float, float]:
+def plausible_range(scenario: Scenario, cert=None) -> tuple[float, float]:
     """The values a broadcast may carry: [z_low - D - 1, z_high + D + 1].
 
     Every state stays in [z_low, z_high] (eq:interval_invariance, D = z_high
@@ -41,8 +41,9 @@ def plausible_range(scenario: Scenario) -> tuple[float, float]:
     speed of about theta_i |ehat_i|, so the flow grows stiff as |ehat_i|^2
     (52,000 steps for a forged 300 in the paper's scenario; 3000 does not
     finish)."""
-    from ..certificate import certify
-    cert = certify(scenario)
+    if cert is None:                 # certify(scenario), unless the caller has it
+        from ..certificate import certify
+        cert = certify(scenario)
     margin = cert.D + 1.0
     return cert.z_low - margin, cert.z_high + margin
 
@@ -283,9 +284,12 @@ class Outbox:
 
 def build_agents(scenario: Scenario, latency: LatencyModel, telemetry_period: float,
                  lookahead: float, rtol: float | None = None, atol: float | None = None,
-                 nodes=None, telemetry_wake_every: int = 1) -> dict[int, Agent]:
+                 nodes=None, telemetry_wake_every: int = 1, cert=None) -> dict[int, Agent]:
+    """One Agent per node (of ``nodes``, default all); ``cert``: the
+    scenario's certificate, if the caller has it (certify takes seconds at
+    a thousand followers)."""
     kw = {k: v for k, v in (("rtol", rtol), ("atol", atol)) if v is not None}
     cores = build_cores(scenario, lookahead=lookahead, **kw)
-    values = plausible_range(scenario)
+    values = plausible_range(scenario, cert)
     return {q: Agent(scenario, q, core, latency, telemetry_period, telemetry_wake_every, values)
             for q, core in cores.items() if nodes is None or q in nodes}
