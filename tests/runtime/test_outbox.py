@@ -86,3 +86,20 @@ def test_the_bus_resolves_a_key_again_after_a_new_subscription():
     bus.put("a/x/c", b"3")
     bus.put("a/b", b"4")
     assert got == [("exact", b"1"), ("exact", b"2"), ("pattern", b"2"), ("pattern", b"3")]
+
+
+def test_the_virtual_driver_reports_progress_at_most_every_thousandth_of_the_horizon():
+    from ppcnet.runtime.agent import build_agents
+    from ppcnet.runtime.virtual import run_virtual
+    from ppcnet.scenario import load
+    from ppcnet.transport.latency import LatencyModel, LinkModel
+    from tests.conftest import CONFIGS
+
+    sc = load(CONFIGS / "paper.yaml", ["horizon=2"])
+    agents = build_agents(sc, LatencyModel(LinkModel()), 0.01, lookahead=0.02,
+                          telemetry_wake_every=0)
+    seen = []
+    stats = run_virtual(agents, Keys("p"), progress=seen.append)
+    assert seen == sorted(seen) and 100 < len(seen) <= 1001
+    assert all(b - a >= 2 / 1000 for a, b in zip(seen, seen[1:]))
+    assert seen[-1] > 2 - 2 / 1000 and stats["t_reached"] == 2.0
