@@ -143,6 +143,10 @@ class Monitor:
         self.faults: list[dict] = []         # barrier faults reported by the agents (listed)
         self.fault_totals: dict[int, int] = {}   # ... and their number per node
         self.network = None      # the network-aware constants of the last summary
+        #: telemetry rows after which the monitor flushes its sink itself (0: never;
+        #: the sink's own thread flushes on the wall clock; the virtual driver sets it)
+        self.sink_flush_rows = 0
+        self._rows_unflushed = 0
         self._routes: dict[str, tuple] = {}      # key -> (handler, node); handler None: a bad key
 
     # -- inputs (payloads as they arrive on a run's keys) --------------------------------
@@ -209,6 +213,10 @@ class Monitor:
         self.t_reached = max(self.t_reached, float(rows[-1, 0]))
         if self.sink:
             self.sink.telemetry(node, rows)
+            self._rows_unflushed += len(rows)
+            if self.sink_flush_rows and self._rows_unflushed >= self.sink_flush_rows:
+                self._rows_unflushed = 0
+                self.sink.flush()      # what it holds goes to the recording, not kept to the end
 
     def on_reception(self, key_node: int | None, payload: bytes) -> None:
         try:

@@ -126,3 +126,27 @@ def test_telemetry_off_the_grid_is_counted_and_dropped(paper):
     assert mon.dropped == {"telemetry_out_of_range": 2, "telemetry_kind": 1, "telemetry_size": 1}
     assert mon.grid.count(2) == 4 and mon.grid.data.shape[1] == round(paper.horizon / 0.01) + 1
     assert np.isclose(mon.grid.last(2).t, paper.horizon)
+
+
+def test_the_monitor_flushes_its_sink_every_so_many_rows_when_asked(paper):
+    class Sink:
+        flushes, rows = 0, 0
+
+        def telemetry(self, node, rows):
+            self.rows += len(rows)
+
+        def flush(self):
+            self.flushes += 1
+
+    def feed(mon, batches):
+        for b in range(batches):
+            mon.on_payload("ppcnet/r/telemetry/1", encode_telemetry(
+                [Telemetry(1, 0.01 * (5 * b + j), 1.0, 1.0, 0.0, 0.0, 1.0, 0.0) for j in range(5)]))
+
+    never, every = Monitor(paper, certify(paper), 0.01, sink=Sink()), Monitor(
+        paper, certify(paper), 0.01, sink=Sink())
+    every.sink_flush_rows = 12
+    feed(never, 10)
+    feed(every, 10)
+    assert never.sink.flushes == 0 and never.sink.rows == every.sink.rows == 50
+    assert every.sink.flushes == 3          # after rows 15, 30, 45

@@ -13,7 +13,9 @@ supersedes the entry, which is skipped when it comes up) or injection, and
 no closure per entry, since at fleet size the scheduling is per-event work.
 Nobody watches telemetry in between, so an agent's telemetry goes out in
 large columnar batches (Outbox ``telemetry_batch``); reception records keep
-the wall-clock cadence, so the event log is the same as ever.
+the wall-clock cadence, so the event log is the same as ever. The monitor
+flushes its viewer sink every VIRTUAL_SINK_FLUSH_ROWS telemetry rows (on the
+wall clock the sink's own thread does).
 """
 
 from __future__ import annotations
@@ -30,6 +32,9 @@ from .agent import Agent, Outbox
 
 #: telemetry rows per columnar batch under the virtual clock (messages.MAX_BATCH at most)
 VIRTUAL_TELEMETRY_BATCH = 1024
+#: the monitor flushes its viewer sink after this many telemetry rows (16 MB of
+#: rows; with no thread of its own to flush, the sink would hold the whole run)
+VIRTUAL_SINK_FLUSH_ROWS = 1 << 18
 
 
 class _SimTime:
@@ -83,6 +88,8 @@ def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
             bus.subscribe(keys.bcast(q), deliver(i, q))
     if monitor is not None:
         bus.subscribe(keys.everything(), monitor.on_payload)
+        if hasattr(monitor, "sink_flush_rows"):
+            monitor.sink_flush_rows = VIRTUAL_SINK_FLUSH_ROWS
     for t, key, payload in injections:
         if t < 0:
             raise ValueError(f"cannot schedule in the past: {t} < 0")
