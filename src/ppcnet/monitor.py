@@ -143,9 +143,7 @@ class Monitor:
         self.faults: list[dict] = []         # barrier faults reported by the agents (listed)
         self.fault_totals: dict[int, int] = {}   # ... and their number per node
         self.network = None      # the network-aware constants of the last summary
-        #: telemetry rows after which the monitor flushes its sink itself (0: never;
-        #: the sink's own thread flushes on the wall clock; the virtual driver sets it)
-        self.sink_flush_rows = 0
+        self.sink_flush_rows = 0     # flush the sink every so many rows (0: its thread does)
         self._rows_unflushed = 0
         self._routes: dict[str, tuple] = {}      # key -> (handler, node); handler None: a bad key
 
@@ -176,10 +174,7 @@ class Monitor:
     def on_payload(self, key: str, payload: bytes, *_ignored) -> None:
         """Dispatch a payload from any of the run's keys (``.../<kind>/<node>``;
         a key's route is parsed once, for the first 65536 keys)."""
-        route = self._routes.get(key)
-        if route is None:
-            route = self._route(key)
-        handler, node = route
+        handler, node = self._routes.get(key) or self._route(key)
         if handler is None:
             self.dropped["bad_key"] += 1
             return
@@ -260,13 +255,11 @@ class Monitor:
     def reception_columns(self) -> dict[str, np.ndarray]:
         """Every reception record's fields as arrays (RECEPTION_DTYPE's and
         ``node``, the receiver), in arrival order."""
-        if not self._rec_chunks:
-            cols = {name: np.zeros(0, RECEPTION_DTYPE[name]) for name in RECEPTION_DTYPE.names}
-            cols["node"] = np.zeros(0, np.int64)
-            return cols
-        rows = np.concatenate([r for _, r in self._rec_chunks])
+        chunks = self._rec_chunks
+        rows = np.concatenate([r for _, r in chunks]) if chunks else np.zeros(0, RECEPTION_DTYPE)
         cols = {name: rows[name] for name in RECEPTION_DTYPE.names}
-        cols["node"] = np.concatenate([np.full(r.size, q, np.int64) for q, r in self._rec_chunks])
+        cols["node"] = np.concatenate([np.full(r.size, q, np.int64) for q, r in chunks]
+                                      or [np.zeros(0, np.int64)])
         return cols
 
     def add_faults(self, node: int, faults: list[dict], total: int | None = None) -> None:
@@ -322,9 +315,7 @@ class Monitor:
         accepted by i but still held at the horizon."""
         c = self.reception_columns() if cols is None else cols
         sent = Counter(b.node for b in self.broadcasts)
-        pairs, counts = np.unique(np.stack([c["sender"].astype(np.int64), c["node"]]), axis=1,
-                                  return_counts=True) if c["t"].size else (np.zeros((2, 0), int), [])
-        got = dict(zip(zip(pairs[0].tolist(), pairs[1].tolist()), np.asarray(counts).tolist()))
+        got = Counter(zip(c["sender"].tolist(), c["node"].tolist()))
         out = {}
         for q, i, _ in self.sc.graph.edges:
             row = {"sent": int(sent.get(q, 0)), "received": int(got.get((q, i), 0))}
