@@ -327,13 +327,17 @@ class FollowerCore:
 
 
 def build_cores(scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
-                lookahead: float = math.inf):
-    """One core per node of ``scenario``: {0: LeaderCore, i: FollowerCore}."""
+                lookahead: float = math.inf, nodes=None):
+    """One core per node of ``scenario`` (of ``nodes``, default all):
+    {0: LeaderCore, i: FollowerCore}."""
     sc = scenario
     z_init = sc.initial_state()
-    cores: dict[int, LeaderCore | FollowerCore] = {
-        0: LeaderCore(sc.leader, sc.leader_threshold, sc.horizon)}
+    cores: dict[int, LeaderCore | FollowerCore] = {}
+    if nodes is None or 0 in nodes:
+        cores[0] = LeaderCore(sc.leader, sc.leader_threshold, sc.horizon)
     for fid in sc.graph.ids:
+        if nodes is not None and fid not in nodes:
+            continue
         weights = sc.graph.in_weights(fid)
         cores[fid] = FollowerCore(fid, law_of(sc, fid), sc.follower[fid].threshold, sc.delta[fid],
                                   weights, z_init[fid], {q: z_init[q] for q in weights},

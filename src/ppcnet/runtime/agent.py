@@ -289,7 +289,7 @@ def build_agents(scenario: Scenario, latency: LatencyModel, telemetry_period: fl
     scenario's certificate, if the caller has it (certify takes seconds at
     a thousand followers)."""
     kw = {k: v for k, v in (("rtol", rtol), ("atol", atol)) if v is not None}
-    cores = build_cores(scenario, lookahead=lookahead, **kw)
+    cores = build_cores(scenario, lookahead=lookahead, nodes=nodes, **kw)
     values = plausible_range(scenario, cert)
     return {q: Agent(scenario, q, core, latency, telemetry_period, telemetry_wake_every, values)
-            for q, core in cores.items() if nodes is None or q in nodes}
+            for q, core in cores.items()}

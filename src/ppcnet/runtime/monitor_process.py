@@ -96,8 +96,7 @@ class MonitorProcess:
         self.last_wall: dict[int, float] = {}         # each node's last message (monotonic)
         self.done_msgs: dict[int, dict] = {}
         self.changed = asyncio.Event()                # a done message or a token changed
-        self._counted = (0, 0)                        # receptions, broadcasts counted so far
-        self._records: Counter = Counter()            # ... per node
+        self._counted = 0                             # broadcasts counted so far, per node:
         self._sent: Counter = Counter()
         self.book = FaultBook(monitor.sink, self.sc.horizon, self.done_msgs,
                               schedule or _call_later)
@@ -174,15 +173,13 @@ class MonitorProcess:
         """Has everything node q announced in its done message arrived? (a
         rejoined node's counts cover its second life only, hence >=)"""
         monitor = self.monitor
-        n = len(monitor.receptions)       # counted once each, as they come
-        for r in monitor.receptions[self._counted[0]:n]:
-            self._records[r.node] += 1
-        m = len(monitor.broadcasts)
-        for b in monitor.broadcasts[self._counted[1]:m]:
+        m = len(monitor.broadcasts)       # counted once each, as they come
+        for b in monitor.broadcasts[self._counted:m]:
             self._sent[b.node] += 1
-        self._counted = (n, m)
+        self._counted = m
         return ((not telemetry or monitor.grid.count(q) >= msg.get("telemetry", 0))
-                and self._records[q] >= msg.get("records", 0) and self._sent[q] >= msg.get("sent", 0))
+                and monitor.n_receptions_of(q) >= msg.get("records", 0)
+                and self._sent[q] >= msg.get("sent", 0))
 
     async def _drain(self) -> None:
         """Wait for what each node announced in its done message: broadcasts

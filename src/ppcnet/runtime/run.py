@@ -138,7 +138,8 @@ class _Run:
         from .virtual import run_virtual
         opts = self.opts
         self.agents = build_agents(self.sc, self.latency, self.period,
-                                   lookahead=opts.lookahead or 0.02, telemetry_wake_every=0)
+                                   lookahead=opts.lookahead or 0.02, telemetry_wake_every=0,
+                                   cert=self.cert)
         stats = run_virtual(self.agents, self.keys, self.monitor, injections=opts.injections,
                             progress=self.progress)
         stats["complete"] = True
@@ -162,7 +163,7 @@ class _Run:
         lookahead = opts.lookahead or 0.05 * opts.time_scale
         # telemetry goes out in batches of 10 instants (0.1 simulated s at 100 Hz)
         self.agents = build_agents(self.sc, self.latency, self.period, lookahead=lookahead,
-                                   telemetry_wake_every=10)
+                                   telemetry_wake_every=10, cert=self.cert)
         old_interval = sys.getswitchinterval()
         sys.setswitchinterval(SWITCH_INTERVAL)
         try:

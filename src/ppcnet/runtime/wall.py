@@ -260,7 +260,7 @@ async def run_inprocess(agents: dict[int, Agent], keys: Keys, transport, clock_s
                 return True
             return (monitor.grid.total() >= sum(a.telemetry_rows for a in agents.values())
                     and len(monitor.broadcasts) >= sum(a.sent for a in agents.values())
-                    and len(monitor.receptions) >= sum(a.records for a in agents.values()))
+                    and monitor.n_receptions >= sum(a.records for a in agents.values()))
         deadline = clock.wall() + drain_timeout
         while not drained() and clock.wall() < deadline:
             await asyncio.sleep(0.01)
