@@ -1,9 +1,11 @@
-"""Rerun sink: the entity layout, the default blueprint, live gRPC server and
-.rrd file (see ../shared/notes/zenoh_rerun.md).
+"""Rerun sink: the entity layout, live gRPC server and .rrd file (see
+../shared/notes/zenoh_rerun.md); the blueprint, colours and names are in
+viewer_layout.py. ``read_rrd`` reads a recording back into numpy.
 
 Everything is logged on the ``sim_time`` timeline (a duration, simulated
-seconds) in batches with ``send_columns``. The reference simulator and the
-emulator's monitor write the same entities:
+seconds) in batches with ``send_columns``; an emulation's rows also carry
+``wall_time`` (UNIX time at which the monitor had them). The reference
+simulator and the emulator's monitor write the same entities:
 
     states/leader, states/follower_<i>          z_0, z_i
     inputs/follower_<i>                         u_i
@@ -19,6 +21,16 @@ emulator's monitor write the same entities:
     latency/reception_ms                        measured network latency per reception (emulation)
     delay/edge_<q>_<i>                          t_applied - t_sent [ms simulated], per sample after t = 0
     certificate                                 (static text) the certificate the envelopes use
+    scenario                                    (static text) the resolved scenario, Delta_i, sbar_i
+    graph                                       (static) the graph: GraphNodes, GraphEdges
+    faults/node_<q>                             TextLog of a fault (outage, rejoin, barrier)
+    fleet/{continuous_norm,sampled_norm,s_ratio}/{max,p95,median,bound}
+                                                above FLEET followers: the distribution over
+                                                followers of |e_i|/(rho_i+Delta_i+s_i),
+                                                |ehat_i|/(rho_i+s_i) and s_i/sbar_i
+    fleet/broadcast_heatmap, fleet/broadcast_rate
+                                                (static) broadcasts per second, node x second, and
+                                                per node over the run
 
 ``network(net, source)`` adds the network-aware envelope (docs/network.md)
 for a declared budget (``source="budget"``, at the start) or the measured
@@ -29,60 +41,41 @@ from __future__ import annotations
 
 import os
 import threading
+import time
+import uuid
 from collections import defaultdict
 
 import numpy as np
 import rerun as rr
-import rerun.blueprint as rrb
 
 from .certificate import Certificate
 from .graph import LEADER
 from .metrics import signals
 from .scenario import Scenario
 from .trace import Samples
+from .viewer_layout import (PALETTE, STATS, TIMELINE, WALL_TIMELINE, WORST, Layout, blueprint,
+                            certificate_text,
+                            delay_entity, is_fleet, log_scenario, style)
 
-TIMELINE = "sim_time"
-PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
-           (140, 86, 75), (227, 119, 194), (127, 127, 127), (188, 189, 34), (23, 190, 207)]
-
-
-def _color(k: int):
-    return PALETTE[k % len(PALETTE)]
-
-
-def highlighted_follower(sc: Scenario) -> int:
-    """The follower whose envelope gets its own view: 4 as in the paper's
-    figure when it exists, else the last follower."""
-    return 4 if 4 in sc.graph.ids else sc.graph.ids[-1]
-
-
-def blueprint(sc: Scenario) -> rrb.Blueprint:
-    f = highlighted_follower(sc)
-    views = [
-        rrb.TimeSeriesView(origin="/states", name="Leader and follower states"),
-        rrb.TimeSeriesView(origin="/inputs", name="Follower inputs u_i"),
-        rrb.TimeSeriesView(origin="/normalized", name="Max normalized errors (bound 1)"),
-        rrb.TimeSeriesView(origin=f"/envelope/follower_{f}",
-                           name=f"e_{f} and its envelope +-(rho+Delta+s)"),
-        rrb.TimeSeriesView(origin="/correction", name="Correction terms s_i"),
-        rrb.TimeSeriesView(origin="/events", name="Broadcasts per node"),
-        rrb.TimeSeriesView(origin="/latency", name="Reception latency [ms wall]"),
-        rrb.TimeSeriesView(origin="/delay", name="Delay per edge [ms simulated]"),
-        rrb.TimeSeriesView(origin="/leader_error", name="||z - 1 z0|| and eq:leader_result"),
-        rrb.TextLogView(origin="/faults", name="Faults"),
-        rrb.TextDocumentView(origin="/certificate", name="Certificate"),
-    ]
-    return rrb.Blueprint(rrb.Grid(*views), rrb.TimePanel(timeline=TIMELINE), collapse_panels=False)
+__all__ = ["RerunSink", "log_reference", "blueprint", "certificate_text", "TIMELINE"]
 
 
 class RerunSink:
-    """Batches signals and events and sends them to the chosen sinks."""
+    """Batches signals and events and sends them to the chosen sinks.
+
+    ``mode`` names the recording in the viewer (``reference``, ``virtual``,
+    ``wall``, ``processes``...; None: named at close from what arrived);
+    ``recording_id`` (default: the scenario's name) gets a random suffix, so
+    two recordings of one scenario never merge in a viewer."""
 
     def __init__(self, sc: Scenario, cert: Certificate, rrd: str | None = None,
                  serve_port: int | None = None, spawn: bool = False, recording_id: str | None = None,
-                 memory: bool = False, telemetry_rate: float = 100.0):
-        self.sc, self.cert = sc, cert
-        self.rec = rr.RecordingStream("ppcnet", recording_id=recording_id)
+                 memory: bool = False, telemetry_rate: float = 100.0, mode: str | None = None):
+        self.sc, self.cert, self.mode = sc, cert, mode
+        self.recording_id = f"{recording_id or sc.name}-{uuid.uuid4().hex[:12]}"
+        self.rec = rr.RecordingStream("ppcnet", recording_id=self.recording_id)
+        self.layout = Layout()
+        self._sent_layout = self.layout.key()
         sinks = []
         if serve_port is not None:
             sinks.append(rr.GrpcServerSink(bind_ip="127.0.0.1", port=serve_port))
@@ -90,63 +83,43 @@ class RerunSink:
             sinks.append(rr.FileSink(rrd))
         self.memory = self.rec.memory_recording() if memory else None
         if sinks:
-            self.rec.set_sinks(*sinks, default_blueprint=blueprint(sc))
+            self.rec.set_sinks(*sinks, default_blueprint=blueprint(sc, self.layout))
         elif not memory and not spawn:
             raise ValueError("RerunSink needs a sink")
         if spawn:
             if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
                 raise RuntimeError("--spawn needs a display (DISPLAY or WAYLAND_DISPLAY is unset)")
-            self.rec.spawn(default_blueprint=blueprint(sc))
+            self.rec.spawn(default_blueprint=blueprint(sc, self.layout))
         self.url = f"rerun+http://127.0.0.1:{serve_port}/proxy" if serve_port is not None else None
         self._ids = sc.graph.ids
         from .monitor import TelemetryGrid
         self._grid = TelemetryGrid([LEADER, *sc.graph.ids], 1.0 / telemetry_rate, sc.horizon)
         self._logged = np.zeros(self._grid.have.shape[1], bool)
+        self._arrived = np.full(self._grid.have.shape[1], np.nan)   # wall time a row completed
         self._inbox: list = []
         self._lock = threading.Lock()
         self._flush_lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
-        self._buf: dict[str, tuple[list, list]] = defaultdict(lambda: ([], []))
+        self._buf: dict[str, list] = defaultdict(list)      # entity -> [(t, values, wall or None)]
         self._delta = np.array([sc.delta[i] for i in self._ids])[:, None]
+        self._sbar = np.array([f.sbar for f in cert.followers])[:, None]
         self._hist: list[tuple] = []     # (t, rho, s) of every grid() so far, for network()
         self._nets: dict[str, object] = {}          # source -> NetworkConstants
+        self._worst = np.zeros(len(self._ids))      # max_t |e_i|/(rho_i+Delta_i+s_i) so far
+        self._fleet = is_fleet(sc)
+        self._bin = 1.0 if sc.horizon <= 100 else sc.horizon / 100   # heat map bins [s]
+        self._bins = np.zeros((len(self._ids) + 1, max(1, int(np.ceil(sc.horizon / self._bin - 1e-9)))))
+        self._bins_changed = False
         self._closed = False
-        self._style()
+        style(self.rec, sc)
+        log_scenario(self.rec, sc, cert)
+        if self._fleet:
+            self.rec.log("fleet/worst", rr.TextDocument(
+                "The worst followers are named here when the run ends."), static=True)
+        if mode is not None:
+            self.rec.send_recording_name(f"{mode} · {sc.name}")
         self._log_certificate()
-
-    def _style(self) -> None:
-        log = self.rec.log
-        log("states/leader", rr.SeriesLines(colors=[(0, 0, 0)], names=["z_0 (leader)"], widths=[2.0]),
-            static=True)
-        log("normalized/sampled_max", rr.SeriesLines(colors=[_color(0)], names=["max sampled"]), static=True)
-        log("normalized/continuous_max", rr.SeriesLines(colors=[_color(1)], names=["max continuous"]),
-            static=True)
-        log("normalized/bound", rr.SeriesLines(colors=[(200, 0, 0)], names=["1"]), static=True)
-        log("leader_error/norm", rr.SeriesLines(colors=[_color(0)], names=["||z - 1 z0||"]), static=True)
-        log("leader_error/bound", rr.SeriesLines(colors=[(200, 0, 0)], names=["bound"]), static=True)
-        log("latency/reception_ms", rr.SeriesPoints(colors=[_color(2)], names=["latency"],
-                                                     marker_sizes=[1.5]), static=True)
-        for k, i in enumerate(self._ids):
-            c = _color(k)
-            name = f"follower {i}"
-            log(f"states/follower_{i}", rr.SeriesLines(colors=[c], names=[f"z_{i}"]), static=True)
-            log(f"inputs/follower_{i}", rr.SeriesLines(colors=[c], names=[f"u_{i}"]), static=True)
-            log(f"correction/follower_{i}", rr.SeriesLines(colors=[c], names=[f"s_{i}"]), static=True)
-            log(f"envelope/follower_{i}/e", rr.SeriesLines(colors=[c], names=[f"e_{i}"]), static=True)
-            log(f"envelope/follower_{i}/ehat", rr.SeriesLines(colors=[(150, 150, 150)],
-                                                              names=[f"ehat_{i}"]), static=True)
-            for side in ("upper", "lower"):
-                log(f"envelope/follower_{i}/{side}", rr.SeriesLines(colors=[(200, 0, 0)],
-                                                                    names=[f"{side} envelope"]),
-                    static=True)
-            log(f"events/node_{i}", rr.SeriesPoints(colors=[c], names=[name], marker_sizes=[2.0]),
-                static=True)
-        log("events/node_0", rr.SeriesPoints(colors=[(0, 0, 0)], names=["leader"], marker_sizes=[2.0]),
-            static=True)
-        for k, (q, i, _) in enumerate(self.sc.graph.edges):
-            log(_delay_entity(q, i), rr.SeriesPoints(colors=[_color(k)], names=[f"{q}->{i}"],
-                                                     marker_sizes=[1.5]), static=True)
 
     # -- the certificate the envelopes use ------------------------------------------------
     def _log_certificate(self) -> None:
@@ -199,93 +172,123 @@ class RerunSink:
         self._col(f"leader_error/bound_net_{source}", t, net.leader_bound(rho, self.cert.sigma_min))
 
     # -- signals on a grid ---------------------------------------------------------------
-    def grid(self, smp: Samples) -> None:
+    def grid(self, smp: Samples, wall=None) -> None:
         """Signals on a grid: the paper's quantities as metrics.signals derives
-        them, so the viewer shows what the audit counts."""
+        them, so the viewer shows what the audit counts. ``wall``: the UNIX
+        time of each instant on the wall_time timeline (emulations)."""
         t = smp.t
         if t.size == 0:
             return
         sig = signals(self.sc, smp)
         env = sig["rho"] + smp.s + self._delta
-        self._col("states/leader", t, smp.z0)
-        self._col("normalized/sampled_max", t, np.max(sig["sampled_norm"], axis=0))
-        self._col("normalized/continuous_max", t, np.max(sig["continuous_norm"], axis=0))
-        self._col("normalized/bound", t, np.ones(t.size))
-        self._col("leader_error/norm", t, sig["leader_error"])
-        self._col("leader_error/bound", t, self.cert.leader_bound(sig["rho"]))
+        col = self._col
+        col("states/leader", t, smp.z0, wall)
+        col("normalized/sampled_max", t, np.max(sig["sampled_norm"], axis=0), wall)
+        col("normalized/continuous_max", t, np.max(sig["continuous_norm"], axis=0), wall)
+        col("normalized/bound", t, np.ones(t.size), wall)
+        col("leader_error/norm", t, sig["leader_error"], wall)
+        col("leader_error/bound", t, self.cert.leader_bound(sig["rho"]), wall)
         for k, i in enumerate(self._ids):
-            self._col(f"states/follower_{i}", t, smp.z[k])
-            self._col(f"inputs/follower_{i}", t, sig["u"][k])
-            self._col(f"correction/follower_{i}", t, smp.s[k])
-            self._col(f"envelope/follower_{i}/e", t, sig["e"][k])
-            self._col(f"envelope/follower_{i}/ehat", t, sig["ehat"][k])
-            self._col(f"envelope/follower_{i}/upper", t, env[k])
-            self._col(f"envelope/follower_{i}/lower", t, -env[k])
+            col(f"states/follower_{i}", t, smp.z[k], wall)
+            col(f"inputs/follower_{i}", t, sig["u"][k], wall)
+            col(f"correction/follower_{i}", t, smp.s[k], wall)
+            col(f"envelope/follower_{i}/e", t, sig["e"][k], wall)
+            col(f"envelope/follower_{i}/ehat", t, sig["ehat"][k], wall)
+            col(f"envelope/follower_{i}/upper", t, env[k], wall)
+            col(f"envelope/follower_{i}/lower", t, -env[k], wall)
+        self._worst = np.fmax(self._worst, np.nanmax(sig["continuous_norm"], axis=1))
+        if self._fleet:
+            for kind, x in (("continuous_norm", sig["continuous_norm"]),
+                            ("sampled_norm", sig["sampled_norm"]),
+                            ("s_ratio", np.asarray(smp.s, float) / self._sbar)):
+                for stat, v in zip(STATS, fleet_stats(x)):
+                    col(f"fleet/{kind}/{stat}", t, v, wall)
+                col(f"fleet/{kind}/bound", t, np.ones(t.size), wall)
         self._hist.append((np.asarray(t, float), sig["rho"], np.asarray(smp.s, float)))
         for source, net in self._nets.items():
             if net is not None:
                 self._net_cols(source, net, t, sig["rho"], smp.s)
 
-    def _col(self, entity: str, t, values) -> None:
-        ts, vs = self._buf[entity]
-        ts.append(np.asarray(t, float))
-        vs.append(np.asarray(values, float))
+    def _col(self, entity: str, t, values, wall=None) -> None:
+        self._buf[entity].append((np.asarray(t, float), np.asarray(values, float),
+                                  None if wall is None else np.asarray(wall, float)))
 
-    # -- live input from the monitor: queued, converted at flush() ------------------------
+    # -- live input from the monitor: queued with their arrival, converted at flush() -----
     def telemetry(self, node: int, rows) -> None:
         """A batch of telemetry rows of ``node``: a (n, 8) array, Telemetry order."""
         with self._lock:
-            self._inbox.append(("t", (node, rows)))
+            self._inbox.append(("t", (node, rows), time.time()))
 
     def broadcast(self, b) -> None:
         with self._lock:
-            self._inbox.append(("b", b))
+            self._inbox.append(("b", b, time.time()))
 
     def receptions(self, rows) -> None:
         with self._lock:
-            self._inbox.append(("r", rows))
+            self._inbox.append(("r", rows, time.time()))
 
     def _drain_inbox(self) -> None:
         with self._lock:
             inbox, self._inbox = self._inbox, []
-        events: dict[int, list[float]] = defaultdict(list)
-        lat_t, lat_v = [], []
+        events: dict[int, tuple[list, list]] = defaultdict(lambda: ([], []))
+        lat_t, lat_v, lat_w = [], [], []
         recs = []
-        for kind, item in inbox:
+        for kind, item, wall in inbox:
             if kind == "t":
                 self._grid.add(*item)
+                k = np.rint(item[1][:, 0] / self._grid.period).astype(np.int64)
+                if k.size and k.max() >= self._arrived.size:
+                    self._arrived = np.concatenate(
+                        [self._arrived, np.full(self._grid.have.shape[1] - self._arrived.size, np.nan)])
+                self._arrived[k] = np.fmax(self._arrived[k], wall)
             elif kind == "b":
-                events[item.node].append(item.t)
+                events[item.node][0].append(item.t)
+                events[item.node][1].append(wall)
             else:
-                recs += [(m.sender, m.node, m.seq, m.t_sent, m.t) for m in item]
+                recs += [(m.sender, m.node, m.seq, m.t_sent, m.t, wall) for m in item]
                 for m in item:
                     if np.isfinite(m.latency_wall):
                         lat_t.append(m.t)
                         lat_v.append(m.latency_wall * 1e3)
-        for q, ts in events.items():
-            self._col(f"events/node_{q}", ts, [float(q)] * len(ts))
+                        lat_w.append(wall)
+        for q, (ts, ws) in events.items():
+            self._events(q, ts, ws)
         if lat_t:
-            self._col("latency/reception_ms", lat_t, lat_v)
+            self.layout.latency = True
+            self._col("latency/reception_ms", lat_t, lat_v, lat_w)
         self._delays(recs)
 
+    def _events(self, q: int, ts, walls=None) -> None:
+        self._col(f"events/node_{q}", ts, [float(q)] * len(ts), walls)
+        row = q if q == LEADER else 1 + self._ids.index(q)
+        k = np.clip((np.asarray(ts, float) / self._bin).astype(int), 0, self._bins.shape[1] - 1)
+        np.add.at(self._bins[row], k, 1.0)
+        self._bins_changed = True
+
     def _delays(self, recs) -> None:
-        """Per-edge delays of (sender, receiver, seq, t_sent, t_applied), seq > 0,
-        in ms to the whole nanosecond as the timeline (a constant delay is then
-        one value, not a band of rounding noise for the plot's autoscale)."""
-        by_edge: dict[tuple[int, int], tuple[list, list]] = defaultdict(lambda: ([], []))
-        for q, i, seq, t_sent, t_applied in recs:
+        """Per-edge delays of (sender, receiver, seq, t_sent, t_applied[, wall]),
+        seq > 0, in ms to the whole nanosecond as the timeline (a constant delay
+        is then one value, not a band of rounding noise for the plot's autoscale)."""
+        by_edge: dict[tuple[int, int], tuple[list, list, list]] = defaultdict(lambda: ([], [], []))
+        for q, i, seq, t_sent, t_applied, *wall in recs:
             if seq > 0:
                 by_edge[q, i][0].append(t_applied)
                 by_edge[q, i][1].append(round((t_applied - t_sent) * 1e9) / 1e6)
-        for (q, i), (ts, vs) in by_edge.items():
-            self._col(_delay_entity(q, i), ts, vs)
+                by_edge[q, i][2].append(wall[0] if wall else None)
+        for (q, i), (ts, vs, ws) in by_edge.items():
+            self.layout.delay = self.layout.delay or any(vs)   # all 0: the ideal network, no view
+            self._col(delay_entity(q, i), ts, vs, None if None in ws else ws)
 
     def fault(self, node: int, t_sim: float, what: str) -> None:
         """A fault (an outage, a rejoin, a broken barrier) on the timeline at once."""
         with self._flush_lock:
+            self.layout.faults = True
             self.rec.set_time(TIMELINE, duration=np.timedelta64(round(t_sim * 1e9), "ns"))
+            self.rec.set_time(WALL_TIMELINE, timestamp=time.time())
             self.rec.log(f"faults/node_{node}", rr.TextLog(f"node {node}: {what}",
                                                           level=rr.TextLogLevel.WARN))
+            self.rec.reset_time()
+            self._send_layout()
 
     def start_background(self, period: float = 0.25) -> None:
         """Flush from a thread of its own every ``period`` wall seconds, so the
@@ -310,7 +313,8 @@ class RerunSink:
         lead = g.data[g.row_of[LEADER], ks]
         fol = g.data[[g.row_of[i] for i in self._ids]][:, ks]
         self.grid(Samples(t=lead[:, 0], z0=lead[:, 1], zhat0=lead[:, 2], z=fol[:, :, 1],
-                          zhat=fol[:, :, 2], s=fol[:, :, 4], ehat=fol[:, :, 3]))
+                          zhat=fol[:, :, 2], s=fol[:, :, 4], ehat=fol[:, :, 3]),
+                  wall=self._arrived[ks])
 
     # -- output ---------------------------------------------------------------------------
     def flush(self) -> None:
@@ -320,80 +324,85 @@ class RerunSink:
     def _flush(self) -> None:
         self._drain_inbox()
         self._complete_rows()
-        for entity, (ts, vs) in self._buf.items():
-            if not ts:
+        for entity, parts in self._buf.items():
+            if not parts:
                 continue
-            t = np.concatenate(ts)
-            v = np.concatenate(vs)
-            # whole nanoseconds, rounded (a float duration would be truncated: 2.05 s -> 2049999999 ns)
-            ns = np.round(t * 1e9).astype(np.int64).astype("timedelta64[ns]")
-            self.rec.send_columns(entity, indexes=[rr.TimeColumn(TIMELINE, duration=ns)],
-                                  columns=rr.Scalars.columns(scalars=v))
-            ts.clear()
-            vs.clear()
+            for timed in (True, False):      # rows with a wall time, and those without
+                sel = [p for p in parts if (p[2] is not None) == timed]
+                if not sel:
+                    continue
+                t = np.concatenate([p[0] for p in sel])
+                v = np.concatenate([p[1] for p in sel])
+                # whole nanoseconds, rounded (a float duration would be truncated:
+                # 2.05 s -> 2049999999 ns)
+                ns = np.round(t * 1e9).astype(np.int64).astype("timedelta64[ns]")
+                index = [rr.TimeColumn(TIMELINE, duration=ns)]
+                if timed:
+                    w = np.concatenate([p[2] for p in sel])
+                    index.append(rr.TimeColumn(WALL_TIMELINE, timestamp=np.round(
+                        np.nan_to_num(w) * 1e9).astype(np.int64).astype("datetime64[ns]")))
+                self.rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=v))
+            parts.clear()
+        if self._fleet and self._bins_changed:
+            self._bins_changed = False
+            self.rec.log("fleet/broadcast_heatmap", rr.Tensor(self._bins / self._bin,
+                                                              dim_names=["node", "second"]),
+                         static=True)
+            self.rec.log("fleet/broadcast_rate", rr.BarChart(
+                self._bins.sum(axis=1) / self.sc.horizon), static=True)
+        self._send_layout()
+
+    def _send_layout(self) -> None:
+        if self.layout.key() != self._sent_layout:
+            self._sent_layout = self.layout.key()
+            self.rec.send_blueprint(blueprint(self.sc, self.layout), make_active=True,
+                                    make_default=True)
+
+    def worst(self, k: int = WORST) -> list[tuple[int, float]]:
+        """The k followers with the largest max |e_i|/(rho_i+Delta_i+s_i) so far."""
+        order = np.argsort(-self._worst, kind="stable")[:k]
+        return [(self._ids[j], float(self._worst[j])) for j in order]
 
     def close(self) -> None:
         if self._thread is not None:
             self._stop.set()
             self._thread.join()
             self._thread = None
-        self.flush()
-        self._closed = True
+        with self._flush_lock:
+            self._drain_inbox()
+            self._complete_rows()
+            if self._fleet:
+                worst = self.worst()
+                self.layout.worst = tuple(i for i, _ in worst)
+                self.layout.worst_values = dict(worst)
+                self.rec.log("fleet/worst", rr.TextDocument("\n".join(
+                    ["| follower | max_t abs(e_i)/(rho_i+Delta_i+s_i) |", "|---|---|",
+                     *(f"| {i} | {v:.6g} |" for i, v in worst)]),
+                    media_type=rr.MediaType.MARKDOWN), static=True)
+            if self.mode is None:        # named by what arrived: wall latency only on a wall clock
+                self.rec.send_recording_name(
+                    f"{'wall clock' if self.layout.latency else 'virtual clock'} · {self.sc.name}")
+            self._flush()
+            self._closed = True
         self.rec.flush()
         self.rec.disconnect()
 
 
+def fleet_stats(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Max, p95 and median over followers (axis 0) of an (N, T) array."""
+    p95, med = np.nanpercentile(x, [95, 50], axis=0)
+    return np.nanmax(x, axis=0), p95, med
+
+
 def log_reference(sink: RerunSink, trace, smp: Samples) -> None:
-    """The reference run in the emulator's entity layout."""
+    """The reference run in the emulator's entity layout (no wall timeline)."""
     sink.grid(smp)
+    by_node: dict[int, list[float]] = defaultdict(list)
     for b in trace.broadcasts:
-        sink.broadcast(b)
+        by_node[b.node].append(b.t)
+    for q, ts in by_node.items():
+        sink._events(q, ts)
     horizon = trace.scenario.horizon        # the samples applied by then (lost: release None)
     sink._delays((d.sender, d.receiver, d.seq, d.t_sent, d.release) for d in trace.deliveries
                  if d.release is not None and d.release <= horizon)
     sink.flush()
-
-
-def _delay_entity(q: int, i: int) -> str:
-    return f"delay/edge_{q}_{i}"
-
-
-def _g(x: float) -> str:
-    return f"{x:.6g}"
-
-
-def certificate_text(sc: Scenario, cert: Certificate, nets: dict) -> str:
-    """/certificate: the constants the envelopes use (markdown)."""
-    kind = "network-aware (" + ", ".join(nets) + ")" if nets else "ideal network"
-    lines = [f"# Certificate: {kind}", "",
-             f"Scenario `{sc.name}`. Ideal envelope +-(rho_i + Delta_i + s_i), "
-             "s_i <= sbar_i (thm:main, instantaneous lossless network)."]
-    ideal = ["", "| follower | Delta_i | sbar_i |", "|---|---|---|",
-             *(f"| {f.id} | {_g(f.delta)} | {_g(f.sbar)} |" for f in cert.followers)]
-    if not nets:
-        lines += ["", "No network budget: the envelopes are the ideal ones.", *ideal]
-        return "\n".join(lines) + "\n"
-    for source, net in nets.items():
-        if net is None:
-            lines += ["", f"## Network-aware: {source} network", "",
-                      "No delay, jitter or loss after t = 0 (a zero budget): the network-aware "
-                      "constants are the ideal ones.", *ideal]
-            continue
-        b = net.budget
-        lines += ["", f"## Network-aware: {source} network (docs/network.md)", "",
-                  f"Envelope +-(rho_i + Delta_i^net + s_i). Budget per edge (D = {_g(b.delay)} s, "
-                  f"J = {_g(b.jitter)} s, L = {b.losses} where none is given for the edge):", "",
-                  "| edge | D [s] | J [s] | L |", "|---|---|---|---|"]
-        for q, i, _ in sc.graph.edges:
-            e = b.on(q, i)
-            lines.append(f"| {q}->{i} | {_g(e.delay)} | {_g(e.jitter)} | {e.losses} |")
-        lines += ["", "| follower | Delta_i | Delta_i^net | sbar_i | sbar_i^net "
-                  "| rho_i^inf+Delta_i^net+sbar_i^net | h_i D_z |", "|---|---|---|---|---|---|---|"]
-        for f, n in zip(cert.followers, net.followers):
-            lines.append(f"| {f.id} | {_g(f.delta)} | {_g(n.delta_net)} | {_g(f.sbar)} | "
-                         f"{_g(n.sbar_net)} | {_g(n.envelope_inf)} | {_g(n.ebar)} |")
-        lines += ["", "Where rho_i^inf + Delta_i^net + sbar_i^net >= h_i D_z the network-aware "
-                  "bound says no more than eq:ehat_bound (|e_i| <= h_i D_z) already does."]
-        margin = "none" if net.delay_margin is None else _g(net.delay_margin) + " s"
-        lines += ["", f"Delay margin: {margin}."]
-    return "\n".join(lines) + "\n"

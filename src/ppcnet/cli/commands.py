@@ -297,7 +297,8 @@ def cmd_simulate(args) -> int:
         if args.rrd:
             from ..viewer import RerunSink, log_reference
             try:
-                sink = RerunSink(sc, cert, rrd=args.rrd, recording_id=f"{sc.name}-reference")
+                sink = RerunSink(sc, cert, rrd=args.rrd, recording_id=f"{sc.name}-reference",
+                                 mode="reference")
             except RuntimeError as exc:
                 raise RunError(f"{args.rrd}: cannot write: {exc}") from None
             log_reference(sink, trace, smp)
