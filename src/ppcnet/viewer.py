@@ -1,6 +1,6 @@
 """Rerun sink: the entity layout, live gRPC server and .rrd file (see
 ../shared/notes/zenoh_rerun.md); the blueprint, colours and names are in
-viewer_layout.py. ``read_rrd`` reads a recording back into numpy.
+viewer_layout.py; recording.py reads a recording back into numpy.
 
 Everything is logged on the ``sim_time`` timeline (a duration, simulated
 seconds) in batches with ``send_columns``; an emulation's rows also carry
@@ -24,13 +24,9 @@ simulator and the emulator's monitor write the same entities:
     scenario                                    (static text) the resolved scenario, Delta_i, sbar_i
     graph                                       (static) the graph: GraphNodes, GraphEdges
     faults/node_<q>                             TextLog of a fault (outage, rejoin, barrier)
-    fleet/{continuous_norm,sampled_norm,s_ratio}/{max,p95,median,bound}
-                                                above FLEET followers: the distribution over
-                                                followers of |e_i|/(rho_i+Delta_i+s_i),
-                                                |ehat_i|/(rho_i+s_i) and s_i/sbar_i
-    fleet/broadcast_heatmap, fleet/broadcast_rate
-                                                (static) broadcasts per second, node x second, and
-                                                per node over the run
+    fleet/{continuous_norm,sampled_norm,s_ratio}/{max,p95,median,bound}   above FLEET followers:
+        the distributions over followers of the normalized errors and s_i/sbar_i; (static)
+    fleet/broadcast_heatmap (node x time bin), fleet/broadcast_rate (per node), fleet/worst
 
 ``network(net, source)`` adds the network-aware envelope (docs/network.md)
 for a declared budget (``source="budget"``, at the start) or the measured
@@ -54,7 +50,7 @@ from .metrics import signals
 from .scenario import Scenario
 from .trace import Samples
 from .viewer_layout import (PALETTE, STATS, TIMELINE, WALL_TIMELINE, WORST, Layout, blueprint,
-                            certificate_text,
+                            certificate_text, fleet_stats, log_rates, worst_text,
                             delay_entity, is_fleet, log_scenario, style)
 
 __all__ = ["RerunSink", "log_reference", "blueprint", "certificate_text", "TIMELINE"]
@@ -108,7 +104,7 @@ class RerunSink:
         self._nets: dict[str, object] = {}          # source -> NetworkConstants
         self._worst = np.zeros(len(self._ids))      # max_t |e_i|/(rho_i+Delta_i+s_i) so far
         self._fleet = is_fleet(sc)
-        self._bin = 1.0 if sc.horizon <= 100 else sc.horizon / 100   # heat map bins [s]
+        self._bin = sc.horizon / 100                 # heat map: 100 bins over the horizon
         self._bins = np.zeros((len(self._ids) + 1, max(1, int(np.ceil(sc.horizon / self._bin - 1e-9)))))
         self._bins_changed = False
         self._closed = False
@@ -172,10 +168,12 @@ class RerunSink:
         self._col(f"leader_error/bound_net_{source}", t, net.leader_bound(rho, self.cert.sigma_min))
 
     # -- signals on a grid ---------------------------------------------------------------
-    def grid(self, smp: Samples, wall=None) -> None:
+    def grid(self, smp: Samples, wall=None, every: int = 1) -> None:
         """Signals on a grid: the paper's quantities as metrics.signals derives
         them, so the viewer shows what the audit counts. ``wall``: the UNIX
-        time of each instant on the wall_time timeline (emulations)."""
+        time of each instant on the wall_time timeline (emulations).
+        ``every``: log the per-follower series at every k-th instant only
+        (the maxima and fleet distributions at all of them)."""
         t = smp.t
         if t.size == 0:
             return
@@ -188,22 +186,24 @@ class RerunSink:
         col("normalized/bound", t, np.ones(t.size), wall)
         col("leader_error/norm", t, sig["leader_error"], wall)
         col("leader_error/bound", t, self.cert.leader_bound(sig["rho"]), wall)
-        for k, i in enumerate(self._ids):
-            col(f"states/follower_{i}", t, smp.z[k], wall)
-            col(f"inputs/follower_{i}", t, sig["u"][k], wall)
-            col(f"correction/follower_{i}", t, smp.s[k], wall)
-            col(f"envelope/follower_{i}/e", t, sig["e"][k], wall)
-            col(f"envelope/follower_{i}/ehat", t, sig["ehat"][k], wall)
-            col(f"envelope/follower_{i}/upper", t, env[k], wall)
-            col(f"envelope/follower_{i}/lower", t, -env[k], wall)
-        self._worst = np.fmax(self._worst, np.nanmax(sig["continuous_norm"], axis=1))
-        if self._fleet:
+        if self._fleet:       # first: the default views' data comes first in the file
             for kind, x in (("continuous_norm", sig["continuous_norm"]),
                             ("sampled_norm", sig["sampled_norm"]),
                             ("s_ratio", np.asarray(smp.s, float) / self._sbar)):
                 for stat, v in zip(STATS, fleet_stats(x)):
                     col(f"fleet/{kind}/{stat}", t, v, wall)
                 col(f"fleet/{kind}/bound", t, np.ones(t.size), wall)
+        d = slice(None, None, every)          # the per-follower series, thinned
+        td, wd = t[d], None if wall is None else np.asarray(wall)[d]
+        for k, i in enumerate(self._ids):
+            col(f"states/follower_{i}", td, smp.z[k][d], wd)
+            col(f"inputs/follower_{i}", td, sig["u"][k][d], wd)
+            col(f"correction/follower_{i}", td, smp.s[k][d], wd)
+            col(f"envelope/follower_{i}/e", td, sig["e"][k][d], wd)
+            col(f"envelope/follower_{i}/ehat", td, sig["ehat"][k][d], wd)
+            col(f"envelope/follower_{i}/upper", td, env[k][d], wd)
+            col(f"envelope/follower_{i}/lower", td, -env[k][d], wd)
+        self._worst = np.fmax(self._worst, np.nanmax(sig["continuous_norm"], axis=1))
         self._hist.append((np.asarray(t, float), sig["rho"], np.asarray(smp.s, float)))
         for source, net in self._nets.items():
             if net is not None:
@@ -345,22 +345,16 @@ class RerunSink:
             parts.clear()
         if self._fleet and self._bins_changed:
             self._bins_changed = False
-            self.rec.log("fleet/broadcast_heatmap", rr.Tensor(self._bins / self._bin,
-                                                              dim_names=["node", "second"]),
-                         static=True)
-            self.rec.log("fleet/broadcast_rate", rr.BarChart(
-                self._bins.sum(axis=1) / self.sc.horizon), static=True)
+            log_rates(self.rec, self._bins, self._bin, self.sc.horizon)
         self._send_layout()
 
     def _send_layout(self) -> None:
         if self.layout.key() != self._sent_layout:
             self._sent_layout = self.layout.key()
-            self.rec.send_blueprint(blueprint(self.sc, self.layout), make_active=True,
-                                    make_default=True)
+            self.rec.send_blueprint(blueprint(self.sc, self.layout))   # active and default
 
     def worst(self, k: int = WORST) -> list[tuple[int, float]]:
-        """The k followers with the largest max |e_i|/(rho_i+Delta_i+s_i) so far."""
-        order = np.argsort(-self._worst, kind="stable")[:k]
+        order = np.argsort(-self._worst, kind="stable")[:k]   # largest max_t |xi_i| so far
         return [(self._ids[j], float(self._worst[j])) for j in order]
 
     def close(self) -> None:
@@ -375,10 +369,9 @@ class RerunSink:
                 worst = self.worst()
                 self.layout.worst = tuple(i for i, _ in worst)
                 self.layout.worst_values = dict(worst)
-                self.rec.log("fleet/worst", rr.TextDocument("\n".join(
-                    ["| follower | max_t abs(e_i)/(rho_i+Delta_i+s_i) |", "|---|---|",
-                     *(f"| {i} | {v:.6g} |" for i, v in worst)]),
-                    media_type=rr.MediaType.MARKDOWN), static=True)
+                self.rec.log("fleet/worst", rr.TextDocument(worst_text(worst),
+                                                            media_type=rr.MediaType.MARKDOWN),
+                             static=True)
             if self.mode is None:        # named by what arrived: wall latency only on a wall clock
                 self.rec.send_recording_name(
                     f"{'wall clock' if self.layout.latency else 'virtual clock'} · {self.sc.name}")
@@ -388,15 +381,14 @@ class RerunSink:
         self.rec.disconnect()
 
 
-def fleet_stats(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Max, p95 and median over followers (axis 0) of an (N, T) array."""
-    p95, med = np.nanpercentile(x, [95, 50], axis=0)
-    return np.nanmax(x, axis=0), p95, med
-
-
 def log_reference(sink: RerunSink, trace, smp: Samples) -> None:
-    """The reference run in the emulator's entity layout (no wall timeline)."""
-    sink.grid(smp)
+    """The reference run in the emulator's entity layout (no wall timeline).
+    Above FLEET followers the per-follower series are thinned to the
+    telemetry period (a 1 ms grid of 200 followers over 10 s is some 300 MB
+    of recording); the maxima and distributions keep every grid instant."""
+    dt = float(smp.t[1] - smp.t[0]) if smp.t.size > 1 else 0.0
+    every = max(1, int(round(sink._grid.period / dt))) if sink._fleet and dt > 0 else 1
+    sink.grid(smp, every=every)
     by_node: dict[int, list[float]] = defaultdict(list)
     for b in trace.broadcasts:
         by_node[b.node].append(b.t)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
@@ -178,7 +179,7 @@ def _fleet_rows(sc: Scenario, lay: Layout) -> list:
                              legend=RIGHT_LOW)),
         rrb.Horizontal(_series(sc, "/fleet/s_ratio", "s_i / sbar_i over followers", legend=RIGHT_LOW),
                        rrb.TensorView(origin="/fleet/broadcast_heatmap",
-                                      name="Broadcasts per second: node (row) x second (column)"),
+                                      name=f"Broadcasts per second: node (row) x time ({sc.horizon / 100:g} s bins)"),
                        rrb.BarChartView(origin="/fleet/broadcast_rate",
                                         name="Broadcasts per second per node (x: node id)"),
                        *_leader_views(sc)),
@@ -237,6 +238,26 @@ def style(rec: rr.RecordingStream, sc: Scenario) -> None:
                 static=True)
         log("fleet/s_ratio/bound", rr.SeriesLines(colors=[BLACK], names=["thm:main: 1"]),
             static=True)
+
+
+def fleet_stats(x):
+    """Max, p95 and median over followers (axis 0) of an (N, T) array."""
+    p95, med = np.nanpercentile(x, [95, 50], axis=0)
+    return np.nanmax(x, axis=0), p95, med
+
+
+def log_rates(rec, bins, width: float, horizon: float) -> None:
+    """Broadcasts per second: ``bins`` (node x time bin counts, bins of
+    ``width`` s) as a heat map, and per node over the run as a bar chart."""
+    rec.log("fleet/broadcast_heatmap", rr.Tensor(bins / width, dim_names=["node", "time bin"]),
+            static=True)
+    rec.log("fleet/broadcast_rate", rr.BarChart(bins.sum(axis=1) / horizon), static=True)
+
+
+def worst_text(worst: list[tuple[int, float]]) -> str:
+    """/fleet/worst: the worst followers and their largest normalized error."""
+    return "\n".join(["| follower | max_t abs(e_i)/(rho_i+Delta_i+s_i) |", "|---|---|",
+                      *(f"| {i} | {v:.6g} |" for i, v in worst)])
 
 
 def delay_entity(q: int, i: int) -> str:
@@ -339,3 +360,15 @@ def certificate_text(sc: Scenario, cert: Certificate, nets: dict) -> str:
         margin = "none" if net.delay_margin is None else _g(net.delay_margin) + " s"
         lines += ["", f"Delay margin: {margin}."]
     return "\n".join(lines) + "\n"
+
+
+def views(bp: rrb.Blueprint) -> list:
+    """Every view of a blueprint, depth first (containers opened)."""
+    out, stack = [], [bp.root_container]
+    while stack:
+        c = stack.pop(0)
+        if isinstance(c, rrb.Container):
+            stack[:0] = c.contents
+        else:
+            out.append(c)
+    return out

@@ -63,3 +63,115 @@ def test_the_reference_recording_has_the_same_layout(recordings):
     assert {e for e in emu_rows if e.startswith("/events")} == \
         {e for e in ref_rows if e.startswith("/events")}
     assert len(ref_times["/states/follower_1"]) == 301
+
+
+# -- issue 11 section 6: what a recording carries -------------------------------------------
+
+# The README's snippet (section "Reading a recording"), as written there.
+SNIPPET = '''
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+from rerun.chunk import RrdReader
+
+def read_series(path, entity):
+    """(t [s], values) of one scalar entity of an .rrd, in time order."""
+    ts, vs = [], []
+    for chunk in RrdReader(str(path)).stream():
+        if chunk.entity_path != entity:
+            continue
+        batch = chunk.to_record_batch()
+        if "sim_time" not in batch.schema.names:
+            continue                        # the static style row (colour, name)
+        ts.append(batch.column("sim_time").cast(pa.int64()).to_numpy())   # ns
+        vs.append(pc.list_flatten(batch.column("Scalars:scalars")).to_numpy())
+    t, v = np.concatenate(ts) / 1e9, np.concatenate(vs)
+    order = np.argsort(t, kind="stable")
+    return t[order], v[order]
+'''
+
+
+def test_the_readme_snippet_reads_a_series_as_the_trace_holds_it(tmp_path):
+    import numpy as np
+    rrd, npz = tmp_path / "ref.rrd", tmp_path / "ref.npz"
+    assert main(["simulate", str(CONFIGS / "paper.yaml"), "--set", "horizon=2", "--grid", "0.01",
+                 "--rrd", str(rrd), "--trace", str(npz)]) == 0
+    scope: dict = {}
+    exec(SNIPPET, scope)                                      # noqa: S102 - the README's text
+    t, z4 = scope["read_series"](rrd, "/states/follower_4")
+    with np.load(npz) as d:
+        assert np.array_equal(np.round(t * 1e9), np.round(d["t"] * 1e9))
+        assert np.array_equal(z4, d["z"][list(d["ids"]).index(4)])       # bit for bit
+        t, e4 = scope["read_series"](rrd, "/envelope/follower_4/e")
+        assert np.array_equal(e4, d["e"][list(d["ids"]).index(4)])
+    from ppcnet.recording import read_rrd
+    series = read_rrd(rrd)
+    assert np.array_equal(series["/states/follower_4"][1], z4)
+
+
+def _store_ids(path):
+    return [s.recording_id for s in RrdReader(str(path)).recordings()]
+
+
+def test_recordings_are_named_and_two_of_one_scenario_never_share_an_id(recordings, tmp_path):
+    from ppcnet.recording import recording_name
+    emu, ref, _ = recordings
+    assert recording_name(ref) == "reference · paper"
+    assert recording_name(emu) == "virtual clock · paper"      # no wall latency arrived
+    again = tmp_path / "again.rrd"
+    assert main(["simulate", str(CONFIGS / "paper.yaml"), "--set", "horizon=3", "--rrd",
+                 str(again), "--grid", "0.01"]) == 0
+    ids = _store_ids(ref) + _store_ids(again) + _store_ids(emu)
+    assert len(ids) == 3 and len(set(ids)) == 3
+    assert all(i.startswith("paper-reference-") for i in ids[:2])
+
+
+def test_the_recording_carries_the_scenario_and_the_graph(recordings):
+    from ppcnet.certificate import certify
+    from ppcnet.recording import read_texts
+    from ppcnet.scenario import load
+    _, ref, _ = recordings
+    sc = load(CONFIGS / "paper.yaml", ["horizon=3"])
+    cert = certify(sc)
+    doc = read_texts(ref)["/scenario"]
+    assert doc.startswith("# Scenario `paper`") and "Horizon 3 s" in doc
+    f4 = sc.follower[4]
+    sbar4 = {f.id: f.sbar for f in cert.followers}[4]
+    assert f"| 4 | {f4.z0:.6g} | {f4.rho0:.6g} |" in doc and f"| {sbar4:.6g} |" in doc
+    nodes = edges = None
+    for chunk in RrdReader(str(ref)).stream():
+        if chunk.entity_path == "/graph":
+            b = chunk.to_record_batch()
+            nodes = b.column("GraphNodes:node_ids").to_pylist()[0]
+            edges = b.column("GraphEdges:edges").to_pylist()[0]
+    assert nodes == [str(q) for q in (0, *sc.graph.ids)]
+    assert sorted(tuple(e.values()) if isinstance(e, dict) else tuple(e) for e in edges) == \
+        sorted((str(q), str(i)) for q, i, _ in sc.graph.edges)
+
+
+def test_an_emulation_has_a_wall_timeline_beside_sim_time(tmp_path):
+    import time
+    before = time.time()
+    out = tmp_path / "v"
+    assert main(["run", str(CONFIGS / "paper.yaml"), "--clock", "virtual", "--set", "horizon=2",
+                 "--out", str(out), "--no-progress"]) == 0
+    after = time.time()
+    walls, sims = [], []
+    for chunk in RrdReader(str(out / "recording.rrd")).stream():
+        if chunk.entity_path == "/states/follower_4":
+            b = chunk.to_record_batch()
+            if "sim_time" in b.schema.names:
+                assert "wall_time" in b.schema.names
+                walls += b.column("wall_time").cast(pa.int64()).to_pylist()
+                sims += b.column("sim_time").cast(pa.int64()).to_pylist()
+    assert len(sims) == 201
+    assert all(before * 1e9 <= w <= after * 1e9 for w in walls)
+    order = sorted(range(len(sims)), key=sims.__getitem__)
+    assert [walls[k] for k in order] == sorted(walls)       # later instants: later or same wall
+
+
+def test_the_reference_has_no_wall_timeline(recordings):
+    _, ref, _ = recordings
+    for chunk in RrdReader(str(ref)).stream():
+        names = chunk.to_record_batch().schema.names
+        assert "wall_time" not in names

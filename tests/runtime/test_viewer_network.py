@@ -204,12 +204,10 @@ def test_a_zero_measured_network_is_recorded_as_the_ideal_constants(tmp_path):
     assert not [e for e in series if "net_" in e]
 
 
-def test_the_blueprint_keeps_every_view_and_adds_the_delay_and_certificate_views():
-    from ppcnet.viewer import blueprint
-    views = {(type(v).__name__, str(v.origin)) for v in
-             blueprint(load(CONFIGS / "paper.yaml")).root_container.contents}
-    before = {("TimeSeriesView", o) for o in ("/states", "/inputs", "/normalized",
-                                              "/envelope/follower_4", "/correction", "/events",
-                                              "/latency", "/leader_error")} | \
-        {("TextLogView", "/faults")}
-    assert views == before | {("TimeSeriesView", "/delay"), ("TextDocumentView", "/certificate")}
+def test_the_blueprint_adds_the_delay_view_once_delays_arrive():
+    # the layout itself is tested in test_viewer_layout.py
+    from ppcnet.viewer_layout import Layout, blueprint, views
+    sc = load(CONFIGS / "paper.yaml")
+    origins = {str(v.origin) for v in views(blueprint(sc))}
+    assert "/delay" not in origins and "/certificate" in origins
+    assert "/delay" in {str(v.origin) for v in views(blueprint(sc, Layout(delay=True)))}

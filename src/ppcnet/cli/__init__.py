@@ -11,6 +11,7 @@ from __future__ import annotations
 import sys
 
 from .args import UsageError, build_parser, version_text
+from .figures import cmd_compare, cmd_plot
 from .commands import (cmd_agent, cmd_certify, cmd_example, cmd_launch, cmd_monitor, cmd_replay,
                        cmd_router, cmd_run, cmd_secure, cmd_simulate, cmd_start, cmd_validate)
 
@@ -19,7 +20,7 @@ __all__ = ["main", "build_parser", "version_text", "UsageError"]
 COMMANDS = {"validate": cmd_validate, "certify": cmd_certify, "simulate": cmd_simulate,
             "run": cmd_run, "agent": cmd_agent, "monitor": cmd_monitor, "launch": cmd_launch,
             "start": cmd_start, "secure": cmd_secure, "router": cmd_router,
-            "example": cmd_example, "replay": cmd_replay}
+            "example": cmd_example, "replay": cmd_replay, "plot": cmd_plot, "compare": cmd_compare}
 
 
 def main(argv: list[str] | None = None) -> int:

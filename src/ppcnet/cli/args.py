@@ -352,6 +352,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="e.g. tcp/0.0.0.0:7447 (repeatable)")
     p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh json5 config file")
 
+    from .figures import add_compare_parser, add_plot_parser
+    add_plot_parser(sub)
+    add_compare_parser(sub)
+
     p = sub.add_parser("example", help="copy a bundled scenario to a file (no NAME: list them)")
     p.add_argument("name", nargs="?", metavar="NAME", help="e.g. paper")
     p.add_argument("--out", metavar="FILE", help="where to write it (default: ./NAME.yaml; "

@@ -1,0 +1,172 @@
+"""The default layout (issue 11 section 7; issue 10 section 5 at fleet size):
+the views a blueprint holds, their fixed ranges and contents, and the
+recording a fleet-size run writes (distributions, heat map, worst
+followers), read back with rerun.chunk.RrdReader."""
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from ppcnet.certificate import certify
+from ppcnet.cli import main
+from ppcnet.recording import read_rrd, read_texts
+from ppcnet.scenario import load
+from ppcnet.viewer_layout import FLEET, INSET, Layout, blueprint, views
+from tests.conftest import CONFIGS
+
+
+def _range(view, name):
+    prop = view.properties.get(name)
+    if prop is None:
+        return None
+    arrow = (prop.ranges if name == "VisibleTimeRanges" else prop.view_range).as_arrow_array()
+    r = arrow.to_pylist()[0]
+    return (r["range"] if "range" in r else r)["start"] / 1e9, \
+        (r["range"] if "range" in r else r)["end"] / 1e9
+
+
+def _contents(view):
+    return view.contents.as_arrow_array().to_pylist() if hasattr(view.contents, "as_arrow_array") \
+        else view.contents
+
+
+@pytest.fixture(scope="module")
+def paper_views():
+    return views(blueprint(load(CONFIGS / "paper.yaml")))
+
+
+def test_four_figures_have_an_inset_of_the_final_5_s_beside_the_full_view(paper_views):
+    horizon = 30.0
+    by_origin = {}
+    for v in paper_views:
+        by_origin.setdefault(str(v.origin), []).append(v)
+    for origin in ("/inputs", "/normalized", "/envelope/follower_4", "/correction"):
+        full, inset = by_origin[origin]
+        assert _range(full, "VisibleTimeRanges") is None        # the whole run
+        assert _range(inset, "VisibleTimeRanges") == (horizon - INSET, horizon)
+        assert str(inset.name).startswith("final 5 s: ")
+        # the full view shows a little past the horizon: the last tick's label fits
+        lo, hi = _range(full, "TimeAxis")
+        assert lo < 0 < horizon < hi <= 1.05 * horizon
+    assert len(by_origin["/states"]) == 1
+
+
+def test_the_leader_bound_has_a_view_of_its_own(paper_views):
+    lead = [v for v in paper_views if str(v.origin) == "/leader_error"]
+    assert len(lead) == 2
+    error, bound = (str(_contents(v)) for v in lead)
+    assert "+ /leader_error/norm" in error and "/leader_error/**" not in error
+    assert "- /leader_error/norm" in bound
+
+
+def test_views_without_data_are_left_out_until_it_arrives(paper_views):
+    sc = load(CONFIGS / "paper.yaml")
+    origins = {str(v.origin) for v in paper_views}
+    assert not origins & {"/latency", "/delay", "/faults"}
+    assert {"/graph", "/certificate", "/scenario", "/events"} <= origins
+    full = {str(v.origin) for v in views(blueprint(sc, Layout(latency=True, delay=True,
+                                                              faults=True)))}
+    assert full - origins == {"/latency", "/delay", "/faults"}
+
+
+def _fleet_yaml(n: int) -> str:
+    rng = np.random.default_rng(5)
+    lines = ["name: fleet", "horizon: 2.0", "leader:", '  trajectory: "sin(0.5*t)"',
+             "  threshold: 0.01", "  bounds: [-1.0, 1.0]", "  max_rate: 0.5", "defaults:",
+             "  rho_inf: 0.1", "  decay: 0.6", "  gain: 1.0", "  theta: 10.0", "  threshold: 0.01",
+             "followers:"]
+    lines += [f"  - {{id: {i}, z0: {rng.uniform(-1.5, 1.5):.4f}, rho0: {rng.uniform(4, 5):.4f}}}"
+              for i in range(1, n + 1)]
+    lines += ["edges:"] + [f"  - {{from: {int(rng.integers(0, i))}, to: {i}, weight: 1.0}}"
+                           for i in range(1, n + 1)]
+    return "\n".join(lines) + "\n"
+
+
+@pytest.fixture(scope="module")
+def fleet(tmp_path_factory):
+    d = tmp_path_factory.mktemp("fleet")
+    (d / "fleet.yaml").write_text(_fleet_yaml(FLEET + 5))
+    assert main(["simulate", str(d / "fleet.yaml"), "--rrd", str(d / "fleet.rrd"),
+                 "--grid", "0.002"]) == 0
+    return load(d / "fleet.yaml"), d / "fleet.rrd"
+
+
+def test_a_fleet_layout_shows_the_distributions_not_every_follower(fleet):
+    sc, _ = fleet
+    bp_views = views(blueprint(sc, Layout(worst=(7, 3, 12), worst_values={7: 0.5})))
+    origins = [str(v.origin) for v in bp_views]
+    for o in ("/fleet/continuous_norm", "/fleet/sampled_norm", "/fleet/s_ratio",
+              "/fleet/broadcast_heatmap", "/fleet/broadcast_rate"):
+        assert o in origins
+    assert [o for o in origins if o.startswith("/envelope/")] == \
+        ["/envelope/follower_7", "/envelope/follower_3", "/envelope/follower_12"]
+    assert not {"/states", "/inputs", "/correction", "/events"} & set(origins)
+
+
+def test_the_fleet_recording_holds_distributions_that_match_the_followers(fleet):
+    sc, path = fleet
+    s = read_rrd(path)
+    ids = sc.graph.ids
+    delta = np.array([sc.delta[i] for i in ids])[:, None]
+    # the per-follower series are thinned to the telemetry period (10 ms), the fleet
+    # distributions keep every grid instant (2 ms)
+    t, mx = s["/fleet/continuous_norm/max"]
+    assert t.size == 1001 and s["/envelope/follower_1/e"][0].size == 201
+    assert np.array_equal(mx, s["/normalized/continuous_max"][1])
+    e = np.vstack([s[f"/envelope/follower_{i}/e"][1] for i in ids])
+    env = np.vstack([s[f"/envelope/follower_{i}/upper"][1] for i in ids])
+    xi = np.abs(e) / env
+    k = np.searchsorted(t, s["/envelope/follower_1/e"][0])
+    assert np.allclose(mx[k], xi.max(axis=0), rtol=1e-12)
+    assert np.allclose(s["/fleet/continuous_norm/median"][1][k], np.median(xi, axis=0), rtol=1e-12)
+    assert np.allclose(s["/fleet/continuous_norm/p95"][1][k], np.percentile(xi, 95, axis=0),
+                       rtol=1e-12)
+    sbar = np.array([f.sbar for f in certify(sc).followers])[:, None]
+    ratio = np.vstack([s[f"/correction/follower_{i}"][1] for i in ids]) / sbar
+    assert np.allclose(s["/fleet/s_ratio/max"][1][k], ratio.max(axis=0), rtol=1e-12)
+    del delta
+
+
+def test_the_worst_followers_are_named_by_their_largest_normalized_error(fleet):
+    sc, path = fleet
+    doc = read_texts(path)["/fleet/worst"]
+    rows = [line.split("|")[1:3] for line in doc.splitlines()[2:]]
+    named = [int(r[0]) for r in rows]
+    assert len(named) == 3
+    # the recorded 2 ms fleet max is attained by someone; the named three are the top
+    # three of the per-follower maxima (recomputed here on the recorded 10 ms series,
+    # which can only be lower)
+    s = read_rrd(path)
+    per = {i: np.max(np.abs(s[f"/envelope/follower_{i}/e"][1]) / s[f"/envelope/follower_{i}/upper"][1])
+           for i in sc.graph.ids}
+    values = [float(r[1]) for r in rows]                  # printed to 6 digits
+    for i, v in zip(named, values):
+        assert v >= per[i] * (1 - 1e-6)
+    assert values[0] == pytest.approx(np.max(s["/fleet/continuous_norm/max"][1]), rel=1e-6)
+    assert values == sorted(values, reverse=True)
+    # an unnamed follower above the third named one on the coarser series would be above
+    # it on the full grid too, and named
+    assert all(per[i] <= values[2] * (1 + 1e-6) for i in sc.graph.ids if i not in named)
+
+
+def test_the_broadcast_heat_map_counts_every_broadcast(fleet):
+    sc, path = fleet
+    counts = {q: s[0].size for e, s in read_rrd(path).items() if e.startswith("/events/")
+              for q in [int(e.rsplit("_", 1)[1])]}
+    tensor = bars = None
+    for chunk in RrdReader(str(path)).stream():
+        b = chunk.to_record_batch()
+        if chunk.entity_path == "/fleet/broadcast_heatmap":
+            tensor = b.column("Tensor:data").to_pylist()[-1]
+        if chunk.entity_path == "/fleet/broadcast_rate":
+            bars = b.column("BarChart:values").to_pylist()[-1]
+    assert tensor is not None and bars is not None
+    nodes = [0, *sc.graph.ids]
+    rate = np.asarray(bars[0]["buffer"], float)
+    assert np.allclose(rate * sc.horizon, [counts[q] for q in nodes])
+    heat = np.asarray(tensor[0]["buffer"], float).reshape(tensor[0]["shape"])
+    assert heat.shape == (len(nodes), 100) and tensor[0]["names"] == ["node", "time bin"]
+    assert np.allclose(heat.sum(axis=1) * sc.horizon / 100, [counts[q] for q in nodes])
+    first = {q: s[0][0] for e, s in read_rrd(path).items() if e.startswith("/events/")
+             for q in [int(e.rsplit("_", 1)[1])]}
+    assert all(first[q] == 0.0 and heat[k, 0] > 0 for k, q in enumerate(nodes))
