@@ -283,8 +283,9 @@ def figures(fd: Figures, out_dir: str | Path, follower: int | None = None) -> li
              (np.ones(t.size), dict(color="r", lw=1.2, ls="--", label="bound 1"))]
     for y, kw in lines:
         ax.plot(t, y, **kw)
-    ax.set_ylim(0, 1.1)
-    _inset(ax, t, lines[:2], horizon)
+    top = float(np.nanmax([np.nanmax(fd.sampled_max), np.nanmax(fd.continuous_max), 0.0]))
+    ax.set_ylim(0, 1.1 if top <= 1.05 else 1.05 * top)     # a violation is shown, not clipped
+    _inset(ax, t, lines, horizon)
     ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize=8, frameon=False)
     paths.append(_finish(fig, ax, fd, "Max normalized errors (fig:normalized_performance)",
                          "normalized error", out / "fig_normalized_performance.png"))

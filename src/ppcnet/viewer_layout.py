@@ -178,7 +178,7 @@ def _fleet_rows(sc: Scenario, lay: Layout) -> list:
                        _pair(sc, "/fleet/sampled_norm", "|ehat_i|/(rho_i+s_i) over followers",
                              legend=RIGHT_LOW)),
         rrb.Horizontal(_series(sc, "/fleet/s_ratio", "s_i / sbar_i over followers", legend=RIGHT_LOW),
-                       rrb.TensorView(origin="/fleet/broadcast_heatmap",
+                       rrb.TensorView(origin="/fleet/broadcast_heatmap", view_fit="fill",
                                       name=f"Broadcasts per second: node (row) x time ({sc.horizon / 100:g} s bins)"),
                        rrb.BarChartView(origin="/fleet/broadcast_rate",
                                         name="Broadcasts per second per node (x: node id)"),
