@@ -151,8 +151,9 @@ def blueprint(sc: Scenario, lay: Layout | None = None) -> rrb.Blueprint:
 def _paper_rows(sc: Scenario, lay: Layout) -> list:
     f = highlighted_follower(sc)
     return [
-        rrb.Horizontal(_series(sc, "/states", "Leader and follower states z_i (fig:follower_states)",
-                               legend=RIGHT_LOW),
+        # no legend over the states: their colours are the raster's rows, named beside
+        rrb.Horizontal(_series(sc, "/states", "States z_0 (black), z_i in the raster's colours",
+                               legend=rrb.PlotLegend(visible=False)),
                        _series(sc, "/events", "Broadcasts per node (row q: node q)"),
                        rrb.GraphView(origin="/graph", name="Graph (leader 0)"),
                        column_shares=[2, 2, 1]),
