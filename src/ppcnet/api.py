@@ -285,7 +285,7 @@ def _write_rrd(sc: Scenario, cert: Certificate, rrd: str, raw: Trace, smp: Sampl
                net_info) -> None:
     from .viewer import RerunSink, log_reference
     try:
-        sink = RerunSink(sc, cert, rrd=rrd, recording_id=f"{sc.name}-reference")
+        sink = RerunSink(sc, cert, rrd=rrd, recording_id=f"{sc.name}-reference", mode="reference")
     except RuntimeError as exc:
         raise RunError(f"{rrd}: cannot write: {exc}") from None
     log_reference(sink, raw, smp)

@@ -92,6 +92,7 @@ class OutputOptions:
     rrd: str | None = None
     serve: int | None = None
     spawn: bool = False
+    trace: str | None = None        # the monitor's grid as .npz (simulate --trace's arrays), if asked
 
     @property
     def files(self) -> tuple[str | None, str | None, str | None]:

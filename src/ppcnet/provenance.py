@@ -1,9 +1,12 @@
 """Where a run's results came from: the summaries' "provenance" (the ppcnet
 version, the command line, the scenario file, its overrides, the seed and
 link model) and the resolved scenario, as a mapping and as the run folder's
-scenario.yaml (scenario.from_dict reads either back into an equal Scenario)."""
+scenario.yaml (scenario.from_dict reads either back into an equal Scenario), and the
+event log's first record (event_log_header: what ppcnet replay rebuilds a run from)."""
 
 from __future__ import annotations
+
+from pathlib import Path
 
 from .scenario import Scenario
 
@@ -54,3 +57,17 @@ def provenance(sc: Scenario, overrides, link: dict, mode: str, command: str | No
             **({"process_command": own} if launched else {}),
             "mode": mode, "scenario_file": str(sc.source), "overrides": list(overrides),
             "seed": link.get("seed", 0), "link": link, "scenario": resolved_scenario(sc)}
+
+
+def event_log_header(sc: Scenario, overrides, injected, telemetry_rate: float, mode: str) -> dict:
+    """The event log's first record: what ``ppcnet replay`` needs to rebuild
+    the run's scenario and network (the scenario file's text as it was read
+    now, its overrides, the injected link model and seed)."""
+    from . import __version__
+    try:
+        text = Path(sc.source).read_text()
+    except (OSError, UnicodeDecodeError):
+        text = None
+    return {"type": "header", "ppcnet": __version__, "mode": mode, "scenario_file": str(sc.source),
+            "scenario_yaml": text, "overrides": list(overrides), "injected": injected.summary(),
+            "telemetry_rate": telemetry_rate}

@@ -21,13 +21,14 @@ def pids_line(stdout: str) -> dict[str, int]:
 def grouped(tmp_path_factory):
     out = tmp_path_factory.mktemp("grouped")
     proc = subprocess.run([*PPCNET, "launch", PAPER, "--time-scale", "5", "--out", str(out),
-                           "--run-name", "grouped-test", "--agents-per-process", "3"],
+                           "--run-name", "grouped-test", "--agents-per-process", "3",
+                           "--trace", str(out / "run.npz")],
                           capture_output=True, text=True, timeout=120)
-    return proc, json.loads((out / "summary.json").read_text())
+    return proc, json.loads((out / "summary.json").read_text()), out
 
 
 def test_agents_per_process_groups_the_nodes(grouped, paper_trace):
-    proc, summary = grouped
+    proc, summary, out = grouped
     assert proc.returncode == 0, proc.stderr
     # 7 nodes, 3 a process: 0-2, 3-5 and 6 alone, beside the monitor
     assert set(pids_line(proc.stdout)) == {"monitor", "0-2", "3-5", "6"}
@@ -47,6 +48,11 @@ def test_agents_per_process_groups_the_nodes(grouped, paper_trace):
     prov = summary["provenance"]
     assert prov["command"].startswith(f"ppcnet launch {PAPER} --time-scale 5")
     assert prov["process_command"].startswith("ppcnet monitor ")
+    # --trace reaches the monitor: its grid, with the broadcasts it heard
+    import numpy as np
+    trace = np.load(out / "run.npz")
+    assert trace["z"].shape == (6, tel["instants"])
+    assert trace["bcast_t"].size == summary["transmissions"]["total"] + 7
 
 
 def test_run_workers_shards_over_processes(tmp_path, paper_trace):

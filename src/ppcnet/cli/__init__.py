@@ -16,6 +16,7 @@ from .commands import (cmd_agent, cmd_certify, cmd_launch, cmd_monitor, cmd_repl
 from .example import cmd_example
 from .generate import cmd_generate
 from .sweep import cmd_sweep
+from .figures import cmd_compare, cmd_plot
 
 __all__ = ["main", "build_parser", "version_text", "UsageError"]
 
@@ -23,7 +24,7 @@ COMMANDS = {"validate": cmd_validate, "certify": cmd_certify, "simulate": cmd_si
             "run": cmd_run, "agent": cmd_agent, "monitor": cmd_monitor, "launch": cmd_launch,
             "start": cmd_start, "secure": cmd_secure, "router": cmd_router,
             "example": cmd_example, "replay": cmd_replay, "generate": cmd_generate,
-            "sweep": cmd_sweep}
+            "sweep": cmd_sweep, "plot": cmd_plot, "compare": cmd_compare}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -240,6 +240,8 @@ def output_args(p, json_help="summary JSON (default: OUT/summary.json)"):
     p.add_argument("--log", metavar="PATH", help="every broadcast and reception as JSON lines "
                    "(default: OUT/events.jsonl)")
     p.add_argument("--rrd", metavar="PATH", help="Rerun recording (default: OUT/recording.rrd)")
+    p.add_argument("--trace", metavar="PATH", help="the monitor's telemetry grid, broadcasts and "
+                   "updates as .npz, with the arrays of simulate --trace (for ppcnet plot)")
     p.add_argument("--serve", type=_port("--serve", 0), metavar="PORT", default=None,
                    help="serve the recording live on 127.0.0.1:PORT for 'rerun --connect' "
                    "(0: any free port)")
@@ -386,6 +388,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh json5 config file")
 
     generate_parser(sub)
+    from .figures import add_compare_parser, add_plot_parser
+    add_plot_parser(sub)
+    add_compare_parser(sub)
 
     p = sub.add_parser("example", help="copy a bundled scenario to a file (no NAME: list them)")
     p.add_argument("name", nargs="?", metavar="NAME", help="e.g. paper")
@@ -462,7 +467,7 @@ def outputs(args, out_dir: Path | None = None):
     """--out (else ``out_dir``), --json, --log, --rrd, --serve and --spawn."""
     from ..options import OutputOptions
     return OutputOptions(Path(args.out) if args.out else out_dir, args.json, args.log, args.rrd,
-                         args.serve, getattr(args, "spawn", False))
+                         args.serve, getattr(args, "spawn", False), getattr(args, "trace", None))
 
 
 def no_stdout_json(args) -> None:

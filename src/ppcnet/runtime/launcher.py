@@ -38,7 +38,7 @@ from ..provenance import LAUNCH_COMMAND
 from ..scenario import Scenario
 from ..security import write_secure_configs
 from ..transport.zenoh import make_config
-from .outputs import RunError, free_port, run_outputs, serve_port
+from .outputs import Outputs, RunError, free_port, run_outputs, serve_port
 from .session import ProcessError, Presence, StartBarrier, open_transport, session_config
 
 
@@ -47,6 +47,8 @@ def launch_main(opts: LaunchOptions) -> int:
     # checked here, before anything starts, as the monitor would (its error would come late)
     try:
         outputs = run_outputs(sc.name, opts.run, opts.outputs.out_dir, opts.outputs.files)
+        if opts.outputs.trace:       # the monitor writes it; checked here, before anything starts
+            Outputs((opts.outputs.trace,)).check()
         if opts.outputs.serve:       # 0 is left to the monitor to choose
             serve_port(opts.outputs.serve)
     except RunError as exc:
@@ -61,7 +63,8 @@ def launch_main(opts: LaunchOptions) -> int:
         raise ProcessError(str(exc)) from None
     run = opts.run or outputs.name
     out = outputs.out_dir
-    monitor_outputs = ["--json", json_path, "--log", log_path, "--rrd", rrd_path]
+    monitor_outputs = ["--json", json_path, "--log", log_path, "--rrd", rrd_path,
+                       *(["--trace", opts.outputs.trace] if opts.outputs.trace else [])]
     # per-run credentials and access control (as `ppcnet secure` writes them), in a
     # private folder (mode 0700) that lives as long as the launcher
     secret = Path(tempfile.mkdtemp(prefix="ppcnet-launch-"))

@@ -33,7 +33,8 @@ from ..monitor import Monitor
 from ..options import MonitorOptions
 from ..transport.zenoh import ZenohTransport
 from .faults import LOSS_SETTLE, FaultBook, parse_done
-from .outputs import RunError, RunOutputs, event_log_header
+from ..provenance import event_log_header
+from .outputs import RunError, RunOutputs
 from .session import DRAIN_TIMEOUT, ProcessError, control, epoch_to_monotonic, open_transport, session_config
 from .wall import lag_summary, on_loop
 

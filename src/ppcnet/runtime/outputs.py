@@ -248,18 +248,8 @@ def run_outputs(scenario_name: str, run_name: str | None, out_dir: Path | None,
     return outputs.check()
 
 
-def event_log_header(sc: Scenario, overrides, injected, telemetry_rate: float, mode: str) -> dict:
-    """The event log's first record: what ``ppcnet replay`` needs to rebuild
-    the run's scenario and network (the scenario file's text as it was read
-    now, its overrides, the injected link model and seed)."""
-    from .. import __version__
-    try:
-        text = Path(sc.source).read_text()
-    except (OSError, UnicodeDecodeError):
-        text = None
-    return {"type": "header", "ppcnet": __version__, "mode": mode, "scenario_file": str(sc.source),
-            "scenario_yaml": text, "overrides": list(overrides), "injected": injected.summary(),
-            "telemetry_rate": telemetry_rate}
+#: how an emulation's recording is named in the viewer, by the event log's mode
+_RECORDING_NAMES = {"virtual": "virtual clock", "wall": "wall clock", "processes": "processes"}
 
 
 class RunOutputs:
@@ -275,6 +265,8 @@ class RunOutputs:
         self.sc, self.cert, self.options, self.telemetry_rate = scenario, cert, options, telemetry_rate
         self._run_name = run_name
         self.files = run_outputs(scenario.name, run_name, options.out_dir, options.files)
+        # --trace: an explicit file only, checked now, made with the others
+        self.trace = Outputs((options.trace,)).check() if options.trace else None
         self.serve_port = serve_port(options.serve)
         self.paths: tuple[str | None, ...] = (None, None, None)
         self.log = self.sink = self.monitor = None
@@ -292,6 +284,8 @@ class RunOutputs:
         self.header = header
         try:
             made = self.files.make()
+            if self.trace is not None:
+                self.trace.make()
             self.paths = json_path, log_path, rrd_path = made[:3]
             self.scenario_path = made[3] if len(made) > 3 else None
             try:
@@ -303,7 +297,8 @@ class RunOutputs:
             try:
                 self.sink = RerunSink(self.sc, self.cert, rrd=rrd_path, serve_port=self.serve_port,
                                       spawn=self.options.spawn, recording_id=self.run_name,
-                                      telemetry_rate=self.telemetry_rate)
+                                      telemetry_rate=self.telemetry_rate,
+                                      mode=_RECORDING_NAMES.get((header or {}).get("mode")))
             except (RuntimeError, ValueError) as exc:
                 raise RunError(str(exc)) from None
         except BaseException:
@@ -331,6 +326,8 @@ class RunOutputs:
 
     def discard(self) -> None:
         self.files.discard()
+        if self.trace is not None:
+            self.trace.discard()
 
     def finish(self, summary: dict) -> dict:
         """Close the log and the sink, write ``summary`` with its provenance
@@ -354,8 +351,12 @@ class RunOutputs:
                     scenario_path = beside
         if scenario_path is not None:
             Path(scenario_path).write_text(scenario_yaml(self.sc))
+        trace_path = self.options.trace
+        if trace_path:
+            from ..plot import save_run_trace
+            save_run_trace(trace_path, self.monitor, summary.get("mode", "emulation"))
         summary["_paths"] = {"summary": json_path, "events": log_path, "rrd": rrd_path,
-                             "scenario": scenario_path}
+                             "scenario": scenario_path, "trace": trace_path}
         return summary
 
 

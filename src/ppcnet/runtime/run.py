@@ -17,7 +17,8 @@ from ..keys import Keys
 from ..options import RunOptions
 from .agent import build_agents
 from ..monitor import Monitor
-from .outputs import MemoryOutputs, RunError, RunOutputs, event_log_header
+from ..provenance import event_log_header
+from .outputs import MemoryOutputs, RunError, RunOutputs
 from .wall import SWITCH_INTERVAL, install_stop
 
 
