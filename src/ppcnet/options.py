@@ -164,3 +164,4 @@ class LaunchOptions:
     budget: object = None       # handed to the monitor (--budget), None: the measured network
     strict: bool = False        # handed to the monitor (--strict)
     agents_per_process: int = 1  # nodes hosted by each agent process
+    agent_processes: int | None = None  # run --workers K: the nodes split into K processes instead

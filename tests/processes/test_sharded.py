@@ -42,7 +42,7 @@ def test_agents_per_process_groups_the_nodes(grouped, paper_trace):
         assert row["sent"] == row["received"] + row["in_flight"], edge
     # nothing was shed: the whole telemetry grid arrived
     tel = summary["telemetry"]
-    assert tel["rows_shed"] == 0 and tel["rows_received"] == tel["rows_announced"] > 0
+    assert tel["rows_missing"] == 0 and tel["rows_received"] == tel["rows_announced"] > 0
     assert pids_of("grouped-test") == []
     # the provenance names the launch the user typed, and the monitor's own command apart
     prov = summary["provenance"]
@@ -67,6 +67,16 @@ def test_run_workers_shards_over_processes(tmp_path, paper_trace):
     assert summary["complete"] is True and summary["faults"] == []
     ref = sum(1 for b in paper_trace.broadcasts if 0 < b.t <= 10)
     assert abs(summary["transmissions"]["total"] - ref) <= 0.02 * ref
+
+
+def test_workers_are_the_number_of_processes_of_nearly_equal_sizes():
+    from ppcnet.runtime.launcher import process_groups
+    nodes = list(range(7))
+    for k in range(1, 9):
+        groups = list(process_groups(nodes, processes=k).values())
+        assert len(groups) == min(k, 7) and sum(groups, []) == nodes
+        assert max(map(len, groups)) - min(map(len, groups)) <= 1
+    assert list(process_groups(nodes, 3).values()) == [[0, 1, 2], [3, 4, 5], [6]]
 
 
 @pytest.mark.parametrize("flag, named", [(["--clock", "virtual"], "--clock virtual"),

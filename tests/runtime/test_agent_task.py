@@ -105,3 +105,21 @@ def test_samples_from_zenoh_threads_reach_the_loop_in_order_with_few_wakeups():
     for k in range(3):            # each subscription's samples in their order, none lost
         assert [p for key, p in got if key == f"k{k}"] == list(range(2000))
     assert drains < len(got)      # bursts share a wake-up
+
+
+def test_an_inbox_does_not_keep_its_loop_alive_and_drops_samples_after_it_closed():
+    import gc
+
+    from ppcnet.runtime import wall
+    loop = asyncio.new_event_loop()
+    got = []
+    callback = wall.on_loop(loop, lambda key, payload, t: got.append(payload))
+    inbox = wall._inboxes[loop]
+    loop.close()
+    for i in range(1000):                     # Zenoh threads still delivering after the end
+        callback("k", i, 0.0)
+    assert inbox.dead and len(inbox.queue) == 0 and got == []
+    n = len(wall._inboxes)
+    del loop
+    gc.collect()
+    assert len(wall._inboxes) == n - 1         # the closed loop is not kept for the inbox's sake

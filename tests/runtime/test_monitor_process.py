@@ -131,3 +131,18 @@ def test_telemetry_shed_on_the_way_is_given_up_after_a_quiet_spell(paper):
         return time.monotonic() - t0
     waited = asyncio.run(main())
     assert TELEMETRY_QUIET <= waited < DRAIN_TIMEOUT / 2
+
+
+def test_telemetry_that_never_arrived_is_reported_and_nothing_when_all_did():
+    import ppcnet
+    from ppcnet.report import format_emulation
+    from tests.conftest import CONFIGS
+    summary = ppcnet.emulate(ppcnet.load(CONFIGS / "paper.yaml", overrides={"horizon": 1}),
+                             clock="virtual").summary
+    assert "telemetry:" not in format_emulation(summary)          # nothing missing, no line
+    summary["telemetry"].update(rows_announced=707, rows_received=700, rows_missing=7,
+                                incomplete_instants=3)
+    line = format_emulation(summary).splitlines()[-1]
+    assert line == ("  telemetry: 7 of 707 rows announced never arrived (low priority, congestion "
+                    "control DROP: shed under load, or still on the way when the monitor stopped "
+                    "waiting); the audit left out 3 grid instants that some node did not report")

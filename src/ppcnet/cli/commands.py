@@ -86,18 +86,18 @@ def cmd_monitor(args) -> int:
 
 
 def cmd_launch(args, workers: int | None = None) -> int:
-    """``ppcnet launch``; ``run --workers K`` too (``workers``: ceil(nodes / K) a process)."""
+    """``ppcnet launch``; ``run --workers K`` too (``workers``: the nodes split into K processes)."""
     from ..options import LaunchOptions
     from ..runtime.launcher import launch_main
     from ..scenario import load
     no_stdout_json(args)
     sc = load(args.scenario, args.overrides)
     telemetry_grid(args.telemetry_rate, sc)
-    per_process = args.agents_per_process if workers is None else -(-(len(sc.graph.ids) + 1) // workers)
     opts = LaunchOptions(args.scenario, tuple(args.overrides), sc, time_scale=args.time_scale or 1.0,
                          run=args.run_name, outputs=outputs(args), injected=injected(args, sc),
                          telemetry_rate=args.telemetry_rate, budget=args.budget, strict=args.strict,
-                         agents_per_process=per_process)
+                         agents_per_process=1 if workers else args.agents_per_process,
+                         agent_processes=workers)
     with one_line("ppcnet launch: " if workers is None else "ppcnet run: "):
         return launch_main(opts)
 

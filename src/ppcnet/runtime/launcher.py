@@ -68,7 +68,8 @@ def launch_main(opts: LaunchOptions) -> int:
     # per-run credentials and access control (as `ppcnet secure` writes them), in a
     # private folder (mode 0700) that lives as long as the launcher
     secret = Path(tempfile.mkdtemp(prefix="ppcnet-launch-"))
-    groups = process_groups([0, *sc.graph.ids], opts.agents_per_process)
+    groups = process_groups([0, *sc.graph.ids], opts.agents_per_process, opts.agent_processes)
+    who = "ppcnet launch" if opts.agent_processes is None else "ppcnet run"
     try:
         creds = write_secure_configs(sc, run, secret, "127.0.0.1", port,
                                      groups={g: nodes for g, nodes in groups.items() if len(nodes) > 1})
@@ -124,10 +125,10 @@ def launch_main(opts: LaunchOptions) -> int:
         if not stop_requested.is_set():
             start = barrier.announce(opts.time_scale)
             pids = " ".join(f"{_name(k, groups)}={p.pid}" for k, p in procs.items())
-            print(f"ppcnet launch: run '{run}' via router {endpoint}; started at UNIX time "
+            print(f"{who}: run '{run}' via router {endpoint}; started at UNIX time "
                   f"{start['epoch_unix']:.3f}, time scale {opts.time_scale:g}; pids {pids}",
                   flush=True)
-            print(f"ppcnet launch: to watch from another process: --zenoh-config "
+            print(f"{who}: to watch from another process: --zenoh-config "
                   f"{creds['watcher']} (read-only, deleted at the end of the run)", flush=True)
         monitor = procs["monitor"]
         while monitor.poll() is None:
@@ -164,11 +165,20 @@ def _name(proc: str, groups: dict[str, list[int]]) -> str:
     return ",".join(map(str, nodes))
 
 
-def process_groups(nodes: list[int], per_process: int) -> dict[str, list[int]]:
+def process_groups(nodes: list[int], per_process: int = 1,
+                   processes: int | None = None) -> dict[str, list[int]]:
     """The launcher's agent processes: ``nodes`` in order, ``per_process`` to
-    a process; a process of one node is ``agent<q>`` (as before), one of
-    several ``group<k>``."""
-    chunks = [nodes[k:k + per_process] for k in range(0, len(nodes), per_process)]
+    a process (launch --agents-per-process) or, with ``processes`` (run
+    --workers), split into that many processes (at most one per node) whose
+    sizes differ by at most one. A process of one node is ``agent<q>`` (as
+    before), one of several ``group<k>``."""
+    if processes is not None:
+        k = min(processes, len(nodes))
+        size, extra = divmod(len(nodes), k)
+        bounds = [i * size + min(i, extra) for i in range(k + 1)]
+        chunks = [nodes[bounds[i]:bounds[i + 1]] for i in range(k)]
+    else:
+        chunks = [nodes[k:k + per_process] for k in range(0, len(nodes), per_process)]
     return {(f"agent{c[0]}" if len(c) == 1 else f"group{k}"): c for k, c in enumerate(chunks)}
 
 

@@ -296,7 +296,7 @@ class MonitorProcess:
         announced = {q: int(m.get("telemetry", 0)) for q, m in done_msgs.items()}
         summary["telemetry"].update(
             rows_announced=sum(announced.values()), rows_received=monitor.grid.total(),
-            rows_shed=sum(max(0, n - monitor.grid.count(q)) for q, n in announced.items()))
+            rows_missing=sum(max(0, n - monitor.grid.count(q)) for q, n in announced.items()))
         scale = self.clock.time_scale if self.clock is not None else 1.0
         summary["latency_sim"] = {k: None if v is None else v * scale
                                   for k, v in summary["latency"].items()}

@@ -101,21 +101,31 @@ class _Inbox:
     self-pipe) only when the queue was not already waiting to be drained, so a
     burst of samples costs one wake-up instead of one each. (The flag is
     cleared before the queue is drained: a sample queued while the loop
-    drains is either drained now or wakes it again; never left behind.)"""
+    drains is either drained now or wakes it again; never left behind.) Once
+    the loop has closed, the inbox is dead: what is queued is dropped, and so
+    is every later sample. It holds its loop weakly (it is kept per loop in a
+    WeakKeyDictionary, which it must not keep alive)."""
 
     def __init__(self, loop: asyncio.AbstractEventLoop):
-        self.loop = loop
+        self._loop = weakref.ref(loop)
         self.queue: collections.deque = collections.deque()
         self.scheduled = False
+        self.dead = False
 
     def post(self, fn, key, payload, wall) -> None:
+        if self.dead:
+            return
         self.queue.append((fn, key, payload, wall))
         if not self.scheduled:
             self.scheduled = True
+            loop = self._loop()
             try:
-                self.loop.call_soon_threadsafe(self.drain)
-            except RuntimeError:
-                pass               # the loop has closed: the run is over
+                if loop is None:
+                    raise RuntimeError("the loop is gone")
+                loop.call_soon_threadsafe(self.drain)
+            except RuntimeError:           # the loop has closed: the run is over
+                self.dead = True
+                self.queue.clear()
 
     def drain(self) -> None:
         self.scheduled = False
@@ -125,8 +135,10 @@ class _Inbox:
             try:
                 fn(key, payload, wall)
             except Exception as exc:  # noqa: BLE001 - as the loop reports a callback's
-                self.loop.call_exception_handler({"message": f"exception in {fn!r}",
-                                                  "exception": exc})
+                loop = self._loop()
+                if loop is not None:
+                    loop.call_exception_handler({"message": f"exception in {fn!r}",
+                                                 "exception": exc})
 
 
 _inboxes: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
