@@ -67,28 +67,15 @@ def test_the_reference_recording_has_the_same_layout(recordings):
 
 # -- issue 11 section 6: what a recording carries -------------------------------------------
 
-# The README's snippet (section "Reading a recording"), as written there.
-SNIPPET = '''
-import numpy as np
-import pyarrow as pa
-import pyarrow.compute as pc
-from rerun.chunk import RrdReader
-
-def read_series(path, entity):
-    """(t [s], values) of one scalar entity of an .rrd, in time order."""
-    ts, vs = [], []
-    for chunk in RrdReader(str(path)).stream():
-        if chunk.entity_path != entity:
-            continue
-        batch = chunk.to_record_batch()
-        if "sim_time" not in batch.schema.names:
-            continue                        # the static style row (colour, name)
-        ts.append(batch.column("sim_time").cast(pa.int64()).to_numpy())   # ns
-        vs.append(pc.list_flatten(batch.column("Scalars:scalars")).to_numpy())
-    t, v = np.concatenate(ts) / 1e9, np.concatenate(vs)
-    order = np.argsort(t, kind="stable")
-    return t[order], v[order]
-'''
+def readme_snippet() -> str:
+    """The README's snippet (section "Figures and recordings in numpy"), as
+    written there, without its last line (which names a run folder)."""
+    import re
+    from pathlib import Path
+    readme = (Path(__file__).parents[2] / "README.md").read_text()
+    section = readme[readme.index("### Figures and recordings in numpy"):]
+    code = re.search(r"```python\n(.*?)```", section, re.S).group(1)
+    return code[:code.index("t, e4 = read_series(")]
 
 
 def test_the_readme_snippet_reads_a_series_as_the_trace_holds_it(tmp_path):
@@ -97,7 +84,7 @@ def test_the_readme_snippet_reads_a_series_as_the_trace_holds_it(tmp_path):
     assert main(["simulate", str(CONFIGS / "paper.yaml"), "--set", "horizon=2", "--grid", "0.01",
                  "--rrd", str(rrd), "--trace", str(npz)]) == 0
     scope: dict = {}
-    exec(SNIPPET, scope)                                      # noqa: S102 - the README's text
+    exec(readme_snippet(), scope)                             # noqa: S102 - the README's text
     t, z4 = scope["read_series"](rrd, "/states/follower_4")
     with np.load(npz) as d:
         assert np.array_equal(np.round(t * 1e9), np.round(d["t"] * 1e9))
