@@ -290,9 +290,10 @@ class RerunSink:
             self.rec.reset_time()
             self._send_layout()
 
-    def start_background(self, period: float = 0.25) -> None:
-        """Flush from a thread of its own every ``period`` wall seconds, so the
-        agents' event loop never waits for Rerun."""
+    def start_background(self, period: float | None = None) -> None:
+        """Flush from a thread every ``period`` wall s, 0.25 (a fleet's 1: 12 entities a follower)."""
+        period = period or (1.0 if self._fleet else 0.25)
+
         def loop():
             while not self._stop.wait(period):
                 self.flush()
@@ -333,8 +334,7 @@ class RerunSink:
                     continue
                 t = np.concatenate([p[0] for p in sel])
                 v = np.concatenate([p[1] for p in sel])
-                # whole nanoseconds, rounded (a float duration would be truncated:
-                # 2.05 s -> 2049999999 ns)
+                # whole nanoseconds, rounded (a float duration truncates: 2.05 s -> 2049999999 ns)
                 ns = np.round(t * 1e9).astype(np.int64).astype("timedelta64[ns]")
                 index = [rr.TimeColumn(TIMELINE, duration=ns)]
                 if timed:
