@@ -88,10 +88,24 @@ def _checked(parse, value):
         raise _as_error(exc) from None
 
 
-def _number_text(value) -> str:
+def _number_text(value, option: str | None = None) -> str:
     if isinstance(value, bool) or not isinstance(value, (int, float, str)):
-        raise ScenarioError("ppcnet", "", f"expected a number (got {value!r})")
+        what = f"{option} must be a number" if option else "expected a number"
+        raise ScenarioError("ppcnet", "", f"{what} (got {value!r})")
     return repr(value) if isinstance(value, float) else str(value)
+
+
+def _shown(value) -> str:
+    return f"{value:g}" if isinstance(value, (int, float)) else repr(value)
+
+
+def _model_text(value) -> str:
+    """A link model as the command line writes it (for the one-line messages)."""
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return repr(float(value))
+    if isinstance(value, Sequence) and not isinstance(value, str):
+        return ",".join(str(v) for v in value)
+    return str(value)
 
 
 def _link(value, option: str = "--latency"):
@@ -112,10 +126,23 @@ def _link(value, option: str = "--latency"):
 
 def _injected(sc: Scenario, latency, seed, edge_latency) -> Injected:
     from .cli.args import _count
-    seed = _checked(_count("--seed"), _number_text(seed))
+    seed = _checked(_count("--seed"), _number_text(seed, "--seed"))
+    from .cli.args import _edge_latency
+    from .transport.latency import LinkModel
     edges = {}
+    if edge_latency is not None and not isinstance(edge_latency, Mapping):
+        raise ScenarioError("ppcnet", "", "--edge-latency must be a mapping {'FROM-TO': "
+                            f"DELAY[,JITTER[,LOSS]]}} (got {edge_latency!r})")
     for key, model in (edge_latency or {}).items():
-        q, i = (map(int, key.split("-")) if isinstance(key, str) else key)
+        if isinstance(key, str):         # the command line's own rule, its own message
+            (q, i), _ = _checked(_edge_latency, f"{key}={_model_text(model)}"
+                                 if not isinstance(model, LinkModel) else f"{key}=0")
+        elif (isinstance(key, Sequence) and len(key) == 2
+              and all(isinstance(x, int) and not isinstance(x, bool) and x >= 0 for x in key)):
+            q, i = key
+        else:
+            raise ScenarioError("ppcnet", "", "--edge-latency must be FROM-TO=DELAY[,JITTER[,LOSS]]"
+                                f", e.g. 0-1=0.05 (got {key!r}={_model_text(model)!r})")
         if (q, i) not in {(a, b) for a, b, _ in sc.graph.edges}:
             raise ScenarioError("ppcnet", "", f"--edge-latency {q}-{i}: no such edge in {sc.source}")
         edges[q, i] = _link(model, "--edge-latency")
@@ -133,7 +160,16 @@ def _budget(budget):
 
 def _positive(option: str, value) -> float:
     from .cli.args import _positive as rule
-    return _checked(rule(option), _number_text(value))
+    return _checked(rule(option), _number_text(value, option))
+
+
+def _rtol(value) -> float | None:
+    """--rtol's rule (cli/args: in (0, 1)); None: the default."""
+    from .cli.args import _number
+    if value is None:
+        return None
+    return _checked(_number("--rtol", "in (0, 1)", lambda x: 0 < x < 1),
+                    _number_text(value, "--rtol"))
 
 
 def _grid(option: str, value: float, period: float, sc: Scenario) -> None:
@@ -186,8 +222,10 @@ def simulate(sc: Scenario, latency=None, seed: int = 0, *, edge_latency=None, bu
     folder for summary.json, scenario.yaml, trace.npz and recording.rrd."""
     from .cli.args import _baseline
     inj = _injected(sc, latency, seed, edge_latency)
-    _positive("--grid", grid)
+    grid = _positive("--grid", grid)
     _grid("--grid", grid, grid, sc)
+    rtol = _rtol(rtol)
+    atol = None if atol is None else _positive("--atol", atol)
     spec = None if baseline is None else _checked(_baseline, baseline)
     return reference(sc, inj, budget=_budget(budget), grid=grid, rtol=rtol, atol=atol,
                      out_dir=None if out is None else Path(out), overrides=_overrides_of(sc),
@@ -225,7 +263,9 @@ def reference(sc: Scenario, inj: Injected, *, budget=None, grid: float = 1e-3,
     json, trace, rrd, *more = outputs.paths
     wall0 = time.perf_counter()
     try:
-        raw = run_reference(sc, rtol or DEFAULT_RTOL, atol or DEFAULT_ATOL,
+        rtol = DEFAULT_RTOL if rtol is None else rtol    # None: the default (0 is no default)
+        atol = DEFAULT_ATOL if atol is None else atol
+        raw = run_reference(sc, rtol, atol,
                             latency if network else None, grid=grid)
     except StepError as exc:
         raise RunError(f"{sc.source}: {exc}") from None
@@ -248,9 +288,8 @@ def reference(sc: Scenario, inj: Injected, *, budget=None, grid: float = 1e-3,
         summary["network"] = net_info
     if baseline is not None:               # the same controller, another way to communicate
         from .baseline import run as run_baseline
-        summary["communication"] = run_baseline(sc, baseline, (smp, summary), grid,
-                                                rtol or DEFAULT_RTOL,
-                                                atol or DEFAULT_ATOL)["communication"]
+        summary["communication"] = run_baseline(sc, baseline, (smp, summary), grid, rtol,
+                                                atol)["communication"]
     summary["provenance"] = provenance(sc, overrides, inj.summary(), "reference")
     paths = {}
     try:
@@ -312,7 +351,7 @@ def _run_options(sc: Scenario, clock: str, time_scale, latency, seed, edge_laten
         raise ScenarioError("ppcnet", "", f"--clock must be virtual or wall (got {clock!r})")
     if clock == "virtual" and time_scale is not None:
         raise ScenarioError("ppcnet", "", "--time-scale applies to the wall clock only; --clock "
-                            f"virtual runs as fast as it computes (got --time-scale {time_scale:g})")
+                            f"virtual runs as fast as it computes (got --time-scale {_shown(time_scale)})")
     scale = 1.0 if time_scale is None else _positive("--time-scale", time_scale)
     rate = _positive("--telemetry-rate", telemetry_rate)
     _grid("--telemetry-rate", rate, 1.0 / rate, sc)

@@ -130,11 +130,35 @@ def cli_error(capsys, argv) -> str:
      ["run", PAPER, "--time-scale", "0"]),
     (lambda: ppcnet.simulate(ppcnet.load(PAPER), edge_latency={"3-1": "0.01"}),
      ["simulate", PAPER, "--edge-latency", "3-1=0.01"]),
+    (lambda: ppcnet.simulate(ppcnet.load(PAPER), edge_latency={"a-b": "0.01"}),
+     ["simulate", PAPER, "--edge-latency", "a-b=0.01"]),
+    (lambda: ppcnet.simulate(ppcnet.load(PAPER), edge_latency={"1-2-3": "0.01"}),
+     ["simulate", PAPER, "--edge-latency", "1-2-3=0.01"]),
+    (lambda: ppcnet.simulate(ppcnet.load(PAPER), edge_latency={"0-1": "0.01,x"}),
+     ["simulate", PAPER, "--edge-latency", "0-1=0.01,x"]),
+    (lambda: ppcnet.emulate(ppcnet.load(PAPER), edge_latency={"a-b": 0.01}),
+     ["run", PAPER, "--clock", "virtual", "--edge-latency", "a-b=0.01"]),
+    (lambda: ppcnet.simulate(ppcnet.load(PAPER), grid="0.01x"), ["simulate", PAPER, "--grid", "0.01x"]),
+    (lambda: ppcnet.simulate(ppcnet.load(PAPER), grid=-1.0), ["simulate", PAPER, "--grid", "-1.0"]),
+    (lambda: ppcnet.simulate(ppcnet.load(PAPER), atol="x"), ["simulate", PAPER, "--atol", "x"]),
+    (lambda: ppcnet.simulate(ppcnet.load(PAPER), atol=0.0), ["simulate", PAPER, "--atol", "0.0"]),
+    (lambda: ppcnet.simulate(ppcnet.load(PAPER), rtol=-1.0), ["simulate", PAPER, "--rtol", "-1.0"]),
+    (lambda: ppcnet.simulate(ppcnet.load(PAPER), rtol=0.0), ["simulate", PAPER, "--rtol", "0.0"]),
+    (lambda: ppcnet.simulate(ppcnet.load(PAPER), rtol="x"), ["simulate", PAPER, "--rtol", "x"]),
+    (lambda: ppcnet.emulate(ppcnet.load(PAPER), telemetry_rate="x"),
+     ["run", PAPER, "--clock", "virtual", "--telemetry-rate", "x"]),
+    (lambda: ppcnet.emulate(ppcnet.load(PAPER), lookahead=-1.0),
+     ["run", PAPER, "--clock", "virtual", "--lookahead", "-1.0"]),
 ])
 def test_errors_carry_the_command_lines_message(capsys, call, argv):
     with pytest.raises(ppcnet.ScenarioError) as info:
         call()
     assert str(info.value) == cli_error(capsys, argv).replace("ppcnet run: ", "ppcnet: ")
+
+
+def test_a_checked_grid_is_used_as_a_number():
+    res = ppcnet.simulate(ppcnet.load(PAPER, overrides={"horizon": 0.5}), grid="0.01")
+    assert np.allclose(np.diff(res.trace.t), 0.01)
 
 
 def test_a_step_error_is_a_run_error_with_the_cli_message(capsys, monkeypatch):
