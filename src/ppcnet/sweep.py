@@ -16,7 +16,9 @@ A spec (YAML)::
       seed: 0                       # the draws' own seed
       ranges: {defaults.theta: [5, 20]}
 
-Every point is a dict of parameters with a stable id (a hash of them). Each
+Every point is a dict of parameters with a stable id (a hash of them and of
+the context: the scenario file's text, the mode, the fixed overrides, the
+telemetry rate and the ppcnet version). Each
 finished point is written to ``OUT/points/<id>.json`` at once, so a sweep
 that was stopped resumes where it was: points already done are skipped
 (failed ones are run again). ``OUT/results.parquet`` has one row per point
@@ -74,8 +76,9 @@ class Spec:
 def point_id(params: dict, context: str = "") -> str:
     """A point's stable id: the same parameters in the same context (the
     scenario file's text, the mode, the fixed overrides, the telemetry
-    rate: see load_spec), the same id, in every run; a change of any of
-    them makes new points (nothing stale is skipped)."""
+    rate and the ppcnet version: see load_spec), the same id, in every run;
+    a change of any of them makes new points (nothing stale is skipped: a
+    new version of ppcnet runs every point again)."""
     text = json.dumps({"params": params, "context": context}, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
@@ -132,8 +135,9 @@ def load_spec(path: str | os.PathLike) -> Spec:
     for combo in product(*(values for _, values in axes)):
         for draw in draws:
             points.append({**dict(zip((k for k, _ in axes), combo)), **draw})
-    context = hashlib.sha256(json.dumps([Path(scenario).read_text(), mode, fixed, float(rate)])
-                             .encode()).hexdigest()
+    from . import __version__
+    context = hashlib.sha256(json.dumps([Path(scenario).read_text(), mode, fixed, float(rate),
+                                         __version__]).encode()).hexdigest()
     ids = [point_id(p, context) for p in points]
     if len(set(ids)) != len(ids):
         raise ScenarioError(name, "grid", "lists one point twice")
@@ -309,16 +313,32 @@ def run_sweep(spec: Spec, out: Path, executor: concurrent.futures.Executor,
     (out / "points").mkdir(parents=True, exist_ok=True)
     done = done_points(out)
     todo = [p for p in spec.points if spec.id(p) not in done]
-    futures = [executor.submit(run_point, spec.scenario, spec.fixed, spec.mode, p,
-                               spec.telemetry_rate, spec.id(p)) for p in todo]
+    futures = {executor.submit(run_point, spec.scenario, spec.fixed, spec.mode, p,
+                               spec.telemetry_rate, spec.id(p)): p for p in todo}
     rows = dict(done)
-    for fut in concurrent.futures.as_completed(futures):
-        row = fut.result()
-        _write_atomic(out / "points" / f"{row['point']}.json", json.dumps(row, indent=1))
-        rows[row["point"]] = row
-        if progress:
-            progress(row["status"] == "ok")
+    try:
+        for fut in concurrent.futures.as_completed(futures):
+            try:
+                row = fut.result()
+            except Exception as exc:     # the worker died (BrokenProcessPool, KilledWorker...)
+                row = _crashed(futures[fut], spec.id(futures[fut]), exc)
+            _write_atomic(out / "points" / f"{row['point']}.json", json.dumps(row, indent=1))
+            rows[row["point"]] = row
+            if progress:
+                progress(row["status"] == "ok")
+    except BaseException:                # Ctrl-C: the points not started are not run
+        for fut in futures:
+            fut.cancel()
+        raise
     return [rows[spec.id(p)] for p in spec.points], len(spec.points) - len(todo)
+
+
+def _crashed(params: dict, pid: str, exc: Exception) -> dict:
+    """The row of a point whose worker died under it: its error (a rerun runs it again)."""
+    what = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+    return {"point": pid, **{f"param:{k}": _cell(v) for k, v in params.items()},
+            "status": "error", "error": f"the worker running this point died: {what}",
+            "seconds": None}
 
 
 def _write_atomic(path: Path, text: str) -> None:
@@ -335,7 +355,10 @@ def write_parquet(rows: list[dict], path: Path) -> None:
         for k in row:
             columns.setdefault(k, [])
     for k in columns:
-        columns[k] = [row.get(k) for row in rows]
+        values = [row.get(k) for row in rows]
+        if any(isinstance(v, str) for v in values):     # one type a column: an axis that
+            values = [None if v is None else str(v) for v in values]   # mixes them is text
+        columns[k] = values
     table = pa.table({k: pa.array(v) for k, v in columns.items()})
     tmp = path.with_name(path.name + ".tmp")
     pq.write_table(table, tmp)
@@ -356,6 +379,17 @@ def dask_executor(address: str):
     return client.get_executor(pure=False), client
 
 
+def _stop(executor, client, cancel: bool = True) -> None:
+    """Shut the executor down: after an interruption (Ctrl-C) or a failure,
+    with its queued points cancelled (run_sweep has cancelled its futures;
+    a Dask executor's shutdown(wait=False) cancels what remains)."""
+    if client is not None:               # Dask: shutdown(wait=False) cancels the futures
+        executor.shutdown(wait=not cancel)
+        client.close()
+        return
+    executor.shutdown(wait=True, cancel_futures=cancel)
+
+
 def sweep(spec: Spec, out: Path, scheduler: str | None = None, workers: int | None = None,
           progress: bool = False) -> dict:
     """Run a sweep to its files; returns {"rows", "skipped", "paths", "table"}."""
@@ -364,13 +398,14 @@ def sweep(spec: Spec, out: Path, scheduler: str | None = None, workers: int | No
         executor = local_executor(workers)
     else:
         executor, client = dask_executor(scheduler)
-    todo = len(spec.points) - len(done_points(out)) if (out / "points").is_dir() else len(spec.points)
+    done = done_points(out) if (out / "points").is_dir() else {}
+    todo = sum(spec.id(p) not in done for p in spec.points)     # as run_sweep counts them
     try:
         rows, skipped = run_sweep(spec, out, executor, Progress(todo, progress))
-    finally:
-        executor.shutdown(wait=True)
-        if client is not None:
-            client.close()
+    except BaseException:
+        _stop(executor, client)          # the queued points are cancelled, not run
+        raise
+    _stop(executor, client, cancel=False)
     from .sweep_report import plots, summary_table
     write_parquet(rows, out / "results.parquet")
     table = summary_table(spec, rows)

@@ -30,7 +30,7 @@ def summary_table(spec: Spec, rows: list[dict]) -> str:
         else:
             cells.append(f"failed: {row['error']}")
         body.append(cells)
-    widths = [max(len(h), *(len(c[k]) for c in body if k < len(c))) for k, h in enumerate(heads)]
+    widths = [max([len(h), *(len(c[k]) for c in body if k < len(c))]) for k, h in enumerate(heads)]
     line = lambda cells: "  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip()  # noqa: E731
     out = [line(heads)] + [line(c) if len(c) == len(heads) else
                            line(c[:-1]) + "  " + c[-1] for c in body]

@@ -5,6 +5,7 @@ recorded and the sweep goes on; a bad spec is one line."""
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
 import shutil
 
@@ -167,3 +168,121 @@ def test_a_bad_spec_is_one_line(tmp_path, capsys, monkeypatch, text, message):
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and message in err
     assert not (tmp_path / "sweeps").exists()          # nothing made before the checks passed
+
+
+def test_a_new_ppcnet_version_makes_new_points(tmp_path, monkeypatch):
+    import ppcnet
+    spec = spec_file(tmp_path)
+    before = load_spec(spec)
+    monkeypatch.setattr(ppcnet, "__version__", ppcnet.__version__ + ".changed")
+    after = load_spec(spec)
+    assert before.points == after.points
+    assert not {before.id(p) for p in before.points} & {after.id(p) for p in after.points}
+
+
+QUICK = """\
+scenario: paper.yaml
+mode: simulate
+set: ["horizon=0.5"]
+grid:
+  seed: [1, 2, 3]
+"""
+
+
+class Manual(concurrent.futures.Executor):
+    """An executor run by hand: the first ``run`` points computed at once,
+    the others left queued (or failed with ``crash``); what shutdown was asked."""
+
+    def __init__(self, run=1, crash=None):
+        self.run, self.crash, self.futures, self.shutdowns = run, crash, [], []
+
+    def submit(self, fn, *args, **kwargs):
+        fut = concurrent.futures.Future()
+        if self.crash is not None:
+            fut.set_exception(self.crash)
+        elif len(self.futures) < self.run:
+            fut.set_result(fn(*args, **kwargs))
+        self.futures.append(fut)
+        return fut
+
+    def shutdown(self, wait=True, *, cancel_futures=False):
+        self.shutdowns.append(cancel_futures)
+
+
+def test_ctrl_c_cancels_the_queued_points(tmp_path, monkeypatch):
+    from ppcnet import sweep as sw
+    spec = load_spec(spec_file(tmp_path, QUICK))
+    ex = Manual(run=1)
+    monkeypatch.setattr(sw, "local_executor", lambda workers: ex)
+
+    def interrupt(ok):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(sw, "Progress", lambda total, enabled: interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        sw.sweep(spec, tmp_path / "o")
+    assert len(ex.futures) == 3 and ex.futures[0].done() and not ex.futures[0].cancelled()
+    assert all(f.cancelled() for f in ex.futures[1:])       # the queued points: not run
+    assert ex.shutdowns == [True]                          # shutdown(cancel_futures=True)
+    assert len(list((tmp_path / "o" / "points").glob("*.json"))) == 1   # the finished one kept
+    # a rerun resumes: the finished point is skipped
+    ex2 = Manual(run=3)
+    monkeypatch.undo()
+    monkeypatch.setattr(sw, "local_executor", lambda workers: ex2)
+    res = sw.sweep(spec, tmp_path / "o")
+    assert res["skipped"] == 1 and len(ex2.futures) == 2 and ex2.shutdowns == [False]
+    assert all(r["status"] == "ok" for r in res["rows"])
+
+
+def test_an_axis_mixing_numbers_and_strings_is_one_text_column(tmp_path, capsys):
+    spec = spec_file(tmp_path, QUICK.replace("seed: [1, 2, 3]", 'latency: [0, "0.005,0.002"]'))
+    for rerun in (False, True):             # the rerun (every point saved) writes it too
+        assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--workers", "1",
+                     "--no-progress"]) == 0
+        assert f"2 points, {2 if rerun else 0} skipped" in capsys.readouterr().out
+        table = pq.read_table(tmp_path / "o" / "results.parquet")
+        assert str(table.schema.field("param:latency").type) == "string"
+        assert table.column("param:latency").to_pylist() == ["0", "0.005,0.002"]
+        assert table.column("status").to_pylist() == ["ok", "ok"]
+
+
+def test_a_crashed_worker_is_that_points_error(tmp_path, monkeypatch, capsys):
+    from concurrent.futures.process import BrokenProcessPool
+
+    from ppcnet import sweep as sw
+    ex = Manual(crash=BrokenProcessPool("A process in the process pool was terminated abruptly"))
+    monkeypatch.setattr(sw, "local_executor", lambda workers: ex)
+    spec = spec_file(tmp_path, QUICK)
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--no-progress"]) == 1
+    assert "3 points: 0 done, 3 failed" in capsys.readouterr().out
+    rows = pq.read_table(tmp_path / "o" / "results.parquet").to_pylist()
+    assert [r["status"] for r in rows] == ["error"] * 3
+    assert [r["param:seed"] for r in rows] == [1, 2, 3]
+    assert rows[0]["error"] == ("the worker running this point died: BrokenProcessPool: "
+                                "A process in the process pool was terminated abruptly")
+    # a rerun runs them again
+    monkeypatch.setattr(sw, "local_executor", lambda workers: Manual(run=3))
+    assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--no-progress"]) == 0
+    assert "3 points, 0 skipped" in capsys.readouterr().out
+
+
+def test_the_progress_total_counts_this_specs_points_only(tmp_path, monkeypatch):
+    from ppcnet import sweep as sw
+    path = spec_file(tmp_path, QUICK)
+    out = tmp_path / "o"
+    monkeypatch.setattr(sw, "local_executor", lambda workers: Manual(run=3))
+    sw.sweep(load_spec(path), out)               # 3 points of one context
+    path.write_text(QUICK.replace("horizon=0.5", "horizon=0.4").replace("[1, 2, 3]", "[1, 2, 3, 4]"))
+    totals = []
+
+    class Counting(sw.Progress):
+        def __init__(self, total, enabled):
+            totals.append(total)
+            super().__init__(total, enabled)
+    monkeypatch.setattr(sw, "Progress", Counting)
+    monkeypatch.setattr(sw, "local_executor", lambda workers: Manual(run=4))
+    res = sw.sweep(load_spec(path), out)       # another context: none of the 3 is this spec's
+    assert totals == [4] and res["skipped"] == 0
+    monkeypatch.setattr(sw, "local_executor", lambda workers: Manual(run=4))
+    path.write_text(QUICK.replace("horizon=0.5", "horizon=0.4").replace("[1, 2, 3]", "[1, 2, 3, 4, 5]"))
+    sw.sweep(load_spec(path), out)
+    assert totals == [4, 1]
