@@ -127,14 +127,17 @@ class Violation:
 
 def violations(result, verdict: str = "ideal") -> list[Violation]:
     """Every violated bound of ``result`` (a ppcnet.Result) per follower,
-    computed as the summary's audit does (metrics.summarize: the grid, and
-    both sides of every reception): ``verdict`` "ideal" (the theorem, which
-    assumes zero delay) or "network" (the network-aware certificate the run
-    was audited against, docs/network.md)."""
+    counted exactly as the summary's audit counts (metrics.summarize: the
+    grid, and both sides of every reception; metrics' own normalized values
+    and comparisons, so a NaN counts where it counts there: in the
+    normalized errors, not in s_i or the leader-following bound):
+    ``verdict`` "ideal" (the theorem, which assumes zero delay) or "network"
+    (the network-aware certificate the run was audited against,
+    docs/network.md)."""
     import numpy as np
 
     from .certificate import certify
-    from .metrics import signals
+    from .metrics import jump_samples, signals
     from .performance import rho
 
     if verdict not in ("ideal", "network"):
@@ -156,19 +159,20 @@ def violations(result, verdict: str = "ideal") -> list[Violation]:
         sbar = {i: by_id[i].sbar_net for i in ids}
     out: list[Violation] = []
 
-    def add(bound: str, node, times, values, limits) -> None:
-        times, values, limits = (np.asarray(a, float) for a in (times, values, limits))
-        if bound in ("sampled", "continuous"):      # normalized, as metrics.summarize counts
-            bad = ~(values / limits < 1.0)
-        else:
-            bad = ~(values <= limits)
+    def add(bound: str, node, times, values, limits, bad, ratio) -> None:
+        """``bad``: the samples metrics.summarize counts; ``ratio`` ranks them."""
         if not bad.any():
             return
-        tb, vb, lb = times[bad], values[bad], limits[bad]
-        ratio = np.where(np.isnan(vb), np.inf, vb / np.where(lb > 0, lb, 1.0))
-        k = int(np.argmax(ratio))
+        tb, vb, lb = (np.asarray(x, float)[bad] for x in (times, values, limits))
+        rb = np.where(np.isnan(ratio[bad]), np.inf, ratio[bad])
+        k = int(np.argmax(rb))
         out.append(Violation(bound, dict(BOUNDS)[bound], node, int(bad.sum()), float(tb.min()),
                              float(tb[k]), float(vb[k]), float(lb[k])))
+
+    def over(values, limits):
+        """metrics' rule for s_i and the leader bound: ``>`` (NaN is not counted there)."""
+        values, limits = np.asarray(values, float), np.asarray(limits, float)
+        return values > limits, values / np.where(limits > 0, limits, 1.0)
 
     for k, i in enumerate(ids):
         f = sc.follower[i]
@@ -176,17 +180,23 @@ def violations(result, verdict: str = "ideal") -> list[Violation]:
         tu = np.array([u.t for u in ups])
         ru = rho(tu, f.rho0, f.rho_inf, f.decay) if ups else np.zeros(0)
         varrho = sig["rho"][k] + smp.s[k]
-        # eq:sampled_local on the grid and on both sides of every reception
+        # eq:sampled_local on the grid and on both sides of every reception: the normalized
+        # values metrics.summarize counts (signals' sampled_norm, jump_samples), ~(x < 1)
+        ratio = np.concatenate([sig["sampled_norm"][k], jump_samples(sc, ups)])
         add("sampled", i, np.concatenate([t, tu, tu]),
             np.concatenate([np.abs(sig["ehat"][k]), np.abs([u.ehat_before for u in ups]),
                             np.abs([u.ehat_after for u in ups])]),
-            np.concatenate([varrho, ru + [u.s_before for u in ups], ru + [u.s_after for u in ups]]))
-        add("continuous", i, t, np.abs(sig["e"][k]), varrho + delta[i])
-        add("s_bound", i, np.concatenate([t, tu]), np.concatenate([smp.s[k], [u.s_after for u in ups]]),
-            np.full(t.size + tu.size, sbar[i]))
+            np.concatenate([varrho, ru + [u.s_before for u in ups], ru + [u.s_after for u in ups]]),
+            ~(ratio < 1.0), ratio)
+        ratio = (sig["continuous_norm"][k] if net is None
+                 else np.abs(sig["e"][k]) / (sig["rho"][k] + smp.s[k] + delta[i]))
+        add("continuous", i, t, np.abs(sig["e"][k]), varrho + delta[i], ~(ratio < 1.0), ratio)
+        values = np.concatenate([smp.s[k], [u.s_after for u in ups]])
+        limits = np.full(t.size + tu.size, sbar[i])
+        add("s_bound", i, np.concatenate([t, tu]), values, limits, *over(values, limits))
     bound = (cert.leader_bound(sig["rho"]) if net is None
              else net.leader_bound(sig["rho"], cert.sigma_min))
-    add("leader_bound", None, t, sig["leader_error"], bound)
+    add("leader_bound", None, t, sig["leader_error"], bound, *over(sig["leader_error"], bound))
     order = [b for b, _ in BOUNDS]
     return sorted(out, key=lambda v: (order.index(v.bound), v.t_first))
 

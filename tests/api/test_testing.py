@@ -118,3 +118,29 @@ def test_the_fixture_fails_on_a_missing_file(pytester):
     result = pytester.runpytest_subprocess("-p", "no:cacheprovider")
     result.assert_outcomes(failed=1)
     result.stdout.fnmatch_lines(["*Failed: nope.yaml: no such file"])
+
+
+@pytest.mark.parametrize("verdict", ["ideal", "network"])
+def test_a_nan_is_counted_as_the_summary_counts_it(verdict):
+    # NaN in s_i and in the states: the normalized errors count it (a broken barrier), s_i's
+    # and the leader bound's comparisons do not (metrics.summarize); the plugin agrees
+    import dataclasses
+    import numpy as np
+    from ppcnet.certificate import certify
+    from ppcnet.metrics import summarize
+    sc = ppcnet.load(CONFIGS / "paper.yaml", {"horizon": 2})
+    res = ppcnet.emulate(sc, latency="0.005,0.002", seed=1)
+    s, z = res.trace.s.copy(), res.trace.z.copy()
+    s[1, 40:43] = np.nan                       # follower 2: three NaN instants
+    z[3, 90] = np.nan                          # follower 4's state: its e, its neighbours', the leader error
+    trace = dataclasses.replace(res.trace, s=s, z=z)
+    bad = dataclasses.replace(res, trace=trace)
+    summary = summarize(sc, certify(sc), trace, res.broadcasts, res.updates, "virtual", 0.0,
+                        network=res.network)
+    key = "violations" if verdict == "ideal" else "violations_network"
+    found = violations(bad, verdict)
+    counts = {b: sum(v.count for v in found if v.bound == b) for b, _ in BOUNDS}
+    assert counts == summary[key]
+    assert counts["sampled"] >= 3 and counts["continuous"] >= 4     # the NaNs were found
+    [worst] = [v for v in found if v.bound == "sampled" and v.node == 2]
+    assert worst.count == 3 and worst.t_first == trace.t[40] and np.isnan(worst.limit)
