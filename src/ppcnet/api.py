@@ -100,35 +100,28 @@ def _shown(value) -> str:
 
 
 def _model_text(value) -> str:
-    """A link model as the command line writes it (for the one-line messages)."""
+    """A link model as the command line writes it: 'D[,J[,L]]'."""
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         return repr(float(value))
     if isinstance(value, Sequence) and not isinstance(value, str):
-        return ",".join(str(v) for v in value)
+        return ",".join(_number_text(v) for v in value)
     return str(value)
 
 
-def _link(value, option: str = "--latency"):
+def _link(value):
     """A LinkModel from 'D[,J[,L]]', a number (a delay), a (D, J, L)
     sequence, a LinkModel or None."""
     from .cli.args import _latency
     from .transport.latency import LinkModel
     if value is None or isinstance(value, LinkModel):
         return value
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        value = repr(float(value))
-    elif isinstance(value, Sequence) and not isinstance(value, str):
-        value = ",".join(_number_text(v) for v in value)
-    if not isinstance(value, str):
-        raise ScenarioError("ppcnet", "", f"{option} must be DELAY[,JITTER[,LOSS]] (got {value!r})")
-    return _checked(_latency, value)
+    return _checked(_latency, _model_text(value))
 
 
 def _injected(sc: Scenario, latency, seed, edge_latency) -> Injected:
-    from .cli.args import _count
-    seed = _checked(_count("--seed"), _number_text(seed, "--seed"))
-    from .cli.args import _edge_latency
+    from .cli.args import _count, _edge_latency
     from .transport.latency import LinkModel
+    seed = _checked(_count("--seed"), _number_text(seed, "--seed"))
     edges = {}
     if edge_latency is not None and not isinstance(edge_latency, Mapping):
         raise ScenarioError("ppcnet", "", "--edge-latency must be a mapping {'FROM-TO': "
@@ -145,7 +138,7 @@ def _injected(sc: Scenario, latency, seed, edge_latency) -> Injected:
                                 f", e.g. 0-1=0.05 (got {key!r}={_model_text(model)!r})")
         if (q, i) not in {(a, b) for a, b, _ in sc.graph.edges}:
             raise ScenarioError("ppcnet", "", f"--edge-latency {q}-{i}: no such edge in {sc.source}")
-        edges[q, i] = _link(model, "--edge-latency")
+        edges[q, i] = _link(model)
     return Injected.of(_link(latency), edges, seed)
 
 
@@ -161,15 +154,6 @@ def _budget(budget):
 def _positive(option: str, value) -> float:
     from .cli.args import _positive as rule
     return _checked(rule(option), _number_text(value, option))
-
-
-def _rtol(value) -> float | None:
-    """--rtol's rule (cli/args: in (0, 1)); None: the default."""
-    from .cli.args import _number
-    if value is None:
-        return None
-    return _checked(_number("--rtol", "in (0, 1)", lambda x: 0 < x < 1),
-                    _number_text(value, "--rtol"))
 
 
 def _grid(option: str, value: float, period: float, sc: Scenario) -> None:
@@ -220,11 +204,13 @@ def simulate(sc: Scenario, latency=None, seed: int = 0, *, edge_latency=None, bu
     'continuous' or 'periodic[:PERIOD]', compared in the summary's
     ``communication`` block (``simulate --baseline``). ``out``: a new
     folder for summary.json, scenario.yaml, trace.npz and recording.rrd."""
-    from .cli.args import _baseline
+    from .cli.args import _baseline, _number
     inj = _injected(sc, latency, seed, edge_latency)
     grid = _positive("--grid", grid)
     _grid("--grid", grid, grid, sc)
-    rtol = _rtol(rtol)
+    if rtol is not None:                 # --rtol's rule (cli/args), its message
+        rtol = _checked(_number("--rtol", "in (0, 1)", lambda x: 0 < x < 1),
+                        _number_text(rtol, "--rtol"))
     atol = None if atol is None else _positive("--atol", atol)
     spec = None if baseline is None else _checked(_baseline, baseline)
     return reference(sc, inj, budget=_budget(budget), grid=grid, rtol=rtol, atol=atol,

@@ -347,24 +347,6 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def write_parquet(rows: list[dict], path: Path) -> None:
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-    columns: dict[str, list] = {}
-    for row in rows:
-        for k in row:
-            columns.setdefault(k, [])
-    for k in columns:
-        values = [row.get(k) for row in rows]
-        if any(isinstance(v, str) for v in values):     # one type a column: an axis that
-            values = [None if v is None else str(v) for v in values]   # mixes them is text
-        columns[k] = values
-    table = pa.table({k: pa.array(v) for k, v in columns.items()})
-    tmp = path.with_name(path.name + ".tmp")
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)
-
-
 def local_executor(workers: int | None) -> concurrent.futures.Executor:
     """A process pool over ``workers`` (default: every core)."""
     import multiprocessing
@@ -406,7 +388,7 @@ def sweep(spec: Spec, out: Path, scheduler: str | None = None, workers: int | No
         _stop(executor, client)          # the queued points are cancelled, not run
         raise
     _stop(executor, client, cancel=False)
-    from .sweep_report import plots, summary_table
+    from .sweep_report import plots, summary_table, write_parquet
     write_parquet(rows, out / "results.parquet")
     table = summary_table(spec, rows)
     (out / "summary.txt").write_text(table)

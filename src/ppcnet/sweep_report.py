@@ -5,6 +5,7 @@ errors against the injected delay."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from .sweep import Spec
@@ -133,3 +134,23 @@ def figures(summary: dict) -> dict:
                    rms_error_over_rho=comm["event_triggered"]["rms_error_over_rho"],
                    baseline_rms_error_over_rho=base["rms_error_over_rho"])
     return out
+
+
+def write_parquet(rows: list[dict], path: Path) -> None:
+    """results.parquet: one row per point; a column holding any string is all
+    strings (an axis may mix numbers and strings: latency [0, "0.005,0.002"])."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+    columns: dict[str, list] = {}
+    for row in rows:
+        for k in row:
+            columns.setdefault(k, [])
+    for k in columns:
+        values = [row.get(k) for row in rows]
+        if any(isinstance(v, str) for v in values):     # one type a column: an axis that
+            values = [None if v is None else str(v) for v in values]   # mixes them is text
+        columns[k] = values
+    table = pa.table({k: pa.array(v) for k, v in columns.items()})
+    tmp = path.with_name(path.name + ".tmp")        # written whole, then moved
+    pq.write_table(table, tmp)
+    os.replace(tmp, path)
