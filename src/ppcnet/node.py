@@ -133,6 +133,22 @@ class LeaderCore:
     def state(self, now: float) -> float:
         return self.trajectory(now)
 
+    def telemetry_rows(self, ts, lag: float, add) -> list[Broadcast]:
+        """advance(t) and then add(row) for each instant t of ``ts`` (in
+        increasing order), row = (t, z_0(t), zhat, nan, 0, nan, nan, lag):
+        the leader's telemetry of many instants in one call. Returns the
+        broadcasts the advances made."""
+        out: list[Broadcast] = []
+        nan = math.nan
+        trajectory = self.trajectory
+        for t in ts:
+            if self._deadline <= t:
+                out += self.advance(t)
+            elif t > self.t:
+                self.t = t
+            add((t, trajectory(t), self.zhat, nan, 0.0, nan, nan, lag))
+        return out
+
 
 class FollowerCore:
     """Follower i: held samples, barrier control, correction term, trigger."""
@@ -291,6 +307,37 @@ class FollowerCore:
         ehat = law.h * z - self.flow.r
         u = control(ehat, rho_i + s, law.gain) if abs(ehat) < rho_i + s else math.nan
         return {"z": z, "zhat": self.zhat, "ehat": ehat, "s": s, "rho": rho_i, "u": u}
+
+    def telemetry_rows(self, ts, lag: float, add) -> list[Broadcast]:
+        """advance(t) and then add(row) for each instant t of ``ts`` (in
+        increasing order), row = (t, z, zhat, ehat, s, rho, u, lag) with the
+        values of telemetry(t): the telemetry of many instants in one loop,
+        bitwise equal to calling advance(t) and telemetry(t) per instant (the
+        same operations in the same order, eq:rho, eq:s_flow and
+        eq:consensus_dynamics inlined). Returns the broadcasts the advances
+        made."""
+        out: list[Broadcast] = []
+        law, flow = self.law, self.flow
+        a, rinf, decay = law.rho0 - law.rho_inf, law.rho_inf, law.decay
+        theta, gain, hh = law.theta, law.gain, law.h
+        exp, atanh, nan = math.exp, math.atanh, math.nan
+        advance, state = self.advance, self.state
+        for t in ts:
+            bs = advance(t)
+            if bs:
+                out += bs
+            z = state(t)
+            rho_i = a * exp(-decay * t) + rinf                        # performance.rho
+            s = flow.s_seg * exp(-theta * (t - flow.t_seg))           # performance.s_decay
+            ehat = hh * z - flow.r
+            vr = rho_i + s
+            if abs(ehat) < vr:                                         # performance.control
+                xi = ehat / vr
+                u = -(gain / vr) * (atanh(xi) / (1.0 - xi * xi))
+            else:
+                u = nan
+            add((t, z, self.zhat, ehat, s, rho_i, u, lag))
+        return out
 
     # -- internals -----------------------------------------------------------------------
     def _restart(self, now: float, z: float, r: float, s: float, at: str) -> float:

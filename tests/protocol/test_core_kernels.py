@@ -103,3 +103,18 @@ def test_the_compiled_advance_loop_is_used_where_built():
         pytest.skip("the C kernel is not built")
     core = build_cores(_scenario("paper", horizon=1), lookahead=0.1)[1]
     assert core.flow._adv is not None
+
+
+@pytest.mark.parametrize("period", [0.01, 0.0037])
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_batched_telemetry_equals_telemetry_per_instant(name, period):
+    """telemetry_rows over every instant before each event gives the rows,
+    broadcasts, updates and steps of advance(t) + telemetry(t) per instant,
+    bit for bit (nan included), leader and followers."""
+    sc = _scenario(name, horizon=3)
+    batch = drive(sc, 0.05, telemetry="batch", period=period)
+    single = drive(sc, 0.05, telemetry="single", period=period)
+    assert sum(len(r) for r in batch[3].values()) > 100
+    assert batch[:3] == single[:3]
+    for q in single[3]:
+        assert bits(batch[3][q]) == bits(single[3][q]), q

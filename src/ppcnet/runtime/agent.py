@@ -191,19 +191,20 @@ class Agent:
             if tel is None:
                 tel = TelemetryRows(self.node)
                 out.append(tel)
-            # the telemetry instants before the next release and up to now
+            # the telemetry instants before the next release and up to now, in one call
             k0 = k
+            ts = []
             while True:
-                bs = core.advance(t_tel)
-                if bs:
-                    out += self._broadcasts(bs)
-                tel.add(self.telemetry_row(t_tel, lag))
+                ts.append(t_tel)
                 k += 1
                 t_tel = k * period
                 if t_tel > last:
                     t_tel = inf
                 if t_tel > now or t_tel >= t_rel:
                     break
+            bs = core.telemetry_rows(ts, lag, tel.add)
+            if bs:
+                out += self._broadcasts(bs)
             self._k_tel = k
             self.telemetry_rows += k - k0
         out += self._broadcasts(core.advance(min(now, self.horizon)))
