@@ -22,10 +22,15 @@ communicating:
   applies the samples of an instant as one aggregate update through node.py's
   steps (held_input, apply_samples: eq:sample_reset and eq:s_reset with the
   scenario's Delta_i, a broken barrier recovered and counted as a fault, as
-  in the emulator's cores). The default PERIOD is the event-triggered run's
-  mean inter-event time per node, horizon (N + 1) / transmissions, so that
-  both send about as many samples and the comparison is of performance at
-  equal communication. Unlike eq:trigger_rule, a period does not keep
+  in the emulator's cores). An explicit PERIOD is one period for every node;
+  by default node q samples every horizon / tx_q, tx_q its event-triggered
+  transmissions after t = 0 (its mean inter-event time), so that every node
+  sends as many samples as it did event-triggered (tx_q of them, at k
+  horizon / tx_q, k = 1 .. tx_q) and the comparison is of performance at
+  equal communication, node by node (one pooled period would match only the
+  total: on the paper over 2 s node 4 sends 207 and node 3 80). A node that
+  never transmits after t = 0 event-triggered never samples periodically
+  either (period None in the summary). Unlike eq:trigger_rule, a period does not keep
   |z_q - zhat_q| <= c_q, so a jump |ehat_i^+ - ehat_i^-| may exceed Delta_i
   and break the barrier: the faults are what such a schedule costs.
 
@@ -71,8 +76,9 @@ SIMULTANEOUS = 1e-12
 
 @dataclass(frozen=True)
 class Spec:
-    """``kind`` "continuous" or "periodic"; ``period`` in simulated seconds
-    (periodic; None: the event-triggered run's mean inter-event time per node)."""
+    """``kind`` "continuous" or "periodic"; ``period`` in simulated seconds,
+    one for every node (periodic; None: node q every horizon / tx_q, its
+    event-triggered run's mean inter-event time)."""
 
     kind: str
     period: float | None = None
@@ -181,7 +187,9 @@ def periodic(sc: Scenario, periods: dict[int, float], rtol: float = DEFAULT_RTOL
              atol: float = DEFAULT_ATOL) -> tuple[Trace, list]:
     """The closed loop with node q broadcasting at k periods[q] (k >= 1, up
     to the horizon; inf: never after t = 0): a Trace (broadcasts, updates,
-    steps) and the barrier faults (node.BarrierFault) of its receptions."""
+    steps) and the barrier faults (node.BarrierFault) of its receptions. An
+    instant within a relative 1e-12 past the horizon (k horizon / k, rounded
+    up) is taken at the horizon."""
     horizon = sc.horizon
     trace = Trace(sc, "periodic")
     z_init = sc.initial_state()
@@ -211,7 +219,7 @@ def periodic(sc: Scenario, periods: dict[int, float], rtol: float = DEFAULT_RTOL
         p = periods[q]
         if math.isfinite(p):
             for k in range(1, int(horizon / p * (1 + 1e-12)) + 1):
-                instants.setdefault(k * p, []).append(q)
+                instants.setdefault(min(k * p, horizon), []).append(q)
     times = sorted(instants)
     j = 0
     while j < len(times):
@@ -288,14 +296,21 @@ def certified_periodic(sc: Scenario, cert=None) -> int:
     return int(sum(0 if math.isinf(tau) else math.floor(sc.horizon / tau) for tau in taus))
 
 
-def compare(sc: Scenario, spec: Spec, period: float | None, event: dict, base: dict,
-            cert=None) -> dict:
-    """The ``communication`` block: ``event`` and ``base`` are figures()."""
+#: period_source of the default periodic baseline.
+PER_NODE = ("per node: node q every horizon / tx_q, tx_q its event-triggered transmissions "
+            "after t = 0 (its mean inter-event time); None: a node that never transmits after "
+            "t = 0 event-triggered never samples periodically either")
+
+
+def compare(sc: Scenario, spec: Spec, period, event: dict, base: dict, cert=None) -> dict:
+    """The ``communication`` block: ``event`` and ``base`` are figures();
+    ``period`` None (continuous), one float (given) or {str(q): seconds or
+    None} (the default, per node)."""
+    if isinstance(period, dict):
+        period = {q: None if math.isinf(p) else p for q, p in period.items()}
     out = {"baseline": spec.kind, "period": period,
            "period_source": None if spec.kind == "continuous" else
-           ("given" if spec.period is not None else
-            "the event-triggered run's mean inter-event time per node, horizon (N + 1) / "
-            "transmissions"),
+           ("given" if spec.period is not None else PER_NODE),
            "event_triggered": event, spec.kind: base}
     et, bt = event["transmissions"], base["transmissions"]
     out["transmissions_saved"] = None if bt is None else bt - et
@@ -313,9 +328,11 @@ def compare(sc: Scenario, spec: Spec, period: float | None, event: dict, base: d
     return out
 
 
-def mean_period(sc: Scenario, transmissions: int) -> float:
-    """horizon (N + 1) / transmissions: the mean inter-event time per node."""
-    return math.inf if transmissions == 0 else sc.horizon * (sc.graph.n + 1) / transmissions
+def mean_periods(sc: Scenario, per_node: dict) -> dict[int, float]:
+    """Node q's mean inter-event time, horizon / tx_q, tx_q = per_node[str(q)]
+    (the summary's transmissions after t = 0); inf for tx_q = 0: never."""
+    return {q: math.inf if not per_node[str(q)] else sc.horizon / per_node[str(q)]
+            for q in [LEADER, *sc.graph.ids]}
 
 
 def run(sc: Scenario, spec: Spec | str, event: tuple[Samples, dict] | None = None,
@@ -344,8 +361,13 @@ def run(sc: Scenario, spec: Spec | str, event: tuple[Samples, dict] | None = Non
         summary["min_inter_event"] = {"overall": None, "per_node": None}
         faults = []
     else:
-        period = spec.period or mean_period(sc, ev_summary["transmissions"]["total"])
-        trace, faults = periodic(sc, dict.fromkeys([LEADER, *sc.graph.ids], period), rtol, atol)
+        if spec.period is not None:
+            periods = dict.fromkeys([LEADER, *sc.graph.ids], spec.period)
+            period = spec.period
+        else:
+            periods = mean_periods(sc, ev_summary["transmissions"]["per_node"])
+            period = {str(q): p for q, p in periods.items()}
+        trace, faults = periodic(sc, periods, rtol, atol)
         smp = sample_reference(trace, grid)
         stats = trace.stats
         summary = summarize(sc, cert, smp, trace.broadcasts, trace.updates, "baseline-periodic",

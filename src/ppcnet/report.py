@@ -334,9 +334,18 @@ def format_communication(c: dict) -> str:
     if kind == "continuous":
         sent = "continuous: every neighbour's state always known"
     else:
-        saved = c["transmissions_saved"]
-        sent = (f"periodic every {c['period']:.6g} s: {base['transmissions']} (saved {saved}, "
-                f"{100 * c['saved_fraction']:.1f} % of the periodic)")
+        saved, period = c["transmissions_saved"], c["period"]
+        if isinstance(period, dict):      # the default: node q every horizon / tx_q
+            finite = [p for p in period.values() if p is not None]
+            never = [q for q, p in period.items() if p is None]
+            every = ("node q every horizon / tx_q" + (
+                f" ({min(finite):.6g} to {max(finite):.6g} s)" if finite else "") + (
+                f"; never after t = 0: node {', '.join(never)}" if never else ""))
+        else:
+            every = f"every {period:.6g} s"
+        frac = ("" if c["saved_fraction"] is None else
+                f", {100 * c['saved_fraction']:.1f} % of the periodic")
+        sent = f"periodic {every}: {base['transmissions']} (saved {saved}{frac})"
     cp = c["certified_periodic"]
     cert = "" if cp["transmissions"] is None else (
         f"; the periodic schedule of the same certificate (every node at tau_q): "

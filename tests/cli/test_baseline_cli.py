@@ -29,6 +29,21 @@ def test_periodic_reports_the_transmissions_saved(tmp_path, capsys):
     assert "performance, event-triggered vs periodic" in text
 
 
+def test_the_default_period_is_per_node(tmp_path, capsys):
+    out = tmp_path / "s.json"
+    assert main(["simulate", PAPER, "--set", "horizon=2", "--baseline", "periodic",
+                 "--json", str(out)]) == 0
+    text = capsys.readouterr().out
+    summary = json.loads(out.read_text())
+    c, tx = summary["communication"], summary["transmissions"]
+    assert c["period"] == {q: pytest.approx(2 / n) for q, n in tx["per_node"].items()}
+    assert abs(c["periodic"]["transmissions"] - tx["total"]) <= len(tx["per_node"])
+    lo, hi = 2 / max(tx["per_node"].values()), 2 / min(tx["per_node"].values())
+    assert (f"event-triggered {tx['total']} transmissions; periodic node q every horizon / tx_q "
+            f"({lo:.6g} to {hi:.6g} s): {c['periodic']['transmissions']} "
+            f"(saved {c['transmissions_saved']}") in text
+
+
 def test_continuous_in_the_summary(tmp_path, capsys):
     assert main(["simulate", PAPER, "--set", "horizon=1", "--baseline", "continuous",
                  "--json", "-"]) == 0

@@ -97,16 +97,47 @@ def paper5():
                                "reference", 0.0))
 
 
-def test_default_period_sends_as_much_as_the_events(paper5):
+def test_default_period_is_each_nodes_mean_inter_event_time(paper5):
     sc, event = paper5
     out = baseline.run(sc, "periodic", event)
     c = out["communication"]
+    tx = event[1]["transmissions"]["per_node"]
+    assert len(set(tx.values())) > 1            # the nodes send unlike amounts event-triggered
+    assert all(n > 0 for n in tx.values())
+    assert c["period"] == {q: pytest.approx(sc.horizon / n) for q, n in tx.items()}
+    assert c["period_source"].startswith("per node: node q every horizon / tx_q")
+    per = out["transmissions"]["per_node"]
+    assert set(per) == set(tx)
+    assert all(abs(per[q] - tx[q]) <= 1 for q in tx)
     et = event[1]["transmissions"]["total"]
-    assert c["period"] == pytest.approx(sc.horizon * (sc.graph.n + 1) / et)
-    assert abs(out["transmissions"]["total"] - et) <= sc.graph.n + 1
     assert c["transmissions_saved"] == out["transmissions"]["total"] - et
+    assert abs(c["transmissions_saved"]) <= sc.graph.n + 1
     assert c["event_triggered"]["transmissions"] == et
     assert out["mode"] == "baseline-periodic"
+
+
+def test_a_node_silent_after_t0_never_samples(paper5):
+    """A node with tx_q = 0 gets period None and no periodic sample either:
+    an event summary whose node 3 sent nothing after t = 0."""
+    sc, (smp, summary) = paper5
+    per_node = dict(summary["transmissions"]["per_node"], **{"3": 0})
+    fake = dict(summary, transmissions={"total": sum(per_node.values()), "per_node": per_node})
+    out = baseline.run(sc, "periodic", (smp, fake))
+    c = out["communication"]
+    assert c["period"]["3"] is None
+    assert out["transmissions"]["per_node"]["3"] == 0
+    assert out["transmissions"]["per_node"]["4"] == per_node["4"]
+    assert "never samples periodically" in c["period_source"]
+    from ppcnet.report import format_communication
+    assert "never after t = 0: node 3" in format_communication(c)
+
+
+def test_an_explicit_period_is_one_for_every_node(paper5):
+    sc, event = paper5
+    out = baseline.run(sc, "periodic:0.25", event)
+    c = out["communication"]
+    assert c["period"] == 0.25 and c["period_source"] == "given"
+    assert set(out["transmissions"]["per_node"].values()) == {20}
 
 
 def test_a_slow_period_sends_less_and_costs_performance(paper5):

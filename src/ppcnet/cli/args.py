@@ -289,8 +289,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "in the same entity layout as ppcnet run")
     p.add_argument("--baseline", type=_baseline, default=None, metavar="continuous|periodic[:PERIOD]",
                    help="also run the same controller with continuous communication, or with "
-                   "every node broadcasting every PERIOD s (default: the event-triggered run's mean "
-                   "inter-event time per node), and compare: the summary's 'communication' block")
+                   "every node broadcasting every PERIOD s (default: node q every horizon / tx_q, "
+                   "its event-triggered run's mean inter-event time, so each node sends as many), "
+                   "and compare: the summary's 'communication' block")
 
     p = sub.add_parser("run", help="every agent as an asyncio task over Zenoh (or the virtual "
                        "clock), the monitor streaming to Rerun")
