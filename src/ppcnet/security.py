@@ -17,6 +17,11 @@
   clients of that router with their credentials (and the CA to check its
   certificate).
 
+A process that runs several nodes (``agent --node 1,2,3``) needs one
+participant allowed the keys of all of them: ``--group NAME=1,2,3`` writes
+``NAME.json5`` (user NAME, may publish on the keys of nodes 1, 2 and 3)
+instead of ``agent1.json5``, ``agent2.json5`` and ``agent3.json5``.
+
 The files are plain Zenoh configuration: pass them with ``--zenoh-config``.
 ``ppcnet launch`` writes the same files for each run into a private
 temporary folder (mode 0700) and deletes them at the end.
@@ -25,6 +30,7 @@ temporary folder (mode 0700) and deletes them at the end.
 from __future__ import annotations
 
 import json
+import re
 import secrets
 from pathlib import Path
 
@@ -88,6 +94,47 @@ def access_control(run: str, participants: list[str],
             policies.append({"rules": mine, "subjects": [who]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
+
+
+#: The names a group may not take: the other participants' and files'.
+RESERVED = re.compile(r"monitor|control|watcher|router|users|agent[0-9]+")
+GROUP_RULE = "NAME=ID,ID,... with NAME of [a-z0-9_-]+ and node ids >= 0"
+
+
+def parse_group(text: str) -> tuple[str, tuple[int, ...]]:
+    """``NAME=ID,ID,...``: (name, nodes); ValueError(GROUP_RULE) otherwise."""
+    m = re.fullmatch(r"([a-z0-9_-]+)=([0-9]{1,9}(?:,[0-9]{1,9})*)", text)
+    if not m:
+        raise ValueError(GROUP_RULE)
+    return m.group(1), tuple(int(q) for q in m.group(2).split(","))
+
+
+def check_groups(sc: Scenario, groups: list[tuple[str, tuple[int, ...]]]) -> dict[str, list[int]]:
+    """``groups`` (parse_group's, in order) as {name: nodes}: each name new
+    and not a participant's, each node the scenario's and in at most one
+    group; ValueError naming the offending group otherwise."""
+    nodes = {LEADER, *sc.graph.ids}
+    out: dict[str, list[int]] = {}
+    owner: dict[int, str] = {}
+    for name, group in groups:
+        given = f"{name}={','.join(map(str, group))}"
+        if RESERVED.fullmatch(name):
+            raise ValueError(f"NAME must not be another participant's or file's (monitor, control, "
+                             f"watcher, router, users, agent<q>) (got {given!r})")
+        if name in out:
+            raise ValueError(f"must name each group once (got {name!r} twice)")
+        for q in group:
+            if q not in nodes:
+                raise ValueError(f"must list nodes of the scenario, 0 to {max(nodes)} "
+                                 f"(got {given!r})")
+            if q in owner and owner[q] == name:
+                raise ValueError(f"must list each node once (got node {q} twice in {given!r})")
+            if q in owner:
+                raise ValueError(f"must list each node in at most one group (got node {q} in "
+                                 f"{owner[q]!r} and {name!r})")
+            owner[q] = name
+        out[name] = list(group)
+    return out
 
 
 def write_secure_configs(sc: Scenario, run: str, out: Path, host: str, port: int,

@@ -96,6 +96,15 @@ def _nodes(text: str) -> tuple[int, ...]:
     return nodes
 
 
+def _group(text: str):
+    """secure --group NAME=ID,ID,...: (name, nodes)."""
+    from ..security import parse_group
+    try:
+        return parse_group(text)
+    except ValueError as exc:
+        raise UsageError(f"ppcnet: --group must be {exc} (got {text!r})") from None
+
+
 def _latency(text: str):
     """--latency DELAY[,JITTER[,LOSS]]: a LinkModel."""
     from ..transport.latency import parse_link
@@ -382,6 +391,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tls-ca", metavar="PEM", help="CA certificate that signed the router's")
     p.add_argument("--tls-cert", metavar="PEM", help="the router's TLS certificate")
     p.add_argument("--tls-key", metavar="PEM", help="the router's TLS private key")
+    p.add_argument("--group", type=_group, action="append", default=[], metavar="NAME=ID,ID,...",
+                   help="one process of several nodes (agent --node ID,ID,...): write NAME.json5, "
+                   "allowed the keys of all of them, instead of their agent<q>.json5 (repeatable; "
+                   "each node in at most one group)")
 
     p = sub.add_parser("router", help="a Zenoh router for agents on several hosts")
     p.add_argument("--listen", action="append", required=True, metavar="ENDPOINT", type=_endpoint,

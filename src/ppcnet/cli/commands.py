@@ -266,7 +266,7 @@ def cmd_replay(args) -> int:
 
 def cmd_secure(args) -> int:
     from ..scenario import load
-    from ..security import write_secure_configs
+    from ..security import check_groups, write_secure_configs
     sc = load(args.scenario, args.overrides)
     tls_args = (args.tls_ca, args.tls_cert, args.tls_key)
     if any(tls_args) and not all(tls_args):
@@ -278,8 +278,12 @@ def cmd_secure(args) -> int:
         raise UsageError(f"ppcnet secure: --host must be an address or host name, e.g. 127.0.0.1 "
                          f"or [::1] (got {args.host!r})")
     try:
+        groups = check_groups(sc, args.group)
+    except ValueError as exc:
+        raise UsageError(f"ppcnet: --group {exc}") from None
+    try:
         files = write_secure_configs(sc, args.run_name, Path(args.out), args.host,
-                                     args.port, tls_args if all(tls_args) else None)
+                                     args.port, tls_args if all(tls_args) else None, groups)
     except OSError as exc:
         raise UsageError(f"{args.out}: cannot write: {exc.strerror or exc}") from None
     print(f"wrote {files['router']} (router), {files['users']} (credentials) and "
