@@ -126,7 +126,10 @@ class Agent:
         if self._next_telemetry() != math.inf:
             n = self.telemetry_wake_every
             if n:
-                k = -(-self._k_tel // n) * n             # next multiple of n
+                # the next index of this agent's phase (node mod n): the agents of one
+                # process take their turns instead of all waking at the same instants
+                phase = self.node % n
+                k = phase + max(0, -(-(self._k_tel - phase) // n)) * n
                 t = min(t, k * self.period, self.horizon)
             elif t > self.horizon:
                 t = self.horizon
