@@ -274,15 +274,16 @@ def reference(sc: Scenario, inj: Injected, *, budget=None, grid: float = 1e-3,
         summary["network"] = net_info
     if baseline is not None:               # the same controller, another way to communicate
         from .baseline import run as run_baseline
-        summary["communication"] = run_baseline(sc, baseline, (smp, summary), grid, rtol,
-                                                atol)["communication"]
+        try:
+            summary["communication"] = run_baseline(sc, baseline, (smp, summary), grid, rtol,
+                                                    atol)["communication"]
+        except StepError as exc:
+            raise RunError(f"{sc.source}: baseline {baseline}: {exc}") from None
     summary["provenance"] = provenance(sc, overrides, inj.summary(), "reference")
     paths = {}
     try:
         outputs.make()
-        if json == "-":
-            sys.stdout.write(_json_text(summary))
-        elif json:
+        if json and json != "-":
             Path(json).write_text(_json_text(summary))
         if trace:
             save_npz(trace, raw, smp, signals(sc, smp))
@@ -292,6 +293,8 @@ def reference(sc: Scenario, inj: Injected, *, budget=None, grid: float = 1e-3,
             Path(more[0]).write_text(scenario_yaml(sc))
         paths = {k: p for k, p in zip(("summary", "trace", "rrd", "scenario"), (json, trace, rrd,
                                                                              *more)) if p}
+        if json == "-":                    # last: nothing printed for a run whose files failed
+            sys.stdout.write(_json_text(summary))
     except (RunError, OSError) as exc:
         outputs.discard()
         if isinstance(exc, OSError):

@@ -171,7 +171,8 @@ def save_run_trace(path, monitor, mode: str) -> None:
                   sbar=np.array([f.sbar for f in monitor.cert.followers]),
                   recv_t=np.array([r.t for r in recs], float),
                   recv_latency_ms=np.array([r.latency_wall * 1e3 for r in recs], float))
-    np.savez_compressed(path, **arrays)
+    with open(path, "wb") as f:            # this name (numpy would append .npz to another)
+        np.savez_compressed(f, **arrays)
 
 
 # -- figures ----------------------------------------------------------------------------------

@@ -12,6 +12,8 @@ are audited by the same code.
 
 from __future__ import annotations
 
+import os
+
 from dataclasses import dataclass, field
 from functools import partial
 from itertools import chain
@@ -319,6 +321,9 @@ def save_npz(path, trace: Trace, smp: Samples, sig: dict[str, np.ndarray]) -> No
     update_s_before/update_s_after.
     """
     sc = trace.scenario
+    if isinstance(path, (str, os.PathLike)):   # numpy would append .npz to another name
+        with open(path, "wb") as f:
+            return save_npz(f, trace, smp, sig)
     np.savez_compressed(
         path, scenario=sc.name, mode=trace.mode, t=smp.t, ids=np.array(sc.graph.ids),
         z0=smp.z0, zhat0=smp.zhat0, z=smp.z, zhat=smp.zhat, s=smp.s,

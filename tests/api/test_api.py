@@ -98,6 +98,18 @@ def test_a_wall_clock_call_leaves_no_global_state():
     assert after == before and before[0] == 0
 
 
+def test_a_wall_clock_call_puts_back_an_ignored_sigint():
+    # a background job starts with SIGINT ignored; asyncio's remove_signal_handler would
+    # leave default_int_handler there instead
+    sc = ppcnet.load(PAPER, overrides={"horizon": 1})
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        ppcnet.emulate(sc, clock="wall", time_scale=5)
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
 def test_the_wall_clock_inside_a_running_loop():
     # what raised RuntimeError in Jupyter: the sync call (a worker thread) and the async one
     sc = ppcnet.load(PAPER, overrides={"horizon": 1})

@@ -79,3 +79,34 @@ def test_the_table_shows_how_close_s_comes_to_its_bound(paper, paper_trace):
         ratio = summary["max_s"][i] / cert.sbar[int(i)]
         assert 0.998 < ratio < 1.0 and rows[i][col] == f"{ratio:.4g}"
     assert rows["0"][col] == "-"
+
+
+def test_a_trace_is_written_under_the_name_given_and_checked_first(tmp_path, capsys):
+    paper = str(CONFIGS / "paper.yaml")
+    # numpy appends .npz to a name without it: the file must be the one named (and reported)
+    for argv in (["simulate", paper], ["run", paper, "--clock", "virtual", "--no-progress",
+                                       "--out", str(tmp_path / "r")]):
+        target = tmp_path / f"{argv[0]}.dat"
+        assert main([*argv, "--set", "horizon=1", "--trace", str(target)]) == 0
+        assert str(target) in capsys.readouterr().out
+        assert target.is_file() and not (tmp_path / f"{argv[0]}.dat.npz").exists()
+        assert np.load(target)["z"].shape[0] == 6
+    # '-' is no file for binary data: one line, exit 2, before anything is made
+    for argv in (["simulate", paper], ["run", paper, "--clock", "virtual"]):
+        assert main([*argv, "--trace", "-"]) == 2
+        assert capsys.readouterr().err == ("ppcnet: --trace must be a file; '-' (stdout) is not "
+                                           "one for binary .npz data (got '-')\n")
+    # a trace that cannot be written at the end: one line, exit 2, the run's folder discarded
+    (tmp_path / "a_dir").mkdir()
+    assert main(["run", paper, "--clock", "virtual", "--set", "horizon=1", "--no-progress",
+                 "--out", str(tmp_path / "gone"), "--trace", str(tmp_path / "a_dir")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith(f"{tmp_path / 'a_dir'}: cannot write") and err.count("\n") == 1
+    assert not (tmp_path / "gone").exists()
+
+
+def test_a_baseline_is_held_to_the_whole_grid_limit(capsys):
+    # a baseline keeps every signal whole: 2.1e7 grid rows pass without it, not with it
+    assert main(["simulate", str(CONFIGS / "paper.yaml"), "--grid", "1e-5", "--baseline",
+                 "periodic"]) == 2
+    assert "at most 1e+07" in capsys.readouterr().err

@@ -127,7 +127,7 @@ def test_an_inbox_does_not_keep_its_loop_alive_and_drops_samples_after_it_closed
 
 def test_the_agents_of_a_process_take_turns_for_their_telemetry_batches(paper):
     # on the wall clock an agent wakes for telemetry every 10 instants; the agents of
-    # one process wake at different phases (node mod 10), so their batches do not all
+    # one process wake at different phases (position mod 10), so their batches do not all
     # fall on the same instant (a burst that made every trigger due then late)
     agents = build_agents(paper, LatencyModel(LinkModel(), {}, seed=0), 0.01, lookahead=0.05,
                           telemetry_wake_every=10)

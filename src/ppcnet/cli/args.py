@@ -105,6 +105,14 @@ def _group(text: str):
         raise UsageError(f"ppcnet: --group must be {exc} (got {text!r})") from None
 
 
+def _trace_path(text: str) -> str:
+    """--trace PATH: a file (an .npz is binary: no '-' for stdout)."""
+    if text == "-":
+        raise UsageError("ppcnet: --trace must be a file; '-' (stdout) is not one for binary .npz "
+                         "data (got '-')")
+    return text
+
+
 def _latency(text: str):
     """--latency DELAY[,JITTER[,LOSS]]: a LinkModel."""
     from ..transport.latency import parse_link
@@ -249,7 +257,8 @@ def output_args(p, json_help="summary JSON (default: OUT/summary.json)"):
     p.add_argument("--log", metavar="PATH", help="every broadcast and reception as JSON lines "
                    "(default: OUT/events.jsonl)")
     p.add_argument("--rrd", metavar="PATH", help="Rerun recording (default: OUT/recording.rrd)")
-    p.add_argument("--trace", metavar="PATH", help="the monitor's telemetry grid, broadcasts and "
+    p.add_argument("--trace", metavar="PATH", type=_trace_path,
+                   help="the monitor's telemetry grid, broadcasts and "
                    "updates as .npz, with the arrays of simulate --trace (for ppcnet plot)")
     p.add_argument("--serve", type=_port("--serve", 0), metavar="PORT", default=None,
                    help="serve the recording live on 127.0.0.1:PORT for 'rerun --connect' "
@@ -287,7 +296,8 @@ def build_parser() -> argparse.ArgumentParser:
     injected_args(p, telemetry=False)
     verdict_args(p)
     json_arg(p, "write the summary as JSON ('-' for stdout)")
-    p.add_argument("--trace", metavar="PATH", help="write trajectories and events as .npz")
+    p.add_argument("--trace", metavar="PATH", type=_trace_path,
+                   help="write trajectories and events as .npz")
     p.add_argument("--rtol", type=_number("--rtol", "in (0, 1)", lambda x: 0 < x < 1), default=None,
                    help="integrator relative tolerance (default: 1e-9)")
     p.add_argument("--atol", type=_positive("--atol"), default=None,

@@ -208,7 +208,7 @@ def cmd_simulate(args) -> int:
     from ..scenario import load
 
     sc = load(args.scenario, args.overrides)
-    full = bool(args.trace or args.rrd)          # every signal on the grid, for these only
+    full = bool(args.trace or args.rrd or args.baseline)   # every signal on the grid, for these only
     grid_limit("--grid", args.grid, args.grid, sc, MAX_GRID_ROWS if full else MAX_STATE_ROWS)
     inj = injected(args, sc)
     with one_line():          # the API's one code path: files checked first, made after

@@ -63,6 +63,8 @@ class Agent:
         # emitted, exactly, whenever it wakes (0: never; the virtual clock, where
         # nobody watches in between, and the last instants at the horizon)
         self.telemetry_wake_every = telemetry_wake_every
+        # the telemetry turn of this agent: its position among the nodes, mod the batch
+        self._tel_phase = [0, *scenario.graph.ids].index(node) % max(1, telemetry_wake_every)
         self._k_tel = 0                                   # next telemetry index
         self._pending: list = []                          # (t_release, n, msg, latency_wall, injected)
         self._n = itertools.count()
@@ -126,9 +128,9 @@ class Agent:
         if self._next_telemetry() != math.inf:
             n = self.telemetry_wake_every
             if n:
-                # the next index of this agent's phase (node mod n): the agents of one
-                # process take their turns instead of all waking at the same instants
-                phase = self.node % n
+                # the next index of this agent's turn (its position mod n): the agents of
+                # one process take turns instead of all waking at the same instants
+                phase = self._tel_phase
                 k = phase + max(0, -(-(self._k_tel - phase) // n)) * n
                 t = min(t, k * self.period, self.horizon)
             elif t > self.horizon:

@@ -335,6 +335,14 @@ class RunOutputs:
         scenario as scenario.yaml; the summary with ``_paths`` added."""
         self.close()
         json_path, log_path, rrd_path = self.paths
+        trace_path = self.options.trace
+        if trace_path:            # first: a trace that cannot be written leaves no run behind
+            from ..plot import save_run_trace
+            try:
+                save_run_trace(trace_path, self.monitor, summary.get("mode", "emulation"))
+            except OSError as exc:
+                self.discard()
+                raise RunError(f"{trace_path}: cannot write: {exc.strerror or exc}") from None
         h = self.header or {}
         summary["provenance"] = provenance(self.sc, h.get("overrides", ()), h.get("injected", {}),
                                            h.get("mode", "unknown"))
@@ -351,10 +359,6 @@ class RunOutputs:
                     scenario_path = beside
         if scenario_path is not None:
             Path(scenario_path).write_text(scenario_yaml(self.sc))
-        trace_path = self.options.trace
-        if trace_path:
-            from ..plot import save_run_trace
-            save_run_trace(trace_path, self.monitor, summary.get("mode", "emulation"))
         summary["_paths"] = {"summary": json_path, "events": log_path, "rrd": rrd_path,
                              "scenario": scenario_path, "trace": trace_path}
         return summary

@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import signal
 import sys
+import threading
 import time
 from collections import Counter
 from contextlib import contextmanager
@@ -151,11 +153,18 @@ class _Run:
         freeze it makes is undone after (a caller's own freeze is kept)."""
         from .wall import run_precise
         frozen = gc.get_freeze_count()
+        # asyncio's remove_signal_handler leaves SIGINT at default_int_handler, whatever it
+        # was before (SIG_IGN in a background job, say): put back what the caller had
+        handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
             return run_precise(self.wall(signals=True))
         finally:
             if not frozen:
                 gc.unfreeze()
+            if threading.current_thread() is threading.main_thread():
+                for s, h in handlers.items():
+                    if h is not None:
+                        signal.signal(s, h)
 
     async def wall(self, signals: bool) -> dict:
         from .wall import run_inprocess
