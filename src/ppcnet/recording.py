@@ -38,17 +38,20 @@ def read_rrd(path, prefix: str = "/") -> dict[str, tuple[np.ndarray, np.ndarray]
 
 
 def read_texts(path) -> dict[str, str]:
-    """The last text document of every entity that has one (static texts:
-    /certificate, /scenario, /fleet/worst)."""
+    """The latest text document of every entity that has one (static texts:
+    /certificate, /scenario, /fleet/worst). Latest by row id, as the viewer
+    takes it: the file's chunk order is not the order they were logged in
+    (a placeholder logged first can come after the final text)."""
     from rerun.chunk import RrdReader
-    out = {}
+    out: dict[str, tuple[bytes, str]] = {}
     for chunk in RrdReader(str(path)).stream():
         batch = chunk.to_record_batch()
         if "TextDocument:text" in batch.schema.names:
-            for v in batch.column("TextDocument:text").to_pylist():
-                if v:
-                    out[chunk.entity_path] = v[0] if isinstance(v, list) else v
-    return out
+            ids = batch.column("rerun.controls.RowId").to_pylist()
+            for row, v in zip(ids, batch.column("TextDocument:text").to_pylist()):
+                if v and (chunk.entity_path not in out or row > out[chunk.entity_path][0]):
+                    out[chunk.entity_path] = (row, v[0] if isinstance(v, list) else v)
+    return {entity: text for entity, (_, text) in out.items()}
 
 
 def recording_name(path) -> str | None:
