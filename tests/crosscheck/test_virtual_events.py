@@ -25,6 +25,7 @@ import math
 import pytest
 
 from ppcnet.flow import FollowerFlow, FollowerLaw
+from tests.conftest import CONFIGS
 from tests.runtime.conftest import virtual_run
 
 
@@ -79,3 +80,15 @@ def test_the_step_after_a_reception_is_proposed_from_the_step_holding_it():
     a.reset(t, a.z, 0.5, 0.01)
     b.reset(t, b.z, 0.5, 0.01)
     assert [a.step(5.0) for _ in range(10)] == [b.step(5.0) for _ in range(10)]
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in CONFIGS.glob("*.yaml") if p.stem != "fleet200"))
+def test_every_bundled_scenario_gives_the_references_broadcasts_on_the_virtual_clock(name):
+    # fleet200 is left to tools/bench_scale (its '= simulate' column): 16 s of virtual clock
+    from ppcnet.reference import simulate
+    from ppcnet.scenario import load
+    sc = load(CONFIGS / f"{name}.yaml")
+    _, monitor, _ = virtual_run(sc)
+    ref = simulate(sc)
+    assert_same_broadcasts(ref, monitor.broadcasts)
+    assert len(monitor.broadcasts) == len(ref.broadcasts)
