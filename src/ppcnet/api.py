@@ -233,7 +233,7 @@ def reference(sc: Scenario, inj: Injected, *, budget=None, grid: float = 1e-3,
     from .flow import DEFAULT_ATOL, DEFAULT_RTOL, StepError
     from .metrics import signals, summarize
     from .reference import simulate as run_reference
-    from .trace import ReferenceSamples, sample_reference, save_npz
+    from .trace import ReferenceSamples, keeps_whole, sample_reference, save_npz
 
     latency = inj.latency_model()
     network = not latency.is_zero            # a zero link model: the ideal run, unchanged
@@ -256,9 +256,7 @@ def reference(sc: Scenario, inj: Injected, *, budget=None, grid: float = 1e-3,
     except StepError as exc:
         raise RunError(f"{sc.source}: {exc}") from None
     cert = certify(sc)
-    # the audit takes the grid a block at a time; the trace, the recording and the
-    # Result want every signal whole (in memory, the API's Result holds them)
-    whole = bool(trace or rrd) or keep_samples or baseline is not None
+    whole = keeps_whole(trace, rrd, baseline, keep_samples)
     smp = sample_reference(raw, grid) if whole else ReferenceSamples(raw, grid)
     net = None
     if network or budget is not None:     # the network-aware verdict too

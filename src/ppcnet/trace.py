@@ -140,6 +140,13 @@ class Samples:
                        None if self.ehat is None else self.ehat[:, a:b])
 
 
+def keeps_whole(trace, rrd, baseline, keep_samples: bool = True) -> bool:
+    """Whether simulate keeps every signal on the grid whole (a trace, a
+    recording, a baseline and the API's Result want them: the larger grid
+    limit), else it audits a ReferenceSamples a block at a time."""
+    return bool(trace or rrd) or keep_samples or baseline is not None
+
+
 class ReferenceSamples:
     """A reference trace's Samples computed a block of grid columns at a time
     (``columns(a, b)``), so that the audit of a large run holds one N x T

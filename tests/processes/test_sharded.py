@@ -3,6 +3,7 @@
 import json
 import subprocess
 
+import numpy as np
 import pytest
 
 from tests.conftest import CONFIGS
@@ -49,7 +50,6 @@ def test_agents_per_process_groups_the_nodes(grouped, paper_trace):
     assert prov["command"].startswith(f"ppcnet launch {PAPER} --time-scale 5")
     assert prov["process_command"].startswith("ppcnet monitor ")
     # --trace reaches the monitor: its grid, with the broadcasts it heard
-    import numpy as np
     trace = np.load(out / "run.npz")
     assert trace["z"].shape == (6, tel["instants"])
     assert trace["bcast_t"].size == summary["transmissions"]["total"] + 7

@@ -203,13 +203,14 @@ def cmd_certify(args) -> int:
 
 def cmd_simulate(args) -> int:
     from ..api import reference
+    from ..trace import keeps_whole
     from ..certificate import certify
     from ..report import format_communication, format_injected, format_summary, wrote
     from ..scenario import load
 
     sc = load(args.scenario, args.overrides)
-    full = bool(args.trace or args.rrd or args.baseline)   # every signal on the grid, for these only
-    grid_limit("--grid", args.grid, args.grid, sc, MAX_GRID_ROWS if full else MAX_STATE_ROWS)
+    whole = keeps_whole(args.trace, args.rrd, args.baseline, keep_samples=False)
+    grid_limit("--grid", args.grid, args.grid, sc, MAX_GRID_ROWS if whole else MAX_STATE_ROWS)
     inj = injected(args, sc)
     with one_line():          # the API's one code path: files checked first, made after
         result = reference(sc, inj, budget=args.budget, grid=args.grid, rtol=args.rtol,

@@ -168,10 +168,6 @@ def subscribe_broadcasts(transport, keys: Keys, loop, tasks: dict[int, "AgentTas
         for q in task.agent.in_neighbours:
             hearing.setdefault(q, []).append(task)
     for q, listeners in hearing.items():
-        if len(listeners) == 1:
-            transport.subscribe(keys.bcast(q), on_loop(loop, listeners[0].on_sample))
-            continue
-
         def fan_out(key, payload, wall, listeners=listeners):
             for task in listeners:
                 task.on_sample(key, payload, wall)
