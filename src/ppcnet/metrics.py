@@ -26,7 +26,7 @@ from .certificate import Certificate
 from .graph import LEADER
 from .performance import phi_t, rho
 from .scenario import Scenario
-from .trace import Broadcast, Samples, Update
+from .trace import Broadcast, Samples, Update, event_columns, group_rows
 
 
 def signals(sc: Scenario, smp: Samples) -> dict[str, np.ndarray]:
@@ -54,20 +54,24 @@ def signals(sc: Scenario, smp: Samples) -> dict[str, np.ndarray]:
 
 
 def event_stats(sc: Scenario, broadcasts: list[Broadcast], updates: list[Update]) -> dict:
+    """Transmissions after t = 0 and the shortest inter-event time, per
+    node, and the adverse receptions per follower (Update.adverse), from
+    the records' columns (trace.event_columns)."""
     nodes = [LEADER, *sc.graph.ids]
-    post = Counter(b.node for b in broadcasts if b.t > 0.0)
-    times: dict[int, list[float]] = {q: [] for q in nodes}
-    for b in broadcasts:          # each node's instants, sorted below (no copy of the list)
-        times.setdefault(b.node, []).append(b.t)
+    bc = event_columns(broadcasts, "broadcast")
+    uc = event_columns(updates, "update")
+    rows = group_rows(bc["node"])
+    post = {q: int(np.count_nonzero(bc["t"][k] > 0.0)) for q, k in rows.items()}
     per_node_gap = {}
     for q in nodes:
-        times[q].sort()
-        gaps = np.diff(times[q]) if len(times[q]) > 1 else np.array([])
+        times = np.sort(bc["t"][rows[q]]) if q in rows else np.zeros(0)
+        gaps = np.diff(times) if times.size > 1 else np.array([])
         per_node_gap[str(q)] = float(gaps.min()) if gaps.size else None
     finite = [v for v in per_node_gap.values() if v is not None]
-    adverse = Counter(u.node for u in updates if u.adverse)
+    # Update.adverse (performance.is_adverse), on the columns
+    adverse = Counter(uc["node"][np.abs(uc["ehat_after"]) > np.abs(uc["ehat_before"])].tolist())
     return {
-        "transmissions": {"total": int(sum(post.values())),
+        "transmissions": {"total": int(sum(post.get(q, 0) for q in rows)),
                           "per_node": {str(q): int(post.get(q, 0)) for q in nodes}},
         "min_inter_event": {"overall": min(finite) if finite else None, "per_node": per_node_gap},
         "adverse_receptions": {str(i): int(adverse.get(i, 0)) for i in sc.graph.ids},
@@ -97,9 +101,7 @@ def summarize(sc: Scenario, cert: Certificate, smp, broadcasts: list[Broadcast],
     sbar = np.array([cert.sbar[i] for i in ids])[:, None]
     # the sampled error jumps at receptions: audit both sides of every jump
     jumps = jump_samples(sc, updates)
-    s_after: dict[int, list[float]] = {i: [] for i in ids}
-    for u in updates:
-        s_after[u.node].append(u.s_after)
+    s_peak, s_jump_bad = s_jumps(sc, updates, cert.sbar)
     if network is not None:
         by_id = {f.id: f for f in network.followers}
         delta_net = np.array([by_id[i].delta_net for i in ids])[:, None]
@@ -132,8 +134,6 @@ def summarize(sc: Scenario, cert: Certificate, smp, broadcasts: list[Broadcast],
             counts["leader_net"] += int((sig["leader_error"] > net_bound).sum())
     acc.add("sampled", jumps)
     counts["sampled"] += int((~(jumps < 1.0)).sum())
-    # s_i peaks right after its jumps: audit those instants too
-    s_jump_bad = sum(int(np.sum(np.array(v) > cert.sbar[i])) for i, v in s_after.items())
     out = {
         "scenario": sc.name,
         "mode": mode,
@@ -141,7 +141,7 @@ def summarize(sc: Scenario, cert: Certificate, smp, broadcasts: list[Broadcast],
         "wall_time": wall_time,
         **event_stats(sc, broadcasts, updates),
         "max_normalized": {"sampled": acc.max("sampled"), "continuous": acc.max("continuous")},
-        "max_s": {str(i): float(max(max_s[k], max(s_after[i], default=0.0)))
+        "max_s": {str(i): float(max(max_s[k], 0.0 if s_peak[i] is None else s_peak[i]))
                   for k, i in enumerate(ids)},
         "violations": {"sampled": counts["sampled"], "continuous": counts["continuous"],
                        "s_bound": counts["s_bound"] + s_jump_bad,
@@ -152,7 +152,7 @@ def summarize(sc: Scenario, cert: Certificate, smp, broadcasts: list[Broadcast],
             "max_normalized", "max_s", "adverse_receptions", "violations", "leader_error"]
     if network is not None:
         s_net_bad = counts["s_net"]
-        s_net_bad += sum(int(np.sum(np.array(v) > sbar_net[i])) for i, v in s_after.items())
+        s_net_bad += s_jumps(sc, updates, sbar_net)[1]
         out["max_normalized_network"] = {"sampled": acc.max("sampled"),
                                          "continuous": acc.max("continuous_net")}
         out["violations_network"] = {
@@ -189,21 +189,34 @@ class _Maxima:
 def jump_samples(sc: Scenario, updates: list[Update]) -> np.ndarray:
     """|ehat_i| / (rho_i + s_i) just before and just after every aggregate
     reception (eq:sampled_local on both sides of the jump)."""
-    if not updates:
+    if not len(updates):
         return np.zeros(0)
-    n = len(updates)
-    column = lambda key: np.fromiter(map(key, updates), float, n)  # noqa: E731 (no lists)
+    c = event_columns(updates, "update")
     ids = sc.graph.ids
     row = {i: k for k, i in enumerate(ids)}
-    k = np.fromiter((row[u.node] for u in updates), np.intp, n)
-    t = column(lambda u: u.t)
+    k = np.array([row[q] for q in c["node"].tolist()], np.intp)
+    t = c["t"]
     rho0 = np.array([sc.follower[i].rho0 for i in ids])[k]
     rinf = np.array([sc.follower[i].rho_inf for i in ids])[k]
     decay = np.array([sc.follower[i].decay for i in ids])[k]
     r = rho(t, rho0, rinf, decay)
-    before = np.abs(column(lambda u: u.ehat_before)) / (r + column(lambda u: u.s_before))
-    after = np.abs(column(lambda u: u.ehat_after)) / (r + column(lambda u: u.s_after))
+    before = np.abs(c["ehat_before"]) / (r + c["s_before"])
+    after = np.abs(c["ehat_after"]) / (r + c["s_after"])
     return np.concatenate([before, after])
+
+
+def s_jumps(sc: Scenario, updates, bound: dict[int, float]) -> tuple[dict[int, float | None], int]:
+    """Per follower the largest s_i right after its updates (None: none),
+    and how many of those exceed ``bound[i]`` (s_i peaks right after its
+    jumps: the audit takes those instants too)."""
+    c = event_columns(updates, "update")
+    rows = group_rows(c["node"])
+    peak, bad = {}, 0
+    for i in sc.graph.ids:
+        v = c["s_after"][rows[i]] if i in rows else np.zeros(0)
+        peak[i] = float(v.max()) if v.size else None
+        bad += int(np.sum(v > bound[i]))
+    return peak, bad
 
 
 def _max(a: np.ndarray) -> float:

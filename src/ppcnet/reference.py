@@ -49,7 +49,8 @@ from .graph import LEADER
 from .leader import next_crossing
 from .node import apply_samples, held_input, law_of, sequence_steps, trigger_sample
 from .scenario import Scenario
-from .trace import DEFAULT_GRID, Broadcast, Delivery, GridStates, Trace, grid_filler, uniform_grid
+from .trace import (DEFAULT_GRID, Broadcasts, Deliveries, GridStates, Trace, Updates, grid_filler,
+                    uniform_grid)
 from .transport.latency import LatencyModel, release
 
 __all__ = ["SIMULTANEOUS", "simulate"]
@@ -118,11 +119,12 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
     wall0 = time.perf_counter()
     sc = scenario
     horizon = sc.horizon
-    trace = Trace(sc, "reference")
+    trace = Trace(sc, "reference", Broadcasts(), Updates(), deliveries=Deliveries())
+    broadcast, update, delivery = trace.broadcasts.add, trace.updates.add, trace.deliveries.add
     network = latency is not None and not latency.is_zero
     z_init = sc.initial_state()
     for q in [LEADER, *sc.graph.ids]:
-        trace.broadcasts.append(Broadcast(0.0, q, z_init[q], 0))
+        broadcast(0.0, q, z_init[q], 0)
 
     gt = uniform_grid(horizon, grid)
     gz = np.empty((sc.graph.n, gt.size))
@@ -238,7 +240,7 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
         if leader_next <= cutoff:
             leader_seq += 1
             leader_value = sc.leader(leader_next)
-            trace.broadcasts.append(Broadcast(t_ev, LEADER, leader_value, leader_seq))
+            broadcast(t_ev, LEADER, leader_value, leader_seq)
             fired.append((LEADER, leader_seq, leader_value))
         firing = []
         while triggers and triggers[0][0] <= cutoff:
@@ -250,7 +252,7 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
             value = trigger_sample(f.buf[-1], f.trigger)  # the trigger lies in the last step
             f.seq += 1
             f.zhat = value
-            trace.broadcasts.append(Broadcast(t_ev, f.id, value, f.seq))
+            broadcast(t_ev, f.id, value, f.seq)
             fired.append((f.id, f.seq, value))
             f.trigger = math.inf
             f.search_from = t_ev
@@ -260,12 +262,12 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
             for i in out[q]:
                 d = latency.draw(q, i, seq) if network else 0.0
                 if d is None:
-                    trace.deliveries.append(Delivery(q, i, seq, t_ev, None))
+                    delivery(q, i, seq, t_ev, None)
                     continue
                 t_rel = release(t_ev, d, last_release.get((q, i), -math.inf))
                 last_release[q, i] = t_rel
                 if network:
-                    trace.deliveries.append(Delivery(q, i, seq, t_ev, t_rel))
+                    delivery(q, i, seq, t_ev, t_rel)
                 heappush(pending, (t_rel, next(counter), i, q, seq, value))
 
         # receptions: every delivery due now, aggregated per receiver; eq:s_reset
@@ -290,9 +292,9 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
             for q, (seq, value) in due[i].items():
                 f.held[q] = value
                 f.held_seq[q] = seq
-            trace.updates.append(apply_samples(
-                flow, i, t_ev, flow.z, held_input(f.weights, f.held), newest, f.delta, None,
-                tuple(newest.values()), m))
+            r = held_input(f.weights, f.held)
+            update(apply_samples(flow, i, t_ev, flow.z, r, newest, f.delta, None,
+                                 tuple(newest.values()), m), r)
             if flow.t < horizon:
                 heappush(behind, (flow.t, position[i], f.version))
 

@@ -12,8 +12,11 @@ are audited by the same code.
 
 from __future__ import annotations
 
+import math
 import os
 
+from array import array
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from itertools import chain
@@ -79,6 +82,228 @@ class Delivery(NamedTuple):
     seq: int
     t_sent: float
     release: float | None
+
+
+class _Columns(Sequence):
+    """A run's event records held as columns (array.array, 8 bytes a field)
+    instead of one Python object each: a list-like view that gives the
+    record objects back on demand (indexing, slicing, iteration), equal to
+    those appended, and ``columns()``: numpy copies for the vectorised
+    consumers. Compares equal to any sequence of equal records."""
+
+    __slots__ = ()
+    _record: type
+
+    def __len__(self) -> int:
+        return len(self._cols[0])
+
+    def __getitem__(self, k):
+        if isinstance(k, slice):
+            return [self._make(i) for i in range(*k.indices(len(self)))]
+        n = len(self)
+        if k < 0:
+            k += n
+        if not 0 <= k < n:
+            raise IndexError("event index out of range")
+        return self._make(k)
+
+    def __eq__(self, other) -> bool:
+        if isinstance(other, type(self)):
+            return self.columns_equal(other)
+        if isinstance(other, Sequence) and not isinstance(other, str):
+            return len(self) == len(other) and all(a == b for a, b in zip(self, other))
+        return NotImplemented
+
+    __hash__ = None   # type: ignore[assignment]  (mutable, as a list)
+
+    def __repr__(self) -> str:
+        return f"<{type(self).__name__}: {len(self)} records>"
+
+    def columns_equal(self, other) -> bool:
+        return all(a == b for a, b in zip(self._cols, other._cols))
+
+    def nbytes(self) -> int:
+        return sum(c.itemsize * len(c) for c in self._all())
+
+    def _all(self):
+        return self._cols
+
+
+def _np(a: array, kind) -> np.ndarray:
+    """A numpy copy of an array.array column (no buffer stays exported: the
+    column can grow on)."""
+    return np.frombuffer(a, kind).copy() if len(a) else np.zeros(0, kind)
+
+
+class Broadcasts(_Columns):
+    """Broadcast records as columns t, node, value, seq (see _Columns)."""
+
+    __slots__ = ("_cols",)
+
+    def __init__(self, items=()):
+        self._cols = (array("d"), array("q"), array("d"), array("q"))
+        for b in items:
+            self.append(b)
+
+    def add(self, t: float, node: int, value: float, seq: int) -> None:
+        ct, cn, cv, cs = self._cols
+        ct.append(t)
+        cn.append(node)
+        cv.append(value)
+        cs.append(seq)
+
+    def append(self, b: Broadcast) -> None:
+        self.add(b.t, b.node, b.value, b.seq)
+
+    def _make(self, k: int) -> Broadcast:
+        ct, cn, cv, cs = self._cols
+        return Broadcast(ct[k], cn[k], cv[k], cs[k])
+
+    def __iter__(self):
+        return map(Broadcast, *self._cols)
+
+    def __setitem__(self, k: int, b: Broadcast) -> None:
+        k = range(len(self))[k]
+        for col, v in zip(self._cols, (b.t, b.node, b.value, b.seq)):
+            col[k] = v
+
+    def columns(self) -> dict[str, np.ndarray]:
+        ct, cn, cv, cs = self._cols
+        return {"t": _np(ct, float), "node": _np(cn, np.int64), "value": _np(cv, float),
+                "seq": _np(cs, np.int64)}
+
+
+class Updates(_Columns):
+    """Update records as columns (see _Columns): t, node, ehat_before,
+    ehat_after, s_before, s_after, m, and senders and seqs flat with their
+    offsets. ``r`` (the reference's own, through add(r=...)): r_i with the
+    update's samples applied, what the reference passed to apply_samples;
+    dropped (None) once any record is set or appended without it, so that
+    it never disagrees with the records (trace._held_inputs replays them
+    instead)."""
+
+    __slots__ = ("_cols", "_senders", "_sender_at", "_seqs", "_seq_at", "_r")
+
+    def __init__(self, items=()):
+        self._cols = tuple(array("d") if k != 1 and k != 6 else array("q") for k in range(7))
+        self._senders, self._sender_at = array("q"), array("q", [0])
+        self._seqs, self._seq_at = array("q"), array("q", [0])
+        self._r: array | None = array("d")
+        for u in items:
+            self.append(u)
+
+    def add(self, u: Update, r: float | None = None) -> None:
+        ct, cn, eb, ea, sb, sa, cm = self._cols
+        ct.append(u.t)
+        cn.append(u.node)
+        eb.append(u.ehat_before)
+        ea.append(u.ehat_after)
+        sb.append(u.s_before)
+        sa.append(u.s_after)
+        cm.append(u.m)
+        self._senders.extend(u.senders)
+        self._sender_at.append(len(self._senders))
+        self._seqs.extend(u.seqs)
+        self._seq_at.append(len(self._seqs))
+        if r is None:
+            self._r = None
+        elif self._r is not None:
+            self._r.append(r)
+
+    def append(self, u: Update) -> None:
+        self.add(u)
+
+    def _make(self, k: int) -> Update:
+        ct, cn, eb, ea, sb, sa, cm = self._cols
+        return Update(ct[k], cn[k], tuple(self._senders[self._sender_at[k]:self._sender_at[k + 1]]),
+                      eb[k], ea[k], sb[k], sa[k],
+                      tuple(self._seqs[self._seq_at[k]:self._seq_at[k + 1]]), cm[k])
+
+    def __iter__(self):
+        return map(self._make, range(len(self)))
+
+    def __setitem__(self, k: int, u: Update) -> None:
+        k = range(len(self))[k]
+        for col, v in zip(self._cols, (u.t, u.node, u.ehat_before, u.ehat_after, u.s_before,
+                                       u.s_after, u.m)):
+            col[k] = v
+        for flat, at, new in ((self._senders, self._sender_at, u.senders),
+                              (self._seqs, self._seq_at, u.seqs)):
+            a, b = at[k], at[k + 1]
+            flat[a:b] = array("q", new)
+            shift = len(new) - (b - a)
+            for j in range(k + 1, len(at)):
+                at[j] += shift
+        self._r = None
+
+    def columns_equal(self, other) -> bool:
+        return (super().columns_equal(other) and self._senders == other._senders
+                and self._sender_at == other._sender_at and self._seqs == other._seqs
+                and self._seq_at == other._seq_at)
+
+    def _all(self):
+        return (*self._cols, self._senders, self._sender_at, self._seqs, self._seq_at,
+                *(() if self._r is None else (self._r,)))
+
+    def columns(self) -> dict[str, np.ndarray]:
+        ct, cn, eb, ea, sb, sa, cm = self._cols
+        return {"t": _np(ct, float), "node": _np(cn, np.int64), "ehat_before": _np(eb, float),
+                "ehat_after": _np(ea, float), "s_before": _np(sb, float),
+                "s_after": _np(sa, float), "m": _np(cm, np.int64)}
+
+    def held_inputs(self) -> np.ndarray | None:
+        """The ``r`` column (see the class), or None."""
+        return None if self._r is None or len(self._r) != len(self) else _np(self._r, float)
+
+
+class Deliveries(_Columns):
+    """Delivery records as columns sender, receiver, seq, t_sent, release
+    (NaN for a lost sample: release None); see _Columns."""
+
+    __slots__ = ("_cols",)
+
+    def __init__(self, items=()):
+        self._cols = (array("q"), array("q"), array("q"), array("d"), array("d"))
+        for d in items:
+            self.append(d)
+
+    def add(self, sender: int, receiver: int, seq: int, t_sent: float,
+            release: float | None) -> None:
+        cs, cr, cq, ct, cl = self._cols
+        cs.append(sender)
+        cr.append(receiver)
+        cq.append(seq)
+        ct.append(t_sent)
+        cl.append(math.nan if release is None else release)
+
+    def append(self, d: Delivery) -> None:
+        self.add(*d)
+
+    def _make(self, k: int) -> Delivery:
+        cs, cr, cq, ct, cl = self._cols
+        r = cl[k]
+        return Delivery(cs[k], cr[k], cq[k], ct[k], None if r != r else r)
+
+    def __iter__(self):
+        return map(self._make, range(len(self)))
+
+    def columns_equal(self, other) -> bool:
+        # NaN (lost) != NaN: compare the release column bytes
+        return (all(a == b for a, b in zip(self._cols[:4], other._cols[:4]))
+                and self._cols[4].tobytes() == other._cols[4].tobytes())
+
+
+def event_columns(records, kind: str) -> dict[str, np.ndarray]:
+    """The columns of ``records`` (a Broadcasts/Updates, or any sequence of
+    Broadcast/Update records): numpy arrays by field name."""
+    if hasattr(records, "columns"):
+        return records.columns()
+    n = len(records)
+    names = (("t", "node", "value", "seq") if kind == "broadcast" else
+             ("t", "node", "ehat_before", "ehat_after", "s_before", "s_after", "m"))
+    ints = {"node", "seq", "m"}
+    return {k: np.fromiter((getattr(x, k) for x in records), np.int64 if k in ints else float, n)
+            for k in names}
 
 
 #: The metric grid's default spacing, seconds of simulated time.
@@ -160,21 +385,12 @@ class ReferenceSamples:
             raise ValueError(f"the trace was not simulated on a {dt:g} s grid")
         self.t, self._z = trace.grid.t, trace.grid.z
         self.z0 = sc.leader.values(self.t)
-        bt: dict[int, list[float]] = {}
-        bv: dict[int, list[float]] = {}
-        for b in trace.broadcasts:
-            bt.setdefault(b.node, []).append(b.t)
-            bv.setdefault(b.node, []).append(b.value)
-        self._held = {q: (np.array(bt[q]), np.array(bv[q])) for q in bt}
+        self._held = held_series(trace.broadcasts)
         self.zhat0 = _held(*self._held[LEADER], self.t)
-        by_follower: dict[int, list[Update]] = {fid: [] for fid in sc.graph.ids}
-        for u in trace.updates:
-            by_follower[u.node].append(u)
-        self._s = [(np.array([0.0] + [u.t for u in by_follower[fid]]),
-                    np.array([0.0] + [u.s_after for u in by_follower[fid]]),
-                    sc.follower[fid].theta) for fid in sc.graph.ids]
+        self._s = [(tu, su, sc.follower[fid].theta)
+                   for fid, (tu, su) in zip(sc.graph.ids, s_series(sc, trace.updates))]
         self._ids = sc.graph.ids
-        self._r = None if trace.network is None else _held_inputs(trace, by_follower)
+        self._r = None if trace.network is None else _held_inputs(trace)
 
     def columns(self, a: int, b: int) -> Samples:
         t = self.t[a:b]
@@ -191,6 +407,30 @@ class ReferenceSamples:
             for k, (h, tu, ru) in enumerate(self._r):
                 ehat[k] = h * z[k] - ru[np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)]
         return Samples(t, self.z0[a:b], self.zhat0[a:b], z, zhat, s, ehat)
+
+
+def group_rows(node: np.ndarray) -> dict[int, np.ndarray]:
+    """{node: the indices of its records, in record order}."""
+    order = np.argsort(node, kind="stable")
+    keys, starts = np.unique(node[order], return_index=True)
+    ends = [*starts[1:].tolist(), node.size]
+    return {q: order[a:b] for q, a, b in zip(keys.tolist(), starts.tolist(), ends)}
+
+
+def held_series(broadcasts) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """{node: (instants, values) of its broadcasts, in record order}."""
+    c = event_columns(broadcasts, "broadcast")
+    return {q: (c["t"][k], c["value"][k]) for q, k in group_rows(c["node"]).items()}
+
+
+def s_series(sc: Scenario, updates) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per follower (scenario.graph.ids order): the instants and s_i after
+    each of its updates, s_i = 0 at t = 0 first."""
+    c = event_columns(updates, "update")
+    rows = group_rows(c["node"])
+    none = np.zeros(0, np.intp)
+    return [(np.concatenate([[0.0], c["t"][k]]), np.concatenate([[0.0], c["s_after"][k]]))
+            for k in (rows.get(fid, none) for fid in sc.graph.ids)]
 
 
 def _held(times: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -262,21 +502,10 @@ def sample_reference(trace: Trace, dt: float = DEFAULT_GRID) -> Samples:
         have = "no grid" if trace.grid is None else f"a {trace.grid.dt:g} s grid"
         raise ValueError(f"the trace has {have} and no steps: simulate it with grid={dt:g} "
                          f"(or keep_steps=True) to sample it on a {dt:g} s grid")
-    by_node: dict[int, tuple[list[float], list[float]]] = {}
-    for b in trace.broadcasts:
-        ts, vs = by_node.setdefault(b.node, ([], []))
-        ts.append(b.t)
-        vs.append(b.value)
-    held = {q: _held(np.array(ts), np.array(vs), t) for q, (ts, vs) in by_node.items()}
+    held = {q: _held(ts, vs, t) for q, (ts, vs) in held_series(trace.broadcasts).items()}
     n = sc.graph.n
     s = np.empty((n, t.size))
-    by_follower: dict[int, list[Update]] = {fid: [] for fid in sc.graph.ids}
-    for u in trace.updates:
-        by_follower[u.node].append(u)
-    for k, fid in enumerate(sc.graph.ids):
-        ups = by_follower[fid]
-        tu = np.array([0.0] + [u.t for u in ups])
-        su = np.array([0.0] + [u.s_after for u in ups])
+    for k, (fid, (tu, su)) in enumerate(zip(sc.graph.ids, s_series(sc, trace.updates))):
         kk = np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)
         s[k] = s_decay(su[kk], t - tu[kk], sc.follower[fid].theta)
     zhat = np.vstack([held[fid] for fid in sc.graph.ids])
@@ -284,15 +513,31 @@ def sample_reference(trace: Trace, dt: float = DEFAULT_GRID) -> Samples:
     return Samples(t, sc.leader.values(t), held[LEADER], z, zhat, s, ehat)
 
 
-def _held_inputs(trace: Trace, by_follower: dict[int, list[Update]]):
+def _held_inputs(trace: Trace):
     """Per follower (h_i, update instants, r_i from each on): r_i = sum_q
     a_iq zhat_q^(i) on the samples follower i held, replayed through its
     Update records (senders and seqs), summed in the order of its
-    in-weights, as the simulator did."""
+    in-weights, as the simulator did; or, where the reference recorded the
+    r_i it applied (Updates.held_inputs: the same sums, tested equal), those."""
     sc = trace.scenario
-    value = {(b.node, b.seq): b.value for b in trace.broadcasts}
     z_init = sc.initial_state()
+    recorded = getattr(trace.updates, "held_inputs", lambda: None)()
     out = []
+    if recorded is not None:
+        c = event_columns(trace.updates, "update")
+        rows = group_rows(c["node"])
+        none = np.zeros(0, np.intp)
+        for fid in sc.graph.ids:
+            weights = sc.graph.in_weights(fid)
+            k = rows.get(fid, none)
+            r0 = sum(w * z_init[q] for q, w in weights.items())
+            out.append((sum(weights.values()), np.concatenate([[0.0], c["t"][k]]),
+                        np.concatenate([[r0], recorded[k]])))
+        return out
+    value = {(b.node, b.seq): b.value for b in trace.broadcasts}
+    by_follower: dict[int, list[Update]] = {fid: [] for fid in sc.graph.ids}
+    for u in trace.updates:
+        by_follower[u.node].append(u)
     for fid in sc.graph.ids:
         weights = sc.graph.in_weights(fid)
         held = {q: z_init[q] for q in weights}
@@ -310,11 +555,8 @@ def _held_ehat(trace: Trace, t: np.ndarray, z: np.ndarray) -> np.ndarray:
     """ehat_i on the grid from the samples follower i held (a reference with
     a network, where they lag the senders' own last broadcasts): h_i z_i -
     r_i with r_i from _held_inputs."""
-    by_follower: dict[int, list[Update]] = {fid: [] for fid in trace.scenario.graph.ids}
-    for u in trace.updates:
-        by_follower[u.node].append(u)
     ehat = np.empty_like(z)
-    for k, (h, tu, ru) in enumerate(_held_inputs(trace, by_follower)):
+    for k, (h, tu, ru) in enumerate(_held_inputs(trace)):
         ehat[k] = h * z[k] - ru[np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)]
     return ehat
 
@@ -331,19 +573,16 @@ def save_npz(path, trace: Trace, smp: Samples, sig: dict[str, np.ndarray]) -> No
     if isinstance(path, (str, os.PathLike)):   # numpy would append .npz to another name
         with open(path, "wb") as f:
             return save_npz(f, trace, smp, sig)
+    bc = event_columns(trace.broadcasts, "broadcast")
+    uc = event_columns(trace.updates, "update")
     np.savez_compressed(
         path, scenario=sc.name, mode=trace.mode, t=smp.t, ids=np.array(sc.graph.ids),
         z0=smp.z0, zhat0=smp.zhat0, z=smp.z, zhat=smp.zhat, s=smp.s,
         ehat=sig["ehat"], e=sig["e"], u=sig["u"], rho=sig["rho"],
-        bcast_t=np.array([b.t for b in trace.broadcasts]),
-        bcast_node=np.array([b.node for b in trace.broadcasts], dtype=int),
-        bcast_value=np.array([b.value for b in trace.broadcasts]),
-        bcast_seq=np.array([b.seq for b in trace.broadcasts], dtype=int),
-        update_t=np.array([u.t for u in trace.updates]),
-        update_node=np.array([u.node for u in trace.updates], dtype=int),
-        update_adverse=np.array([u.adverse for u in trace.updates], dtype=bool),
-        update_ehat_before=np.array([u.ehat_before for u in trace.updates]),
-        update_ehat_after=np.array([u.ehat_after for u in trace.updates]),
-        update_s_before=np.array([u.s_before for u in trace.updates]),
-        update_s_after=np.array([u.s_after for u in trace.updates]),
+        bcast_t=bc["t"], bcast_node=bc["node"].astype(int), bcast_value=bc["value"],
+        bcast_seq=bc["seq"].astype(int),
+        update_t=uc["t"], update_node=uc["node"].astype(int),
+        update_adverse=np.abs(uc["ehat_after"]) > np.abs(uc["ehat_before"]),  # is_adverse
+        update_ehat_before=uc["ehat_before"], update_ehat_after=uc["ehat_after"],
+        update_s_before=uc["s_before"], update_s_after=uc["s_after"],
     )
