@@ -82,6 +82,12 @@ def event_stats(sc: Scenario, broadcasts: list[Broadcast], updates: list[Update]
 CHUNK = 1 << 18
 
 
+def chunk_width(n: int) -> int:
+    """The grid columns the audit takes at a time (CHUNK values over n
+    followers); blocks start at 0, width, 2 width, ..."""
+    return max(1, CHUNK // max(n, 1))
+
+
 def summarize(sc: Scenario, cert: Certificate, smp, broadcasts: list[Broadcast],
               updates: list[Update], mode: str, wall_time: float, network=None) -> dict:
     """The summary (the keys of ``ppcnet simulate --json``). With ``network``
@@ -92,27 +98,42 @@ def summarize(sc: Scenario, cert: Certificate, smp, broadcasts: list[Broadcast],
 
     ``smp`` is a Samples or anything with the grid ``t`` and ``columns(a,
     b)`` giving the Samples of columns a:b (trace.ReferenceSamples): the
-    grid is audited CHUNK values at a time, every figure combined exactly
-    (maxima, counts), so memory does not grow with the grid."""
-    ids = sc.graph.ids
-    n = len(ids)
+    grid is audited chunk_width columns at a time (Audit), every figure
+    combined exactly (maxima, counts), so memory does not grow with the
+    grid."""
+    audit = Audit(sc, cert, network)
     size = smp.t.size
-    width = max(1, CHUNK // max(n, 1))
-    sbar = np.array([cert.sbar[i] for i in ids])[:, None]
-    # the sampled error jumps at receptions: audit both sides of every jump
-    jumps = jump_samples(sc, updates)
-    s_peak, s_jump_bad = s_jumps(sc, updates, cert.sbar)
-    if network is not None:
-        by_id = {f.id: f for f in network.followers}
-        delta_net = np.array([by_id[i].delta_net for i in ids])[:, None]
-        sbar_net = {i: by_id[i].sbar_net for i in ids}
-        sbar_net_col = np.array([sbar_net[i] for i in ids])[:, None]
-    acc = _Maxima()
-    counts = Counter()
-    max_s = np.full(n, -np.inf)
-    leader_final = math.nan
+    width = chunk_width(sc.graph.n)
     for a in range(0, size, width):
-        part = smp.columns(a, min(size, a + width))
+        audit.add(smp.columns(a, min(size, a + width)))
+    return audit.result(broadcasts, updates, mode, wall_time)
+
+
+class Audit:
+    """summarize() taken a block of grid columns at a time: add() each
+    block's Samples in grid order (the reference streams them as they
+    become final: reference.simulate(on_block=...)), then result() with the
+    event records. Only maxima, counts and the last column are kept, so the
+    figures do not depend on how the grid is cut; summarize's own cut
+    (chunk_width) makes the very same arrays, so the same bits."""
+
+    def __init__(self, sc: Scenario, cert: Certificate, network=None):
+        ids = sc.graph.ids
+        self.sc, self.cert, self.network = sc, cert, network
+        self.sbar = np.array([cert.sbar[i] for i in ids])[:, None]
+        if network is not None:
+            by_id = {f.id: f for f in network.followers}
+            self.delta_net = np.array([by_id[i].delta_net for i in ids])[:, None]
+            self.sbar_net = {i: by_id[i].sbar_net for i in ids}
+            self.sbar_net_col = np.array([self.sbar_net[i] for i in ids])[:, None]
+        self.acc = _Maxima()
+        self.counts = Counter()
+        self.max_s = np.full(len(ids), -np.inf)
+        self.leader_final = math.nan
+        self.columns = 0                     # grid columns audited
+
+    def add(self, part: Samples) -> None:
+        sc, cert, network, acc, counts = self.sc, self.cert, self.network, self.acc, self.counts
         sig = signals(sc, part)
         sampled = sig["sampled_norm"]
         continuous = sig["continuous_norm"]
@@ -120,46 +141,58 @@ def summarize(sc: Scenario, cert: Certificate, smp, broadcasts: list[Broadcast],
         acc.add("continuous", continuous)
         counts["sampled"] += int((~(sampled < 1.0)).sum())     # NaN counts as a violation
         counts["continuous"] += int((~(continuous < 1.0)).sum())
-        counts["s_bound"] += int((part.s > sbar).sum())
+        counts["s_bound"] += int((part.s > self.sbar).sum())
         counts["leader_bound"] += int((sig["leader_error"] > cert.leader_bound(sig["rho"])).sum())
-        max_s = np.maximum(max_s, part.s.max(axis=1))
+        self.max_s = np.maximum(self.max_s, part.s.max(axis=1))
         acc.add("leader_error", sig["leader_error"])
-        leader_final = sig["leader_error"][-1]
+        self.leader_final = sig["leader_error"][-1]
+        self.columns += part.t.size
         if network is not None:
-            continuous_net = np.abs(sig["e"]) / (sig["rho"] + part.s + delta_net)
+            continuous_net = np.abs(sig["e"]) / (sig["rho"] + part.s + self.delta_net)
             acc.add("continuous_net", continuous_net)
             counts["continuous_net"] += int((~(continuous_net < 1.0)).sum())
-            counts["s_net"] += int(np.sum(part.s > sbar_net_col))
+            counts["s_net"] += int(np.sum(part.s > self.sbar_net_col))
             net_bound = network.leader_bound(sig["rho"], cert.sigma_min)
             counts["leader_net"] += int((sig["leader_error"] > net_bound).sum())
-    acc.add("sampled", jumps)
-    counts["sampled"] += int((~(jumps < 1.0)).sum())
-    out = {
-        "scenario": sc.name,
-        "mode": mode,
-        "horizon": sc.horizon,
-        "wall_time": wall_time,
-        **event_stats(sc, broadcasts, updates),
-        "max_normalized": {"sampled": acc.max("sampled"), "continuous": acc.max("continuous")},
-        "max_s": {str(i): float(max(max_s[k], 0.0 if s_peak[i] is None else s_peak[i]))
-                  for k, i in enumerate(ids)},
-        "violations": {"sampled": counts["sampled"], "continuous": counts["continuous"],
-                       "s_bound": counts["s_bound"] + s_jump_bad,
-                       "leader_bound": counts["leader_bound"]},
-        "leader_error": {"max": acc.plain_max("leader_error"), "final": float(leader_final)},
-    }
-    keys = ["scenario", "mode", "horizon", "wall_time", "transmissions", "min_inter_event",
-            "max_normalized", "max_s", "adverse_receptions", "violations", "leader_error"]
-    if network is not None:
-        s_net_bad = counts["s_net"]
-        s_net_bad += s_jumps(sc, updates, sbar_net)[1]
-        out["max_normalized_network"] = {"sampled": acc.max("sampled"),
-                                         "continuous": acc.max("continuous_net")}
-        out["violations_network"] = {
-            "sampled": counts["sampled"], "continuous": counts["continuous_net"],
-            "s_bound": s_net_bad, "leader_bound": counts["leader_net"]}
-        keys[10:10] = ["max_normalized_network", "violations_network"]
-    return {k: out[k] for k in keys}
+
+    def result(self, broadcasts, updates, mode: str, wall_time: float) -> dict:
+        sc, cert, network, acc = self.sc, self.cert, self.network, self.acc
+        counts = Counter(self.counts)
+        ids = sc.graph.ids
+        # the sampled error jumps at receptions: audit both sides of every jump
+        jumps = jump_samples(sc, updates)
+        acc.add("sampled", jumps)
+        counts["sampled"] += int((~(jumps < 1.0)).sum())
+        # s_i peaks right after its jumps: audit those instants too
+        s_peak, s_jump_bad = s_jumps(sc, updates, cert.sbar)
+        out = {
+            "scenario": sc.name,
+            "mode": mode,
+            "horizon": sc.horizon,
+            "wall_time": wall_time,
+            **event_stats(sc, broadcasts, updates),
+            "max_normalized": {"sampled": acc.max("sampled"),
+                               "continuous": acc.max("continuous")},
+            "max_s": {str(i): float(max(self.max_s[k],
+                                        0.0 if s_peak[i] is None else s_peak[i]))
+                      for k, i in enumerate(ids)},
+            "violations": {"sampled": counts["sampled"], "continuous": counts["continuous"],
+                           "s_bound": counts["s_bound"] + s_jump_bad,
+                           "leader_bound": counts["leader_bound"]},
+            "leader_error": {"max": acc.plain_max("leader_error"),
+                             "final": float(self.leader_final)},
+        }
+        keys = ["scenario", "mode", "horizon", "wall_time", "transmissions", "min_inter_event",
+                "max_normalized", "max_s", "adverse_receptions", "violations", "leader_error"]
+        if network is not None:
+            s_net_bad = counts["s_net"] + s_jumps(sc, updates, self.sbar_net)[1]
+            out["max_normalized_network"] = {"sampled": acc.max("sampled"),
+                                             "continuous": acc.max("continuous_net")}
+            out["violations_network"] = {
+                "sampled": counts["sampled"], "continuous": counts["continuous_net"],
+                "s_bound": s_net_bad, "leader_bound": counts["leader_net"]}
+            keys[10:10] = ["max_normalized_network", "violations_network"]
+        return {k: out[k] for k in keys}
 
 
 class _Maxima:

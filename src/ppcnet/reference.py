@@ -99,9 +99,65 @@ REACH = 1e-3
 _BUFFER = 64
 
 
+class _Window:
+    """The grid columns [off, off + width) of every follower's states: the
+    only part of the grid held when the reference streams it (simulate's
+    ``on_block``). fill() is grid_filler's, on the window: before a fill
+    would write past it, every block of columns every follower has passed
+    (final) goes to on_block, in grid order, and the window moves on to the
+    first column not yet given (growing if a follower needs more), so the
+    columns held are bounded by how far the followers' final steps are apart,
+    not by the horizon."""
+
+    def __init__(self, t: np.ndarray, n: int, block: int, on_block, trace: Trace):
+        self.t, self.n, self.block, self.on_block, self.trace = t, n, block, on_block, trace
+        self.followers: list[_Follower] = []
+        self.off = self.done = 0
+        self.peak = 0                                 # the widest window held
+        self._place(min(t.size, 4 * block))
+
+    def _place(self, width: int, keep=None) -> None:
+        z = np.empty((self.n, width))
+        if keep is not None:
+            z[:, :keep.shape[1]] = keep
+        self.z, self.tw = z, self.t[self.off:self.off + width]
+        self.last = self.tw[-1]
+        self.peak = max(self.peak, width)
+        self._fill = grid_filler(self.tw, z)
+
+    def fill(self, row: int, g: int, steps: list, k: int, end: float) -> int:
+        if end > self.last and self.off + self.tw.size < self.t.size:
+            need = self.t.size if end == math.inf else int(np.searchsorted(self.t, end, "left"))
+            if need > self.off + self.tw.size:
+                self._room(need)
+        return self._fill(row, g - self.off, steps, k, end) + self.off
+
+    def flush(self, low: int) -> None:
+        """Every block of columns below ``low`` (every follower has passed it) to on_block."""
+        size = self.t.size
+        while self.done < size:
+            b = min(size, self.done + self.block)
+            if b > low:
+                break
+            self.on_block(self.trace, self.t[self.done:b],
+                          self.z[:, self.done - self.off:b - self.off])
+            self.done = b
+
+    def _room(self, need: int) -> None:
+        self.flush(min(f.g for f in self.followers))
+        end = self.off + self.tw.size
+        width = self.tw.size
+        if need - self.done + self.block > width:
+            width = 2 * (need - self.done) + self.block
+        width = min(width, self.t.size - self.done)
+        keep = self.z[:, self.done - self.off:end - self.off]
+        self.off = self.done
+        self._place(width, keep)
+
+
 def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
              latency: LatencyModel | None = None, grid: float = DEFAULT_GRID,
-             keep_steps: bool = False) -> Trace:
+             keep_steps: bool = False, on_block=None, block: int = 0) -> Trace:
     """The exact hybrid solution of ``scenario``; with ``latency`` (a
     LatencyModel), over that network (see the module docstring): every
     sample after t = 0 reaches each out-neighbour at its release instant,
@@ -115,7 +171,16 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
     (trace.GridStates), what trace.dense_states would give on the final
     steps, bit for bit. The steps themselves are kept only with
     ``keep_steps`` (``trace.steps``, as before; for tests and ad-hoc
-    resampling)."""
+    resampling).
+
+    With ``on_block`` the grid is streamed instead of kept (``trace.grid``
+    None): on_block(trace, t, z) is called for the grid columns a:b,
+    blocks of ``block`` columns from a = 0 on, in order, each as soon as
+    every follower's steps are final past it, with t their instants and z
+    the (N, b - a) states there (views, valid during the call) and every
+    event up to t[-1] in the trace's records; the window of columns held meanwhile (_Window) is
+    bounded by how far apart the followers' final steps are, not by the
+    horizon (``trace.grid_held``: the most columns held at once)."""
     wall0 = time.perf_counter()
     sc = scenario
     horizon = sc.horizon
@@ -127,8 +192,14 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
         broadcast(0.0, q, z_init[q], 0)
 
     gt = uniform_grid(horizon, grid)
-    gz = np.empty((sc.graph.n, gt.size))
-    fill = grid_filler(gt, gz)
+    if on_block is None:
+        gz = np.empty((sc.graph.n, gt.size))
+        fill = grid_filler(gt, gz)
+    else:
+        if block < 1:
+            raise ValueError(f"block must be a positive number of grid columns (got {block!r})")
+        window = _Window(gt, sc.graph.n, block, on_block, trace)
+        fill = window.fill
     # graph.in_weights and out_neighbours, for every node in one pass over the edges
     ins: dict[int, dict[int, float]] = {fid: {} for fid in sc.graph.ids}
     outs: dict[int, list[int]] = {q: [] for q in [LEADER, *sc.graph.ids]}
@@ -146,6 +217,8 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
                              effective_threshold(sc.follower[fid].threshold),
                              weights, sc.delta[fid], held, [] if keep_steps else None)
     order = list(fol.values())
+    if on_block is not None:
+        window.followers = order
     position = {f.id: k for k, f in enumerate(order)}
 
     def final(f: _Follower, k: int, end: float) -> None:
@@ -323,7 +396,12 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
             final(f, len(f.buf), math.inf)
         elif f.last is not None:
             f.g = fill(f.row, f.g, [f.last], 1, math.inf)
-    trace.grid = GridStates(grid, gt, gz)
+    if on_block is None:
+        trace.grid = GridStates(grid, gt, gz)
+        trace.grid_held = gt.size
+    else:
+        window.flush(gt.size)
+        trace.grid_held = window.peak
     if keep_steps:
         trace.steps = {f.id: f.kept for f in order}
     trace.stats = {"steps": sum(f.flow.n_steps for f in order),

@@ -129,10 +129,12 @@ class _Columns(Sequence):
         return self._cols
 
 
-def _np(a: array, kind) -> np.ndarray:
-    """A numpy copy of an array.array column (no buffer stays exported: the
-    column can grow on)."""
-    return np.frombuffer(a, kind).copy() if len(a) else np.zeros(0, kind)
+def _np(a: array, kind, start: int = 0) -> np.ndarray:
+    """A numpy copy of an array.array column from ``start`` on (no buffer
+    stays exported: the column can grow on)."""
+    if start >= len(a):
+        return np.zeros(0, kind)
+    return np.frombuffer(a, kind, offset=start * a.itemsize).copy()
 
 
 class Broadcasts(_Columns):
@@ -166,6 +168,12 @@ class Broadcasts(_Columns):
         k = range(len(self))[k]
         for col, v in zip(self._cols, (b.t, b.node, b.value, b.seq)):
             col[k] = v
+
+    def since(self, p: int) -> dict[str, np.ndarray]:
+        """The columns of records p, p + 1, ... (numpy copies)."""
+        ct, cn, cv, cs = self._cols
+        return {"t": _np(ct, float, p), "node": _np(cn, np.int64, p),
+                "value": _np(cv, float, p)}
 
     def columns(self) -> dict[str, np.ndarray]:
         ct, cn, cv, cs = self._cols
@@ -251,6 +259,15 @@ class Updates(_Columns):
                 "ehat_after": _np(ea, float), "s_before": _np(sb, float),
                 "s_after": _np(sa, float), "m": _np(cm, np.int64)}
 
+    def since(self, p: int) -> dict[str, np.ndarray]:
+        """The columns t, node, s_after and (where recorded) r of records p,
+        p + 1, ... (numpy copies)."""
+        ct, cn, sa = self._cols[0], self._cols[1], self._cols[5]
+        out = {"t": _np(ct, float, p), "node": _np(cn, np.int64, p), "s_after": _np(sa, float, p)}
+        if self._r is not None and len(self._r) == len(self):
+            out["r"] = _np(self._r, float, p)
+        return out
+
     def held_inputs(self) -> np.ndarray | None:
         """The ``r`` column (see the class), or None."""
         return None if self._r is None or len(self._r) != len(self) else _np(self._r, float)
@@ -325,7 +342,8 @@ class GridStates:
 class Trace:
     """``network``: the LatencyModel of a reference run with delivery (None:
     the ideal network), whose samples are all in ``deliveries``. ``grid``:
-    the reference's follower states on its metric grid (GridStates);
+    the reference's follower states on its metric grid (GridStates; None
+    where it streamed them, reference.simulate(on_block=...));
     ``steps``: its integrator steps per follower, only where asked for
     (reference.simulate(keep_steps=True))."""
 
@@ -339,6 +357,7 @@ class Trace:
     network: object = None
     deliveries: list[Delivery] = field(default_factory=list)
     grid: GridStates | None = None
+    grid_held: int = 0          # the most grid columns the reference held at once
 
 
 @dataclass
@@ -407,6 +426,100 @@ class ReferenceSamples:
             for k, (h, tu, ru) in enumerate(self._r):
                 ehat[k] = h * z[k] - ru[np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)]
         return Samples(t, self.z0[a:b], self.zhat0[a:b], z, zhat, s, ehat)
+
+
+class StreamSamples:
+    """The Samples of a reference run's grid blocks, made as the run makes
+    them final (reference.simulate(on_block=...)): ``block(trace, t, z)``
+    with z the states at the instants t of a block of grid columns, called
+    for consecutive blocks in grid order, each once every event up to t[-1]
+    is in the trace's records (Broadcasts, Updates). zhat, s and, with
+    ``network``, ehat (from the r_i the reference recorded) are made from
+    the records since the last block and what each node held before it:
+    each value exactly as sample_reference makes it (the same selections,
+    the same s_decay on the same numbers), so nothing of the whole grid is
+    kept (``t``, the whole grid, is made only when asked for)."""
+
+    def __init__(self, sc: Scenario, dt: float = DEFAULT_GRID, network: bool = False):
+        self.dt = dt
+        self._sc = sc
+        self._ids = sc.graph.ids
+        self._theta = [sc.follower[i].theta for i in self._ids]
+        self._z0 = sc.leader.values
+        self._bpos = self._upos = 0
+        # per node: the last (instant, value) before the next block (None: none yet)
+        self._held: dict[int, tuple[float, float] | None] = dict.fromkeys([LEADER, *self._ids])
+        self._s = {i: (0.0, 0.0) for i in self._ids}         # (t, s_i) of the last update
+        self._r = None
+        if network:
+            z_init = sc.initial_state()
+            self._h, self._r = {}, {}
+            for i in self._ids:
+                weights = sc.graph.in_weights(i)
+                self._h[i] = sum(weights.values())
+                self._r[i] = (0.0, sum(w * z_init[q] for q, w in weights.items()))
+
+    @property
+    def t(self) -> np.ndarray:
+        """The whole grid (made on demand: the blocks come with their own)."""
+        return uniform_grid(self._sc.horizon, self.dt)
+
+    def block(self, trace: Trace, t: np.ndarray, z: np.ndarray) -> Samples:
+        last = t[-1]
+        bc = trace.broadcasts.since(self._bpos)
+        nb = int(np.searchsorted(bc["t"], last, "right"))   # the records are in time order
+        self._bpos += nb
+        new = {q: (bc["t"][k], bc["value"][k]) for q, k in group_rows(bc["node"][:nb]).items()}
+        rows = {}
+        for q in [LEADER, *self._ids]:
+            rows[q] = _carried(self._held, q, new.get(q), t)
+        uc = trace.updates.since(self._upos)
+        nu = int(np.searchsorted(uc["t"], last, "right"))
+        self._upos += nu
+        ups = group_rows(uc["node"][:nu])
+        n = len(self._ids)
+        s = np.empty((n, t.size))
+        ehat = None if self._r is None else np.empty((n, t.size))
+        if ehat is not None and "r" not in uc:
+            raise ValueError("the trace's updates carry no held inputs (r_i)")
+        for k, i in enumerate(self._ids):
+            k_new = ups.get(i)
+            tu0, su0 = self._s[i]
+            tu, su = _prefixed(tu0, su0, uc["t"], uc["s_after"], k_new)
+            kk = np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)
+            s[k] = s_decay(su[kk], t - tu[kk], self._theta[k])
+            self._s[i] = (float(tu[-1]), float(su[-1]))
+            if ehat is not None:
+                tr0, r0 = self._r[i]
+                tr, ru = _prefixed(tr0, r0, uc["t"], uc["r"], k_new)
+                ehat[k] = self._h[i] * z[k] - ru[np.clip(np.searchsorted(tr, t, "right") - 1,
+                                                         0, None)]
+                self._r[i] = (float(tr[-1]), float(ru[-1]))
+        zhat = np.vstack([rows[i] for i in self._ids])
+        return Samples(t, self._z0(t), rows[LEADER], z, zhat, s, ehat)
+
+
+def _prefixed(t0: float, v0: float, t: np.ndarray, v: np.ndarray, k) -> tuple[np.ndarray, np.ndarray]:
+    """(t0, v0) followed by records k of (t, v)."""
+    if k is None:
+        return np.array([t0]), np.array([v0])
+    return np.concatenate([[t0], t[k]]), np.concatenate([[v0], v[k]])
+
+
+def _carried(held: dict, q: int, new, t: np.ndarray) -> np.ndarray:
+    """Node q's held sample at t: its last broadcast at or before each
+    instant, from ``held[q]`` (the last before this block) and ``new`` (its
+    broadcasts since), as _held selects it; updates held[q]."""
+    prev = held[q]
+    if new is None:
+        if prev is None:
+            raise ValueError(f"node {q} has no broadcast at or before t = {t[0]!r}")
+        return np.full(t.size, prev[1])
+    ts, vs = new
+    if prev is not None:
+        ts, vs = np.concatenate([[prev[0]], ts]), np.concatenate([[prev[1]], vs])
+    held[q] = (float(ts[-1]), float(vs[-1]))
+    return _held(ts, vs, t)
 
 
 def group_rows(node: np.ndarray) -> dict[int, np.ndarray]:
