@@ -228,8 +228,13 @@ def reference(sc: Scenario, inj: Injected, *, budget=None, grid: float = 1e-3,
     nothing left behind). ``baseline`` (a baseline.Spec): the same
     controller communicating another way, compared in the summary's
     ``communication`` block. ``keep_samples``: the Result's trace holds
-    every signal on the grid (the command, which prints the summary only,
-    audits a block at a time instead)."""
+    every signal on the grid. Without it (the command, which prints the
+    summary only) nothing keeps the grid where the network-aware constants
+    are known before the run (the ideal network, or ``budget``): each block
+    is audited as the reference makes it final (metrics.Audit) and the
+    Result's trace is the grid ``t`` only; with a measured network the
+    states are kept whole and audited a block at a time after the run
+    (trace.ReferenceSamples). The summary is the same, bit for bit."""
     from .flow import DEFAULT_ATOL, DEFAULT_RTOL, StepError
     from .metrics import Audit, chunk_width, signals, summarize
     from .reference import simulate as run_reference

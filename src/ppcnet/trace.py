@@ -4,10 +4,13 @@ A ``Trace`` is the raw record: broadcasts (t = 0 included), the aggregate
 receptions applied by each follower, and, for the reference simulator, every
 follower's state on a uniform grid (``GridStates``: sampled from the
 integrator's dense output as the run goes, so no step is kept) and, on
-request only, every integration step with its dense output. ``Samples`` holds the signals of the
-paper's figures on a time grid; the metrics (metrics.py) read only Samples
-and the event lists, so the reference simulator and the emulator's telemetry
-are audited by the same code.
+request only, every integration step with its dense output. The reference's
+records are columns (Broadcasts, Updates, Deliveries: 8 bytes a field, the
+record objects made on demand), and where nothing wants its whole grid it
+streams it, a block at a time, through the audit (StreamSamples).
+``Samples`` holds the signals of the paper's figures on a time grid; the
+metrics (metrics.py) read only Samples and the event lists, so the reference
+simulator and the emulator's telemetry are audited by the same code.
 """
 
 from __future__ import annotations
@@ -387,7 +390,9 @@ class Samples:
 def keeps_whole(trace, rrd, baseline, keep_samples: bool = True) -> bool:
     """Whether simulate keeps every signal on the grid whole (a trace, a
     recording, a baseline and the API's Result want them: the larger grid
-    limit), else it audits a ReferenceSamples a block at a time."""
+    limit), else it streams the grid through the audit (StreamSamples) or,
+    over a measured network, audits a ReferenceSamples a block at a time
+    (api.reference)."""
     return bool(trace or rrd) or keep_samples or baseline is not None
 
 
