@@ -225,20 +225,15 @@ def reference(sc: Scenario, inj: Injected, *, budget=None, grid: float = 1e-3,
     """simulate's one code path (the command's too): the explicit files
     ``json`` ('-': stdout), ``trace`` and ``rrd``, or those of ``out_dir``,
     checked before the simulation and made after it (RunError: one line,
-    nothing left behind). ``baseline`` (a baseline.Spec): the same
-    controller communicating another way, compared in the summary's
-    ``communication`` block. ``keep_samples``: the Result's trace holds
-    every signal on the grid. Without it (the command, which prints the
-    summary only) nothing keeps the grid where the network-aware constants
-    are known before the run (the ideal network, or ``budget``): each block
-    is audited as the reference makes it final (metrics.Audit) and the
-    Result's trace is the grid ``t`` only; with a measured network the
-    states are kept whole and audited a block at a time after the run
-    (trace.ReferenceSamples). The summary is the same, bit for bit."""
+    nothing left behind). ``baseline`` (a baseline.Spec): the same controller communicating
+    another way, compared in the summary's ``communication`` block. ``keep_samples``: the
+    Result's trace holds every signal on the grid (the command, which prints the summary only,
+    streams the grid through the audit or audits it a block at a time: stream.streams)."""
     from .flow import DEFAULT_ATOL, DEFAULT_RTOL, StepError
-    from .metrics import Audit, chunk_width, signals, summarize
+    from .metrics import signals, summarize
     from .reference import simulate as run_reference
-    from .trace import ReferenceSamples, StreamSamples, keeps_whole, sample_reference, save_npz
+    from .stream import StreamedAudit, streams
+    from .trace import ReferenceSamples, keeps_whole, sample_reference, save_npz
 
     latency = inj.latency_model()
     network = not latency.is_zero            # a zero link model: the ideal run, unchanged
@@ -253,42 +248,26 @@ def reference(sc: Scenario, inj: Injected, *, budget=None, grid: float = 1e-3,
     outputs.check()                 # checked before the simulation, made after it
     json, trace, rrd, *more = outputs.paths
     wall0 = time.perf_counter()
-    cert = certify(sc)
-    whole = keeps_whole(trace, rrd, baseline, keep_samples)
-    # Nothing wants the whole grid: audit each block as the run makes it final,
-    # where the network-aware constants are known before the run (the ideal
-    # network, or a declared --budget); the measured network's are known only
-    # at the end, so that case keeps the grid whole (ReferenceSamples).
-    audit = None
-    if not whole and (not network or budget is not None):
-        from .network_certificate import network_constants
-        audit = Audit(sc, cert, None if budget is None else network_constants(sc, cert, budget))
-        stream = StreamSamples(sc, grid, network)
-        on_block = lambda tr, t, z: audit.add(stream.block(tr, t, z))  # noqa: E731
+    cert, whole = certify(sc), keeps_whole(trace, rrd, baseline, keep_samples)
+    streamed = streams(whole, network, budget) and StreamedAudit(sc, cert, grid, network, budget)
     try:
         rtol = DEFAULT_RTOL if rtol is None else rtol    # None: the default (0 is no default)
         atol = DEFAULT_ATOL if atol is None else atol
         raw = run_reference(sc, rtol, atol, latency if network else None, grid=grid,
-                            **({} if audit is None else
-                               {"on_block": on_block, "block": chunk_width(sc.graph.n)}))
+                            **(streamed.options if streamed else {}))
     except StepError as exc:
         raise RunError(f"{sc.source}: {exc}") from None
-    if audit is not None:
-        smp = stream                # the grid t only (on demand): its blocks are audited, gone
-    else:
-        smp = sample_reference(raw, grid) if whole else ReferenceSamples(raw, grid)
+    smp = (streamed.samples if streamed else     # streamed: the grid t only, made on demand
+           sample_reference(raw, grid) if whole else ReferenceSamples(raw, grid))
     net = None
     if network or budget is not None:     # the network-aware verdict too
         from .network_measure import evaluate
         applied = [(d.sender, d.receiver, d.seq, d.t_sent, d.release) for d in raw.deliveries
                    if d.release is not None and d.release <= sc.horizon]
         net, net_info = evaluate(sc, cert, applied, budget)
-    if audit is not None:
-        summary = audit.result(raw.broadcasts, raw.updates, "reference",
-                               time.perf_counter() - wall0)
-    else:
-        summary = summarize(sc, cert, smp, raw.broadcasts, raw.updates, "reference",
-                            time.perf_counter() - wall0, network=net)
+    summary = (streamed.summary(raw, time.perf_counter() - wall0) if streamed else
+               summarize(sc, cert, smp, raw.broadcasts, raw.updates, "reference",
+                         time.perf_counter() - wall0, network=net))
     if network:
         summary.update(network_summary(inj, raw))
     if net is not None:

@@ -48,9 +48,10 @@ from .flow import DEFAULT_ATOL, DEFAULT_RTOL, FollowerFlow, Step, effective_thre
 from .graph import LEADER
 from .leader import next_crossing
 from .node import apply_samples, held_input, law_of, sequence_steps, trigger_sample
+from .records import Broadcasts, Deliveries, Updates
 from .scenario import Scenario
-from .trace import (DEFAULT_GRID, Broadcasts, Deliveries, GridStates, Trace, Updates, grid_filler,
-                    uniform_grid)
+from .stream import GridWindow
+from .trace import DEFAULT_GRID, GridStates, Trace, grid_filler, uniform_grid
 from .transport.latency import LatencyModel, release
 
 __all__ = ["SIMULTANEOUS", "simulate"]
@@ -99,62 +100,6 @@ REACH = 1e-3
 _BUFFER = 64
 
 
-class _Window:
-    """The grid columns [off, off + width) of every follower's states: the
-    only part of the grid held when the reference streams it (simulate's
-    ``on_block``). fill() is grid_filler's, on the window: before a fill
-    would write past it, every block of columns every follower has passed
-    (final) goes to on_block, in grid order, and the window moves on to the
-    first column not yet given (growing if a follower needs more), so the
-    columns held are bounded by how far the followers' final steps are apart,
-    not by the horizon."""
-
-    def __init__(self, t: np.ndarray, n: int, block: int, on_block, trace: Trace):
-        self.t, self.n, self.block, self.on_block, self.trace = t, n, block, on_block, trace
-        self.followers: list[_Follower] = []
-        self.off = self.done = 0
-        self.peak = 0                                 # the widest window held
-        self._place(min(t.size, 4 * block))
-
-    def _place(self, width: int, keep=None) -> None:
-        z = np.empty((self.n, width))
-        if keep is not None:
-            z[:, :keep.shape[1]] = keep
-        self.z, self.tw = z, self.t[self.off:self.off + width]
-        self.last = self.tw[-1]
-        self.peak = max(self.peak, width)
-        self._fill = grid_filler(self.tw, z)
-
-    def fill(self, row: int, g: int, steps: list, k: int, end: float) -> int:
-        if end > self.last and self.off + self.tw.size < self.t.size:
-            need = self.t.size if end == math.inf else int(np.searchsorted(self.t, end, "left"))
-            if need > self.off + self.tw.size:
-                self._room(need)
-        return self._fill(row, g - self.off, steps, k, end) + self.off
-
-    def flush(self, low: int) -> None:
-        """Every block of columns below ``low`` (every follower has passed it) to on_block."""
-        size = self.t.size
-        while self.done < size:
-            b = min(size, self.done + self.block)
-            if b > low:
-                break
-            self.on_block(self.trace, self.t[self.done:b],
-                          self.z[:, self.done - self.off:b - self.off])
-            self.done = b
-
-    def _room(self, need: int) -> None:
-        self.flush(min(f.g for f in self.followers))
-        end = self.off + self.tw.size
-        width = self.tw.size
-        if need - self.done + self.block > width:
-            width = 2 * (need - self.done) + self.block
-        width = min(width, self.t.size - self.done)
-        keep = self.z[:, self.done - self.off:end - self.off]
-        self.off = self.done
-        self._place(width, keep)
-
-
 def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
              latency: LatencyModel | None = None, grid: float = DEFAULT_GRID,
              keep_steps: bool = False, on_block=None, block: int = 0) -> Trace:
@@ -178,9 +123,10 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
     blocks of ``block`` columns from a = 0 on, in order, each as soon as
     every follower's steps are final past it, with t their instants and z
     the (N, b - a) states there (views, valid during the call) and every
-    event up to t[-1] in the trace's records; the window of columns held meanwhile (_Window) is
-    bounded by how far apart the followers' final steps are, not by the
-    horizon (``trace.grid_held``: the most columns held at once)."""
+    event up to t[-1] in the trace's records; the window of columns held
+    meanwhile (stream.GridWindow) is bounded by how far apart the
+    followers' final steps are, not by the horizon (``trace.grid_held``:
+    the most columns held at once)."""
     wall0 = time.perf_counter()
     sc = scenario
     horizon = sc.horizon
@@ -198,7 +144,7 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
     else:
         if block < 1:
             raise ValueError(f"block must be a positive number of grid columns (got {block!r})")
-        window = _Window(gt, sc.graph.n, block, on_block, trace)
+        window = GridWindow(gt, sc.graph.n, block, on_block, trace)
         fill = window.fill
     # graph.in_weights and out_neighbours, for every node in one pass over the edges
     ins: dict[int, dict[int, float]] = {fid: {} for fid in sc.graph.ids}

@@ -6,8 +6,8 @@ follower's state on a uniform grid (``GridStates``: sampled from the
 integrator's dense output as the run goes, so no step is kept) and, on
 request only, every integration step with its dense output. The reference's
 records are columns (Broadcasts, Updates, Deliveries: 8 bytes a field, the
-record objects made on demand), and where nothing wants its whole grid it
-streams it, a block at a time, through the audit (StreamSamples).
+record objects made on demand: records.py), and where nothing wants its
+whole grid it streams it, a block at a time, through the audit (stream.py).
 ``Samples`` holds the signals of the paper's figures on a time grid; the
 metrics (metrics.py) read only Samples and the event lists, so the reference
 simulator and the emulator's telemetry are audited by the same code.
@@ -15,315 +15,20 @@ simulator and the emulator's telemetry are audited by the same code.
 
 from __future__ import annotations
 
-import math
 import os
 
-from array import array
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import partial
 from itertools import chain
-from typing import NamedTuple
 
 import numpy as np
 
 from .flow import Step, _flowc
 from .graph import LEADER
-from .performance import is_adverse, s_decay
+from .performance import s_decay
+from .records import (Broadcast, Broadcasts, Deliveries, Delivery, Update, Updates,  # noqa: F401
+                      event_columns, group_rows)
 from .scenario import Scenario
-
-
-@dataclass(frozen=True, slots=True)
-class Broadcast:
-    """Node ``node`` sent ``value`` at simulated time ``t`` (eq:sample_reset)."""
-
-    t: float
-    node: int
-    value: float
-    seq: int
-
-
-@dataclass(frozen=True, slots=True)
-class Update:
-    """Follower ``node`` applied the samples of ``senders`` at ``t`` (eq:s_reset).
-
-    ``seqs``, where known, are the sequence numbers of the newest sample
-    applied from each sender (in the order of ``senders``; empty where the
-    driver does not know them, as in the monitor's records); ``m`` is the
-    largest number of sequence steps any sender advanced in this update
-    (1 in the ideal network; more after losses, or when jitter bunches
-    samples), and eq:s_reset raised s_i by m Delta_i if it was adverse."""
-
-    t: float
-    node: int
-    senders: tuple[int, ...]
-    ehat_before: float
-    ehat_after: float
-    s_before: float
-    s_after: float
-    seqs: tuple[int, ...] = ()
-    m: int = 1
-
-    @property
-    def adverse(self) -> bool:
-        """The verdict of eq:s_reset on this update: |ehat^+| > |ehat^-|
-        (performance.is_adverse), the one meaning of "adverse" everywhere
-        (the summaries' counts, reception records, the event log). On an
-        adverse update s_after = s_before + Delta_i. A barrier recovery
-        (node.BarrierFault, outside the paper) raises s_after above what
-        eq:s_reset gives, adverse or not; it is counted as a fault, not here.
-        """
-        return is_adverse(self.ehat_before, self.ehat_after)
-
-
-class Delivery(NamedTuple):
-    """Sample ``seq`` of ``sender``, sent at ``t_sent``, reaches ``receiver``
-    at ``release`` (None: lost) in the reference with a network."""
-
-    sender: int
-    receiver: int
-    seq: int
-    t_sent: float
-    release: float | None
-
-
-class _Columns(Sequence):
-    """A run's event records held as columns (array.array, 8 bytes a field)
-    instead of one Python object each: a list-like view that gives the
-    record objects back on demand (indexing, slicing, iteration), equal to
-    those appended, and ``columns()``: numpy copies for the vectorised
-    consumers. Compares equal to any sequence of equal records."""
-
-    __slots__ = ()
-    _record: type
-
-    def __len__(self) -> int:
-        return len(self._cols[0])
-
-    def __getitem__(self, k):
-        if isinstance(k, slice):
-            return [self._make(i) for i in range(*k.indices(len(self)))]
-        n = len(self)
-        if k < 0:
-            k += n
-        if not 0 <= k < n:
-            raise IndexError("event index out of range")
-        return self._make(k)
-
-    def __eq__(self, other) -> bool:
-        if isinstance(other, type(self)):
-            return self.columns_equal(other)
-        if isinstance(other, Sequence) and not isinstance(other, str):
-            return len(self) == len(other) and all(a == b for a, b in zip(self, other))
-        return NotImplemented
-
-    __hash__ = None   # type: ignore[assignment]  (mutable, as a list)
-
-    def __repr__(self) -> str:
-        return f"<{type(self).__name__}: {len(self)} records>"
-
-    def columns_equal(self, other) -> bool:
-        return all(a == b for a, b in zip(self._cols, other._cols))
-
-    def nbytes(self) -> int:
-        return sum(c.itemsize * len(c) for c in self._all())
-
-    def _all(self):
-        return self._cols
-
-
-def _np(a: array, kind, start: int = 0) -> np.ndarray:
-    """A numpy copy of an array.array column from ``start`` on (no buffer
-    stays exported: the column can grow on)."""
-    if start >= len(a):
-        return np.zeros(0, kind)
-    return np.frombuffer(a, kind, offset=start * a.itemsize).copy()
-
-
-class Broadcasts(_Columns):
-    """Broadcast records as columns t, node, value, seq (see _Columns)."""
-
-    __slots__ = ("_cols",)
-
-    def __init__(self, items=()):
-        self._cols = (array("d"), array("q"), array("d"), array("q"))
-        for b in items:
-            self.append(b)
-
-    def add(self, t: float, node: int, value: float, seq: int) -> None:
-        ct, cn, cv, cs = self._cols
-        ct.append(t)
-        cn.append(node)
-        cv.append(value)
-        cs.append(seq)
-
-    def append(self, b: Broadcast) -> None:
-        self.add(b.t, b.node, b.value, b.seq)
-
-    def _make(self, k: int) -> Broadcast:
-        ct, cn, cv, cs = self._cols
-        return Broadcast(ct[k], cn[k], cv[k], cs[k])
-
-    def __iter__(self):
-        return map(Broadcast, *self._cols)
-
-    def __setitem__(self, k: int, b: Broadcast) -> None:
-        k = range(len(self))[k]
-        for col, v in zip(self._cols, (b.t, b.node, b.value, b.seq)):
-            col[k] = v
-
-    def since(self, p: int) -> dict[str, np.ndarray]:
-        """The columns of records p, p + 1, ... (numpy copies)."""
-        ct, cn, cv, cs = self._cols
-        return {"t": _np(ct, float, p), "node": _np(cn, np.int64, p),
-                "value": _np(cv, float, p)}
-
-    def columns(self) -> dict[str, np.ndarray]:
-        ct, cn, cv, cs = self._cols
-        return {"t": _np(ct, float), "node": _np(cn, np.int64), "value": _np(cv, float),
-                "seq": _np(cs, np.int64)}
-
-
-class Updates(_Columns):
-    """Update records as columns (see _Columns): t, node, ehat_before,
-    ehat_after, s_before, s_after, m, and senders and seqs flat with their
-    offsets. ``r`` (the reference's own, through add(r=...)): r_i with the
-    update's samples applied, what the reference passed to apply_samples;
-    dropped (None) once any record is set or appended without it, so that
-    it never disagrees with the records (trace._held_inputs replays them
-    instead)."""
-
-    __slots__ = ("_cols", "_senders", "_sender_at", "_seqs", "_seq_at", "_r")
-
-    def __init__(self, items=()):
-        self._cols = tuple(array("d") if k != 1 and k != 6 else array("q") for k in range(7))
-        self._senders, self._sender_at = array("q"), array("q", [0])
-        self._seqs, self._seq_at = array("q"), array("q", [0])
-        self._r: array | None = array("d")
-        for u in items:
-            self.append(u)
-
-    def add(self, u: Update, r: float | None = None) -> None:
-        ct, cn, eb, ea, sb, sa, cm = self._cols
-        ct.append(u.t)
-        cn.append(u.node)
-        eb.append(u.ehat_before)
-        ea.append(u.ehat_after)
-        sb.append(u.s_before)
-        sa.append(u.s_after)
-        cm.append(u.m)
-        self._senders.extend(u.senders)
-        self._sender_at.append(len(self._senders))
-        self._seqs.extend(u.seqs)
-        self._seq_at.append(len(self._seqs))
-        if r is None:
-            self._r = None
-        elif self._r is not None:
-            self._r.append(r)
-
-    def append(self, u: Update) -> None:
-        self.add(u)
-
-    def _make(self, k: int) -> Update:
-        ct, cn, eb, ea, sb, sa, cm = self._cols
-        return Update(ct[k], cn[k], tuple(self._senders[self._sender_at[k]:self._sender_at[k + 1]]),
-                      eb[k], ea[k], sb[k], sa[k],
-                      tuple(self._seqs[self._seq_at[k]:self._seq_at[k + 1]]), cm[k])
-
-    def __iter__(self):
-        return map(self._make, range(len(self)))
-
-    def __setitem__(self, k: int, u: Update) -> None:
-        k = range(len(self))[k]
-        for col, v in zip(self._cols, (u.t, u.node, u.ehat_before, u.ehat_after, u.s_before,
-                                       u.s_after, u.m)):
-            col[k] = v
-        for flat, at, new in ((self._senders, self._sender_at, u.senders),
-                              (self._seqs, self._seq_at, u.seqs)):
-            a, b = at[k], at[k + 1]
-            flat[a:b] = array("q", new)
-            shift = len(new) - (b - a)
-            for j in range(k + 1, len(at)):
-                at[j] += shift
-        self._r = None
-
-    def columns_equal(self, other) -> bool:
-        return (super().columns_equal(other) and self._senders == other._senders
-                and self._sender_at == other._sender_at and self._seqs == other._seqs
-                and self._seq_at == other._seq_at)
-
-    def _all(self):
-        return (*self._cols, self._senders, self._sender_at, self._seqs, self._seq_at,
-                *(() if self._r is None else (self._r,)))
-
-    def columns(self) -> dict[str, np.ndarray]:
-        ct, cn, eb, ea, sb, sa, cm = self._cols
-        return {"t": _np(ct, float), "node": _np(cn, np.int64), "ehat_before": _np(eb, float),
-                "ehat_after": _np(ea, float), "s_before": _np(sb, float),
-                "s_after": _np(sa, float), "m": _np(cm, np.int64)}
-
-    def since(self, p: int) -> dict[str, np.ndarray]:
-        """The columns t, node, s_after and (where recorded) r of records p,
-        p + 1, ... (numpy copies)."""
-        ct, cn, sa = self._cols[0], self._cols[1], self._cols[5]
-        out = {"t": _np(ct, float, p), "node": _np(cn, np.int64, p), "s_after": _np(sa, float, p)}
-        if self._r is not None and len(self._r) == len(self):
-            out["r"] = _np(self._r, float, p)
-        return out
-
-    def held_inputs(self) -> np.ndarray | None:
-        """The ``r`` column (see the class), or None."""
-        return None if self._r is None or len(self._r) != len(self) else _np(self._r, float)
-
-
-class Deliveries(_Columns):
-    """Delivery records as columns sender, receiver, seq, t_sent, release
-    (NaN for a lost sample: release None); see _Columns."""
-
-    __slots__ = ("_cols",)
-
-    def __init__(self, items=()):
-        self._cols = (array("q"), array("q"), array("q"), array("d"), array("d"))
-        for d in items:
-            self.append(d)
-
-    def add(self, sender: int, receiver: int, seq: int, t_sent: float,
-            release: float | None) -> None:
-        cs, cr, cq, ct, cl = self._cols
-        cs.append(sender)
-        cr.append(receiver)
-        cq.append(seq)
-        ct.append(t_sent)
-        cl.append(math.nan if release is None else release)
-
-    def append(self, d: Delivery) -> None:
-        self.add(*d)
-
-    def _make(self, k: int) -> Delivery:
-        cs, cr, cq, ct, cl = self._cols
-        r = cl[k]
-        return Delivery(cs[k], cr[k], cq[k], ct[k], None if r != r else r)
-
-    def __iter__(self):
-        return map(self._make, range(len(self)))
-
-    def columns_equal(self, other) -> bool:
-        # NaN (lost) != NaN: compare the release column bytes
-        return (all(a == b for a, b in zip(self._cols[:4], other._cols[:4]))
-                and self._cols[4].tobytes() == other._cols[4].tobytes())
-
-
-def event_columns(records, kind: str) -> dict[str, np.ndarray]:
-    """The columns of ``records`` (a Broadcasts/Updates, or any sequence of
-    Broadcast/Update records): numpy arrays by field name."""
-    if hasattr(records, "columns"):
-        return records.columns()
-    n = len(records)
-    names = (("t", "node", "value", "seq") if kind == "broadcast" else
-             ("t", "node", "ehat_before", "ehat_after", "s_before", "s_after", "m"))
-    ints = {"node", "seq", "m"}
-    return {k: np.fromiter((getattr(x, k) for x in records), np.int64 if k in ints else float, n)
-            for k in names}
 
 
 #: The metric grid's default spacing, seconds of simulated time.
@@ -390,7 +95,7 @@ class Samples:
 def keeps_whole(trace, rrd, baseline, keep_samples: bool = True) -> bool:
     """Whether simulate keeps every signal on the grid whole (a trace, a
     recording, a baseline and the API's Result want them: the larger grid
-    limit), else it streams the grid through the audit (StreamSamples) or,
+    limit), else it streams the grid through the audit (stream.py) or,
     over a measured network, audits a ReferenceSamples a block at a time
     (api.reference)."""
     return bool(trace or rrd) or keep_samples or baseline is not None
@@ -431,108 +136,6 @@ class ReferenceSamples:
             for k, (h, tu, ru) in enumerate(self._r):
                 ehat[k] = h * z[k] - ru[np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)]
         return Samples(t, self.z0[a:b], self.zhat0[a:b], z, zhat, s, ehat)
-
-
-class StreamSamples:
-    """The Samples of a reference run's grid blocks, made as the run makes
-    them final (reference.simulate(on_block=...)): ``block(trace, t, z)``
-    with z the states at the instants t of a block of grid columns, called
-    for consecutive blocks in grid order, each once every event up to t[-1]
-    is in the trace's records (Broadcasts, Updates). zhat, s and, with
-    ``network``, ehat (from the r_i the reference recorded) are made from
-    the records since the last block and what each node held before it:
-    each value exactly as sample_reference makes it (the same selections,
-    the same s_decay on the same numbers), so nothing of the whole grid is
-    kept (``t``, the whole grid, is made only when asked for)."""
-
-    def __init__(self, sc: Scenario, dt: float = DEFAULT_GRID, network: bool = False):
-        self.dt = dt
-        self._sc = sc
-        self._ids = sc.graph.ids
-        self._theta = [sc.follower[i].theta for i in self._ids]
-        self._z0 = sc.leader.values
-        self._bpos = self._upos = 0
-        # per node: the last (instant, value) before the next block (None: none yet)
-        self._held: dict[int, tuple[float, float] | None] = dict.fromkeys([LEADER, *self._ids])
-        self._s = {i: (0.0, 0.0) for i in self._ids}         # (t, s_i) of the last update
-        self._r = None
-        if network:
-            z_init = sc.initial_state()
-            self._h, self._r = {}, {}
-            for i in self._ids:
-                weights = sc.graph.in_weights(i)
-                self._h[i] = sum(weights.values())
-                self._r[i] = (0.0, sum(w * z_init[q] for q, w in weights.items()))
-
-    @property
-    def t(self) -> np.ndarray:
-        """The whole grid (made on demand: the blocks come with their own)."""
-        return uniform_grid(self._sc.horizon, self.dt)
-
-    def block(self, trace: Trace, t: np.ndarray, z: np.ndarray) -> Samples:
-        last = t[-1]
-        bc = trace.broadcasts.since(self._bpos)
-        nb = int(np.searchsorted(bc["t"], last, "right"))   # the records are in time order
-        self._bpos += nb
-        new = {q: (bc["t"][k], bc["value"][k]) for q, k in group_rows(bc["node"][:nb]).items()}
-        rows = {}
-        for q in [LEADER, *self._ids]:
-            rows[q] = _carried(self._held, q, new.get(q), t)
-        uc = trace.updates.since(self._upos)
-        nu = int(np.searchsorted(uc["t"], last, "right"))
-        self._upos += nu
-        ups = group_rows(uc["node"][:nu])
-        n = len(self._ids)
-        s = np.empty((n, t.size))
-        ehat = None if self._r is None else np.empty((n, t.size))
-        if ehat is not None and "r" not in uc:
-            raise ValueError("the trace's updates carry no held inputs (r_i)")
-        for k, i in enumerate(self._ids):
-            k_new = ups.get(i)
-            tu0, su0 = self._s[i]
-            tu, su = _prefixed(tu0, su0, uc["t"], uc["s_after"], k_new)
-            kk = np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)
-            s[k] = s_decay(su[kk], t - tu[kk], self._theta[k])
-            self._s[i] = (float(tu[-1]), float(su[-1]))
-            if ehat is not None:
-                tr0, r0 = self._r[i]
-                tr, ru = _prefixed(tr0, r0, uc["t"], uc["r"], k_new)
-                ehat[k] = self._h[i] * z[k] - ru[np.clip(np.searchsorted(tr, t, "right") - 1,
-                                                         0, None)]
-                self._r[i] = (float(tr[-1]), float(ru[-1]))
-        zhat = np.vstack([rows[i] for i in self._ids])
-        return Samples(t, self._z0(t), rows[LEADER], z, zhat, s, ehat)
-
-
-def _prefixed(t0: float, v0: float, t: np.ndarray, v: np.ndarray, k) -> tuple[np.ndarray, np.ndarray]:
-    """(t0, v0) followed by records k of (t, v)."""
-    if k is None:
-        return np.array([t0]), np.array([v0])
-    return np.concatenate([[t0], t[k]]), np.concatenate([[v0], v[k]])
-
-
-def _carried(held: dict, q: int, new, t: np.ndarray) -> np.ndarray:
-    """Node q's held sample at t: its last broadcast at or before each
-    instant, from ``held[q]`` (the last before this block) and ``new`` (its
-    broadcasts since), as _held selects it; updates held[q]."""
-    prev = held[q]
-    if new is None:
-        if prev is None:
-            raise ValueError(f"node {q} has no broadcast at or before t = {t[0]!r}")
-        return np.full(t.size, prev[1])
-    ts, vs = new
-    if prev is not None:
-        ts, vs = np.concatenate([[prev[0]], ts]), np.concatenate([[prev[1]], vs])
-    held[q] = (float(ts[-1]), float(vs[-1]))
-    return _held(ts, vs, t)
-
-
-def group_rows(node: np.ndarray) -> dict[int, np.ndarray]:
-    """{node: the indices of its records, in record order}."""
-    order = np.argsort(node, kind="stable")
-    keys, starts = np.unique(node[order], return_index=True)
-    ends = [*starts[1:].tolist(), node.size]
-    return {q: order[a:b] for q, a, b in zip(keys.tolist(), starts.tolist(), ends)}
 
 
 def held_series(broadcasts) -> dict[int, tuple[np.ndarray, np.ndarray]]:

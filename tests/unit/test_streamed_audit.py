@@ -16,8 +16,10 @@ from ppcnet.api import _budget, _injected, reference
 from ppcnet.certificate import certify
 from ppcnet.reference import simulate
 from ppcnet.scenario import load
-from ppcnet.trace import (Broadcast, Broadcasts, Deliveries, Delivery, StreamSamples, Update,
-                          Updates, _held_inputs, event_columns, sample_reference, uniform_grid)
+from ppcnet.records import (Broadcast, Broadcasts, Deliveries, Delivery, Update, Updates,
+                            event_columns)
+from ppcnet.stream import StreamSamples
+from ppcnet.trace import _held_inputs, sample_reference, uniform_grid
 from ppcnet.transport.latency import LatencyModel, LinkModel
 from tests.conftest import CONFIGS
 

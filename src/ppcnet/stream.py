@@ -1,0 +1,198 @@
+"""The reference's grid streamed (issue 10): where nothing wants the whole
+grid, reference.simulate(on_block=...) holds only a window of grid columns
+(GridWindow) and hands each block to the audit as soon as every follower
+is final past it; StreamSamples makes that block's Samples from the event
+records since the last block, each value as trace.sample_reference makes
+it, so that metrics.Audit gives the whole grid's summary, bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .graph import LEADER
+from .performance import s_decay
+from .records import group_rows
+from .scenario import Scenario
+from .trace import DEFAULT_GRID, Samples, Trace, _held, grid_filler, uniform_grid
+
+
+class GridWindow:
+    """The grid columns [off, off + width) of every follower's states: the
+    only part of the grid held when the reference streams it (simulate's
+    ``on_block``). fill() is grid_filler's, on the window: before a fill
+    would write past it, every block of columns every follower has passed
+    (final) goes to on_block, in grid order, and the window moves on to the
+    first column not yet given (growing if a follower needs more), so the
+    columns held are bounded by how far the followers' final steps are apart,
+    not by the horizon."""
+
+    def __init__(self, t: np.ndarray, n: int, block: int, on_block, trace: Trace):
+        self.t, self.n, self.block, self.on_block, self.trace = t, n, block, on_block, trace
+        self.followers: list = []            # each with .g: its first grid index not written
+        self.off = self.done = 0
+        self.peak = 0                                 # the widest window held
+        self._place(min(t.size, 4 * block))
+
+    def _place(self, width: int, keep=None) -> None:
+        z = np.empty((self.n, width))
+        if keep is not None:
+            z[:, :keep.shape[1]] = keep
+        self.z, self.tw = z, self.t[self.off:self.off + width]
+        self.last = self.tw[-1]
+        self.peak = max(self.peak, width)
+        self._fill = grid_filler(self.tw, z)
+
+    def fill(self, row: int, g: int, steps: list, k: int, end: float) -> int:
+        if end > self.last and self.off + self.tw.size < self.t.size:
+            need = self.t.size if end == math.inf else int(np.searchsorted(self.t, end, "left"))
+            if need > self.off + self.tw.size:
+                self._room(need)
+        return self._fill(row, g - self.off, steps, k, end) + self.off
+
+    def flush(self, low: int) -> None:
+        """Every block of columns below ``low`` (every follower has passed it) to on_block."""
+        size = self.t.size
+        while self.done < size:
+            b = min(size, self.done + self.block)
+            if b > low:
+                break
+            self.on_block(self.trace, self.t[self.done:b],
+                          self.z[:, self.done - self.off:b - self.off])
+            self.done = b
+
+    def _room(self, need: int) -> None:
+        self.flush(min(f.g for f in self.followers))
+        end = self.off + self.tw.size
+        width = self.tw.size
+        if need - self.done + self.block > width:
+            width = 2 * (need - self.done) + self.block
+        width = min(width, self.t.size - self.done)
+        keep = self.z[:, self.done - self.off:end - self.off]
+        self.off = self.done
+        self._place(width, keep)
+
+
+class StreamSamples:
+    """The Samples of a reference run's grid blocks, made as the run makes
+    them final (reference.simulate(on_block=...)): ``block(trace, t, z)``
+    with z the states at the instants t of a block of grid columns, called
+    for consecutive blocks in grid order, each once every event up to t[-1]
+    is in the trace's records (Broadcasts, Updates). zhat, s and, with
+    ``network``, ehat (from the r_i the reference recorded) are made from
+    the records since the last block and what each node held before it:
+    each value exactly as sample_reference makes it (the same selections,
+    the same s_decay on the same numbers), so nothing of the whole grid is
+    kept (``t``, the whole grid, is made only when asked for)."""
+
+    def __init__(self, sc: Scenario, dt: float = DEFAULT_GRID, network: bool = False):
+        self.dt = dt
+        self._sc = sc
+        self._ids = sc.graph.ids
+        self._theta = [sc.follower[i].theta for i in self._ids]
+        self._z0 = sc.leader.values
+        self._bpos = self._upos = 0
+        # per node: the last (instant, value) before the next block (None: none yet)
+        self._held: dict[int, tuple[float, float] | None] = dict.fromkeys([LEADER, *self._ids])
+        self._s = {i: (0.0, 0.0) for i in self._ids}         # (t, s_i) of the last update
+        self._r = None
+        if network:
+            z_init = sc.initial_state()
+            self._h, self._r = {}, {}
+            for i in self._ids:
+                weights = sc.graph.in_weights(i)
+                self._h[i] = sum(weights.values())
+                self._r[i] = (0.0, sum(w * z_init[q] for q, w in weights.items()))
+
+    @property
+    def t(self) -> np.ndarray:
+        """The whole grid (made on demand: the blocks come with their own)."""
+        return uniform_grid(self._sc.horizon, self.dt)
+
+    def block(self, trace: Trace, t: np.ndarray, z: np.ndarray) -> Samples:
+        last = t[-1]
+        bc = trace.broadcasts.since(self._bpos)
+        nb = int(np.searchsorted(bc["t"], last, "right"))   # the records are in time order
+        self._bpos += nb
+        new = {q: (bc["t"][k], bc["value"][k]) for q, k in group_rows(bc["node"][:nb]).items()}
+        rows = {}
+        for q in [LEADER, *self._ids]:
+            rows[q] = _carried(self._held, q, new.get(q), t)
+        uc = trace.updates.since(self._upos)
+        nu = int(np.searchsorted(uc["t"], last, "right"))
+        self._upos += nu
+        ups = group_rows(uc["node"][:nu])
+        n = len(self._ids)
+        s = np.empty((n, t.size))
+        ehat = None if self._r is None else np.empty((n, t.size))
+        if ehat is not None and "r" not in uc:
+            raise ValueError("the trace's updates carry no held inputs (r_i)")
+        for k, i in enumerate(self._ids):
+            k_new = ups.get(i)
+            tu0, su0 = self._s[i]
+            tu, su = _prefixed(tu0, su0, uc["t"], uc["s_after"], k_new)
+            kk = np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)
+            s[k] = s_decay(su[kk], t - tu[kk], self._theta[k])
+            self._s[i] = (float(tu[-1]), float(su[-1]))
+            if ehat is not None:
+                tr0, r0 = self._r[i]
+                tr, ru = _prefixed(tr0, r0, uc["t"], uc["r"], k_new)
+                ehat[k] = self._h[i] * z[k] - ru[np.clip(np.searchsorted(tr, t, "right") - 1,
+                                                         0, None)]
+                self._r[i] = (float(tr[-1]), float(ru[-1]))
+        zhat = np.vstack([rows[i] for i in self._ids])
+        return Samples(t, self._z0(t), rows[LEADER], z, zhat, s, ehat)
+
+
+def _prefixed(t0: float, v0: float, t: np.ndarray, v: np.ndarray, k) -> tuple[np.ndarray, np.ndarray]:
+    """(t0, v0) followed by records k of (t, v)."""
+    if k is None:
+        return np.array([t0]), np.array([v0])
+    return np.concatenate([[t0], t[k]]), np.concatenate([[v0], v[k]])
+
+
+def _carried(held: dict, q: int, new, t: np.ndarray) -> np.ndarray:
+    """Node q's held sample at t: its last broadcast at or before each
+    instant, from ``held[q]`` (the last before this block) and ``new`` (its
+    broadcasts since), as _held selects it; updates held[q]."""
+    prev = held[q]
+    if new is None:
+        if prev is None:
+            raise ValueError(f"node {q} has no broadcast at or before t = {t[0]!r}")
+        return np.full(t.size, prev[1])
+    ts, vs = new
+    if prev is not None:
+        ts, vs = np.concatenate([[prev[0]], ts]), np.concatenate([[prev[1]], vs])
+    held[q] = (float(ts[-1]), float(vs[-1]))
+    return _held(ts, vs, t)
+
+
+def streams(whole: bool, network: bool, budget) -> bool:
+    """Whether simulate streams its grid through the audit: nothing wants
+    the whole grid (not trace.keeps_whole) and the network-aware constants
+    are known before the run (the ideal network, or a declared budget). With
+    a measured budget (a network without --budget) they are known only at
+    the end, so that case keeps the states whole (trace.ReferenceSamples)."""
+    return not whole and (not network or budget is not None)
+
+
+class StreamedAudit:
+    """simulate's audit made during the run: ``options`` for
+    reference.simulate, then ``summary(trace, wall_time)`` (metrics.Audit over
+    the StreamSamples of each block; with ``budget``, against its
+    network-aware constants, the very ones network_measure.evaluate gives)."""
+
+    def __init__(self, sc: Scenario, cert, grid: float, network: bool, budget=None):
+        from .metrics import Audit, chunk_width
+        from .network_certificate import network_constants
+        self.audit = Audit(sc, cert, None if budget is None else network_constants(sc, cert, budget))
+        self.samples = StreamSamples(sc, grid, network)
+        self.options = {"on_block": self.block, "block": chunk_width(sc.graph.n)}
+
+    def block(self, trace: Trace, t: np.ndarray, z: np.ndarray) -> None:
+        self.audit.add(self.samples.block(trace, t, z))
+
+    def summary(self, trace: Trace, wall_time: float) -> dict:
+        return self.audit.result(trace.broadcasts, trace.updates, "reference", wall_time)
