@@ -7,6 +7,7 @@ the stream is used (the ideal network, a declared budget); the compact
 records must give back the very records appended."""
 
 import math
+import pickle
 
 import numpy as np
 import pytest
@@ -154,6 +155,8 @@ def test_the_columns_give_back_the_records():
         with pytest.raises(IndexError):
             cols[len(items)]
     assert type(cu[0].senders) is tuple and cu[0].senders == (0, 3) and cd[1].release is None
+    for cols in (cb, cu, cd):                    # a Result crosses processes (sweep): pickled
+        assert pickle.loads(pickle.dumps(cols)) == cols
     assert event_columns(cu, "update")["s_after"].tolist() == [0.02, 0.0, 0.05]
     assert event_columns(us, "update")["node"].tolist() == [1, 2, 1]
     assert cb.since(1)["t"].tolist() == [0.25, 0.5] and cb.since(3)["t"].size == 0
