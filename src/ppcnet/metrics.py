@@ -56,10 +56,10 @@ def signals(sc: Scenario, smp: Samples) -> dict[str, np.ndarray]:
 def event_stats(sc: Scenario, broadcasts: list[Broadcast], updates: list[Update]) -> dict:
     """Transmissions after t = 0 and the shortest inter-event time, per
     node, and the adverse receptions per follower (Update.adverse), from
-    the records' columns (trace.event_columns)."""
+    the records' columns (records.event_columns)."""
     nodes = [LEADER, *sc.graph.ids]
-    bc = event_columns(broadcasts, "broadcast")
-    uc = event_columns(updates, "update")
+    bc = event_columns(broadcasts, "broadcast", ("t", "node"))
+    uc = event_columns(updates, "update", ("node", "ehat_before", "ehat_after"))
     rows = group_rows(bc["node"])
     post = {q: int(np.count_nonzero(bc["t"][k] > 0.0)) for q, k in rows.items()}
     per_node_gap = {}
@@ -224,7 +224,8 @@ def jump_samples(sc: Scenario, updates: list[Update]) -> np.ndarray:
     reception (eq:sampled_local on both sides of the jump)."""
     if not len(updates):
         return np.zeros(0)
-    c = event_columns(updates, "update")
+    c = event_columns(updates, "update", ("t", "node", "ehat_before", "ehat_after", "s_before",
+                                          "s_after"))
     ids = sc.graph.ids
     row = {i: k for k, i in enumerate(ids)}
     k = np.array([row[q] for q in c["node"].tolist()], np.intp)
@@ -242,7 +243,7 @@ def s_jumps(sc: Scenario, updates, bound: dict[int, float]) -> tuple[dict[int, f
     """Per follower the largest s_i right after its updates (None: none),
     and how many of those exceed ``bound[i]`` (s_i peaks right after its
     jumps: the audit takes those instants too)."""
-    c = event_columns(updates, "update")
+    c = event_columns(updates, "update", ("node", "s_after"))
     rows = group_rows(c["node"])
     peak, bad = {}, 0
     for i in sc.graph.ids:

@@ -110,6 +110,12 @@ class _Columns(Sequence):
     def columns_equal(self, other) -> bool:
         return all(a == b for a, b in zip(self._cols, other._cols))
 
+    def columns(self, names=None) -> dict[str, np.ndarray]:
+        """Numpy copies of the columns ``names`` (default: every field but
+        the variable-length ones)."""
+        return {k: _np(c, np.int64 if c.typecode == "q" else float)
+                for k, c in zip(self._names, self._cols) if names is None or k in names}
+
     def nbytes(self) -> int:
         return sum(c.itemsize * len(c) for c in self._all())
 
@@ -129,6 +135,7 @@ class Broadcasts(_Columns):
     """Broadcast records as columns t, node, value, seq (see _Columns)."""
 
     __slots__ = ("_cols",)
+    _names = ("t", "node", "value", "seq")
 
     def __init__(self, items=()):
         self._cols = (array("d"), array("q"), array("d"), array("q"))
@@ -163,10 +170,6 @@ class Broadcasts(_Columns):
         return {"t": _np(ct, float, p), "node": _np(cn, np.int64, p),
                 "value": _np(cv, float, p)}
 
-    def columns(self) -> dict[str, np.ndarray]:
-        ct, cn, cv, cs = self._cols
-        return {"t": _np(ct, float), "node": _np(cn, np.int64), "value": _np(cv, float),
-                "seq": _np(cs, np.int64)}
 
 
 class Updates(_Columns):
@@ -179,6 +182,7 @@ class Updates(_Columns):
     instead)."""
 
     __slots__ = ("_cols", "_senders", "_sender_at", "_seqs", "_seq_at", "_r")
+    _names = ("t", "node", "ehat_before", "ehat_after", "s_before", "s_after", "m")
 
     def __init__(self, items=()):
         self._cols = tuple(array("d") if k != 1 and k != 6 else array("q") for k in range(7))
@@ -241,11 +245,6 @@ class Updates(_Columns):
         return (*self._cols, self._senders, self._sender_at, self._seqs, self._seq_at,
                 *(() if self._r is None else (self._r,)))
 
-    def columns(self) -> dict[str, np.ndarray]:
-        ct, cn, eb, ea, sb, sa, cm = self._cols
-        return {"t": _np(ct, float), "node": _np(cn, np.int64), "ehat_before": _np(eb, float),
-                "ehat_after": _np(ea, float), "s_before": _np(sb, float),
-                "s_after": _np(sa, float), "m": _np(cm, np.int64)}
 
     def since(self, p: int) -> dict[str, np.ndarray]:
         """The columns t, node, s_after and (where recorded) r of records p,
@@ -266,6 +265,7 @@ class Deliveries(_Columns):
     (NaN for a lost sample: release None); see _Columns."""
 
     __slots__ = ("_cols",)
+    _names = ("sender", "receiver", "seq", "t_sent", "release")
 
     def __init__(self, items=()):
         self._cols = (array("q"), array("q"), array("q"), array("d"), array("d"))
@@ -298,17 +298,18 @@ class Deliveries(_Columns):
                 and self._cols[4].tobytes() == other._cols[4].tobytes())
 
 
-def event_columns(records, kind: str) -> dict[str, np.ndarray]:
-    """The columns of ``records`` (a Broadcasts/Updates, or any sequence of
-    Broadcast/Update records): numpy arrays by field name."""
+def event_columns(records, kind: str, names=None) -> dict[str, np.ndarray]:
+    """The columns ``names`` (default: all) of ``records`` (a Broadcasts/
+    Updates, or any sequence of Broadcast/Update records): numpy arrays by
+    field name."""
     if hasattr(records, "columns"):
-        return records.columns()
+        return records.columns(names)
     n = len(records)
-    names = (("t", "node", "value", "seq") if kind == "broadcast" else
+    every = (("t", "node", "value", "seq") if kind == "broadcast" else
              ("t", "node", "ehat_before", "ehat_after", "s_before", "s_after", "m"))
     ints = {"node", "seq", "m"}
     return {k: np.fromiter((getattr(x, k) for x in records), np.int64 if k in ints else float, n)
-            for k in names}
+            for k in every if names is None or k in names}
 
 
 def group_rows(node: np.ndarray) -> dict[int, np.ndarray]:

@@ -140,14 +140,14 @@ class ReferenceSamples:
 
 def held_series(broadcasts) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """{node: (instants, values) of its broadcasts, in record order}."""
-    c = event_columns(broadcasts, "broadcast")
+    c = event_columns(broadcasts, "broadcast", ("t", "node", "value"))
     return {q: (c["t"][k], c["value"][k]) for q, k in group_rows(c["node"]).items()}
 
 
 def s_series(sc: Scenario, updates) -> list[tuple[np.ndarray, np.ndarray]]:
     """Per follower (scenario.graph.ids order): the instants and s_i after
     each of its updates, s_i = 0 at t = 0 first."""
-    c = event_columns(updates, "update")
+    c = event_columns(updates, "update", ("t", "node", "s_after"))
     rows = group_rows(c["node"])
     none = np.zeros(0, np.intp)
     return [(np.concatenate([[0.0], c["t"][k]]), np.concatenate([[0.0], c["s_after"][k]]))
@@ -245,7 +245,7 @@ def _held_inputs(trace: Trace):
     recorded = getattr(trace.updates, "held_inputs", lambda: None)()
     out = []
     if recorded is not None:
-        c = event_columns(trace.updates, "update")
+        c = event_columns(trace.updates, "update", ("t", "node"))
         rows = group_rows(c["node"])
         none = np.zeros(0, np.intp)
         for fid in sc.graph.ids:

@@ -159,6 +159,9 @@ def test_the_columns_give_back_the_records():
         assert pickle.loads(pickle.dumps(cols)) == cols
     assert event_columns(cu, "update")["s_after"].tolist() == [0.02, 0.0, 0.05]
     assert event_columns(us, "update")["node"].tolist() == [1, 2, 1]
+    for recs in (cu, us):                        # only the columns asked for
+        assert list(event_columns(recs, "update", ("node", "m"))) == ["node", "m"]
+    assert cd.columns(("release",))["release"][1] != cd.columns(("release",))["release"][1]
     assert cb.since(1)["t"].tolist() == [0.25, 0.5] and cb.since(3)["t"].size == 0
     # a record set in place, with another number of senders: the rest unmoved
     new = Update(0.25, 1, (0, 3, 5), 0.1, -0.2, 0.01, 0.03, (1, 1, 2), 2)
