@@ -169,6 +169,7 @@ def test_the_columns_give_back_the_records():
     assert list(cu) == [new, *us[1:]]
     cb.append(Broadcast(1.0, 3, 4.0, 2))
     assert cb[3] == Broadcast(1.0, 3, 4.0, 2) and len(cb) == 4
+    assert cb.nbytes() == 4 * 8 * len(cb)        # 8 bytes a field, no object per record
 
 
 def test_the_recorded_held_inputs_are_the_replayed_ones():
