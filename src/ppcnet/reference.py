@@ -126,7 +126,8 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
     event up to t[-1] in the trace's records; the window of columns held
     meanwhile (stream.GridWindow) is bounded by how far apart the
     followers' final steps are, not by the horizon (``trace.grid_held``:
-    the most columns held at once)."""
+    the most columns held at once). ``trace.wall_time`` leaves out the time
+    spent in on_block."""
     wall0 = time.perf_counter()
     sc = scenario
     horizon = sc.horizon
@@ -354,5 +355,6 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
                    "rejected": sum(f.flow.n_rejected for f in order)}
     if network:
         trace.network = latency
-    trace.wall_time = time.perf_counter() - wall0
+    # the simulation's own time: without what on_block spent (the streamed audit)
+    trace.wall_time = time.perf_counter() - wall0 - (0.0 if on_block is None else window.spent)
     return trace

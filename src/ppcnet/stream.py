@@ -9,6 +9,7 @@ it, so that metrics.Audit gives the whole grid's summary, bit for bit.
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 
@@ -34,6 +35,7 @@ class GridWindow:
         self.followers: list = []            # each with .g: its first grid index not written
         self.off = self.done = 0
         self.peak = 0                                 # the widest window held
+        self.spent = 0.0                              # seconds spent in on_block
         self._place(min(t.size, 4 * block))
 
     def _place(self, width: int, keep=None) -> None:
@@ -59,8 +61,10 @@ class GridWindow:
             b = min(size, self.done + self.block)
             if b > low:
                 break
+            t0 = time.perf_counter()
             self.on_block(self.trace, self.t[self.done:b],
                           self.z[:, self.done - self.off:b - self.off])
+            self.spent += time.perf_counter() - t0
             self.done = b
 
     def _room(self, need: int) -> None:

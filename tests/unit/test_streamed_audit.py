@@ -135,6 +135,9 @@ def test_the_streamed_reference_gives_the_same_events():
         b = simulate(sc, latency=latency, on_block=lambda *_: None, block=100)
         assert a.broadcasts == b.broadcasts and a.updates == b.updates
         assert a.deliveries == b.deliveries and a.stats == b.stats
+    slow = []
+    busy = simulate(sc, on_block=lambda *_: slow.append(sum(range(200_000))), block=100)
+    assert len(slow) > 10 and busy.wall_time >= 0.0     # on_block's time is not the simulation's
     with pytest.raises(ValueError, match="block must be a positive"):
         simulate(sc, on_block=lambda *_: None)
 
