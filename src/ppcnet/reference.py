@@ -48,8 +48,10 @@ from .flow import DEFAULT_ATOL, DEFAULT_RTOL, FollowerFlow, Step, effective_thre
 from .graph import LEADER
 from .leader import next_crossing
 from .node import apply_samples, held_input, law_of, sequence_steps, trigger_sample
+from .records import Broadcasts, Deliveries, Updates
 from .scenario import Scenario
-from .trace import DEFAULT_GRID, Broadcast, Delivery, GridStates, Trace, grid_filler, uniform_grid
+from .stream import GridWindow
+from .trace import DEFAULT_GRID, GridStates, Trace, grid_filler, uniform_grid
 from .transport.latency import LatencyModel, release
 
 __all__ = ["SIMULTANEOUS", "simulate"]
@@ -100,7 +102,7 @@ _BUFFER = 64
 
 def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
              latency: LatencyModel | None = None, grid: float = DEFAULT_GRID,
-             keep_steps: bool = False) -> Trace:
+             keep_steps: bool = False, on_block=None, block: int = 0) -> Trace:
     """The exact hybrid solution of ``scenario``; with ``latency`` (a
     LatencyModel), over that network (see the module docstring): every
     sample after t = 0 reaches each out-neighbour at its release instant,
@@ -114,19 +116,37 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
     (trace.GridStates), what trace.dense_states would give on the final
     steps, bit for bit. The steps themselves are kept only with
     ``keep_steps`` (``trace.steps``, as before; for tests and ad-hoc
-    resampling)."""
+    resampling).
+
+    With ``on_block`` the grid is streamed instead of kept (``trace.grid``
+    None): on_block(trace, t, z) is called for the grid columns a:b,
+    blocks of ``block`` columns from a = 0 on, in order, each as soon as
+    every follower's steps are final past it, with t their instants and z
+    the (N, b - a) states there (views, valid during the call) and every
+    event up to t[-1] in the trace's records; the window of columns held
+    meanwhile (stream.GridWindow) is bounded by how far apart the
+    followers' final steps are, not by the horizon (``trace.grid_held``:
+    the most columns held at once). ``trace.wall_time`` leaves out the time
+    spent in on_block."""
     wall0 = time.perf_counter()
     sc = scenario
     horizon = sc.horizon
-    trace = Trace(sc, "reference")
+    trace = Trace(sc, "reference", Broadcasts(), Updates(), deliveries=Deliveries())
+    broadcast, update, delivery = trace.broadcasts.add, trace.updates.add, trace.deliveries.add
     network = latency is not None and not latency.is_zero
     z_init = sc.initial_state()
     for q in [LEADER, *sc.graph.ids]:
-        trace.broadcasts.append(Broadcast(0.0, q, z_init[q], 0))
+        broadcast(0.0, q, z_init[q], 0)
 
     gt = uniform_grid(horizon, grid)
-    gz = np.empty((sc.graph.n, gt.size))
-    fill = grid_filler(gt, gz)
+    if on_block is None:
+        gz = np.empty((sc.graph.n, gt.size))
+        fill = grid_filler(gt, gz)
+    else:
+        if block < 1:
+            raise ValueError(f"block must be a positive number of grid columns (got {block!r})")
+        window = GridWindow(gt, sc.graph.n, block, on_block, trace)
+        fill = window.fill
     # graph.in_weights and out_neighbours, for every node in one pass over the edges
     ins: dict[int, dict[int, float]] = {fid: {} for fid in sc.graph.ids}
     outs: dict[int, list[int]] = {q: [] for q in [LEADER, *sc.graph.ids]}
@@ -144,6 +164,8 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
                              effective_threshold(sc.follower[fid].threshold),
                              weights, sc.delta[fid], held, [] if keep_steps else None)
     order = list(fol.values())
+    if on_block is not None:
+        window.followers = order
     position = {f.id: k for k, f in enumerate(order)}
 
     def final(f: _Follower, k: int, end: float) -> None:
@@ -238,7 +260,7 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
         if leader_next <= cutoff:
             leader_seq += 1
             leader_value = sc.leader(leader_next)
-            trace.broadcasts.append(Broadcast(t_ev, LEADER, leader_value, leader_seq))
+            broadcast(t_ev, LEADER, leader_value, leader_seq)
             fired.append((LEADER, leader_seq, leader_value))
         firing = []
         while triggers and triggers[0][0] <= cutoff:
@@ -250,7 +272,7 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
             value = trigger_sample(f.buf[-1], f.trigger)  # the trigger lies in the last step
             f.seq += 1
             f.zhat = value
-            trace.broadcasts.append(Broadcast(t_ev, f.id, value, f.seq))
+            broadcast(t_ev, f.id, value, f.seq)
             fired.append((f.id, f.seq, value))
             f.trigger = math.inf
             f.search_from = t_ev
@@ -260,12 +282,12 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
             for i in out[q]:
                 d = latency.draw(q, i, seq) if network else 0.0
                 if d is None:
-                    trace.deliveries.append(Delivery(q, i, seq, t_ev, None))
+                    delivery(q, i, seq, t_ev, None)
                     continue
                 t_rel = release(t_ev, d, last_release.get((q, i), -math.inf))
                 last_release[q, i] = t_rel
                 if network:
-                    trace.deliveries.append(Delivery(q, i, seq, t_ev, t_rel))
+                    delivery(q, i, seq, t_ev, t_rel)
                 heappush(pending, (t_rel, next(counter), i, q, seq, value))
 
         # receptions: every delivery due now, aggregated per receiver; eq:s_reset
@@ -290,9 +312,9 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
             for q, (seq, value) in due[i].items():
                 f.held[q] = value
                 f.held_seq[q] = seq
-            trace.updates.append(apply_samples(
-                flow, i, t_ev, flow.z, held_input(f.weights, f.held), newest, f.delta, None,
-                tuple(newest.values()), m))
+            r = held_input(f.weights, f.held)
+            update(apply_samples(flow, i, t_ev, flow.z, r, newest, f.delta, None,
+                                 tuple(newest.values()), m), r)
             if flow.t < horizon:
                 heappush(behind, (flow.t, position[i], f.version))
 
@@ -321,12 +343,18 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
             final(f, len(f.buf), math.inf)
         elif f.last is not None:
             f.g = fill(f.row, f.g, [f.last], 1, math.inf)
-    trace.grid = GridStates(grid, gt, gz)
+    if on_block is None:
+        trace.grid = GridStates(grid, gt, gz)
+        trace.grid_held = gt.size
+    else:
+        window.flush(gt.size)
+        trace.grid_held = window.peak
     if keep_steps:
         trace.steps = {f.id: f.kept for f in order}
     trace.stats = {"steps": sum(f.flow.n_steps for f in order),
                    "rejected": sum(f.flow.n_rejected for f in order)}
     if network:
         trace.network = latency
-    trace.wall_time = time.perf_counter() - wall0
+    # the simulation's own time: without what on_block spent (the streamed audit)
+    trace.wall_time = time.perf_counter() - wall0 - (0.0 if on_block is None else window.spent)
     return trace

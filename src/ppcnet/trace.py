@@ -4,10 +4,13 @@ A ``Trace`` is the raw record: broadcasts (t = 0 included), the aggregate
 receptions applied by each follower, and, for the reference simulator, every
 follower's state on a uniform grid (``GridStates``: sampled from the
 integrator's dense output as the run goes, so no step is kept) and, on
-request only, every integration step with its dense output. ``Samples`` holds the signals of the
-paper's figures on a time grid; the metrics (metrics.py) read only Samples
-and the event lists, so the reference simulator and the emulator's telemetry
-are audited by the same code.
+request only, every integration step with its dense output. The reference's
+records are columns (Broadcasts, Updates, Deliveries: 8 bytes a field, the
+record objects made on demand: records.py), and where nothing wants its
+whole grid it streams it, a block at a time, through the audit (stream.py).
+``Samples`` holds the signals of the paper's figures on a time grid; the
+metrics (metrics.py) read only Samples and the event lists, so the reference
+simulator and the emulator's telemetry are audited by the same code.
 """
 
 from __future__ import annotations
@@ -17,68 +20,15 @@ import os
 from dataclasses import dataclass, field
 from functools import partial
 from itertools import chain
-from typing import NamedTuple
 
 import numpy as np
 
 from .flow import Step, _flowc
 from .graph import LEADER
-from .performance import is_adverse, s_decay
+from .performance import s_decay
+from .records import (Broadcast, Broadcasts, Deliveries, Delivery, Update, Updates,  # noqa: F401
+                      event_columns, group_rows)
 from .scenario import Scenario
-
-
-@dataclass(frozen=True, slots=True)
-class Broadcast:
-    """Node ``node`` sent ``value`` at simulated time ``t`` (eq:sample_reset)."""
-
-    t: float
-    node: int
-    value: float
-    seq: int
-
-
-@dataclass(frozen=True, slots=True)
-class Update:
-    """Follower ``node`` applied the samples of ``senders`` at ``t`` (eq:s_reset).
-
-    ``seqs``, where known, are the sequence numbers of the newest sample
-    applied from each sender (in the order of ``senders``; empty where the
-    driver does not know them, as in the monitor's records); ``m`` is the
-    largest number of sequence steps any sender advanced in this update
-    (1 in the ideal network; more after losses, or when jitter bunches
-    samples), and eq:s_reset raised s_i by m Delta_i if it was adverse."""
-
-    t: float
-    node: int
-    senders: tuple[int, ...]
-    ehat_before: float
-    ehat_after: float
-    s_before: float
-    s_after: float
-    seqs: tuple[int, ...] = ()
-    m: int = 1
-
-    @property
-    def adverse(self) -> bool:
-        """The verdict of eq:s_reset on this update: |ehat^+| > |ehat^-|
-        (performance.is_adverse), the one meaning of "adverse" everywhere
-        (the summaries' counts, reception records, the event log). On an
-        adverse update s_after = s_before + Delta_i. A barrier recovery
-        (node.BarrierFault, outside the paper) raises s_after above what
-        eq:s_reset gives, adverse or not; it is counted as a fault, not here.
-        """
-        return is_adverse(self.ehat_before, self.ehat_after)
-
-
-class Delivery(NamedTuple):
-    """Sample ``seq`` of ``sender``, sent at ``t_sent``, reaches ``receiver``
-    at ``release`` (None: lost) in the reference with a network."""
-
-    sender: int
-    receiver: int
-    seq: int
-    t_sent: float
-    release: float | None
 
 
 #: The metric grid's default spacing, seconds of simulated time.
@@ -100,7 +50,8 @@ class GridStates:
 class Trace:
     """``network``: the LatencyModel of a reference run with delivery (None:
     the ideal network), whose samples are all in ``deliveries``. ``grid``:
-    the reference's follower states on its metric grid (GridStates);
+    the reference's follower states on its metric grid (GridStates; None
+    where it streamed them, reference.simulate(on_block=...));
     ``steps``: its integrator steps per follower, only where asked for
     (reference.simulate(keep_steps=True))."""
 
@@ -114,6 +65,7 @@ class Trace:
     network: object = None
     deliveries: list[Delivery] = field(default_factory=list)
     grid: GridStates | None = None
+    grid_held: int = 0          # the most grid columns the reference held at once
 
 
 @dataclass
@@ -143,7 +95,9 @@ class Samples:
 def keeps_whole(trace, rrd, baseline, keep_samples: bool = True) -> bool:
     """Whether simulate keeps every signal on the grid whole (a trace, a
     recording, a baseline and the API's Result want them: the larger grid
-    limit), else it audits a ReferenceSamples a block at a time."""
+    limit), else it streams the grid through the audit (stream.py) or,
+    over a measured network, audits a ReferenceSamples a block at a time
+    (api.reference)."""
     return bool(trace or rrd) or keep_samples or baseline is not None
 
 
@@ -160,21 +114,12 @@ class ReferenceSamples:
             raise ValueError(f"the trace was not simulated on a {dt:g} s grid")
         self.t, self._z = trace.grid.t, trace.grid.z
         self.z0 = sc.leader.values(self.t)
-        bt: dict[int, list[float]] = {}
-        bv: dict[int, list[float]] = {}
-        for b in trace.broadcasts:
-            bt.setdefault(b.node, []).append(b.t)
-            bv.setdefault(b.node, []).append(b.value)
-        self._held = {q: (np.array(bt[q]), np.array(bv[q])) for q in bt}
+        self._held = held_series(trace.broadcasts)
         self.zhat0 = _held(*self._held[LEADER], self.t)
-        by_follower: dict[int, list[Update]] = {fid: [] for fid in sc.graph.ids}
-        for u in trace.updates:
-            by_follower[u.node].append(u)
-        self._s = [(np.array([0.0] + [u.t for u in by_follower[fid]]),
-                    np.array([0.0] + [u.s_after for u in by_follower[fid]]),
-                    sc.follower[fid].theta) for fid in sc.graph.ids]
+        self._s = [(tu, su, sc.follower[fid].theta)
+                   for fid, (tu, su) in zip(sc.graph.ids, s_series(sc, trace.updates))]
         self._ids = sc.graph.ids
-        self._r = None if trace.network is None else _held_inputs(trace, by_follower)
+        self._r = None if trace.network is None else _held_inputs(trace)
 
     def columns(self, a: int, b: int) -> Samples:
         t = self.t[a:b]
@@ -191,6 +136,22 @@ class ReferenceSamples:
             for k, (h, tu, ru) in enumerate(self._r):
                 ehat[k] = h * z[k] - ru[np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)]
         return Samples(t, self.z0[a:b], self.zhat0[a:b], z, zhat, s, ehat)
+
+
+def held_series(broadcasts) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """{node: (instants, values) of its broadcasts, in record order}."""
+    c = event_columns(broadcasts, "broadcast", ("t", "node", "value"))
+    return {q: (c["t"][k], c["value"][k]) for q, k in group_rows(c["node"]).items()}
+
+
+def s_series(sc: Scenario, updates) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Per follower (scenario.graph.ids order): the instants and s_i after
+    each of its updates, s_i = 0 at t = 0 first."""
+    c = event_columns(updates, "update", ("t", "node", "s_after"))
+    rows = group_rows(c["node"])
+    none = np.zeros(0, np.intp)
+    return [(np.concatenate([[0.0], c["t"][k]]), np.concatenate([[0.0], c["s_after"][k]]))
+            for k in (rows.get(fid, none) for fid in sc.graph.ids)]
 
 
 def _held(times: np.ndarray, values: np.ndarray, t: np.ndarray) -> np.ndarray:
@@ -262,21 +223,10 @@ def sample_reference(trace: Trace, dt: float = DEFAULT_GRID) -> Samples:
         have = "no grid" if trace.grid is None else f"a {trace.grid.dt:g} s grid"
         raise ValueError(f"the trace has {have} and no steps: simulate it with grid={dt:g} "
                          f"(or keep_steps=True) to sample it on a {dt:g} s grid")
-    by_node: dict[int, tuple[list[float], list[float]]] = {}
-    for b in trace.broadcasts:
-        ts, vs = by_node.setdefault(b.node, ([], []))
-        ts.append(b.t)
-        vs.append(b.value)
-    held = {q: _held(np.array(ts), np.array(vs), t) for q, (ts, vs) in by_node.items()}
+    held = {q: _held(ts, vs, t) for q, (ts, vs) in held_series(trace.broadcasts).items()}
     n = sc.graph.n
     s = np.empty((n, t.size))
-    by_follower: dict[int, list[Update]] = {fid: [] for fid in sc.graph.ids}
-    for u in trace.updates:
-        by_follower[u.node].append(u)
-    for k, fid in enumerate(sc.graph.ids):
-        ups = by_follower[fid]
-        tu = np.array([0.0] + [u.t for u in ups])
-        su = np.array([0.0] + [u.s_after for u in ups])
+    for k, (fid, (tu, su)) in enumerate(zip(sc.graph.ids, s_series(sc, trace.updates))):
         kk = np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)
         s[k] = s_decay(su[kk], t - tu[kk], sc.follower[fid].theta)
     zhat = np.vstack([held[fid] for fid in sc.graph.ids])
@@ -284,15 +234,31 @@ def sample_reference(trace: Trace, dt: float = DEFAULT_GRID) -> Samples:
     return Samples(t, sc.leader.values(t), held[LEADER], z, zhat, s, ehat)
 
 
-def _held_inputs(trace: Trace, by_follower: dict[int, list[Update]]):
+def _held_inputs(trace: Trace):
     """Per follower (h_i, update instants, r_i from each on): r_i = sum_q
     a_iq zhat_q^(i) on the samples follower i held, replayed through its
     Update records (senders and seqs), summed in the order of its
-    in-weights, as the simulator did."""
+    in-weights, as the simulator did; or, where the reference recorded the
+    r_i it applied (Updates.held_inputs: the same sums, tested equal), those."""
     sc = trace.scenario
-    value = {(b.node, b.seq): b.value for b in trace.broadcasts}
     z_init = sc.initial_state()
+    recorded = getattr(trace.updates, "held_inputs", lambda: None)()
     out = []
+    if recorded is not None:
+        c = event_columns(trace.updates, "update", ("t", "node"))
+        rows = group_rows(c["node"])
+        none = np.zeros(0, np.intp)
+        for fid in sc.graph.ids:
+            weights = sc.graph.in_weights(fid)
+            k = rows.get(fid, none)
+            r0 = sum(w * z_init[q] for q, w in weights.items())
+            out.append((sum(weights.values()), np.concatenate([[0.0], c["t"][k]]),
+                        np.concatenate([[r0], recorded[k]])))
+        return out
+    value = {(b.node, b.seq): b.value for b in trace.broadcasts}
+    by_follower: dict[int, list[Update]] = {fid: [] for fid in sc.graph.ids}
+    for u in trace.updates:
+        by_follower[u.node].append(u)
     for fid in sc.graph.ids:
         weights = sc.graph.in_weights(fid)
         held = {q: z_init[q] for q in weights}
@@ -310,11 +276,8 @@ def _held_ehat(trace: Trace, t: np.ndarray, z: np.ndarray) -> np.ndarray:
     """ehat_i on the grid from the samples follower i held (a reference with
     a network, where they lag the senders' own last broadcasts): h_i z_i -
     r_i with r_i from _held_inputs."""
-    by_follower: dict[int, list[Update]] = {fid: [] for fid in trace.scenario.graph.ids}
-    for u in trace.updates:
-        by_follower[u.node].append(u)
     ehat = np.empty_like(z)
-    for k, (h, tu, ru) in enumerate(_held_inputs(trace, by_follower)):
+    for k, (h, tu, ru) in enumerate(_held_inputs(trace)):
         ehat[k] = h * z[k] - ru[np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)]
     return ehat
 
@@ -331,19 +294,16 @@ def save_npz(path, trace: Trace, smp: Samples, sig: dict[str, np.ndarray]) -> No
     if isinstance(path, (str, os.PathLike)):   # numpy would append .npz to another name
         with open(path, "wb") as f:
             return save_npz(f, trace, smp, sig)
+    bc = event_columns(trace.broadcasts, "broadcast")
+    uc = event_columns(trace.updates, "update")
     np.savez_compressed(
         path, scenario=sc.name, mode=trace.mode, t=smp.t, ids=np.array(sc.graph.ids),
         z0=smp.z0, zhat0=smp.zhat0, z=smp.z, zhat=smp.zhat, s=smp.s,
         ehat=sig["ehat"], e=sig["e"], u=sig["u"], rho=sig["rho"],
-        bcast_t=np.array([b.t for b in trace.broadcasts]),
-        bcast_node=np.array([b.node for b in trace.broadcasts], dtype=int),
-        bcast_value=np.array([b.value for b in trace.broadcasts]),
-        bcast_seq=np.array([b.seq for b in trace.broadcasts], dtype=int),
-        update_t=np.array([u.t for u in trace.updates]),
-        update_node=np.array([u.node for u in trace.updates], dtype=int),
-        update_adverse=np.array([u.adverse for u in trace.updates], dtype=bool),
-        update_ehat_before=np.array([u.ehat_before for u in trace.updates]),
-        update_ehat_after=np.array([u.ehat_after for u in trace.updates]),
-        update_s_before=np.array([u.s_before for u in trace.updates]),
-        update_s_after=np.array([u.s_after for u in trace.updates]),
+        bcast_t=bc["t"], bcast_node=bc["node"].astype(int), bcast_value=bc["value"],
+        bcast_seq=bc["seq"].astype(int),
+        update_t=uc["t"], update_node=uc["node"].astype(int),
+        update_adverse=np.abs(uc["ehat_after"]) > np.abs(uc["ehat_before"]),  # is_adverse
+        update_ehat_before=uc["ehat_before"], update_ehat_after=uc["ehat_after"],
+        update_s_before=uc["s_before"], update_s_after=uc["s_after"],
     )
