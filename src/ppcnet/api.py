@@ -18,8 +18,6 @@ for ``simulate``, ``run.emulation`` for ``run``).
 
 from __future__ import annotations
 
-import asyncio
-import concurrent.futures
 import json as _json
 import os
 import sys
@@ -49,7 +47,8 @@ class Result:
     ``paths`` the files written (empty without ``out=``); ``reference`` the
     raw trace of a simulation (integration steps, deliveries), else None;
     ``network`` the network-aware constants (network_certificate) the
-    summary's second verdict used, None without one."""
+    summary's second verdict used, None without one; ``certificate`` the
+    theorem's constants (certify) the run was audited against."""
 
     summary: dict
     trace: Samples
@@ -59,6 +58,7 @@ class Result:
     paths: dict = field(default_factory=dict)
     reference: Trace | None = field(default=None, repr=False)
     network: object = field(default=None, repr=False)    # the network-aware constants audited
+    certificate: Certificate | None = field(default=None, repr=False)
 
     @property
     def ids(self) -> tuple[int, ...]:
@@ -274,7 +274,7 @@ def reference(sc: Scenario, inj: Injected, *, budget=None, grid: float = 1e-3,
         from .baseline import run as run_baseline
         try:
             summary["communication"] = run_baseline(sc, baseline, (smp, summary), grid, rtol,
-                                                    atol)["communication"]
+                                                    atol, cert=cert)["communication"]
         except StepError as exc:
             raise RunError(f"{sc.source}: baseline {baseline}: {exc}") from None
     summary["provenance"] = provenance(sc, overrides, inj.summary(), "reference")
@@ -299,7 +299,7 @@ def reference(sc: Scenario, inj: Injected, *, budget=None, grid: float = 1e-3,
             raise RunError(f"{exc.filename or 'output'}: cannot write: "
                            f"{exc.strerror or exc}") from None
         raise
-    return Result(summary, smp, sc, raw.broadcasts, raw.updates, paths, raw, net)
+    return Result(summary, smp, sc, raw.broadcasts, raw.updates, paths, raw, net, cert)
 
 
 def _json_text(summary: dict) -> str:
@@ -353,7 +353,7 @@ def _run_options(sc: Scenario, clock: str, time_scale, latency, seed, edge_laten
 def _result(sc: Scenario, summary: dict, monitor) -> Result:
     paths = {k: v for k, v in summary.pop("_paths", {}).items() if v}
     return Result(summary, monitor.samples()[0], sc, list(monitor.broadcasts), monitor.updates(),
-                  paths, network=monitor.network)
+                  paths, network=monitor.network, certificate=monitor.cert)
 
 
 def emulate(sc: Scenario, clock: str = "virtual", time_scale: float | None = None, latency=None,
@@ -366,6 +366,8 @@ def emulate(sc: Scenario, clock: str = "virtual", time_scale: float | None = Non
     simulated second). ``out``: a new folder for summary.json, events.jsonl,
     recording.rrd and scenario.yaml. From a thread with a running event loop
     (Jupyter) the wall clock runs in a worker thread: prefer emulate_async."""
+    import asyncio
+    import concurrent.futures
     from .runtime.run import emulation
     opts = _run_options(sc, clock, time_scale, latency, seed, edge_latency, budget,
                         telemetry_rate, out, lookahead)

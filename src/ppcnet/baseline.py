@@ -336,14 +336,16 @@ def mean_periods(sc: Scenario, per_node: dict) -> dict[int, float]:
 
 
 def run(sc: Scenario, spec: Spec | str, event: tuple[Samples, dict] | None = None,
-        grid: float = 1e-3, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL) -> dict:
+        grid: float = 1e-3, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
+        cert=None) -> dict:
     """The baseline ``spec`` of ``sc``: its summary (metrics.summarize's keys,
     mode "baseline-<kind>"; a continuous one has transmissions None) with a
     ``communication`` block against the event-triggered reference ``event``
-    (its grid samples and summary; simulated here when None)."""
+    (its grid samples and summary; simulated here when None). ``cert``:
+    certify(sc), if the caller has it."""
     if isinstance(spec, str):
         spec = parse(spec)
-    cert = certify(sc)
+    cert = cert or certify(sc)
     if event is None:
         from .reference import simulate
         trace = simulate(sc, rtol, atol, grid=grid)

@@ -128,6 +128,8 @@ def _dbar_sup(h, k, ebar, d0, rho0, rho_inf, decay, theta) -> float:
         return 0.0
     for _ in range(200):
         mid = 0.5 * (lo + hi)
+        if mid == lo or mid == hi:      # lo, hi adjacent floats: no step moves them again
+            break
         if ok(math.exp(mid)):
             lo = mid
         else:

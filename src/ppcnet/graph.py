@@ -67,12 +67,28 @@ class Graph:
         """Smallest singular value of W (eq:leader_result)."""
         return float(np.linalg.svd(self.W, compute_uv=False).min())
 
+    @cached_property
+    def _in(self) -> dict[int, dict[int, float]]:
+        """{i: {q: weight}}: every node's in-weights, in the order of ``edges``."""
+        out: dict[int, dict[int, float]] = {}
+        for src, dst, w in self.edges:
+            out.setdefault(dst, {})[src] = w
+        return out
+
+    @cached_property
+    def _out(self) -> dict[int, tuple[int, ...]]:
+        out: dict[int, list[int]] = {}
+        for src, dst, _ in self.edges:
+            out.setdefault(src, []).append(dst)
+        return {src: tuple(sorted(dsts)) for src, dsts in out.items()}
+
     def in_weights(self, node: int) -> dict[int, float]:
-        """{q: weight} over Q_i, the nodes node i receives from (leader as 0)."""
-        return {src: w for src, dst, w in self.edges if dst == node}
+        """{q: weight} over Q_i, the nodes node i receives from (leader as 0);
+        a new dict each call (the index is built once: O(E), not O(E) a call)."""
+        return dict(self._in.get(node, {}))
 
     def out_neighbours(self, node: int) -> tuple[int, ...]:
-        return tuple(sorted(dst for src, dst, _ in self.edges if src == node))
+        return self._out.get(node, ())
 
     def delta(self, thresholds: dict[int, float]) -> np.ndarray:
         """eq:Delta: Delta_i = sum_j a_ij c_j + b_i c_0, for all followers."""

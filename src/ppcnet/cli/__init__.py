@@ -9,29 +9,32 @@ interrupted (or a run stopped before its horizon), 1 a broken pipe.
 from __future__ import annotations
 
 import sys
+from importlib import import_module
 
 from .args import UsageError, build_parser, version_text
-from .commands import (cmd_agent, cmd_certify, cmd_launch, cmd_monitor, cmd_replay, cmd_router,
-                       cmd_run, cmd_secure, cmd_simulate, cmd_start, cmd_validate)
-from .example import cmd_example
-from .generate import cmd_generate
-from .sweep import cmd_sweep
-from .figures import cmd_compare, cmd_plot
 
 __all__ = ["main", "build_parser", "version_text", "UsageError"]
 
-COMMANDS = {"validate": cmd_validate, "certify": cmd_certify, "simulate": cmd_simulate,
-            "run": cmd_run, "agent": cmd_agent, "monitor": cmd_monitor, "launch": cmd_launch,
-            "start": cmd_start, "secure": cmd_secure, "router": cmd_router,
-            "example": cmd_example, "replay": cmd_replay, "generate": cmd_generate,
-            "sweep": cmd_sweep, "plot": cmd_plot, "compare": cmd_compare}
+#: each command's module (cli/<module>.py) and function, imported when the
+#: command runs: a command loads only what it needs (`simulate` neither
+#: asyncio nor Zenoh, Rerun or matplotlib)
+COMMANDS = {"validate": "commands", "certify": "commands", "simulate": "commands",
+            "run": "commands", "agent": "commands", "monitor": "commands", "launch": "commands",
+            "start": "commands", "secure": "commands", "router": "commands",
+            "example": "example", "replay": "commands", "generate": "generate",
+            "sweep": "sweep", "plot": "figures", "compare": "figures"}
+
+
+def command(name: str):
+    """The function of command ``name`` (cmd_NAME of its module)."""
+    return getattr(import_module(f"{__name__}.{COMMANDS[name]}"), f"cmd_{name}")
 
 
 def main(argv: list[str] | None = None) -> int:
     import shlex
 
     from .. import COMMAND
-    from ..scenario import ScenarioError
+    from ..scenario_file import ScenarioError
     # the command line, for the summaries' provenance: for this command only
     token = COMMAND.set(shlex.join(["ppcnet", *(sys.argv[1:] if argv is None else argv)]))
     try:
@@ -40,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command is None:        # a bare `ppcnet`: what it can do, as an error (like git)
             parser.print_help(sys.stderr)
             return 2
-        return COMMANDS[args.command](args)
+        return command(args.command)(args)
     except (ScenarioError, UsageError) as exc:
         print(str(exc), file=sys.stderr)
         return 2

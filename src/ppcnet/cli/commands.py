@@ -204,7 +204,6 @@ def cmd_certify(args) -> int:
 def cmd_simulate(args) -> int:
     from ..api import reference
     from ..trace import keeps_whole
-    from ..certificate import certify
     from ..report import format_communication, format_injected, format_summary, wrote
     from ..scenario import load
 
@@ -219,7 +218,7 @@ def cmd_simulate(args) -> int:
                            keep_samples=False)
     summary, trace = result.summary, result.reference
     if args.json != "-":
-        print(format_summary(summary, certify(sc)))
+        print(format_summary(summary, result.certificate))
         if not inj.latency_model().is_zero:
             print(format_injected(summary))
         if "communication" in summary:

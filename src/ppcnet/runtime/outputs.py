@@ -18,7 +18,6 @@ import time
 from pathlib import Path
 
 from ..certificate import Certificate
-from ..monitor import LineWriter, Monitor
 from ..options import OutputOptions
 from ..provenance import provenance, scenario_yaml
 from ..report import json_text
@@ -278,8 +277,9 @@ class RunOutputs:
         """The run's name: as given, else the folder's (known once opened)."""
         return self._run_name or self.files.name
 
-    def open(self, header: dict | None = None) -> Monitor:
+    def open(self, header: dict | None = None) -> Monitor:  # noqa: F821 (imported below: simulate needs none)
         """``header``: the event log's first record (event_log_header)."""
+        from ..monitor import LineWriter, Monitor
         from ..viewer import RerunSink
         self.header = header
         try:
@@ -376,11 +376,11 @@ class MemoryOutputs:
         self.sc, self.cert, self.telemetry_rate = scenario, cert, telemetry_rate
         self.run_name = run_name or default_run_name(scenario.name)
         self.header: dict | None = None
-        self.monitor: Monitor | None = None
+        self.monitor: Monitor | None = None  # noqa: F821 (imported where used)
 
-    def open(self, header: dict | None = None) -> Monitor:
-        self.header = header
-        self.monitor = Monitor(self.sc, self.cert, 1.0 / self.telemetry_rate)
+    def open(self, header: dict | None = None) -> Monitor:  # noqa: F821
+        from ..monitor import Monitor
+        self.header, self.monitor = header, Monitor(self.sc, self.cert, 1.0 / self.telemetry_rate)
         return self.monitor
 
     def record_network(self, summary: dict) -> None:
