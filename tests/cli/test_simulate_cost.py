@@ -1,0 +1,88 @@
+"""What `ppcnet simulate` costs beyond the simulation: the modules it loads
+(not the emulator's: asyncio, Zenoh, Rerun, matplotlib, the monitor) and the
+certificate, computed once per command. No timings: counts and names."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+import ppcnet.certificate
+from ppcnet.cli import COMMANDS, command, main
+from ppcnet.graph import Graph
+from tests.conftest import CONFIGS
+
+PAPER = str(CONFIGS / "paper.yaml")
+
+#: what simulate (no --rrd) must not load: the emulator's and the viewer's
+HEAVY = ("asyncio", "concurrent", "zenoh", "rerun", "matplotlib", "pyarrow", "pandas", "dask",
+         "ppcnet.monitor", "ppcnet.messages", "ppcnet.viewer", "ppcnet.runtime.run",
+         "ppcnet.transport.zenoh", "ppcnet.plot", "ppcnet.sweep")
+
+LOADED = """
+import json, sys
+from ppcnet.cli import main
+code = main(sys.argv[1:])
+print(json.dumps([code, sorted(sys.modules)]))
+"""
+
+
+def loaded_by(argv: list[str], cwd) -> tuple[int, set[str]]:
+    p = subprocess.run([sys.executable, "-c", LOADED, *argv], capture_output=True, text=True,
+                       cwd=cwd, check=True)
+    code, modules = json.loads(p.stdout.strip().splitlines()[-1])
+    return code, set(modules)
+
+
+def heavy(modules: set[str]) -> list[str]:
+    return sorted(m for m in modules if any(m == h or m.startswith(h + ".") for h in HEAVY))
+
+
+@pytest.mark.parametrize("extra", [[], ["--latency", "0.01,0.005", "--budget", "0.02,0.01"],
+                                   ["--baseline", "periodic", "--trace", "t.npz"]])
+def test_simulate_loads_none_of_the_emulator(tmp_path, extra):
+    code, modules = loaded_by(["simulate", PAPER, "--set", "horizon=2", "--json", "s.json",
+                               *extra], tmp_path)
+    assert code == 0 and (tmp_path / "s.json").is_file()
+    assert "ppcnet.reference" in modules          # it did simulate, in this process
+    assert heavy(modules) == []
+
+
+def test_the_loaded_check_sees_an_emulation(tmp_path):
+    # the same probe on `run --clock virtual` finds the monitor: it can fail
+    code, modules = loaded_by(["run", PAPER, "--clock", "virtual", "--set", "horizon=0.5",
+                               "--out", "r", "--no-progress"], tmp_path)
+    assert code == 0 and "ppcnet.monitor" in heavy(modules)
+
+
+@pytest.mark.parametrize("extra", [[], ["--latency", "0.01,0.005"], ["--baseline", "periodic"],
+                                   ["--budget", "0.02,0.01", "--json", "-"]])
+def test_simulate_certifies_once(monkeypatch, capsys, extra):
+    calls = []
+    original = ppcnet.certificate._certify
+    monkeypatch.setattr(ppcnet.certificate, "_certify", lambda sc: calls.append(sc) or original(sc))
+    assert main(["simulate", PAPER, "--set", "horizon=2", *extra]) == 0
+    out = capsys.readouterr().out
+    assert "transmissions" in out
+    assert len(calls) == 1
+
+
+def test_every_command_resolves_to_its_function():
+    for name in COMMANDS:
+        fn = command(name)
+        assert callable(fn) and fn.__name__ == f"cmd_{name}"
+
+
+def test_the_graph_index_is_the_edge_scan():
+    # duplicates, the leader, a node with no in- or out-edges, edges out of order
+    edges = ((0, 3, 1.0), (2, 3, 0.5), (3, 1, 2.0), (0, 1, 1.5), (2, 3, 0.25), (1, 2, 1.0),
+             (3, 2, 1.0), (1, 2, 3.0), (3, 1, 1.0))
+    g = Graph((1, 2, 3, 4), edges)
+    for node in (0, 1, 2, 3, 4):
+        scan_in = {src: w for src, dst, w in edges if dst == node}
+        assert g.in_weights(node) == scan_in
+        assert list(g.in_weights(node)) == list(scan_in)          # the same order
+        assert g.out_neighbours(node) == tuple(sorted(d for s, d, _ in edges if s == node))
+    g.in_weights(3)[99] = 1.0                                      # a caller's copy
+    assert 99 not in g.in_weights(3)
