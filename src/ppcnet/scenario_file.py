@@ -97,7 +97,7 @@ _MERGE = "tag:yaml.org,2002:merge"
 MAX_FLOW_NESTING = 100
 
 
-class _Loader(yaml.SafeLoader):
+class _Strict:
     """YAML's safe loader, reading ``1e6`` and ``2E-3`` as numbers: PyYAML
     follows YAML 1.1, where a float needs a dot, so ``horizon: 1e6`` would
     otherwise arrive as the string '1e6'. A key given twice in one mapping
@@ -143,14 +143,6 @@ class _Loader(yaml.SafeLoader):
         if found:                                   # the first in the file
             raise min(found, key=lambda exc: exc.mark.index)
 
-    def fetch_flow_collection_start(self, TokenClass):
-        # PyYAML's scanner is quadratic in the flow nesting ('[' * 10000 takes
-        # 16 s before its recursion fails)
-        if self.flow_level >= MAX_FLOW_NESTING:
-            raise yaml.scanner.ScannerError(
-                None, None, f"[ and {{ nested more than {MAX_FLOW_NESTING} deep", self.get_mark())
-        super().fetch_flow_collection_start(TokenClass)
-
     def construct_yaml_int(self, node):
         try:
             return super().construct_yaml_int(node)
@@ -159,12 +151,75 @@ class _Loader(yaml.SafeLoader):
                 None, None, "an integer with too many digits", node.start_mark) from None
 
 
-_Loader.add_constructor("tag:yaml.org,2002:int", _Loader.construct_yaml_int)
+class _Loader(_Strict, yaml.SafeLoader):
+    """_Strict over PyYAML's own scanner and parser: the messages of every
+    YAML error (and a bound on the flow nesting)."""
+
+    def fetch_flow_collection_start(self, TokenClass):
+        # PyYAML's scanner is quadratic in the flow nesting ('[' * 10000 takes
+        # 16 s before its recursion fails)
+        if self.flow_level >= MAX_FLOW_NESTING:
+            raise yaml.scanner.ScannerError(
+                None, None, f"[ and {{ nested more than {MAX_FLOW_NESTING} deep", self.get_mark())
+        super().fetch_flow_collection_start(TokenClass)
 
 
-_Loader.add_implicit_resolver("tag:yaml.org,2002:float", re.compile(r"""^[-+]?(?:
+class _Deeper(yaml.YAMLError):
+    """Flow collections nested deeper than _Loader reads them."""
+
+
+def _flow_depth(root) -> int:
+    """The deepest nesting of flow collections ([ and {) in the document,
+    as _Loader's scanner counts it: each node where the document has it
+    (preorder, in document order, meets an anchored node before its aliases)."""
+    deepest = 0
+    todo = [(root, 0)]
+    seen: set[int] = set()
+    while todo:
+        node, depth = todo.pop()
+        if id(node) in seen or not isinstance(node, yaml.CollectionNode):
+            continue
+        seen.add(id(node))
+        depth = depth + 1 if node.flow_style else 0
+        deepest = max(deepest, depth)
+        children = [x for pair in node.value for x in pair] \
+            if isinstance(node, yaml.MappingNode) else node.value
+        todo.extend((child, depth) for child in reversed(children))
+    return deepest
+
+
+if yaml.__with_libyaml__:
+    class _FastLoader(_Strict, yaml.CSafeLoader):
+        """_Strict over libyaml's scanner and parser (5x faster on a 1000-follower
+        file): a document it reads is the one _Loader reads, and it refuses the
+        flow nesting _Loader refuses (tests/unit/test_scenario_yaml.py); a
+        document it refuses is read again by _Loader, whose error is reported."""
+
+        def construct_document(self, node):
+            if _flow_depth(node) > MAX_FLOW_NESTING:
+                raise _Deeper(f"[ and {{ nested more than {MAX_FLOW_NESTING} deep")
+            return super().construct_document(node)
+else:                                   # PyYAML built without libyaml: _Loader alone
+    _FastLoader = None
+
+
+_EXPONENT_FLOAT = re.compile(r"""^[-+]?(?:
       [0-9][0-9_]*(?:\.[0-9_]*)?[eE][-+]?[0-9]+
-    | \.[0-9_]+[eE][-+]?[0-9]+)$""", re.X), list("-+0123456789."))
+    | \.[0-9_]+[eE][-+]?[0-9]+)$""", re.X)
+
+for _cls in filter(None, (_Loader, _FastLoader)):
+    _cls.add_constructor("tag:yaml.org,2002:int", _cls.construct_yaml_int)
+    _cls.add_implicit_resolver("tag:yaml.org,2002:float", _EXPONENT_FLOAT, list("-+0123456789."))
+
+
+def _load(text: str) -> Any:
+    """The document ``text``: libyaml's reading where it reads it, else _Loader's (and its error)."""
+    if _FastLoader is not None:
+        try:
+            return yaml.load(text, Loader=_FastLoader)
+        except (yaml.YAMLError, RecursionError, MemoryError):
+            pass
+    return yaml.load(text, Loader=_Loader)
 
 
 _PATH_TOKEN = re.compile(r"([A-Za-z_][A-Za-z0-9_]*)|\[(\d+)\]")
@@ -234,7 +289,7 @@ def read_raw(path: str | Path) -> Any:
 def parse_raw(text: str, name: str) -> Any:
     """The YAML document ``text`` (of the file ``name``), read strictly."""
     try:
-        raw = yaml.load(text, Loader=_Loader)
+        raw = _load(text)
     except DuplicateKeyError as exc:
         raise ScenarioError(name, exc.path, exc.describe()) from None
     except (RecursionError, MemoryError):
