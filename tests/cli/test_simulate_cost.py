@@ -86,3 +86,15 @@ def test_the_graph_index_is_the_edge_scan():
         assert g.out_neighbours(node) == tuple(sorted(d for s, d, _ in edges if s == node))
     g.in_weights(3)[99] = 1.0                                      # a caller's copy
     assert 99 not in g.in_weights(3)
+
+
+
+@pytest.mark.parametrize("argv, code", [(["--set", "horizon=2"], 0),
+                                        (["--set", "followers[0].gain=-1"], 2)])
+def test_simulate_puts_back_the_collectors_thresholds(capsys, argv, code):
+    import gc
+    before = gc.get_threshold()
+    assert main(["simulate", PAPER, *argv]) == code
+    assert gc.get_threshold() == before
+    out = capsys.readouterr()
+    assert ("transmissions" in out.out) if code == 0 else ("gain" in out.err)

@@ -201,7 +201,27 @@ def cmd_certify(args) -> int:
     return 0
 
 
+@contextmanager
+def fewer_collections(young: int = 100_000):
+    """The cyclic collector's youngest generation collected after ``young``
+    new objects instead of 700, put back after: the modules a command loads
+    and the reference's short-lived records are otherwise scanned again and
+    again (the paper's simulate: 95 collections, 4 % of its CPU time)."""
+    import gc
+    threshold = gc.get_threshold()
+    gc.set_threshold(max(young, threshold[0]), *threshold[1:])
+    try:
+        yield
+    finally:
+        gc.set_threshold(*threshold)
+
+
 def cmd_simulate(args) -> int:
+    with fewer_collections():
+        return _simulate(args)
+
+
+def _simulate(args) -> int:
     from ..api import reference
     from ..trace import keeps_whole
     from ..report import format_communication, format_injected, format_summary, wrote
