@@ -209,7 +209,8 @@ def fewer_collections(young: int = 100_000):
     again (the paper's simulate: 95 collections, 4 % of its CPU time)."""
     import gc
     threshold = gc.get_threshold()
-    gc.set_threshold(max(young, threshold[0]), *threshold[1:])
+    if threshold[0]:                    # 0: the caller turned collection off; so it stays
+        gc.set_threshold(max(young, threshold[0]), *threshold[1:])
     try:
         yield
     finally:
