@@ -212,9 +212,14 @@ for _cls in filter(None, (_Loader, _FastLoader)):
     _cls.add_implicit_resolver("tag:yaml.org,2002:float", _EXPONENT_FLOAT, list("-+0123456789."))
 
 
+#: what libyaml reads otherwise than PyYAML, or accepts where PyYAML refuses (fuzzed: tabs,
+#: tags, directives, block scalars, any character but printable ASCII): _Loader's alone
+_PYYAML_ONLY = re.compile(r"[^\n -~]|[!%|>]")
+
+
 def _load(text: str) -> Any:
     """The document ``text``: libyaml's reading where it reads it, else _Loader's (and its error)."""
-    if _FastLoader is not None:
+    if _FastLoader is not None and not _PYYAML_ONLY.search(text):
         try:
             return yaml.load(text, Loader=_FastLoader)
         except (yaml.YAMLError, RecursionError, MemoryError):

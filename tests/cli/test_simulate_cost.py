@@ -98,3 +98,30 @@ def test_simulate_puts_back_the_collectors_thresholds(capsys, argv, code):
     assert gc.get_threshold() == before
     out = capsys.readouterr()
     assert ("transmissions" in out.out) if code == 0 else ("gain" in out.err)
+
+
+@pytest.mark.parametrize("argv, frozen", [(["validate", PAPER], True),
+                                          (["example", "paper", "--out", "p.yaml"], False)])
+def test_the_script_freezes_the_heap_only_after_a_quick_exit_command(monkeypatch, tmp_path,
+                                                                     capsys, argv, frozen):
+    import gc
+
+    from ppcnet.cli import console
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(sys, "argv", ["ppcnet", *argv])
+    assert gc.get_freeze_count() == 0
+    try:
+        assert console() == 0
+        assert (gc.get_freeze_count() > 0) == frozen
+    finally:
+        gc.unfreeze()
+    assert "paper" in capsys.readouterr().out
+
+
+def test_the_script_runs_simulate(tmp_path):
+    from pathlib import Path
+    script = Path(sys.executable).with_name("ppcnet")
+    p = subprocess.run([str(script), "simulate", PAPER, "--set", "horizon=2", "--json", "s.json"],
+                       cwd=tmp_path, capture_output=True, text=True)
+    assert p.returncode == 0 and p.stderr == ""
+    assert json.loads((tmp_path / "s.json").read_text())["transmissions"]["total"] > 0

@@ -1,6 +1,7 @@
-"""The scenario reader's two YAML loaders: libyaml's (_FastLoader, taken
-first) reads a document exactly as PyYAML's (_Loader) does, and never
-accepts one that _Loader refuses; a refused document is reported with
+"""The scenario reader's two YAML loaders: libyaml's (_FastLoader), taken
+for a document of plain ASCII without the constructs the two read
+differently (_PYYAML_ONLY), reads it exactly as PyYAML's (_Loader) does and
+never accepts one that _Loader refuses; a refused document is reported with
 _Loader's message."""
 
 import math
@@ -8,10 +9,12 @@ from pathlib import Path
 
 import pytest
 import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from ppcnet import scenario_file
 from ppcnet.generate import text as generated
-from ppcnet.scenario_file import ScenarioError, _FastLoader, _Loader, parse_raw
+from ppcnet.scenario_file import _PYYAML_ONLY, ScenarioError, _FastLoader, _Loader, _load, parse_raw
 from tests.conftest import CONFIGS
 
 pytestmark = pytest.mark.skipif(_FastLoader is None, reason="PyYAML built without libyaml")
@@ -44,6 +47,11 @@ DOCUMENTS = [
     "a: 1\n\x00",
     "",
     "just a string",
+    "a: !\n",                                  # libyaml reads these otherwise: PyYAML's alone
+    "a: 1\t# tab\nb:\t[1,\t2]\n",
+    "|##\n",
+    ">#+|\n",
+    "a: b\r\nc: d\r\n",
 ]
 
 
@@ -64,14 +72,52 @@ def same(a, b) -> bool:
     return type(a) is type(b) and a == b
 
 
-@pytest.mark.parametrize("text", DOCUMENTS + [p.read_text() for p in BUNDLED]
-                         + [generated(200, "random", 3, 2, 10.0, None)])
-def test_libyaml_reads_what_pyyaml_reads(text):
+TEXTS = DOCUMENTS + [p.read_text() for p in BUNDLED] + [generated(200, "random", 3, 2, 10.0, None)]
+
+
+def agree(text) -> None:
     fast, slow = loaded(_FastLoader, text), loaded(_Loader, text)
     if slow[0] == "error":
-        assert fast[0] == "error"          # never accepted where _Loader refuses
+        assert fast[0] == "error", text        # never accepted where _Loader refuses
     else:
-        assert fast[0] == "ok" and same(fast[1], slow[1])
+        assert fast[0] == "ok" and same(fast[1], slow[1]), text
+
+
+@pytest.mark.parametrize("text", [t for t in TEXTS if not _PYYAML_ONLY.search(t)])
+def test_libyaml_reads_what_pyyaml_reads(text):
+    agree(text)
+
+
+@pytest.mark.parametrize("text", TEXTS)
+def test_the_reader_reads_what_pyyaml_reads(text):
+    slow = loaded(_Loader, text)
+    try:
+        ours = ("ok", _load(text))
+    except (yaml.YAMLError, RecursionError, MemoryError) as exc:
+        ours = ("error", type(exc).__name__)
+    assert ours[0] == slow[0] and (ours[0] == "error" or same(ours[1], slow[1]))
+
+
+def test_the_generated_and_most_bundled_files_take_libyaml():
+    fast = [t for t in TEXTS[len(DOCUMENTS):] if not _PYYAML_ONLY.search(t)]
+    assert len(fast) >= len(BUNDLED) // 2 + 1
+
+
+PLAIN = st.text(alphabet=st.sampled_from(list("[]{}:,-?&*'\"#@`\\ \n\n  ab1e.0x_+~=<;/")),
+                max_size=60)
+DUMPED = st.recursive(
+    st.one_of(st.text(max_size=6), st.floats(), st.integers(), st.none(), st.booleans()),
+    lambda c: st.one_of(st.lists(c, max_size=3), st.dictionaries(st.text(max_size=4), c,
+                                                                 max_size=3)),
+    max_leaves=10).map(lambda d: yaml.safe_dump(d, sort_keys=False, default_flow_style=None))
+
+
+@settings(max_examples=400, deadline=None, database=None, derandomize=True,
+          suppress_health_check=list(HealthCheck))
+@given(st.one_of(PLAIN, DUMPED, st.text(max_size=30)))
+def test_libyaml_reads_what_pyyaml_reads_fuzzed(text):
+    if not _PYYAML_ONLY.search(text):
+        agree(text)
 
 
 def test_the_examples_include_both_outcomes():

@@ -13,7 +13,7 @@ from importlib import import_module
 
 from .args import UsageError, build_parser, version_text
 
-__all__ = ["main", "build_parser", "version_text", "UsageError"]
+__all__ = ["main", "console", "build_parser", "version_text", "UsageError"]
 
 #: each command's module (cli/<module>.py) and function, imported when the
 #: command runs: a command loads only what it needs (`simulate` neither
@@ -54,3 +54,21 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     finally:
         COMMAND.reset(token)
+
+
+#: the commands after which the process exits without the collector's last
+#: passes over every object (their files are closed when they return)
+QUICK_EXIT = frozenset({"simulate", "validate", "certify"})
+
+
+def console() -> int:
+    """The ``ppcnet`` script (and ``python -m ppcnet``): main(), then, for a
+    QUICK_EXIT command, every object frozen (gc.freeze) before the
+    interpreter's finalization, which would otherwise scan them all again:
+    the paper's simulate exited 67 ms after main returned, 24 ms frozen
+    (loaded machine). The API and main() leave the collector as they found it."""
+    code = main()
+    if sys.argv[1:2] and sys.argv[1] in QUICK_EXIT:
+        import gc
+        gc.freeze()
+    return code
