@@ -201,10 +201,30 @@ def cmd_certify(args) -> int:
     return 0
 
 
+@contextmanager
+def fewer_collections(young: int = 100_000):
+    """The cyclic collector's youngest generation collected after ``young``
+    new objects instead of 700, put back after: the modules a command loads
+    and the reference's short-lived records are otherwise scanned again and
+    again (the paper's simulate: 95 collections, 4 % of its CPU time)."""
+    import gc
+    threshold = gc.get_threshold()
+    if threshold[0]:                    # 0: the caller turned collection off; so it stays
+        gc.set_threshold(max(young, threshold[0]), *threshold[1:])
+    try:
+        yield
+    finally:
+        gc.set_threshold(*threshold)
+
+
 def cmd_simulate(args) -> int:
+    with fewer_collections():
+        return _simulate(args)
+
+
+def _simulate(args) -> int:
     from ..api import reference
     from ..trace import keeps_whole
-    from ..certificate import certify
     from ..report import format_communication, format_injected, format_summary, wrote
     from ..scenario import load
 
@@ -219,7 +239,7 @@ def cmd_simulate(args) -> int:
                            keep_samples=False)
     summary, trace = result.summary, result.reference
     if args.json != "-":
-        print(format_summary(summary, certify(sc)))
+        print(format_summary(summary, result.certificate))
         if not inj.latency_model().is_zero:
             print(format_injected(summary))
         if "communication" in summary:
