@@ -222,13 +222,11 @@ def reference(sc: Scenario, inj: Injected, *, budget=None, grid: float = 1e-3,
               rtol: float | None = None, atol: float | None = None, json: str | None = None,
               trace: str | None = None, rrd: str | None = None, out_dir: Path | None = None,
               overrides: Sequence[str] = (), baseline=None, keep_samples: bool = True) -> Result:
-    """simulate's one code path (the command's too): the explicit files
-    ``json`` ('-': stdout), ``trace`` and ``rrd``, or those of ``out_dir``,
-    checked before the simulation and made after it (RunError: one line,
-    nothing left behind). ``baseline`` (a baseline.Spec): the same controller communicating
-    another way, compared in the summary's ``communication`` block. ``keep_samples``: the
-    Result's trace holds every signal on the grid (the command, which prints the summary only,
-    streams the grid through the audit or audits it a block at a time: stream.streams)."""
+    """simulate's one code path (the command's too): the explicit files ``json`` ('-': stdout),
+    ``trace`` and ``rrd``, or those of ``out_dir``, checked before the simulation and made after
+    it (RunError: one line, nothing left behind). ``baseline`` (baseline.Spec): the same controller
+    communicating another way, in the ``communication`` block. ``keep_samples``: the Result's trace
+    holds every signal on the grid (the command prints the summary only: stream.streams)."""
     from .flow import DEFAULT_ATOL, DEFAULT_RTOL, StepError
     from .metrics import signals, summarize
     from .reference import simulate as run_reference

@@ -174,9 +174,14 @@ def test_an_unwritable_output_stops_before_the_run(capsys, tmp_path, argv):
 
 def test_a_grid_too_fine_for_memory_is_refused(capsys):
     paper = str(CONFIGS / "paper.yaml")
+    # streamed through the audit (stream.streams), simulate keeps the grid's instants only
     code, _, err = run_cli(capsys, "simulate", paper, "--grid", "1e-9")
-    assert (code, err) == (2, "ppcnet: --grid gives 2.1e+11 grid rows over 30 s for 7 nodes, "
+    assert (code, err) == (2, "ppcnet: --grid gives 3e+10 grid instants over 30 s, "
                               "at most 5e+07 (got 1e-09)\n")
+    # over a network it measures, the states are kept whole: one value per follower and instant
+    code, _, err = run_cli(capsys, "simulate", paper, "--grid", "1e-7", "--latency", "0.01")
+    assert (code, err) == (2, "ppcnet: --grid gives 2.1e+09 grid rows over 30 s for 7 nodes, "
+                              "at most 5e+07 (got 1e-07)\n")
     # simulate keeps the whole grid of every signal only for --trace and --rrd
     code, _, err = run_cli(capsys, "simulate", paper, "--grid", "1e-6", "--trace", "t.npz")
     assert (code, err) == (2, "ppcnet: --grid gives 2.1e+08 grid rows over 30 s for 7 nodes, "

@@ -509,11 +509,23 @@ MAX_GRID_ROWS = 10_000_000      # rows of a grid, all nodes together (telemetry:
 MAX_STATE_ROWS = 50_000_000
 
 
-def grid_limit(name: str, value: float, period: float, sc, limit: int = MAX_GRID_ROWS) -> None:
+#: simulate streaming its grid through the audit (stream.streams) keeps the
+#: grid instants (one float64 each) and a window of a few blocks: 0.4 GB
+MAX_GRID_INSTANTS = 50_000_000
+
+
+def grid_limit(name: str, value: float, period: float, sc, limit: int = MAX_GRID_ROWS,
+               per_node: bool = True) -> None:
     """A grid of step ``period`` (set by option ``name`` = ``value``) over
     the horizon must fit in memory: at most ``limit`` rows (grid instants
-    times nodes)."""
-    rows = (sc.horizon / period + 1) * (len(sc.graph.ids) + 1)
+    times nodes), or with ``per_node`` False at most ``limit`` instants."""
+    instants = sc.horizon / period + 1
+    if not per_node:
+        if instants > limit:
+            raise UsageError(f"ppcnet: {name} gives {instants:.3g} grid instants over "
+                             f"{sc.horizon:g} s, at most {limit:.0e} (got {value:g})")
+        return
+    rows = instants * (len(sc.graph.ids) + 1)
     if rows > limit:
         raise UsageError(f"ppcnet: {name} gives {rows:.3g} grid rows over {sc.horizon:g} s for "
                          f"{len(sc.graph.ids) + 1} nodes, at most {limit:.0e} (got {value:g})")

@@ -9,7 +9,7 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-from .args import (MAX_GRID_ROWS, MAX_STATE_ROWS, UsageError, grid_limit, injected,
+from .args import (MAX_GRID_INSTANTS, MAX_GRID_ROWS, MAX_STATE_ROWS, UsageError, grid_limit, injected,
                    no_stdout_json, outputs, telemetry_grid, zenoh)
 
 
@@ -224,14 +224,18 @@ def cmd_simulate(args) -> int:
 
 def _simulate(args) -> int:
     from ..api import reference
+    from ..stream import streams
     from ..trace import keeps_whole
     from ..report import format_communication, format_injected, format_summary, wrote
     from ..scenario import load
 
     sc = load(args.scenario, args.overrides)
     whole = keeps_whole(args.trace, args.rrd, args.baseline, keep_samples=False)
-    grid_limit("--grid", args.grid, args.grid, sc, MAX_GRID_ROWS if whole else MAX_STATE_ROWS)
     inj = injected(args, sc)
+    if streams(whole, not inj.latency_model().is_zero, args.budget):   # a window of the grid
+        grid_limit("--grid", args.grid, args.grid, sc, MAX_GRID_INSTANTS, per_node=False)
+    else:
+        grid_limit("--grid", args.grid, args.grid, sc, MAX_GRID_ROWS if whole else MAX_STATE_ROWS)
     with one_line():          # the API's one code path: files checked first, made after
         result = reference(sc, inj, budget=args.budget, grid=args.grid, rtol=args.rtol,
                            atol=args.atol, json=args.json, trace=args.trace, rrd=args.rrd,
