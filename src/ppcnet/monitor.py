@@ -10,9 +10,6 @@ forwards everything to a viewer sink (viewer.py) as it arrives.
 
 from __future__ import annotations
 
-import json
-import math
-import threading
 from collections import Counter
 
 import numpy as np
@@ -20,6 +17,7 @@ import numpy as np
 from .certificate import Certificate
 from .graph import LEADER
 from .network_measure import evaluate
+from .event_log import _reception_lines
 from .messages import (RECEPTION_DTYPE, DecodeError, ReceptionRecord, Telemetry, decode_broadcast,
                        decode_reception_array, decode_telemetry, reception_records)
 from .metrics import summarize
@@ -29,47 +27,6 @@ from .trace import Broadcast, Samples, Update
 
 #: barrier faults listed per node in a summary (all are counted)
 MAX_LISTED_FAULTS = 100
-
-
-class LineWriter:
-    """JSON lines written from a thread of its own: the event loop hands over
-    records and never waits for their formatting or for the disk."""
-
-    def __init__(self, path: str, period: float = 0.2):
-        self._file = open(path, "w")  # noqa: SIM115 - closed in close()
-        self._lines: list[dict] = []
-        self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._period = period
-        self._thread = threading.Thread(target=self._run, name="line-writer", daemon=True)
-        self._thread.start()
-
-    def write(self, record: dict) -> None:
-        with self._lock:
-            self._lines.append(record)
-
-    def write_text(self, lines: str) -> None:
-        """Lines already formatted (each a JSON object and a newline), in
-        their place among the records written."""
-        with self._lock:
-            self._lines.append(lines)
-
-    def _drain(self) -> None:
-        with self._lock:
-            records, self._lines = self._lines, []
-        if records:
-            self._file.write("".join(r if isinstance(r, str) else json.dumps(r) + "\n"
-                                     for r in records))
-
-    def _run(self) -> None:
-        while not self._stop.wait(self._period):
-            self._drain()
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join()
-        self._drain()
-        self._file.close()
 
 
 class TelemetryGrid:
@@ -135,6 +92,8 @@ class Monitor:
         self._rec_of: Counter[int] = Counter()          # records per receiver
         self._rec_list: list[ReceptionRecord] = []      # receptions, built when asked for
         self.grid = TelemetryGrid(self.nodes, telemetry_period, scenario.horizon)
+        if sink is not None and hasattr(sink, "share_grid"):
+            sink.share_grid(self.grid)       # the sink reads the rows here: no second copy
         self.dropped: Counter[str] = Counter()
         self._last_seq: dict[int, int] = {}
         self.clock = None        # a ScaledWallClock, when the run has one
@@ -228,7 +187,7 @@ class Monitor:
         if self.log:
             self.log.write_text(_reception_lines(node, rows))
         if self.sink:
-            self.sink.receptions(reception_records(node, rows))
+            self.sink.receptions(node, rows)
 
     @property
     def n_receptions(self) -> int:
@@ -256,10 +215,10 @@ class Monitor:
         """Every reception record's fields as arrays (RECEPTION_DTYPE's and
         ``node``, the receiver), in arrival order."""
         chunks = self._rec_chunks
-        rows = np.concatenate([r for _, r in chunks]) if chunks else np.zeros(0, RECEPTION_DTYPE)
+        rows = join_rows([r for _, r in chunks])
         cols = {name: rows[name] for name in RECEPTION_DTYPE.names}
-        cols["node"] = np.concatenate([np.full(r.size, q, np.int64) for q, r in chunks]
-                                      or [np.zeros(0, np.int64)])
+        cols["node"] = np.repeat(np.array([q for q, _ in chunks], np.int64),
+                                 [r.size for _, r in chunks])
         return cols
 
     def add_faults(self, node: int, faults: list[dict], total: int | None = None) -> None:
@@ -361,34 +320,15 @@ class Monitor:
         return out
 
 
-def _finite(x: float):
-    return x if math.isfinite(x) else None
-
-
-_RECEPTION_LINE = ('{"type": "reception", "t": %r, "node": %d, "sender": %d, "seq": %d, '
-                   '"t_sent": %r, "adverse": %s, "s_before": %r, "s_after": %r, '
-                   '"latency_wall": %s, "latency_injected": %r}\n')
-
-
-def _reception_lines(node: int, rows: np.ndarray) -> str:
-    """The event log's lines of a batch of reception records: the text
-    json.dumps gives each record's dict (floats as repr, the wall latency
-    null when unknown), formatted over the batch's columns."""
-    floats = [rows[f] for f in ("t", "t_sent", "s_before", "s_after", "latency_injected")]
-    if not all(np.isfinite(a).all() for a in floats):     # NaN, Infinity: json.dumps's way
-        return "".join(json.dumps({
-            "type": "reception", "t": m.t, "node": m.node, "sender": m.sender, "seq": m.seq,
-            "t_sent": m.t_sent, "adverse": m.adverse, "s_before": m.s_before,
-            "s_after": m.s_after, "latency_wall": _finite(m.latency_wall),
-            "latency_injected": m.latency_injected}) + "\n" for m in reception_records(node, rows))
-    lw = rows["latency_wall"]
-    wall = [repr(x) if f else "null" for x, f in zip(lw.tolist(), np.isfinite(lw).tolist())]
-    adverse = ["true" if a else "false" for a in rows["adverse"].tolist()]
-    return "".join(_RECEPTION_LINE % (t, node, q, seq, ts, adv, sb, sa, w, li) for
-                   t, q, seq, ts, adv, sb, sa, w, li in zip(
-                       rows["t"].tolist(), rows["sender"].tolist(), rows["seq"].tolist(),
-                       rows["t_sent"].tolist(), adverse, rows["s_before"].tolist(),
-                       rows["s_after"].tolist(), wall, rows["latency_injected"].tolist()))
+def join_rows(chunks: list[np.ndarray]) -> np.ndarray:
+    """RECEPTION_DTYPE batches as one array (np.concatenate of structured
+    arrays promotes their fields batch by batch: slow for many small ones)."""
+    out = np.empty(sum(r.size for r in chunks), RECEPTION_DTYPE)
+    a = 0
+    for r in chunks:
+        out[a:a + r.size] = r
+        a += r.size
+    return out
 
 
 def quantiles(a: np.ndarray) -> dict:

@@ -28,6 +28,9 @@ simulator and the emulator's monitor write the same entities:
         the distributions over followers of the normalized errors and s_i/sbar_i; (static)
     fleet/broadcast_heatmap (node x time bin), fleet/broadcast_rate (per node), fleet/worst
 
+This module is longer than 400 lines: the sink is one class, whose inbox,
+batches and flush share its state.
+
 ``network(net, source)`` adds the network-aware envelope (docs/network.md)
 for a declared budget (``source="budget"``, at the start) or the measured
 network (``source="measured"``, at the end, for every instant logged so far).
@@ -47,6 +50,7 @@ import rerun as rr
 from .certificate import Certificate
 from .graph import LEADER
 from .metrics import signals
+from .performance import rho
 from .scenario import Scenario
 from .trace import Samples
 from .viewer_layout import (PALETTE, STATS, TIMELINE, WALL_TIMELINE, WORST, Layout, blueprint,
@@ -88,19 +92,23 @@ class RerunSink:
             self.rec.spawn(default_blueprint=blueprint(sc, self.layout))
         self.url = f"rerun+http://127.0.0.1:{serve_port}/proxy" if serve_port is not None else None
         self._ids = sc.graph.ids
-        from .monitor import TelemetryGrid
-        self._grid = TelemetryGrid([LEADER, *sc.graph.ids], 1.0 / telemetry_rate, sc.horizon)
-        self._logged = np.zeros(self._grid.have.shape[1], bool)
-        self._arrived = np.full(self._grid.have.shape[1], np.nan)   # wall time a row completed
+        self._nodes = [LEADER, *sc.graph.ids]
+        self._grid = None            # the rows: a Monitor's grid (share_grid) or one of its own
+        self._period = 1.0 / telemetry_rate
+        size = int(round(sc.horizon / self._period)) + 1
+        self._have = np.zeros((len(self._nodes), size), bool)   # rows drained from the inbox
+        self._logged = np.zeros(size, bool)
+        self._arrived = np.full(size, np.nan)   # wall time a row completed
         self._inbox: list = []
         self._lock = threading.Lock()
         self._flush_lock = threading.Lock()
+        self._shared = False
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._buf: dict[str, list] = defaultdict(list)      # entity -> [(t, values, wall or None)]
         self._delta = np.array([sc.delta[i] for i in self._ids])[:, None]
         self._sbar = np.array([f.sbar for f in cert.followers])[:, None]
-        self._hist: list[tuple] = []     # (t, rho, s) of every grid() so far, for network()
+        self._hist: list[tuple] = []     # (t, rho, s) of grid() calls not from the rows, for network()
         self._nets: dict[str, object] = {}          # source -> NetworkConstants
         self._worst = np.zeros(len(self._ids))      # max_t |e_i|/(rho_i+Delta_i+s_i) so far
         self._fleet = is_fleet(sc)
@@ -154,10 +162,18 @@ class RerunSink:
                                  static=True)
             self.rec.log(f"leader_error/bound_net_{source}",
                          rr.SeriesLines(colors=[c], names=[f"bound ({source} network)"]), static=True)
-            if self._hist:
-                self._net_cols(source, net, *(np.concatenate([h[k] for h in self._hist], axis=-1)
+            hist = list(self._hist)
+            if self._logged.any():       # the instants logged from the rows: read back from them
+                smp = self._samples(np.flatnonzero(self._logged))
+                hist.append((smp.t, self._rho(smp.t), smp.s))
+            if hist:
+                self._net_cols(source, net, *(np.concatenate([h[k] for h in hist], axis=-1)
                                               for k in range(3)))
             self._flush()
+
+    def _rho(self, t) -> np.ndarray:
+        f = self.sc.follower
+        return np.vstack([rho(t, f[i].rho0, f[i].rho_inf, f[i].decay) for i in self._ids])
 
     def _net_cols(self, source: str, net, t, rho, s) -> None:
         delta_net = np.array([f.delta_net for f in net.followers])[:, None]
@@ -168,12 +184,13 @@ class RerunSink:
         self._col(f"leader_error/bound_net_{source}", t, net.leader_bound(rho, self.cert.sigma_min))
 
     # -- signals on a grid ---------------------------------------------------------------
-    def grid(self, smp: Samples, wall=None, every: int = 1) -> None:
+    def grid(self, smp: Samples, wall=None, every: int = 1, _kept: bool = False) -> None:
         """Signals on a grid: the paper's quantities as metrics.signals derives
         them, so the viewer shows what the audit counts. ``wall``: the UNIX
         time of each instant on the wall_time timeline (emulations).
         ``every``: log the per-follower series at every k-th instant only
-        (the maxima and fleet distributions at all of them)."""
+        (the maxima and fleet distributions at all of them). ``_kept``: the
+        instants are the telemetry rows' (network() reads them back there)."""
         t = smp.t
         if t.size == 0:
             return
@@ -204,7 +221,8 @@ class RerunSink:
             col(f"envelope/follower_{i}/upper", td, env[k][d], wd)
             col(f"envelope/follower_{i}/lower", td, -env[k][d], wd)
         self._worst = np.fmax(self._worst, np.nanmax(sig["continuous_norm"], axis=1))
-        self._hist.append((np.asarray(t, float), sig["rho"], np.asarray(smp.s, float)))
+        if not _kept:
+            self._hist.append((np.asarray(t, float), sig["rho"], np.asarray(smp.s, float)))
         for source, net in self._nets.items():
             if net is not None:
                 self._net_cols(source, net, t, sig["rho"], smp.s)
@@ -214,49 +232,76 @@ class RerunSink:
                                   None if wall is None else np.asarray(wall, float)))
 
     # -- live input from the monitor: queued with their arrival, converted at flush() -----
-    def telemetry(self, node: int, rows) -> None:
-        """A batch of telemetry rows of ``node``: a (n, 8) array, Telemetry order."""
+    def share_grid(self, grid) -> None:
+        """Read the telemetry rows from ``grid`` (a Monitor's TelemetryGrid,
+        which keeps them for the audit) rather than keeping a copy: telemetry()
+        then notes only which rows arrived, and when (a flag per node and
+        instant). Before any telemetry; the grid's nodes, period and size
+        must be the sink's."""
+        if self._grid is not None or self._have.any():
+            raise RuntimeError("share_grid() after telemetry")
+        if (list(grid.nodes) != self._nodes or grid.period != self._period
+                or grid.have.shape != self._have.shape):
+            raise ValueError("share_grid(): the grid's nodes, period or size are not the sink's")
+        self._grid, self._shared = grid, True
+
+    def telemetry(self, node: int, rows, k=None) -> None:
+        """A batch of telemetry rows of ``node``: a (n, 8) array, Telemetry
+        order; ``k``, their grid indices, if known. With a shared grid the
+        rows must already be in it."""
+        item = (node, None if self._shared else rows,
+                np.rint(rows[:, 0] / self._period).astype(np.int64) if k is None else k)
         with self._lock:
-            self._inbox.append(("t", (node, rows), time.time()))
+            self._inbox.append(("t", item, time.time()))
 
     def broadcast(self, b) -> None:
         with self._lock:
             self._inbox.append(("b", b, time.time()))
 
-    def receptions(self, rows) -> None:
+    def receptions(self, node: int, rows) -> None:
+        """A batch of reception records of receiver ``node`` (RECEPTION_DTYPE rows)."""
         with self._lock:
-            self._inbox.append(("r", rows, time.time()))
+            self._inbox.append(("r", (node, rows), time.time()))
 
     def _drain_inbox(self) -> None:
         with self._lock:
             inbox, self._inbox = self._inbox, []
         events: dict[int, tuple[list, list]] = defaultdict(lambda: ([], []))
-        lat_t, lat_v, lat_w = [], [], []
-        recs = []
+        recs, rec_walls = [], []
+        row_of = {q: r for r, q in enumerate(self._nodes)}
         for kind, item, wall in inbox:
             if kind == "t":
-                self._grid.add(*item)
-                k = np.rint(item[1][:, 0] / self._grid.period).astype(np.int64)
-                if k.size and k.max() >= self._arrived.size:
-                    self._arrived = np.concatenate(
-                        [self._arrived, np.full(self._grid.have.shape[1] - self._arrived.size, np.nan)])
+                node, rows, k = item
+                if rows is not None:
+                    self._own_grid().add(node, rows, k)
+                self._have[row_of[node], k] = True
                 self._arrived[k] = np.fmax(self._arrived[k], wall)
             elif kind == "b":
                 events[item.node][0].append(item.t)
                 events[item.node][1].append(wall)
             else:
-                recs += [(m.sender, m.node, m.seq, m.t_sent, m.t, wall) for m in item]
-                for m in item:
-                    if np.isfinite(m.latency_wall):
-                        lat_t.append(m.t)
-                        lat_v.append(m.latency_wall * 1e3)
-                        lat_w.append(wall)
+                recs.append(item)
+                rec_walls.append(wall)
         for q, (ts, ws) in events.items():
             self._events(q, ts, ws)
-        if lat_t:
-            self.layout.latency = True
-            self._col("latency/reception_ms", lat_t, lat_v, lat_w)
-        self._delays(recs)
+        if recs:
+            from .monitor import join_rows
+            rows = join_rows([r for _, r in recs])
+            sizes = [r.size for _, r in recs]
+            node = np.repeat(np.array([q for q, _ in recs], np.int64), sizes)
+            wall = np.repeat(np.array(rec_walls, float), sizes)
+            lw = rows["latency_wall"]
+            fin = np.isfinite(lw)
+            if fin.any():
+                self.layout.latency = True
+                self._col("latency/reception_ms", rows["t"][fin], lw[fin] * 1e3, wall[fin])
+            self._delay_cols(rows["sender"], node, rows["seq"], rows["t_sent"], rows["t"], wall)
+
+    def _own_grid(self):
+        if self._grid is None:
+            from .monitor import TelemetryGrid
+            self._grid = TelemetryGrid(self._nodes, self._period, self.sc.horizon)
+        return self._grid
 
     def _events(self, q: int, ts, walls=None) -> None:
         self._col(f"events/node_{q}", ts, [float(q)] * len(ts), walls)
@@ -266,18 +311,31 @@ class RerunSink:
         self._bins_changed = True
 
     def _delays(self, recs) -> None:
-        """Per-edge delays of (sender, receiver, seq, t_sent, t_applied[, wall]),
-        seq > 0, in ms to the whole nanosecond as the timeline (a constant delay
-        is then one value, not a band of rounding noise for the plot's autoscale)."""
-        by_edge: dict[tuple[int, int], tuple[list, list, list]] = defaultdict(lambda: ([], [], []))
-        for q, i, seq, t_sent, t_applied, *wall in recs:
-            if seq > 0:
-                by_edge[q, i][0].append(t_applied)
-                by_edge[q, i][1].append(round((t_applied - t_sent) * 1e9) / 1e6)
-                by_edge[q, i][2].append(wall[0] if wall else None)
-        for (q, i), (ts, vs, ws) in by_edge.items():
-            self.layout.delay = self.layout.delay or any(vs)   # all 0: the ideal network, no view
-            self._col(delay_entity(q, i), ts, vs, None if None in ws else ws)
+        """Per-edge delays of (sender, receiver, seq, t_sent, t_applied) tuples."""
+        cols = np.array(list(recs), float).reshape(-1, 5).T
+        self._delay_cols(*cols)
+
+    def _delay_cols(self, sender, receiver, seq, t_sent, t_applied, wall=None) -> None:
+        """Per-edge delays of the records with seq > 0, in arrival order, in
+        ms to the whole nanosecond as the timeline (a constant delay is then
+        one value, not a band of rounding noise for the plot's autoscale);
+        ``wall``: their arrival (UNIX time) or None."""
+        sel = np.asarray(seq) > 0
+        if not sel.any():
+            return
+        q, i = np.asarray(sender, np.int64)[sel], np.asarray(receiver, np.int64)[sel]
+        ta = np.asarray(t_applied, float)[sel]
+        v = np.rint((ta - np.asarray(t_sent, float)[sel]) * 1e9) / 1e6
+        w = None if wall is None else np.asarray(wall, float)[sel]
+        order = np.lexsort((i, q))                      # stable: arrival order within an edge
+        q, i = q[order], i[order]
+        first = np.flatnonzero(np.r_[True, (q[1:] != q[:-1]) | (i[1:] != i[:-1])])
+        for a, b in zip(first.tolist(), [*first[1:].tolist(), q.size]):
+            part = order[a:b]
+            vs = v[part]
+            self.layout.delay = self.layout.delay or bool(vs.any())   # all 0: the ideal network
+            self._col(delay_entity(int(q[a]), int(i[a])), ta[part], vs,
+                      None if w is None else w[part])
 
     def fault(self, node: int, t_sim: float, what: str) -> None:
         """A fault (an outage, a rejoin, a broken barrier) on the timeline at once."""
@@ -302,20 +360,19 @@ class RerunSink:
 
     def _complete_rows(self) -> None:
         """Log the grid instants every node has now reported, once each."""
-        g = self._grid
-        if self._logged.size < g.have.shape[1]:            # the grid grew
-            self._logged = np.concatenate(
-                [self._logged, np.zeros(g.have.shape[1] - self._logged.size, bool)])
-        ks = g.complete()
-        ks = ks[~self._logged[ks]]
+        ks = np.flatnonzero(self._have.all(axis=0) & ~self._logged)
         if not ks.size:
             return
         self._logged[ks] = True
+        self.grid(self._samples(ks), wall=self._arrived[ks], _kept=True)
+
+    def _samples(self, ks) -> Samples:
+        """The rows of grid instants ``ks`` (every node's drained) as Samples."""
+        g = self._grid
         lead = g.data[g.row_of[LEADER], ks]
-        fol = g.data[[g.row_of[i] for i in self._ids]][:, ks]
-        self.grid(Samples(t=lead[:, 0], z0=lead[:, 1], zhat0=lead[:, 2], z=fol[:, :, 1],
-                          zhat=fol[:, :, 2], s=fol[:, :, 4], ehat=fol[:, :, 3]),
-                  wall=self._arrived[ks])
+        fol = g.data[np.ix_([g.row_of[i] for i in self._ids], ks)]        # (N, K, 8)
+        return Samples(t=lead[:, 0], z0=lead[:, 1], zhat0=lead[:, 2], z=fol[:, :, 1],
+                       zhat=fol[:, :, 2], s=fol[:, :, 4], ehat=fol[:, :, 3])
 
     # -- output ---------------------------------------------------------------------------
     def flush(self) -> None:
@@ -325,6 +382,7 @@ class RerunSink:
     def _flush(self) -> None:
         self._drain_inbox()
         self._complete_rows()
+        indexes: dict[tuple, list] = {}      # the time columns, once per set of instants
         for entity, parts in self._buf.items():
             if not parts:
                 continue
@@ -332,21 +390,31 @@ class RerunSink:
                 sel = [p for p in parts if (p[2] is not None) == timed]
                 if not sel:
                     continue
-                t = np.concatenate([p[0] for p in sel])
                 v = np.concatenate([p[1] for p in sel])
-                # whole nanoseconds, rounded (a float duration truncates: 2.05 s -> 2049999999 ns)
-                ns = np.round(t * 1e9).astype(np.int64).astype("timedelta64[ns]")
-                index = [rr.TimeColumn(TIMELINE, duration=ns)]
-                if timed:
-                    w = np.concatenate([p[2] for p in sel])
-                    index.append(rr.TimeColumn(WALL_TIMELINE, timestamp=np.round(
-                        np.nan_to_num(w) * 1e9).astype(np.int64).astype("datetime64[ns]")))
+                # the series of one grid() call share their time arrays (alive until
+                # parts.clear()), so their identities name the instants
+                key = (timed, *(id(p[0]) for p in sel), *(id(p[2]) for p in sel if timed))
+                index = indexes.get(key)
+                if index is None:
+                    index = indexes[key] = self._index(sel, timed)
                 self.rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=v))
             parts.clear()
         if self._fleet and self._bins_changed:
             self._bins_changed = False
             log_rates(self.rec, self._bins, self._bin, self.sc.horizon)
         self._send_layout()
+
+    @staticmethod
+    def _index(parts, timed: bool) -> list:
+        t = np.concatenate([p[0] for p in parts])
+        # whole nanoseconds, rounded (a float duration truncates: 2.05 s -> 2049999999 ns)
+        ns = np.round(t * 1e9).astype(np.int64).astype("timedelta64[ns]")
+        index = [rr.TimeColumn(TIMELINE, duration=ns)]
+        if timed:
+            w = np.concatenate([p[2] for p in parts])
+            index.append(rr.TimeColumn(WALL_TIMELINE, timestamp=np.round(
+                np.nan_to_num(w) * 1e9).astype(np.int64).astype("datetime64[ns]")))
+        return index
 
     def _send_layout(self) -> None:
         if self.layout.key() != self._sent_layout:
@@ -387,7 +455,7 @@ def log_reference(sink: RerunSink, trace, smp: Samples) -> None:
     telemetry period (a 1 ms grid of 200 followers over 10 s is some 300 MB
     of recording); the maxima and distributions keep every grid instant."""
     dt = float(smp.t[1] - smp.t[0]) if smp.t.size > 1 else 0.0
-    every = max(1, int(round(sink._grid.period / dt))) if sink._fleet and dt > 0 else 1
+    every = max(1, int(round(sink._period / dt))) if sink._fleet and dt > 0 else 1
     sink.grid(smp, every=every)
     by_node: dict[int, list[float]] = defaultdict(list)
     for b in trace.broadcasts:

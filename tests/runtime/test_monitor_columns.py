@@ -76,22 +76,27 @@ def test_records_of_one_instant_group_in_arrival_order_across_batches(paper):
         (0.25, 3, (2,), 0.3), (0.25, 4, (3,), 0.5), (0.5, 3, (1, 2, 9), 0.1), (0.5, 4, (2,), 0.4)]
 
 
-def test_reception_lines_are_json_dumps_text(paper):
+@pytest.mark.parametrize("n", [7, 40])     # a small batch is formatted row by row, a large by columns
+def test_reception_lines_are_json_dumps_text(paper, n):
     mon = Monitor(paper, certify(paper), 0.01)
     mon.log = Log()
-    recs = [ReceptionRecord(3, 0.1 * k + 1 / 3, 1, k, 0.1 * k, k % 2 == 0, 0.1, -0.2, 1e-17 * k,
-                            0.05 + k, math.nan if k % 3 else 1e-4 * k, 0.002 * k) for k in range(7)]
+    recs = [ReceptionRecord(3, 0.1 * k + 1 / 3, 1 + k % 5, k, 0.1 * k, k % 2 == 0, 0.1, -0.2,
+                            1e-17 * k, 0.05 + k, math.nan if k % 3 else 1e-4 * k, 0.002 * k)
+            for k in range(n)]
     mon.on_payload("ppcnet/r/event/3", encode_reception(recs))
     odd = [ReceptionRecord(3, 2.0, 1, 9, 1.9, False, 0.1, -0.2, math.nan, math.inf, 1.0, 0.0)]
     mon.on_payload("ppcnet/r/event/3", encode_reception(odd))
+    big = [ReceptionRecord(3, 2.0 + k, 1, 10 + k, 1.9, False, 0.1, -0.2, 0.0, 1.0, math.nan,
+                           -math.inf if k == n - 1 else 0.0) for k in range(n)]
+    mon.on_payload("ppcnet/r/event/3", encode_reception(big))
     want = "".join(json.dumps({
         "type": "reception", "t": m.t, "node": m.node, "sender": m.sender, "seq": m.seq,
         "t_sent": m.t_sent, "adverse": m.adverse, "s_before": m.s_before, "s_after": m.s_after,
         "latency_wall": m.latency_wall if math.isfinite(m.latency_wall) else None,
-        "latency_injected": m.latency_injected}) + "\n" for m in recs + odd)
+        "latency_injected": m.latency_injected}) + "\n" for m in recs + odd + big)
     assert "".join(mon.log.lines) == want
     assert "NaN" in want and "null" in want and "Infinity" in want
-    assert [r.seq for r in mon.receptions] == [*range(7), 9]
+    assert [r.seq for r in mon.receptions] == [*range(n), 9, *range(10, 10 + n)]
 
 
 def test_broadcast_lines_are_json_dumps_text(paper_virtual):

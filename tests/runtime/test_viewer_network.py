@@ -67,7 +67,7 @@ def virtual_recording(tmp_path_factory):
     sink.flush()
     # every grid instant of the run is logged before network(): the envelope comes from
     # what was already logged, none is left for close()
-    assert sink._logged.all() and sum(h[0].size for h in sink._hist) == round(3.0 / PERIOD) + 1
+    assert sink._logged.all() and sink._logged.size == round(3.0 / PERIOD) + 1 and not sink._hist
     measured = measure((m.sender, m.node, m.seq, m.t_sent, m.t) for m in monitor.receptions)
     net = certify(sc, network=as_budget(measured)).network
     sink.network(net, "measured")

@@ -3,10 +3,9 @@ once every check has passed, removed again when the run fails.
 
 ``Outputs`` is the file logic of any command (summary, event log,
 recording, trace: checked, claimed exclusively, discarded on failure);
-``RunOutputs`` is what ``run`` and ``monitor`` share around it: the
-``--serve`` port, the event log (LineWriter), the Rerun sink and the live
-viewer line, the Monitor writing to them, and the summary file.
-"""
+``RunOutputs`` is what ``run`` and ``monitor`` share around it: the ``--serve``
+port, the event log (LineWriter), the Rerun sink and the live viewer line, the
+Monitor writing to them (the sink reads its grid), and the summary file."""
 
 from __future__ import annotations
 
@@ -18,7 +17,8 @@ import time
 from pathlib import Path
 
 from ..certificate import Certificate
-from ..monitor import LineWriter, Monitor
+from ..event_log import LineWriter
+from ..monitor import Monitor
 from ..options import OutputOptions
 from ..provenance import provenance, scenario_yaml
 from ..report import json_text

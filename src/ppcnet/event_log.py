@@ -1,0 +1,99 @@
+"""The event log: JSON lines written from a thread of their own (LineWriter)
+and the reception records' lines, formatted as json.dumps would."""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+from collections import deque
+from math import isfinite
+
+import numpy as np
+
+from .messages import RECEPTION_DTYPE, reception_records
+
+
+class LineWriter:
+    """JSON lines written from a thread of its own: the event loop hands over
+    records and never waits for their formatting or for the disk."""
+
+    def __init__(self, path: str, period: float = 0.2):
+        self._file = open(path, "w")  # noqa: SIM115 - closed in close()
+        self._lines: deque = deque()     # appended and popped without a lock (thread-safe)
+        self._stop = threading.Event()
+        self._period = period
+        self._thread = threading.Thread(target=self._run, name="line-writer", daemon=True)
+        self._thread.start()
+
+    def write(self, record: dict) -> None:
+        self._lines.append(record)
+
+    def write_text(self, lines: str) -> None:
+        """Lines already formatted (each a JSON object and a newline), in
+        their place among the records written."""
+        self._lines.append(lines)
+
+    def _drain(self) -> None:
+        q = self._lines
+        records = [q.popleft() for _ in range(len(q))]
+        if records:
+            self._file.write("".join(r if isinstance(r, str) else json.dumps(r) + "\n"
+                                     for r in records))
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._period):
+            self._drain()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join()
+        self._drain()
+        self._file.close()
+
+
+def _finite(x: float):
+    return x if math.isfinite(x) else None
+
+
+assert RECEPTION_DTYPE.names == ("t", "sender", "seq", "t_sent", "adverse", "ehat_before",
+                                 "ehat_after", "s_before", "s_after", "latency_wall",
+                                 "latency_injected")     # _reception_lines unpacks rows so
+_RECEPTION_LINE = ('{"type": "reception", "t": %r, "node": %d, "sender": %d, "seq": %d, '
+                   '"t_sent": %r, "adverse": %s, "s_before": %r, "s_after": %r, '
+                   '"latency_wall": %s, "latency_injected": %r}\n')
+
+
+def _reception_lines(node: int, rows: np.ndarray) -> str:
+    """The event log's lines of a batch of reception records: the text
+    json.dumps gives each record's dict (floats as repr, the wall latency
+    null when unknown), formatted with the receiver put in once; a small
+    batch (a wall-clock run's) row by row, a large one over its columns."""
+    fmt = _RECEPTION_LINE.replace("%d", str(int(node)), 1)
+    if rows.size <= 16:
+        out = []
+        for t, q, seq, ts, adv, _, _, sb, sa, lw, li in rows.tolist():
+            if not (isfinite(t) and isfinite(ts) and isfinite(sb) and isfinite(sa)
+                    and isfinite(li)):
+                return _reception_dumps(node, rows)
+            out.append(fmt % (t, q, seq, ts, "true" if adv else "false", sb, sa,
+                              repr(lw) if isfinite(lw) else "null", li))
+        return "".join(out)
+    if not np.isfinite(rows["t"] + rows["t_sent"] + rows["s_before"] + rows["s_after"]
+                       + rows["latency_injected"]).all():     # (an overflow too: still exact)
+        return _reception_dumps(node, rows)
+    wall = [repr(x) if x == x else "null" for x in rows["latency_wall"].tolist()]
+    adverse = ["true" if a else "false" for a in rows["adverse"].tolist()]
+    return "".join([fmt % z for z in zip(
+        rows["t"].tolist(), rows["sender"].tolist(), rows["seq"].tolist(), rows["t_sent"].tolist(),
+        adverse, rows["s_before"].tolist(), rows["s_after"].tolist(), wall,
+        rows["latency_injected"].tolist())])
+
+
+def _reception_dumps(node: int, rows: np.ndarray) -> str:
+    """json.dumps of each record's dict: NaN and Infinity its way."""
+    return "".join(json.dumps({
+        "type": "reception", "t": m.t, "node": m.node, "sender": m.sender, "seq": m.seq,
+        "t_sent": m.t_sent, "adverse": m.adverse, "s_before": m.s_before,
+        "s_after": m.s_after, "latency_wall": _finite(m.latency_wall),
+        "latency_injected": m.latency_injected}) + "\n" for m in reception_records(node, rows))
