@@ -53,7 +53,7 @@ from .metrics import signals
 from .performance import rho
 from .scenario import Scenario
 from .trace import Samples
-from .viewer_layout import (PALETTE, STATS, TIMELINE, WALL_TIMELINE, WORST, Layout, blueprint,
+from .viewer_layout import (FLEET_SERIES_RATE, PALETTE, STATS, TIMELINE, WALL_TIMELINE, WORST, Layout, blueprint,
                             certificate_text, fleet_stats, log_rates, worst_text,
                             delay_entity, is_fleet, log_scenario, style)
 
@@ -112,6 +112,10 @@ class RerunSink:
         self._nets: dict[str, object] = {}          # source -> NetworkConstants
         self._worst = np.zeros(len(self._ids))      # max_t |e_i|/(rho_i+Delta_i+s_i) so far
         self._fleet = is_fleet(sc)
+        #: the per-follower series of telemetry are logged at every k-th grid instant (k = 0,
+        #: k, 2k...): 1 up to FLEET followers, above a FLEET_SERIES_RATE Hz at most
+        self.series_every = max(1, round(telemetry_rate / FLEET_SERIES_RATE)) if self._fleet else 1
+        self._rates: tuple[float, float] | None = None   # (per-follower, fleet) Hz logged
         self._bin = sc.horizon / 100                 # heat map: 100 bins over the horizon
         self._bins = np.zeros((len(self._ids) + 1, max(1, int(np.ceil(sc.horizon / self._bin - 1e-9)))))
         self._bins_changed = False
@@ -184,12 +188,13 @@ class RerunSink:
         self._col(f"leader_error/bound_net_{source}", t, net.leader_bound(rho, self.cert.sigma_min))
 
     # -- signals on a grid ---------------------------------------------------------------
-    def grid(self, smp: Samples, wall=None, every: int = 1, _kept: bool = False) -> None:
+    def grid(self, smp: Samples, wall=None, every=1, _kept: bool = False) -> None:
         """Signals on a grid: the paper's quantities as metrics.signals derives
         them, so the viewer shows what the audit counts. ``wall``: the UNIX
         time of each instant on the wall_time timeline (emulations).
-        ``every``: log the per-follower series at every k-th instant only
-        (the maxima and fleet distributions at all of them). ``_kept``: the
+        ``every``: log the per-follower series at every k-th instant only, or
+        (a boolean array over the instants) at those it marks; the maxima and
+        fleet distributions at all of them. ``_kept``: the
         instants are the telemetry rows' (network() reads them back there)."""
         t = smp.t
         if t.size == 0:
@@ -210,7 +215,7 @@ class RerunSink:
                 for stat, v in zip(STATS, fleet_stats(x)):
                     col(f"fleet/{kind}/{stat}", t, v, wall)
                 col(f"fleet/{kind}/bound", t, np.ones(t.size), wall)
-        d = slice(None, None, every)          # the per-follower series, thinned
+        d = every if isinstance(every, np.ndarray) else slice(None, None, every)   # thinned
         td, wd = t[d], None if wall is None else np.asarray(wall)[d]
         for k, i in enumerate(self._ids):
             col(f"states/follower_{i}", td, smp.z[k][d], wd)
@@ -349,8 +354,10 @@ class RerunSink:
             self._send_layout()
 
     def start_background(self, period: float | None = None) -> None:
-        """Flush from a thread every ``period`` wall s, 0.25 (a fleet's 1: 12 entities a follower)."""
-        period = period or (1.0 if self._fleet else 0.25)
+        """Flush from a thread every ``period`` wall s: 0.25, a fleet's 2 (each
+        flush sends every entity that has new rows: 7 per follower, an edge's
+        delays, a node's broadcasts)."""
+        period = period or (2.0 if self._fleet else 0.25)
 
         def loop():
             while not self._stop.wait(period):
@@ -364,7 +371,9 @@ class RerunSink:
         if not ks.size:
             return
         self._logged[ks] = True
-        self.grid(self._samples(ks), wall=self._arrived[ks], _kept=True)
+        self._rates = (1.0 / (self._period * self.series_every), 1.0 / self._period)
+        self.grid(self._samples(ks), wall=self._arrived[ks], every=ks % self.series_every == 0,
+                  _kept=True)
 
     def _samples(self, ks) -> Samples:
         """The rows of grid instants ``ks`` (every node's drained) as Samples."""
@@ -440,6 +449,11 @@ class RerunSink:
                 self.rec.log("fleet/worst", rr.TextDocument(worst_text(worst),
                                                             media_type=rr.MediaType.MARKDOWN),
                              static=True)
+                if self._rates is not None:
+                    self.rec.log("fleet/rates", rr.TextDocument(
+                        "The per-follower series (states, inputs, correction, envelope) are "
+                        f"sampled at {self._rates[0]:g} Hz; the maxima and the fleet's "
+                        f"distributions at {self._rates[1]:g} Hz."), static=True)
             if self.mode is None:        # named by what arrived: wall latency only on a wall clock
                 self.rec.send_recording_name(
                     f"{'wall clock' if self.layout.latency else 'virtual clock'} · {self.sc.name}")
@@ -456,6 +470,8 @@ def log_reference(sink: RerunSink, trace, smp: Samples) -> None:
     of recording); the maxima and distributions keep every grid instant."""
     dt = float(smp.t[1] - smp.t[0]) if smp.t.size > 1 else 0.0
     every = max(1, int(round(sink._period / dt))) if sink._fleet and dt > 0 else 1
+    if dt > 0:
+        sink._rates = (1.0 / (dt * every), 1.0 / dt)
     sink.grid(smp, every=every)
     by_node: dict[int, list[float]] = defaultdict(list)
     for b in trace.broadcasts:

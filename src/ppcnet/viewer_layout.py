@@ -37,6 +37,7 @@ PALETTE = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 1
 BLACK, RED, GREY = (0, 0, 0), (200, 0, 0), (150, 150, 150)
 ENVELOPE = RED                    # both envelope edges; e_i itself is blue
 FLEET = 20                        # above this many followers: the fleet layout
+FLEET_SERIES_RATE = 10.0          # above FLEET: an emulation's per-follower series, Hz at most
 WORST = 3                         # worst followers shown by name in the fleet layout
 INSET = 5.0                       # the insets' final seconds, as in the paper's figures
 STATS = ("max", "p95", "median")

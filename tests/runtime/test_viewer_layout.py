@@ -170,3 +170,36 @@ def test_the_broadcast_heat_map_counts_every_broadcast(fleet):
     first = {q: s[0][0] for e, s in read_rrd(path).items() if e.startswith("/events/")
              for q in [int(e.rsplit("_", 1)[1])]}
     assert all(first[q] == 0.0 and heat[k, 0] > 0 for k, q in enumerate(nodes))
+
+
+def test_an_emulated_fleet_logs_its_followers_at_10_hz_and_says_so(tmp_path):
+    # issue 10: the monitor at fleet size; the distributions keep the telemetry rate
+    (tmp_path / "fleet.yaml").write_text(_fleet_yaml(FLEET + 5))
+    assert main(["run", str(tmp_path / "fleet.yaml"), "--clock", "virtual", "--out",
+                 str(tmp_path / "v"), "--no-progress"]) == 0
+    path = tmp_path / "v" / "recording.rrd"
+    s = read_rrd(path)
+    t, mx = s["/fleet/continuous_norm/max"]
+    assert np.array_equal(np.sort(t), np.arange(201) / 100)          # 100 Hz, 2 s
+    sc = load(tmp_path / "fleet.yaml")
+    for kind in ("states", "inputs", "correction"):
+        for i in (1, FLEET + 5):
+            ts = np.sort(s[f"/{kind}/follower_{i}"][0])
+            assert np.allclose(ts, np.arange(21) / 10, rtol=0, atol=1e-9), (kind, i)
+    xi = np.vstack([np.abs(s[f"/envelope/follower_{i}/e"][1]) / s[f"/envelope/follower_{i}/upper"][1]
+                    for i in sc.graph.ids])
+    te = s["/envelope/follower_1/e"][0]
+    k = np.searchsorted(t, te)
+    assert np.array_equal(t[k], te)
+    assert np.allclose(mx[k], xi.max(axis=0), rtol=1e-12)   # the same instants, the same rows
+    assert read_texts(path)["/fleet/rates"] == (
+        "The per-follower series (states, inputs, correction, envelope) are sampled at 10 Hz; "
+        "the maxima and the fleet's distributions at 100 Hz.")
+
+
+def test_a_small_fleet_keeps_every_instant_of_every_follower(tmp_path):
+    assert main(["run", str(CONFIGS / "paper.yaml"), "--set", "horizon=1", "--clock", "virtual",
+                 "--out", str(tmp_path / "v"), "--no-progress"]) == 0
+    s = read_rrd(tmp_path / "v" / "recording.rrd")
+    assert s["/states/follower_3"][0].size == s["/normalized/continuous_max"][0].size == 101
+    assert "/fleet/rates" not in read_texts(tmp_path / "v" / "recording.rrd")
