@@ -42,7 +42,6 @@ class TelemetryGrid:
         size = int(round(horizon / period)) + 1
         self.data = np.full((len(self.nodes), size, 8), np.nan)
         self.have = np.zeros((len(self.nodes), size), bool)
-        self.counts = np.zeros(len(self.nodes), int)
 
     def index(self, rows: np.ndarray) -> np.ndarray | None:
         """The grid indices of ``rows`` (t >= 0, finite), or None if one lies
@@ -57,15 +56,14 @@ class TelemetryGrid:
             if k is None:
                 raise IndexError("telemetry past the grid's last instant")
         i = self.row_of[node]
-        self.counts[i] += int(np.count_nonzero(~self.have[i, k]))
         self.data[i, k] = rows
         self.have[i, k] = True
 
     def count(self, node: int) -> int:
-        return int(self.counts[self.row_of[node]])
+        return int(np.count_nonzero(self.have[self.row_of[node]]))     # (counted when asked)
 
     def total(self) -> int:
-        return int(self.counts.sum())
+        return int(np.count_nonzero(self.have))
 
     def last(self, node: int) -> Telemetry | None:
         i = self.row_of[node]

@@ -42,7 +42,7 @@ import os
 import threading
 import time
 import uuid
-from collections import defaultdict
+from collections import defaultdict, deque
 
 import numpy as np
 import rerun as rr
@@ -99,8 +99,7 @@ class RerunSink:
         self._have = np.zeros((len(self._nodes), size), bool)   # rows drained from the inbox
         self._logged = np.zeros(size, bool)
         self._arrived = np.full(size, np.nan)   # wall time a row completed
-        self._inbox: list = []
-        self._lock = threading.Lock()
+        self._inbox: deque = deque()      # appended and popped without a lock (thread-safe)
         self._flush_lock = threading.Lock()
         self._shared = False
         self._stop = threading.Event()
@@ -256,37 +255,41 @@ class RerunSink:
         rows must already be in it."""
         item = (node, None if self._shared else rows,
                 np.rint(rows[:, 0] / self._period).astype(np.int64) if k is None else k)
-        with self._lock:
-            self._inbox.append(("t", item, time.time()))
+        self._inbox.append(("t", item, time.time()))
 
     def broadcast(self, b) -> None:
-        with self._lock:
-            self._inbox.append(("b", b, time.time()))
+        self._inbox.append(("b", b, time.time()))
 
     def receptions(self, node: int, rows) -> None:
         """A batch of reception records of receiver ``node`` (RECEPTION_DTYPE rows)."""
-        with self._lock:
-            self._inbox.append(("r", (node, rows), time.time()))
+        self._inbox.append(("r", (node, rows), time.time()))
 
     def _drain_inbox(self) -> None:
-        with self._lock:
-            inbox, self._inbox = self._inbox, []
+        q = self._inbox
+        inbox = [q.popleft() for _ in range(len(q))]
         events: dict[int, tuple[list, list]] = defaultdict(lambda: ([], []))
         recs, rec_walls = [], []
+        tel_rows, tel_ks, tel_walls = [], [], []
         row_of = {q: r for r, q in enumerate(self._nodes)}
         for kind, item, wall in inbox:
             if kind == "t":
                 node, rows, k = item
                 if rows is not None:
                     self._own_grid().add(node, rows, k)
-                self._have[row_of[node], k] = True
-                self._arrived[k] = np.fmax(self._arrived[k], wall)
+                tel_rows.append(row_of[node])
+                tel_ks.append(k)
+                tel_walls.append(wall)
             elif kind == "b":
                 events[item.node][0].append(item.t)
                 events[item.node][1].append(wall)
             else:
                 recs.append(item)
                 rec_walls.append(wall)
+        if tel_ks:              # marked once per drain
+            sizes = [k.size for k in tel_ks]
+            ks = np.concatenate(tel_ks)
+            self._have[np.repeat(tel_rows, sizes), ks] = True
+            np.fmax.at(self._arrived, ks, np.repeat(tel_walls, sizes))
         for q, (ts, ws) in events.items():
             self._events(q, ts, ws)
         if recs:

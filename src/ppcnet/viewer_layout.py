@@ -243,8 +243,14 @@ def style(rec: rr.RecordingStream, sc: Scenario) -> None:
 
 
 def fleet_stats(x):
-    """Max, p95 and median over followers (axis 0) of an (N, T) array."""
-    p95, med = np.nanpercentile(x, [95, 50], axis=0)
+    """Max, p95 and median over followers (axis 0) of an (N, T) array, NaN
+    left out (np.nanpercentile works column by column: only the columns
+    with a NaN go through it)."""
+    x = np.asarray(x, float)
+    p95, med = np.percentile(x, [95, 50], axis=0)
+    nan = np.isnan(x).any(axis=0)
+    if nan.any():
+        p95[nan], med[nan] = np.nanpercentile(x[:, nan], [95, 50], axis=0)
     return np.nanmax(x, axis=0), p95, med
 
 

@@ -77,7 +77,7 @@ def test_a_telemetry_batch_in_the_inbox_holds_indices_not_rows(tmp_path):
     from ppcnet.messages import Telemetry, encode_telemetry
     monitor.on_payload("ppcnet/r/telemetry/3", encode_telemetry(
         [Telemetry(3, PERIOD * k, 1.0, 1.0, 0.0, 0.0, 1.0, 0.0) for k in range(4)]))
-    (kind, (node, rows, k), _), = sink._inbox
+    (kind, (node, rows, k), _), = list(sink._inbox)
     assert (kind, node, rows) == ("t", 3, None) and k.tolist() == [0, 1, 2, 3]
     sink.flush()
     assert sink._have[sc.graph.ids.index(3) + 1, :4].all() and not sink._logged.any()

@@ -203,3 +203,19 @@ def test_a_small_fleet_keeps_every_instant_of_every_follower(tmp_path):
     s = read_rrd(tmp_path / "v" / "recording.rrd")
     assert s["/states/follower_3"][0].size == s["/normalized/continuous_max"][0].size == 101
     assert "/fleet/rates" not in read_texts(tmp_path / "v" / "recording.rrd")
+
+
+def test_fleet_stats_are_nanmax_and_nanpercentile_bit_for_bit():
+    import warnings
+    from ppcnet.viewer_layout import fleet_stats
+    x = np.random.default_rng(1).random((30, 40))
+    x[3, 7] = np.nan
+    x[:, 9] = np.nan            # a column of NaN only
+    x[5:, 11] = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        got = fleet_stats(x)
+        want = (np.nanmax(x, axis=0), *np.nanpercentile(x, [95, 50], axis=0))
+    for g, w in zip(got, want):
+        assert np.array_equal(g, w, equal_nan=True)
+    assert np.isnan(got[1][9]) and not np.isnan(got[1][7])
