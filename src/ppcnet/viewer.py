@@ -26,7 +26,14 @@ simulator and the emulator's monitor write the same entities:
     faults/node_<q>                             TextLog of a fault (outage, rejoin, barrier)
     fleet/{continuous_norm,sampled_norm,s_ratio}/{max,p95,median,bound}   above FLEET followers:
         the distributions over followers of the normalized errors and s_i/sbar_i; (static)
-    fleet/broadcast_heatmap (node x time bin), fleet/broadcast_rate (per node), fleet/worst
+    fleet/broadcast_heatmap (node x time bin), fleet/broadcast_rate (per node), fleet/worst,
+    fleet/rates (static text): the rates of the per-follower series and of the distributions
+
+Above FLEET followers the per-follower series (states, inputs, correction,
+envelope) are thinned: an emulation's to every k-th telemetry instant,
+FLEET_SERIES_RATE (10 Hz) at most; the reference's to the telemetry period.
+The maxima and distributions keep every instant. The sink keeps no copy of
+the telemetry: it reads the rows from the Monitor's grid (share_grid).
 
 This module is longer than 400 lines: the sink is one class, whose inbox,
 batches and flush share its state.
