@@ -174,23 +174,26 @@ class RerunSink:
                          rr.SeriesLines(colors=[c], names=[f"bound ({source} network)"]), static=True)
             hist = list(self._hist)
             if self._logged.any():       # the instants logged from the rows: read back from them
-                smp = self._samples(np.flatnonzero(self._logged))
-                hist.append((smp.t, self._rho(smp.t), smp.s))
+                ks = np.flatnonzero(self._logged)
+                smp = self._samples(ks)
+                hist.append((smp.t, self._rho(smp.t), smp.s, ks % self.series_every == 0))
             if hist:
                 self._net_cols(source, net, *(np.concatenate([h[k] for h in hist], axis=-1)
-                                              for k in range(3)))
+                                              for k in range(4)))
             self._flush()
 
     def _rho(self, t) -> np.ndarray:
         f = self.sc.follower
         return np.vstack([rho(t, f[i].rho0, f[i].rho_inf, f[i].decay) for i in self._ids])
 
-    def _net_cols(self, source: str, net, t, rho, s) -> None:
+    def _net_cols(self, source: str, net, t, rho, s, keep) -> None:
+        """``keep``: the instants of the per-follower series (those of grid()'s thinning)."""
         delta_net = np.array([f.delta_net for f in net.followers])[:, None]
-        env = rho + s + delta_net
+        env = (rho + s + delta_net)[:, keep]
+        tk = np.asarray(t)[keep]
         for k, i in enumerate(self._ids):
-            self._col(f"envelope/follower_{i}/net_{source}/upper", t, env[k])
-            self._col(f"envelope/follower_{i}/net_{source}/lower", t, -env[k])
+            self._col(f"envelope/follower_{i}/net_{source}/upper", tk, env[k])
+            self._col(f"envelope/follower_{i}/net_{source}/lower", tk, -env[k])
         self._col(f"leader_error/bound_net_{source}", t, net.leader_bound(rho, self.cert.sigma_min))
 
     # -- signals on a grid ---------------------------------------------------------------
@@ -232,11 +235,13 @@ class RerunSink:
             col(f"envelope/follower_{i}/upper", td, env[k][d], wd)
             col(f"envelope/follower_{i}/lower", td, -env[k][d], wd)
         self._worst = np.fmax(self._worst, np.nanmax(sig["continuous_norm"], axis=1))
+        keep = np.zeros(t.size, bool)
+        keep[d] = True
         if not _kept:
-            self._hist.append((np.asarray(t, float), sig["rho"], np.asarray(smp.s, float)))
+            self._hist.append((np.asarray(t, float), sig["rho"], np.asarray(smp.s, float), keep))
         for source, net in self._nets.items():
             if net is not None:
-                self._net_cols(source, net, t, sig["rho"], smp.s)
+                self._net_cols(source, net, t, sig["rho"], smp.s, keep)
 
     def _col(self, entity: str, t, values, wall=None) -> None:
         self._buf[entity].append((np.asarray(t, float), np.asarray(values, float),

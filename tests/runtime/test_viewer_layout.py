@@ -176,11 +176,16 @@ def test_an_emulated_fleet_logs_its_followers_at_10_hz_and_says_so(tmp_path):
     # issue 10: the monitor at fleet size; the distributions keep the telemetry rate
     (tmp_path / "fleet.yaml").write_text(_fleet_yaml(FLEET + 5))
     assert main(["run", str(tmp_path / "fleet.yaml"), "--clock", "virtual", "--out",
-                 str(tmp_path / "v"), "--no-progress"]) == 0
+                 str(tmp_path / "v"), "--no-progress", "--latency", "0.01"]) == 0
     path = tmp_path / "v" / "recording.rrd"
     s = read_rrd(path)
     t, mx = s["/fleet/continuous_norm/max"]
     assert np.array_equal(np.sort(t), np.arange(201) / 100)          # 100 Hz, 2 s
+    # the measured network's envelope (10 ms delays) at the follower's instants, its
+    # leader bound at every instant
+    assert np.array_equal(np.sort(s["/envelope/follower_7/net_measured/upper"][0]),
+                          np.sort(s["/envelope/follower_7/upper"][0]))
+    assert np.array_equal(np.sort(s["/leader_error/bound_net_measured"][0]), np.sort(t))
     sc = load(tmp_path / "fleet.yaml")
     for kind in ("states", "inputs", "correction"):
         for i in (1, FLEET + 5):
