@@ -3,10 +3,9 @@ once every check has passed, removed again when the run fails.
 
 ``Outputs`` is the file logic of any command (summary, event log,
 recording, trace: checked, claimed exclusively, discarded on failure);
-``RunOutputs`` is what ``run`` and ``monitor`` share around it: the
-``--serve`` port, the event log (LineWriter), the Rerun sink and the live
-viewer line, the Monitor writing to them, and the summary file.
-"""
+``RunOutputs`` is what ``run`` and ``monitor`` share around it: the ``--serve``
+port, the event log (LineWriter), the Rerun sink and the live viewer line, the
+Monitor writing to them (the sink reads its grid), and the summary file."""
 
 from __future__ import annotations
 
@@ -279,7 +278,8 @@ class RunOutputs:
 
     def open(self, header: dict | None = None) -> Monitor:  # noqa: F821 (imported below: simulate needs none)
         """``header``: the event log's first record (event_log_header)."""
-        from ..monitor import LineWriter, Monitor
+        from ..event_log import LineWriter
+        from ..monitor import Monitor
         from ..viewer import RerunSink
         self.header = header
         try:
