@@ -40,6 +40,7 @@ import math
 import struct
 from array import array
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -102,9 +103,12 @@ class Telemetry:
     lag: float = 0.0  # wall seconds this agent was late for this instant
 
 
-@dataclass(frozen=True, slots=True)
-class ReceptionRecord:
-    """Receiver ``node`` applied ``sender``'s sample ``seq`` at simulated time ``t``."""
+class ReceptionRecord(NamedTuple):
+    """Receiver ``node`` applied ``sender``'s sample ``seq`` at simulated time ``t``.
+
+    An immutable named tuple (it was a frozen dataclass: the same fields,
+    order and equality; built once per reception by the agent and once per
+    record by the monitor, a tuple costs a fifth of its construction)."""
 
     node: int
     t: float
@@ -143,12 +147,6 @@ def decode_broadcast(payload: bytes) -> tuple[Broadcast, float]:
     if not (math.isfinite(t_sim) and math.isfinite(value) and math.isfinite(t_wall)) or t_sim < 0:
         raise DecodeError("non_finite")
     return Broadcast(t_sim, sender, value, seq), t_wall
-
-
-def _encode_batch(kind: int, node: int, rows: list, row: struct.Struct, fields) -> bytes:
-    if not 0 < len(rows) <= MAX_BATCH:
-        raise ValueError(f"a batch holds 1 to {MAX_BATCH} rows")
-    return _BATCH.pack(VERSION, kind, node, len(rows)) + b"".join(row.pack(*fields(r)) for r in rows)
 
 
 def _decode_header(payload: bytes, kind: int, row_size: int) -> tuple[int, int]:
@@ -228,11 +226,13 @@ def decode_telemetry(payload: bytes):
 
 
 def encode_reception(rows: list[ReceptionRecord]) -> bytes:
-    """One batch of reception records of one receiver."""
-    return _encode_batch(KIND_RECEPTION, rows[0].node, rows, _RECEP_ROW,
-                         lambda m: (m.t, m.sender, m.seq, m.t_sent, int(m.adverse), m.ehat_before,
-                                    m.ehat_after, m.s_before, m.s_after, m.latency_wall,
-                                    m.latency_injected))
+    """One batch of reception records of one receiver (the fields after
+    ``node``, in order, as _RECEP_ROW rows)."""
+    if not 0 < len(rows) <= MAX_BATCH:
+        raise ValueError(f"a batch holds 1 to {MAX_BATCH} rows")
+    pack = _RECEP_ROW.pack
+    return _BATCH.pack(VERSION, KIND_RECEPTION, rows[0].node, len(rows)) + b"".join(
+        [pack(m[1], m[2], m[3], m[4], int(m[5]), *m[6:]) for m in rows])
 
 
 def decode_reception_array(payload: bytes) -> tuple[int, np.ndarray]:
@@ -240,15 +240,18 @@ def decode_reception_array(payload: bytes) -> tuple[int, np.ndarray]:
     a RECEPTION_DTYPE record array (a read-only view of the payload);
     DecodeError(reason) like decode_broadcast."""
     node, count = _decode_header(payload, KIND_RECEPTION, _RECEP_ROW.size)
-    rows = np.frombuffer(payload, dtype=RECEPTION_DTYPE, offset=_BATCH.size, count=count)
-    if not np.isfinite(rows["t"]).all():
+    # the t column, checked through a strided view of it (the record array's
+    # field access costs more than the check at a batch's usual ten rows)
+    t = np.ndarray((count,), "<f8", payload, _BATCH.size, (_RECEP_ROW.size,))
+    if not all(map(math.isfinite, t.tolist())):
         raise DecodeError("non_finite")
-    return node, rows
+    return node, np.frombuffer(payload, dtype=RECEPTION_DTYPE, offset=_BATCH.size, count=count)
 
 
 def reception_records(node: int, rows: np.ndarray) -> list[ReceptionRecord]:
     """A RECEPTION_DTYPE array of receiver ``node`` as ReceptionRecords."""
-    return [ReceptionRecord(node, t, sender, seq, t_sent, bool(adv), eb, ea, sb, sa, lw, li)
+    new = tuple.__new__        # (ReceptionRecord(...) without the keyword handling)
+    return [new(ReceptionRecord, (node, t, sender, seq, t_sent, bool(adv), eb, ea, sb, sa, lw, li))
             for (t, sender, seq, t_sent, adv, eb, ea, sb, sa, lw, li) in rows.tolist()]
 
 

@@ -236,25 +236,38 @@ class FollowerCore:
 
     def advance(self, now: float) -> list[Broadcast]:
         out = []
-        while self.next_deadline() <= now:
-            t = self._deadline
-            self._deadline = None
-            if not self._exact:
-                continue
-            self.seq += 1
-            self.zhat = trigger_sample(self._steps[self._scan], t)
-            out.append(Broadcast(t, self.node, self.zhat, self.seq))
-            self._search_from = t
+        d = self._deadline
+        if d is None or d <= now:            # (a known deadline after now: nothing fires)
+            while self.next_deadline() <= now:
+                t = self._deadline
+                self._deadline = None
+                if not self._exact:
+                    continue
+                self.seq += 1
+                self.zhat = trigger_sample(self._steps[self._scan], t)
+                out.append(Broadcast(t, self.node, self.zhat, self.seq))
+                self._search_from = t
         if now > self.t:
             self.t = now
-            # forget look-ahead steps wholly before now and before the search point
-            k = 0
-            while k < min(len(self._steps) - 1, self._scan) and self._steps[k].t1 <= now:
-                k += 1
-            if k:
-                del self._steps[:k]
-                self._scan -= k
+            self._forget(now)
         return out
+
+    def _forget(self, now: float) -> None:
+        """Forget the look-ahead steps wholly before ``now`` and before the
+        search point (never the last step)."""
+        steps = self._steps
+        n = min(len(steps) - 1, self._scan)
+        if n > 0:
+            step = steps[0]
+            if step.t0 + step.h <= now:             # Step.t1
+                k = 1
+                while k < n:
+                    step = steps[k]
+                    if step.t0 + step.h > now:
+                        break
+                    k += 1
+                del steps[:k]
+                self._scan -= k
 
     def receive(self, samples, now: float) -> list[Broadcast]:
         """Apply every sample received at ``now`` as one aggregate update
@@ -322,11 +335,28 @@ class FollowerCore:
         theta, gain, hh = law.theta, law.gain, law.h
         exp, atanh, nan = math.exp, math.atanh, math.nan
         advance, state = self.advance, self.state
+        steps = self._steps
         for t in ts:
-            bs = advance(t)
-            if bs:
-                out += bs
-            z = state(t)
+            d = self._deadline
+            if d is None or d <= t:
+                bs = advance(t)
+                if bs:
+                    out += bs
+                steps = self._steps                  # (a reception or a trigger may renew it)
+            elif t > self.t:                         # advance(t) when nothing fires there
+                self.t = t
+                if len(steps) > 1 and self._scan > 0 and steps[0].t0 + steps[0].h <= t:
+                    self._forget(t)                  # (else it has nothing to forget)
+            if steps and t < flow.t:                 # state(t): the first step holding t
+                for step in steps:
+                    if step.t0 <= t <= step.t0 + step.h:
+                        break
+                else:                                # pragma: no cover
+                    raise AssertionError(f"node {self.node}: no step holds t={t}")
+                th = (t - step.t0) / step.h          # Step.z_at
+                z = step.z0 + step.h * th * (step.q0 + th * (step.q1 + th * (step.q2 + th * step.q3)))
+            else:
+                z = state(t)
             rho_i = a * exp(-decay * t) + rinf                        # performance.rho
             s = flow.s_seg * exp(-theta * (t - flow.t_seg))           # performance.s_decay
             ehat = hh * z - flow.r

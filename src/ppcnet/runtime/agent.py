@@ -91,6 +91,25 @@ class Agent:
         except DecodeError as exc:
             self.dropped[exc.reason] += 1
             return
+        self.on_broadcast(key_node, msg, t_wall, t_recv, wall_recv)
+
+    def on_decoded(self, key_node: int | None, decoded, t_recv: float) -> None:
+        """on_payload of a payload already decoded by decode_broadcast:
+        ``decoded`` its (Broadcast, t_wall), or the DecodeError it raised
+        (counted by reason, as on_payload does). A driver that delivers one
+        payload to many agents of one process decodes it once
+        (runtime/virtual.py); every agent still checks what it holds."""
+        if type(decoded) is tuple:
+            self.on_broadcast(key_node, decoded[0], decoded[1], t_recv)
+        else:
+            self.dropped[decoded.reason] += 1
+
+    def on_broadcast(self, key_node: int | None, msg: Broadcast, t_wall: float, t_recv: float,
+                     wall_recv: float | None = None) -> None:
+        """A decoded broadcast (decode_broadcast: well formed and finite) that
+        arrived on ``.../bcast/<key_node>``: checked against the key, the
+        in-neighbours, replays and the plausible range, then held for its
+        injected delay (on_payload)."""
         sender = msg.node
         if sender != key_node:
             self.dropped["sender_mismatch"] += 1
@@ -123,9 +142,10 @@ class Agent:
 
     def next_wake(self) -> float:
         t = self.core.next_deadline()
-        if self._pending:
-            t = min(t, self._pending[0][0])
-        if self._next_telemetry() != math.inf:
+        pending = self._pending
+        if pending and pending[0][0] < t:
+            t = pending[0][0]
+        if self._k_tel * self.period <= self.horizon + 1e-12:      # _next_telemetry() < inf
             n = self.telemetry_wake_every
             if n:
                 # the next index of this agent's turn (its position mod n): the agents of
@@ -207,7 +227,7 @@ class Agent:
                     t_tel = inf
                 if t_tel > now or t_tel >= t_rel:
                     break
-            bs = core.telemetry_rows(ts, lag, tel.add)
+            bs = core.telemetry_rows(ts, lag, tel.buf.extend)      # (TelemetryRows.add)
             if bs:
                 out += self._broadcasts(bs)
             self._k_tel = k

@@ -27,6 +27,7 @@ import time
 from collections.abc import Callable
 
 from ..keys import Keys
+from ..messages import DecodeError, decode_broadcast
 from ..transport.memory import MemoryBus
 from .agent import Agent, Outbox
 
@@ -73,19 +74,29 @@ def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
         now = clock.t
         push(heap, (t if t > now else now, next(order), q, v))
 
-    def deliver(i: int, q: int):
-        agent = agents[i]
-
+    def deliver(q: int, receivers: list[tuple[int, Agent]]):
+        """The subscription of q's in-process receivers, in the order they
+        subscribed: the payload decoded once (decode_broadcast), then handed
+        to each receiver as Agent.on_payload would (Agent.on_decoded)."""
         def cb(key: str, payload: bytes, now: float) -> None:
-            agent.on_payload(q, payload, now)      # key is keys.bcast(q): its node is q
-            reschedule(i)
+            try:                                   # key is keys.bcast(q): its node is q
+                decoded = decode_broadcast(payload)
+            except DecodeError as exc:
+                decoded = exc
+            for i, agent in receivers:
+                agent.on_decoded(q, decoded, now)
+                reschedule(i)
         return cb
 
     outbox = {q: Outbox(bus.put, keys, q, telemetry_batch=VIRTUAL_TELEMETRY_BATCH)
               for q in agents}
+    receivers: dict[int, list[tuple[int, Agent]]] = {}
     for i, agent in agents.items():
         for q in agent.in_neighbours:
-            bus.subscribe(keys.bcast(q), deliver(i, q))
+            if q not in receivers:
+                receivers[q] = []
+                bus.subscribe(keys.bcast(q), deliver(q, receivers[q]))
+            receivers[q].append((i, agent))
     if monitor is not None:
         bus.subscribe(keys.everything(), monitor.on_payload)
         if hasattr(monitor, "sink_flush_rows"):
