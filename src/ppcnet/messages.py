@@ -130,21 +130,18 @@ def encode_broadcast(b: Broadcast, t_wall: float = 0.0) -> bytes:
     return _BCAST.pack(VERSION, KIND_BROADCAST, b.node, b.seq, b.t, b.value, t_wall, 0)
 
 
-def _header(payload: bytes, kind: int, size: int) -> None:
-    if len(payload) != size:
-        raise DecodeError("oversized" if len(payload) > size else "size")
-    if payload[0] != VERSION:
-        raise DecodeError("version")
-    if payload[1] != kind:
-        raise DecodeError("kind")
-
-
 def decode_broadcast(payload: bytes) -> tuple[Broadcast, float]:
     """Decode and check a broadcast; raises DecodeError(reason) with reason in
     size (too short), oversized, version, kind, non_finite."""
-    _header(payload, KIND_BROADCAST, _BCAST.size)
-    _, _, sender, seq, t_sim, value, t_wall, _ = _BCAST.unpack(payload)
-    if not (math.isfinite(t_sim) and math.isfinite(value) and math.isfinite(t_wall)) or t_sim < 0:
+    if len(payload) != BROADCAST_SIZE:                  # size, version, kind, then the values
+        raise DecodeError("oversized" if len(payload) > BROADCAST_SIZE else "size")
+    version, kind, sender, seq, t_sim, value, t_wall, _ = _BCAST.unpack(payload)
+    if version != VERSION:
+        raise DecodeError("version")
+    if kind != KIND_BROADCAST:
+        raise DecodeError("kind")
+    isfinite = math.isfinite
+    if not (isfinite(t_sim) and isfinite(value) and isfinite(t_wall)) or t_sim < 0:
         raise DecodeError("non_finite")
     return Broadcast(t_sim, sender, value, seq), t_wall
 

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from .flow import (DEFAULT_ATOL, DEFAULT_RTOL, BarrierError, FollowerFlow, FollowerLaw, Step,
                    effective_threshold, first_crossing)
@@ -59,9 +60,9 @@ def law_of(scenario, fid: int, weights: dict[int, float] | None = None) -> Follo
                        theta=f.theta)
 
 
-@dataclass(frozen=True, slots=True)
-class Sample:
-    """A received broadcast: ``sender``'s state ``value`` sent at ``t_sent``."""
+class Sample(NamedTuple):
+    """A received broadcast: ``sender``'s state ``value`` sent at ``t_sent``
+    (immutable; a named tuple, built once per reception)."""
 
     sender: int
     value: float

@@ -185,6 +185,7 @@ class Agent:
         out: list = []
         core = self.core
         pending = self._pending
+        heappop = heapq.heappop
         tel: TelemetryRows | None = None
         inf = math.inf
         period, last = self.period, self.horizon + 1e-12
@@ -197,19 +198,24 @@ class Agent:
             if t_rel <= t_tel:                      # a release first (at a tie, too)
                 if t_rel > now or t_rel == inf:
                     break
-                batch = []
+                batch = [heappop(pending)]
                 while pending and pending[0][0] <= t_rel:
-                    batch.append(heapq.heappop(pending))
+                    batch.append(heappop(pending))
                 # a sample applied late (its instant already passed here) takes the present
-                t_apply = max(t_rel, core.t)
-                out += self._broadcasts(core.receive(
-                    [Sample(m.node, m.value, m.seq, m.t) for _, _, m, _, _ in batch], t_apply))
+                t_apply = t_rel if t_rel >= core.t else core.t          # max(t_rel, core.t)
+                bs = core.receive([Sample(m.node, m.value, m.seq, m.t) for _, _, m, _, _ in batch],
+                                  t_apply)
+                if bs:
+                    self.sent += len(bs)
+                    out += bs
                 rec = core.receptions[-1]
+                adverse, eb, ea, sb, sa = (rec.adverse, rec.ehat_before, rec.ehat_after,
+                                           rec.s_before, rec.s_after)
+                node = self.node
                 for _, _, m, lw, inj in batch:
-                    self.records += 1
-                    out.append(ReceptionRecord(self.node, t_apply, m.node, m.seq, m.t,
-                                               rec.adverse, rec.ehat_before, rec.ehat_after,
-                                               rec.s_before, rec.s_after, lw, inj))
+                    out.append(ReceptionRecord(node, t_apply, m.node, m.seq, m.t, adverse, eb, ea,
+                                               sb, sa, lw, inj))
+                self.records += len(batch)
                 continue
             if t_tel > now:
                 break
@@ -229,10 +235,14 @@ class Agent:
                     break
             bs = core.telemetry_rows(ts, lag, tel.buf.extend)      # (TelemetryRows.add)
             if bs:
-                out += self._broadcasts(bs)
+                self.sent += len(bs)
+                out += bs
             self._k_tel = k
             self.telemetry_rows += k - k0
-        out += self._broadcasts(core.advance(min(now, self.horizon)))
+        bs = core.advance(now if now <= self.horizon else self.horizon)    # min(now, horizon)
+        if bs:
+            self.sent += len(bs)
+            out += bs
         return out
 
     def _broadcasts(self, bs: list[Broadcast]) -> list[Broadcast]:
@@ -277,6 +287,8 @@ class Outbox:
         self._rec: list[ReceptionRecord] = []
 
     def send(self, messages: list, t_wall: float = 0.0) -> None:
+        if not messages:        # (nothing new: the batches were below their sizes after the last)
+            return
         put = self.put
         for m in messages:
             if type(m) is Broadcast:

@@ -65,8 +65,10 @@ def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
     version: dict[int, int] = {q: 0 for q in agents}
     inf = math.inf
 
+    next_wake = {q: a.next_wake for q, a in agents.items()}
+
     def reschedule(q: int) -> None:
-        t = agents[q].next_wake()
+        t = next_wake[q]()
         if t == inf or scheduled.get(q) == t:
             return
         v = version[q] = version[q] + 1
@@ -112,6 +114,8 @@ def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
     horizon = max((a.horizon for a in agents.values()), default=0.0)
     tick = horizon / 1000                        # progress at most every 0.1 % of the horizon
     next_tick = 0.0 if progress else inf
+    wake = {q: a.wake for q, a in agents.items()}
+    send = {q: box.send for q, box in outbox.items()}
     while heap:
         t, _, q, v = pop(heap)
         clock.t = t
@@ -121,7 +125,7 @@ def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
         if v != version[q]:
             continue                               # superseded
         del scheduled[q]
-        outbox[q].send(agents[q].wake(t))
+        send[q](wake[q](t))
         reschedule(q)
         if t >= next_tick:
             next_tick = t + tick
