@@ -10,7 +10,8 @@
  * fixed != 0: one trial of size h, no error control (raises ArithmeticError
  * if a stage leaves the barrier domain).
  * advance(...): FollowerFlow.advance's loop (steps and trigger search) in one call;
- * fill(...): trace.grid_filler's dense output on the metric grid.
+ * fill(...): trace.grid_filler's dense output on the metric grid;
+ * telemetry(...): FollowerCore.telemetry_rows' loop while nothing fires.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -363,6 +364,104 @@ static PyObject *fill(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     return PyLong_FromSsize_t(g);
 }
 
+/* telemetry(steps, lo, bound, ts, i, t_core, flow_t, deadline, zhat, lag,
+ *           a, rho_inf, decay, theta, gain, hh, r, s_seg, t_seg) -> (i', lo', t_core', rows)
+ * FollowerCore.telemetry_rows' loop over the instants ts[i], ts[i + 1], ... (a list of
+ * floats) for as long as nothing fires (deadline > t) and the state is in the stored
+ * look-ahead steps (t < flow_t): per instant, advance(t)'s forgetting (steps[lo] is
+ * forgotten while lo < bound and its t1 <= t, where t > t_core), then the first step
+ * from lo holding t, its dense output z, and rho_i, s_i, ehat_i, u_i as the Python loop
+ * computes them, in the same operations (eq:rho, eq:s_flow, eq:consensus_dynamics).
+ * rows: bytes of 8 doubles (t, z, zhat, ehat, s, rho, u, lag) per instant done; i' the
+ * first instant not done (left to the Python loop), lo' the steps to forget. */
+static PyObject *telemetry(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 19 || !PyList_Check(args[0]) || !PyList_Check(args[3])) {
+        PyErr_SetString(PyExc_TypeError, "telemetry(steps, lo, bound, ts, i, t_core, flow_t, "
+                                         "deadline, zhat, lag, a, rho_inf, decay, theta, gain, "
+                                         "hh, r, s_seg, t_seg)");
+        return NULL;
+    }
+    PyObject *steps = args[0], *ts = args[3];
+    Py_ssize_t lo = PyLong_AsSsize_t(args[1]), bound = PyLong_AsSsize_t(args[2]);
+    Py_ssize_t i = PyLong_AsSsize_t(args[4]);
+    double c[14];
+    for (int j = 0; j < 14; j++) c[j] = PyFloat_AsDouble(args[5 + j]);
+    if (PyErr_Occurred()) return NULL;
+    double t_core = c[0], flow_t = c[1], deadline = c[2], zhat = c[3], lag = c[4];
+    double a = c[5], rinf = c[6], decay = c[7], theta = c[8], gain = c[9], hh = c[10],
+           r = c[11], s_seg = c[12], t_seg = c[13];
+    Py_ssize_t L = PyList_GET_SIZE(steps), n = PyList_GET_SIZE(ts);
+    if (lo < 0 || bound > L || i < 0 || i > n) {
+        PyErr_SetString(PyExc_IndexError, "telemetry: lo, bound or i outside the lists");
+        return NULL;
+    }
+    double *out = PyMem_Malloc(sizeof(double) * 8 * (size_t)(n - i + 1));
+    if (out == NULL) return PyErr_NoMemory();
+    Py_ssize_t m = 0;
+    int ok = 1;
+    for (; i < n; i++) {
+        double t = PyFloat_AsDouble(PyList_GET_ITEM(ts, i));
+        if (t == -1.0 && PyErr_Occurred()) {
+            ok = 0;
+            break;
+        }
+        if (!(deadline > t) || !(t < flow_t) || L == 0) break;
+        double v[10];
+        if (t > t_core) {                            /* advance(t): FollowerCore._forget */
+            t_core = t;
+            while (lo < bound) {
+                PyObject *st = PyList_GET_ITEM(steps, lo);
+                if (!PyTuple_Check(st) || PyTuple_GET_SIZE(st) != 10) goto not_a_step;
+                double t0 = PyFloat_AsDouble(PyTuple_GET_ITEM(st, 0));
+                double h = PyFloat_AsDouble(PyTuple_GET_ITEM(st, 1));
+                if (!(t0 + h <= t)) break;
+                lo++;
+            }
+        }
+        Py_ssize_t k = lo;                           /* state(t): the first step holding t */
+        for (; k < L; k++) {
+            PyObject *st = PyList_GET_ITEM(steps, k);
+            if (!PyTuple_Check(st) || PyTuple_GET_SIZE(st) != 10) goto not_a_step;
+            for (int j = 0; j < 10; j++) v[j] = PyFloat_AsDouble(PyTuple_GET_ITEM(st, j));
+            if (v[0] <= t && t <= v[0] + v[1]) break;
+        }
+        if (PyErr_Occurred()) {
+            ok = 0;
+            break;
+        }
+        if (k == L) break;                           /* none: the Python loop says so */
+        double t0 = v[0], h = v[1], z0 = v[2], q0 = v[6], q1 = v[7], q2 = v[8], q3 = v[9];
+        double th = (t - t0) / h;                    /* Step.z_at */
+        double z = z0 + h * th * (q0 + th * (q1 + th * (q2 + th * q3)));
+        double rho_i = a * exp(-decay * t) + rinf;
+        double s = s_seg * exp(-theta * (t - t_seg));
+        double ehat = hh * z - r;
+        double vr = rho_i + s, u;
+        if (fabs(ehat) < vr) {
+            double xi = ehat / vr;
+            if (!(xi > -1.0 && xi < 1.0)) break;    /* math.atanh would refuse it: Python */
+            u = -(gain / vr) * (atanh(xi) / (1.0 - xi * xi));
+        } else {
+            u = Py_NAN;
+        }
+        double *row = out + 8 * m++;
+        row[0] = t; row[1] = z; row[2] = zhat; row[3] = ehat;
+        row[4] = s; row[5] = rho_i; row[6] = u; row[7] = lag;
+        continue;
+    not_a_step:
+        PyErr_SetString(PyExc_TypeError, "telemetry: a step is not a 10-tuple");
+        ok = 0;
+        break;
+    }
+    PyObject *res = NULL;
+    if (ok) {
+        PyObject *rows = PyBytes_FromStringAndSize((const char *)out, (Py_ssize_t)(sizeof(double) * 8 * m));
+        if (rows != NULL) res = Py_BuildValue("(nndN)", i, lo, t_core, rows);
+    }
+    PyMem_Free(out);
+    return res;
+}
+
 static PyMethodDef methods[] = {
     {"step", (PyCFunction)(void (*)(void))step, METH_FASTCALL, "One Dormand-Prince 5(4) step."},
     {"first_crossing", (PyCFunction)(void (*)(void))first_crossing, METH_FASTCALL,
@@ -371,6 +470,8 @@ static PyMethodDef methods[] = {
      "Steps with the trigger search until a crossing or t_stop."},
     {"fill", (PyCFunction)(void (*)(void))fill, METH_FASTCALL,
      "A step's dense output on the metric grid."},
+    {"telemetry", (PyCFunction)(void (*)(void))telemetry, METH_FASTCALL,
+     "FollowerCore.telemetry_rows' loop while nothing fires."},
     {NULL, NULL, 0, NULL},
 };
 

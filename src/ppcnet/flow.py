@@ -62,6 +62,7 @@ except ImportError:  # pragma: no cover - exercised where no compiler is availab
 _c_step = getattr(_flowc, "step", None)
 _c_first_crossing = getattr(_flowc, "first_crossing", None)
 _c_advance = getattr(_flowc, "advance", None)
+_c_telemetry = getattr(_flowc, "telemetry", None)
 
 DEFAULT_RTOL = 1e-9
 DEFAULT_ATOL = 1e-11

@@ -40,11 +40,12 @@ eq:s_reset) are kept in one place, so each equation has one implementation.
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import dataclass
 from typing import NamedTuple
 
 from .flow import (DEFAULT_ATOL, DEFAULT_RTOL, BarrierError, FollowerFlow, FollowerLaw, Step,
-                   effective_threshold, first_crossing)
+                   _c_telemetry, effective_threshold, first_crossing)
 from .leader import LeaderTrajectory, next_crossing
 from .performance import control, recovered_s, rho, s_decay, s_reset
 from .trace import Broadcast, Update
@@ -137,11 +138,14 @@ class LeaderCore:
     def telemetry_rows(self, ts, lag: float, add) -> list[Broadcast]:
         """advance(t) and then add(row) for each instant t of ``ts`` (in
         increasing order), row = (t, z_0(t), zhat, nan, 0, nan, nan, lag):
-        the leader's telemetry of many instants in one call. Returns the
-        broadcasts the advances made."""
+        the leader's telemetry of many instants in one call (``add`` an
+        array('d'): the rows' values appended to it). Returns the broadcasts
+        the advances made."""
         out: list[Broadcast] = []
         nan = math.nan
         trajectory = self.trajectory
+        if type(add) is array:                   # (FollowerCore.telemetry_rows)
+            add = add.extend
         for t in ts:
             if self._deadline <= t:
                 out += self.advance(t)
@@ -328,8 +332,11 @@ class FollowerCore:
         values of telemetry(t): the telemetry of many instants in one loop,
         bitwise equal to calling advance(t) and telemetry(t) per instant (the
         same operations in the same order, eq:rho, eq:s_flow and
-        eq:consensus_dynamics inlined). Returns the broadcasts the advances
-        made."""
+        eq:consensus_dynamics inlined). ``add`` may also be an array('d'):
+        the rows' values are appended to it, and runs of instants where
+        nothing fires are computed by the compiled loop (_flowc.telemetry,
+        the same operations again) where it is built and ``ts`` is a list.
+        Returns the broadcasts the advances made."""
         out: list[Broadcast] = []
         law, flow = self.law, self.flow
         a, rinf, decay = law.rho0 - law.rho_inf, law.rho_inf, law.decay
@@ -337,8 +344,29 @@ class FollowerCore:
         exp, atanh, nan = math.exp, math.atanh, math.nan
         advance, state = self.advance, self.state
         steps = self._steps
-        for t in ts:
+        buf = add if type(add) is array else None
+        if buf is not None:
+            add = buf.extend
+        # the compiled loop (_flowc.telemetry) takes the instants where nothing fires and
+        # the state is in the stored steps; this loop, the others (and all, unbuilt)
+        kernel = _c_telemetry if buf is not None and type(ts) is list and flow._adv else None
+        i, n = 0, len(ts)
+        while i < n:
+            t = ts[i]
             d = self._deadline
+            if kernel is not None and d is not None and d > t and steps and t < flow.t:
+                scan = self._scan
+                j, lo, self.t, rows = kernel(steps, 0, min(len(steps) - 1, scan), ts, i, self.t,
+                                             flow.t, d, self.zhat, lag, a, rinf, decay, theta,
+                                             gain, hh, flow.r, flow.s_seg, flow.t_seg)
+                if lo:                                   # what _forget forgot on the way
+                    del steps[:lo]
+                    self._scan = scan - lo
+                buf.frombytes(rows)
+                if j > i:
+                    i = j
+                    continue
+            i += 1
             if d is None or d <= t:
                 bs = advance(t)
                 if bs:

@@ -9,6 +9,7 @@ and telemetry(t) per instant is its definition."""
 
 import math
 import struct
+from array import array
 
 import pytest
 
@@ -50,6 +51,11 @@ def drive(sc, lookahead, compiled=True, telemetry=None, period=0.01):
             for q, c in sorted(cores.items()):
                 if telemetry == "batch":
                     log += c.telemetry_rows(ts, 0.5, rows[q].append)
+                    continue
+                if telemetry == "array":            # the rows' values into an array('d')
+                    buf = array("d")
+                    log += c.telemetry_rows(ts, 0.5, buf)
+                    rows[q] += [tuple(buf[j:j + 8]) for j in range(0, len(buf), 8)]
                     continue
                 for s in ts:
                     log += c.advance(s)
@@ -118,3 +124,38 @@ def test_batched_telemetry_equals_telemetry_per_instant(name, period):
     assert batch[:3] == single[:3]
     for q in single[3]:
         assert bits(batch[3][q]) == bits(single[3][q]), q
+
+
+@pytest.mark.parametrize("lookahead", [0.05, math.inf])
+@pytest.mark.parametrize("period", [0.01, 0.0037])
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_telemetry_into_an_array_equals_telemetry_per_instant(name, period, lookahead):
+    """telemetry_rows into an array('d') (the agents' way; the compiled loop
+    where it is built) gives what advance(t) + telemetry(t) per instant gives,
+    bit for bit, nan included."""
+    sc = _scenario(name, horizon=3)
+    arr = drive(sc, lookahead, telemetry="array", period=period)
+    single = drive(sc, lookahead, telemetry="single", period=period)
+    assert sum(len(r) for r in arr[3].values()) > 100
+    assert arr[:3] == single[:3]
+    for q in single[3]:
+        assert bits(arr[3][q]) == bits(single[3][q]), q
+
+
+def test_the_compiled_telemetry_loop_is_used_where_built(monkeypatch):
+    """Otherwise the test above compares the Python loop with itself: the
+    kernel takes most of the paper's instants."""
+    from ppcnet import flow, node
+    if flow._c_telemetry is None:
+        pytest.skip("the C kernel is not built")
+    calls = []
+
+    def counting(*args):
+        out = flow._c_telemetry(*args)
+        calls.append(out[0] - args[4])
+        return out
+    monkeypatch.setattr(node, "_c_telemetry", counting)
+    sc = _scenario("paper", horizon=3)
+    arr = drive(sc, 0.05, telemetry="array")
+    done = sum(calls)
+    assert done > 0.8 * sum(len(r) for q, r in arr[3].items() if q)

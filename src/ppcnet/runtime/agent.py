@@ -233,7 +233,7 @@ class Agent:
                     t_tel = inf
                 if t_tel > now or t_tel >= t_rel:
                     break
-            bs = core.telemetry_rows(ts, lag, tel.buf.extend)      # (TelemetryRows.add)
+            bs = core.telemetry_rows(ts, lag, tel.buf)      # the rows straight into its buffer
             if bs:
                 self.sent += len(bs)
                 out += bs
