@@ -192,6 +192,8 @@ class FollowerCore:
         self._deadline: float | None = None
         self._exact = False                   # _deadline is a trigger, not a look-ahead end
         self.receptions: list[Update] = []
+        self._tel_law: FollowerLaw | None = None  # telemetry_rows' constants were taken from
+        self._tel_k: tuple = ()
 
     @classmethod
     def resume(cls, scenario, node: int, z: float, s_reported: float, t_reported: float,
@@ -338,18 +340,21 @@ class FollowerCore:
         the same operations again) where it is built and ``ts`` is a list.
         Returns the broadcasts the advances made."""
         out: list[Broadcast] = []
-        law, flow = self.law, self.flow
-        a, rinf, decay = law.rho0 - law.rho_inf, law.rho_inf, law.decay
-        theta, gain, hh = law.theta, law.gain, law.h
-        exp, atanh, nan = math.exp, math.atanh, math.nan
-        advance, state = self.advance, self.state
-        steps = self._steps
-        buf = add if type(add) is array else None
-        if buf is not None:
-            add = buf.extend
-        # the compiled loop (_flowc.telemetry) takes the instants where nothing fires and
-        # the state is in the stored steps; this loop, the others (and all, unbuilt)
-        kernel = _c_telemetry if buf is not None and type(ts) is list and flow._adv else None
+        flow, steps = self.flow, self._steps
+        law = self.law
+        if self._tel_law is not law:          # the law's constants, as the loops take them
+            self._tel_law = law
+            self._tel_k = (law.rho0 - law.rho_inf, law.rho_inf, law.decay, law.theta, law.gain,
+                           law.h)
+        k = self._tel_k
+        kernel = None
+        if type(add) is array:
+            # the compiled loop (_flowc.telemetry) takes the instants where nothing fires
+            # and the state is in the stored steps; the Python loop the others (and all,
+            # where it is not built)
+            if type(ts) is list and flow._adv is not None:
+                kernel, buf = _c_telemetry, add
+            add = add.extend
         i, n = 0, len(ts)
         while i < n:
             t = ts[i]
@@ -357,8 +362,8 @@ class FollowerCore:
             if kernel is not None and d is not None and d > t and steps and t < flow.t:
                 scan = self._scan
                 j, lo, self.t, rows = kernel(steps, 0, min(len(steps) - 1, scan), ts, i, self.t,
-                                             flow.t, d, self.zhat, lag, a, rinf, decay, theta,
-                                             gain, hh, flow.r, flow.s_seg, flow.t_seg)
+                                             flow.t, d, self.zhat, lag, *k, flow.r, flow.s_seg,
+                                             flow.t_seg)
                 if lo:                                   # what _forget forgot on the way
                     del steps[:lo]
                     self._scan = scan - lo
@@ -368,7 +373,7 @@ class FollowerCore:
                     continue
             i += 1
             if d is None or d <= t:
-                bs = advance(t)
+                bs = self.advance(t)
                 if bs:
                     out += bs
                 steps = self._steps                  # (a reception or a trigger may renew it)
@@ -376,27 +381,33 @@ class FollowerCore:
                 self.t = t
                 if len(steps) > 1 and self._scan > 0 and steps[0].t0 + steps[0].h <= t:
                     self._forget(t)                  # (else it has nothing to forget)
-            if steps and t < flow.t:                 # state(t): the first step holding t
-                for step in steps:
-                    if step.t0 <= t <= step.t0 + step.h:
-                        break
-                else:                                # pragma: no cover
-                    raise AssertionError(f"node {self.node}: no step holds t={t}")
-                th = (t - step.t0) / step.h          # Step.z_at
-                z = step.z0 + step.h * th * (step.q0 + th * (step.q1 + th * (step.q2 + th * step.q3)))
-            else:
-                z = state(t)
-            rho_i = a * exp(-decay * t) + rinf                        # performance.rho
-            s = flow.s_seg * exp(-theta * (t - flow.t_seg))           # performance.s_decay
-            ehat = hh * z - flow.r
-            vr = rho_i + s
-            if abs(ehat) < vr:                                         # performance.control
-                xi = ehat / vr
-                u = -(gain / vr) * (atanh(xi) / (1.0 - xi * xi))
-            else:
-                u = nan
-            add((t, z, self.zhat, ehat, s, rho_i, u, lag))
+            add(self._telemetry_row(t, lag, steps, k))
         return out
+
+    def _telemetry_row(self, t: float, lag: float, steps: list[Step], k: tuple) -> tuple:
+        """telemetry_rows' row of instant t, the core advanced to t."""
+        flow = self.flow
+        if steps and t < flow.t:                 # state(t): the first step holding t
+            for step in steps:
+                if step.t0 <= t <= step.t0 + step.h:
+                    break
+            else:                                # pragma: no cover
+                raise AssertionError(f"node {self.node}: no step holds t={t}")
+            th = (t - step.t0) / step.h          # Step.z_at
+            z = step.z0 + step.h * th * (step.q0 + th * (step.q1 + th * (step.q2 + th * step.q3)))
+        else:
+            z = self.state(t)
+        a, rinf, decay, theta, gain, hh = k
+        rho_i = a * math.exp(-decay * t) + rinf                        # performance.rho
+        s = flow.s_seg * math.exp(-theta * (t - flow.t_seg))           # performance.s_decay
+        ehat = hh * z - flow.r
+        vr = rho_i + s
+        if abs(ehat) < vr:                                              # performance.control
+            xi = ehat / vr
+            u = -(gain / vr) * (math.atanh(xi) / (1.0 - xi * xi))
+        else:
+            u = math.nan
+        return (t, z, self.zhat, ehat, s, rho_i, u, lag)
 
     # -- internals -----------------------------------------------------------------------
     def _restart(self, now: float, z: float, r: float, s: float, at: str) -> float:
