@@ -2,9 +2,13 @@
 
 The same Agents as the Zenoh runtime; a ``MemoryBus`` carries the same
 encoded payloads on the same key names, instantly, to the same subscribers
-(a receiver's out-neighbour keys, the monitor's everything). The injected
-latency model is applied by the receiving agent, as over Zenoh. Runs with
-the same seed produce identical event logs.
+(a receiver's out-neighbour keys, the monitor's everything). The agents
+hearing one sender share one subscription, which decodes each payload once
+and hands it to each of them in turn (Agent.on_decoded: every agent still
+checks sender, in-neighbour, replay and range, and counts what it drops,
+as Agent.on_payload does over Zenoh). The injected latency model is
+applied by the receiving agent, as over Zenoh. Runs with the same seed
+produce identical event logs.
 
 The driver is the VirtualClock's discipline (a heap of (t, order) with
 equal instants in scheduling order) written out inline: one heap entry per
