@@ -40,6 +40,7 @@ import math
 import struct
 from array import array
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -102,9 +103,12 @@ class Telemetry:
     lag: float = 0.0  # wall seconds this agent was late for this instant
 
 
-@dataclass(frozen=True, slots=True)
-class ReceptionRecord:
-    """Receiver ``node`` applied ``sender``'s sample ``seq`` at simulated time ``t``."""
+class ReceptionRecord(NamedTuple):
+    """Receiver ``node`` applied ``sender``'s sample ``seq`` at simulated time ``t``.
+
+    An immutable named tuple (it was a frozen dataclass: the same fields,
+    order and equality; built once per reception by the agent and once per
+    record by the monitor, a tuple costs a fifth of its construction)."""
 
     node: int
     t: float
@@ -126,29 +130,20 @@ def encode_broadcast(b: Broadcast, t_wall: float = 0.0) -> bytes:
     return _BCAST.pack(VERSION, KIND_BROADCAST, b.node, b.seq, b.t, b.value, t_wall, 0)
 
 
-def _header(payload: bytes, kind: int, size: int) -> None:
-    if len(payload) != size:
-        raise DecodeError("oversized" if len(payload) > size else "size")
-    if payload[0] != VERSION:
-        raise DecodeError("version")
-    if payload[1] != kind:
-        raise DecodeError("kind")
-
-
 def decode_broadcast(payload: bytes) -> tuple[Broadcast, float]:
     """Decode and check a broadcast; raises DecodeError(reason) with reason in
     size (too short), oversized, version, kind, non_finite."""
-    _header(payload, KIND_BROADCAST, _BCAST.size)
-    _, _, sender, seq, t_sim, value, t_wall, _ = _BCAST.unpack(payload)
-    if not (math.isfinite(t_sim) and math.isfinite(value) and math.isfinite(t_wall)) or t_sim < 0:
+    if len(payload) != BROADCAST_SIZE:                  # size, version, kind, then the values
+        raise DecodeError("oversized" if len(payload) > BROADCAST_SIZE else "size")
+    version, kind, sender, seq, t_sim, value, t_wall, _ = _BCAST.unpack(payload)
+    if version != VERSION:
+        raise DecodeError("version")
+    if kind != KIND_BROADCAST:
+        raise DecodeError("kind")
+    isfinite = math.isfinite
+    if not (isfinite(t_sim) and isfinite(value) and isfinite(t_wall)) or t_sim < 0:
         raise DecodeError("non_finite")
     return Broadcast(t_sim, sender, value, seq), t_wall
-
-
-def _encode_batch(kind: int, node: int, rows: list, row: struct.Struct, fields) -> bytes:
-    if not 0 < len(rows) <= MAX_BATCH:
-        raise ValueError(f"a batch holds 1 to {MAX_BATCH} rows")
-    return _BATCH.pack(VERSION, kind, node, len(rows)) + b"".join(row.pack(*fields(r)) for r in rows)
 
 
 def _decode_header(payload: bytes, kind: int, row_size: int) -> tuple[int, int]:
@@ -228,11 +223,13 @@ def decode_telemetry(payload: bytes):
 
 
 def encode_reception(rows: list[ReceptionRecord]) -> bytes:
-    """One batch of reception records of one receiver."""
-    return _encode_batch(KIND_RECEPTION, rows[0].node, rows, _RECEP_ROW,
-                         lambda m: (m.t, m.sender, m.seq, m.t_sent, int(m.adverse), m.ehat_before,
-                                    m.ehat_after, m.s_before, m.s_after, m.latency_wall,
-                                    m.latency_injected))
+    """One batch of reception records of one receiver (the fields after
+    ``node``, in order, as _RECEP_ROW rows)."""
+    if not 0 < len(rows) <= MAX_BATCH:
+        raise ValueError(f"a batch holds 1 to {MAX_BATCH} rows")
+    pack = _RECEP_ROW.pack
+    return _BATCH.pack(VERSION, KIND_RECEPTION, rows[0].node, len(rows)) + b"".join(
+        [pack(m[1], m[2], m[3], m[4], int(m[5]), *m[6:]) for m in rows])
 
 
 def decode_reception_array(payload: bytes) -> tuple[int, np.ndarray]:
@@ -240,15 +237,18 @@ def decode_reception_array(payload: bytes) -> tuple[int, np.ndarray]:
     a RECEPTION_DTYPE record array (a read-only view of the payload);
     DecodeError(reason) like decode_broadcast."""
     node, count = _decode_header(payload, KIND_RECEPTION, _RECEP_ROW.size)
-    rows = np.frombuffer(payload, dtype=RECEPTION_DTYPE, offset=_BATCH.size, count=count)
-    if not np.isfinite(rows["t"]).all():
+    # the t column, checked through a strided view of it (the record array's
+    # field access costs more than the check at a batch's usual ten rows)
+    t = np.ndarray((count,), "<f8", payload, _BATCH.size, (_RECEP_ROW.size,))
+    if not all(map(math.isfinite, t.tolist())):
         raise DecodeError("non_finite")
-    return node, rows
+    return node, np.frombuffer(payload, dtype=RECEPTION_DTYPE, offset=_BATCH.size, count=count)
 
 
 def reception_records(node: int, rows: np.ndarray) -> list[ReceptionRecord]:
     """A RECEPTION_DTYPE array of receiver ``node`` as ReceptionRecords."""
-    return [ReceptionRecord(node, t, sender, seq, t_sent, bool(adv), eb, ea, sb, sa, lw, li)
+    new = tuple.__new__        # (ReceptionRecord(...) without the keyword handling)
+    return [new(ReceptionRecord, (node, t, sender, seq, t_sent, bool(adv), eb, ea, sb, sa, lw, li))
             for (t, sender, seq, t_sent, adv, eb, ea, sb, sa, lw, li) in rows.tolist()]
 
 

@@ -40,10 +40,12 @@ eq:s_reset) are kept in one place, so each equation has one implementation.
 from __future__ import annotations
 
 import math
+from array import array
 from dataclasses import dataclass
+from typing import NamedTuple
 
 from .flow import (DEFAULT_ATOL, DEFAULT_RTOL, BarrierError, FollowerFlow, FollowerLaw, Step,
-                   effective_threshold, first_crossing)
+                   _c_telemetry, effective_threshold, first_crossing)
 from .leader import LeaderTrajectory, next_crossing
 from .performance import control, recovered_s, rho, s_decay, s_reset
 from .trace import Broadcast, Update
@@ -59,9 +61,9 @@ def law_of(scenario, fid: int, weights: dict[int, float] | None = None) -> Follo
                        theta=f.theta)
 
 
-@dataclass(frozen=True, slots=True)
-class Sample:
-    """A received broadcast: ``sender``'s state ``value`` sent at ``t_sent``."""
+class Sample(NamedTuple):
+    """A received broadcast: ``sender``'s state ``value`` sent at ``t_sent``
+    (immutable; a named tuple, built once per reception)."""
 
     sender: int
     value: float
@@ -136,11 +138,14 @@ class LeaderCore:
     def telemetry_rows(self, ts, lag: float, add) -> list[Broadcast]:
         """advance(t) and then add(row) for each instant t of ``ts`` (in
         increasing order), row = (t, z_0(t), zhat, nan, 0, nan, nan, lag):
-        the leader's telemetry of many instants in one call. Returns the
-        broadcasts the advances made."""
+        the leader's telemetry of many instants in one call (``add`` an
+        array('d'): the rows' values appended to it). Returns the broadcasts
+        the advances made."""
         out: list[Broadcast] = []
         nan = math.nan
         trajectory = self.trajectory
+        if type(add) is array:                   # (FollowerCore.telemetry_rows)
+            add = add.extend
         for t in ts:
             if self._deadline <= t:
                 out += self.advance(t)
@@ -187,6 +192,8 @@ class FollowerCore:
         self._deadline: float | None = None
         self._exact = False                   # _deadline is a trigger, not a look-ahead end
         self.receptions: list[Update] = []
+        self._tel_law: FollowerLaw | None = None  # telemetry_rows' constants were taken from
+        self._tel_k: tuple = ()
 
     @classmethod
     def resume(cls, scenario, node: int, z: float, s_reported: float, t_reported: float,
@@ -236,25 +243,38 @@ class FollowerCore:
 
     def advance(self, now: float) -> list[Broadcast]:
         out = []
-        while self.next_deadline() <= now:
-            t = self._deadline
-            self._deadline = None
-            if not self._exact:
-                continue
-            self.seq += 1
-            self.zhat = trigger_sample(self._steps[self._scan], t)
-            out.append(Broadcast(t, self.node, self.zhat, self.seq))
-            self._search_from = t
+        d = self._deadline
+        if d is None or d <= now:            # (a known deadline after now: nothing fires)
+            while self.next_deadline() <= now:
+                t = self._deadline
+                self._deadline = None
+                if not self._exact:
+                    continue
+                self.seq += 1
+                self.zhat = trigger_sample(self._steps[self._scan], t)
+                out.append(Broadcast(t, self.node, self.zhat, self.seq))
+                self._search_from = t
         if now > self.t:
             self.t = now
-            # forget look-ahead steps wholly before now and before the search point
-            k = 0
-            while k < min(len(self._steps) - 1, self._scan) and self._steps[k].t1 <= now:
-                k += 1
-            if k:
-                del self._steps[:k]
-                self._scan -= k
+            self._forget(now)
         return out
+
+    def _forget(self, now: float) -> None:
+        """Forget the look-ahead steps wholly before ``now`` and before the
+        search point (never the last step)."""
+        steps = self._steps
+        n = min(len(steps) - 1, self._scan)
+        if n > 0:
+            step = steps[0]
+            if step.t0 + step.h <= now:             # Step.t1
+                k = 1
+                while k < n:
+                    step = steps[k]
+                    if step.t0 + step.h > now:
+                        break
+                    k += 1
+                del steps[:k]
+                self._scan -= k
 
     def receive(self, samples, now: float) -> list[Broadcast]:
         """Apply every sample received at ``now`` as one aggregate update
@@ -314,30 +334,80 @@ class FollowerCore:
         values of telemetry(t): the telemetry of many instants in one loop,
         bitwise equal to calling advance(t) and telemetry(t) per instant (the
         same operations in the same order, eq:rho, eq:s_flow and
-        eq:consensus_dynamics inlined). Returns the broadcasts the advances
-        made."""
+        eq:consensus_dynamics inlined). ``add`` may also be an array('d'):
+        the rows' values are appended to it, and runs of instants where
+        nothing fires are computed by the compiled loop (_flowc.telemetry,
+        the same operations again) where it is built and ``ts`` is a list.
+        Returns the broadcasts the advances made."""
         out: list[Broadcast] = []
-        law, flow = self.law, self.flow
-        a, rinf, decay = law.rho0 - law.rho_inf, law.rho_inf, law.decay
-        theta, gain, hh = law.theta, law.gain, law.h
-        exp, atanh, nan = math.exp, math.atanh, math.nan
-        advance, state = self.advance, self.state
-        for t in ts:
-            bs = advance(t)
-            if bs:
-                out += bs
-            z = state(t)
-            rho_i = a * exp(-decay * t) + rinf                        # performance.rho
-            s = flow.s_seg * exp(-theta * (t - flow.t_seg))           # performance.s_decay
-            ehat = hh * z - flow.r
-            vr = rho_i + s
-            if abs(ehat) < vr:                                         # performance.control
-                xi = ehat / vr
-                u = -(gain / vr) * (atanh(xi) / (1.0 - xi * xi))
-            else:
-                u = nan
-            add((t, z, self.zhat, ehat, s, rho_i, u, lag))
+        flow, steps = self.flow, self._steps
+        law = self.law
+        if self._tel_law is not law:          # the law's constants, as the loops take them
+            self._tel_law = law
+            self._tel_k = (law.rho0 - law.rho_inf, law.rho_inf, law.decay, law.theta, law.gain,
+                           law.h)
+        k = self._tel_k
+        kernel = None
+        if type(add) is array:
+            # the compiled loop (_flowc.telemetry) takes the instants where nothing fires
+            # and the state is in the stored steps; the Python loop the others (and all,
+            # where it is not built)
+            if type(ts) is list and flow._adv is not None:
+                kernel, buf = _c_telemetry, add
+            add = add.extend
+        i, n = 0, len(ts)
+        while i < n:
+            t = ts[i]
+            d = self._deadline
+            if kernel is not None and d is not None and d > t and steps and t < flow.t:
+                scan = self._scan
+                j, lo, self.t, rows = kernel(steps, 0, min(len(steps) - 1, scan), ts, i, self.t,
+                                             flow.t, d, self.zhat, lag, *k, flow.r, flow.s_seg,
+                                             flow.t_seg)
+                if lo:                                   # what _forget forgot on the way
+                    del steps[:lo]
+                    self._scan = scan - lo
+                buf.frombytes(rows)
+                if j > i:
+                    i = j
+                    continue
+            i += 1
+            if d is None or d <= t:
+                bs = self.advance(t)
+                if bs:
+                    out += bs
+                steps = self._steps                  # (a reception or a trigger may renew it)
+            elif t > self.t:                         # advance(t) when nothing fires there
+                self.t = t
+                if len(steps) > 1 and self._scan > 0 and steps[0].t0 + steps[0].h <= t:
+                    self._forget(t)                  # (else it has nothing to forget)
+            add(self._telemetry_row(t, lag, steps, k))
         return out
+
+    def _telemetry_row(self, t: float, lag: float, steps: list[Step], k: tuple) -> tuple:
+        """telemetry_rows' row of instant t, the core advanced to t."""
+        flow = self.flow
+        if steps and t < flow.t:                 # state(t): the first step holding t
+            for step in steps:
+                if step.t0 <= t <= step.t0 + step.h:
+                    break
+            else:                                # pragma: no cover
+                raise AssertionError(f"node {self.node}: no step holds t={t}")
+            th = (t - step.t0) / step.h          # Step.z_at
+            z = step.z0 + step.h * th * (step.q0 + th * (step.q1 + th * (step.q2 + th * step.q3)))
+        else:
+            z = self.state(t)
+        a, rinf, decay, theta, gain, hh = k
+        rho_i = a * math.exp(-decay * t) + rinf                        # performance.rho
+        s = flow.s_seg * math.exp(-theta * (t - flow.t_seg))           # performance.s_decay
+        ehat = hh * z - flow.r
+        vr = rho_i + s
+        if abs(ehat) < vr:                                              # performance.control
+            xi = ehat / vr
+            u = -(gain / vr) * (math.atanh(xi) / (1.0 - xi * xi))
+        else:
+            u = math.nan
+        return (t, z, self.zhat, ehat, s, rho_i, u, lag)
 
     # -- internals -----------------------------------------------------------------------
     def _restart(self, now: float, z: float, r: float, s: float, at: str) -> float:

@@ -91,6 +91,25 @@ class Agent:
         except DecodeError as exc:
             self.dropped[exc.reason] += 1
             return
+        self.on_broadcast(key_node, msg, t_wall, t_recv, wall_recv)
+
+    def on_decoded(self, key_node: int | None, decoded, t_recv: float) -> None:
+        """on_payload of a payload already decoded by decode_broadcast:
+        ``decoded`` its (Broadcast, t_wall), or the DecodeError it raised
+        (counted by reason, as on_payload does). A driver that delivers one
+        payload to many agents of one process decodes it once
+        (runtime/virtual.py); every agent still checks what it holds."""
+        if type(decoded) is tuple:
+            self.on_broadcast(key_node, decoded[0], decoded[1], t_recv)
+        else:
+            self.dropped[decoded.reason] += 1
+
+    def on_broadcast(self, key_node: int | None, msg: Broadcast, t_wall: float, t_recv: float,
+                     wall_recv: float | None = None) -> None:
+        """A decoded broadcast (decode_broadcast: well formed and finite) that
+        arrived on ``.../bcast/<key_node>``: checked against the key, the
+        in-neighbours, replays and the plausible range, then held for its
+        injected delay (on_payload)."""
         sender = msg.node
         if sender != key_node:
             self.dropped["sender_mismatch"] += 1
@@ -123,9 +142,10 @@ class Agent:
 
     def next_wake(self) -> float:
         t = self.core.next_deadline()
-        if self._pending:
-            t = min(t, self._pending[0][0])
-        if self._next_telemetry() != math.inf:
+        pending = self._pending
+        if pending and pending[0][0] < t:
+            t = pending[0][0]
+        if self._k_tel * self.period <= self.horizon + 1e-12:      # _next_telemetry() < inf
             n = self.telemetry_wake_every
             if n:
                 # the next index of this agent's turn (its position mod n): the agents of
@@ -165,6 +185,7 @@ class Agent:
         out: list = []
         core = self.core
         pending = self._pending
+        heappop = heapq.heappop
         tel: TelemetryRows | None = None
         inf = math.inf
         period, last = self.period, self.horizon + 1e-12
@@ -177,19 +198,24 @@ class Agent:
             if t_rel <= t_tel:                      # a release first (at a tie, too)
                 if t_rel > now or t_rel == inf:
                     break
-                batch = []
+                batch = [heappop(pending)]
                 while pending and pending[0][0] <= t_rel:
-                    batch.append(heapq.heappop(pending))
+                    batch.append(heappop(pending))
                 # a sample applied late (its instant already passed here) takes the present
-                t_apply = max(t_rel, core.t)
-                out += self._broadcasts(core.receive(
-                    [Sample(m.node, m.value, m.seq, m.t) for _, _, m, _, _ in batch], t_apply))
+                t_apply = t_rel if t_rel >= core.t else core.t          # max(t_rel, core.t)
+                bs = core.receive([Sample(m.node, m.value, m.seq, m.t) for _, _, m, _, _ in batch],
+                                  t_apply)
+                if bs:
+                    self.sent += len(bs)
+                    out += bs
                 rec = core.receptions[-1]
+                adverse, eb, ea, sb, sa = (rec.adverse, rec.ehat_before, rec.ehat_after,
+                                           rec.s_before, rec.s_after)
+                node = self.node
                 for _, _, m, lw, inj in batch:
-                    self.records += 1
-                    out.append(ReceptionRecord(self.node, t_apply, m.node, m.seq, m.t,
-                                               rec.adverse, rec.ehat_before, rec.ehat_after,
-                                               rec.s_before, rec.s_after, lw, inj))
+                    out.append(ReceptionRecord(node, t_apply, m.node, m.seq, m.t, adverse, eb, ea,
+                                               sb, sa, lw, inj))
+                self.records += len(batch)
                 continue
             if t_tel > now:
                 break
@@ -207,12 +233,16 @@ class Agent:
                     t_tel = inf
                 if t_tel > now or t_tel >= t_rel:
                     break
-            bs = core.telemetry_rows(ts, lag, tel.add)
+            bs = core.telemetry_rows(ts, lag, tel.buf)      # the rows straight into its buffer
             if bs:
-                out += self._broadcasts(bs)
+                self.sent += len(bs)
+                out += bs
             self._k_tel = k
             self.telemetry_rows += k - k0
-        out += self._broadcasts(core.advance(min(now, self.horizon)))
+        bs = core.advance(now if now <= self.horizon else self.horizon)    # min(now, horizon)
+        if bs:
+            self.sent += len(bs)
+            out += bs
         return out
 
     def _broadcasts(self, bs: list[Broadcast]) -> list[Broadcast]:
@@ -257,6 +287,8 @@ class Outbox:
         self._rec: list[ReceptionRecord] = []
 
     def send(self, messages: list, t_wall: float = 0.0) -> None:
+        if not messages:        # (nothing new: the batches were below their sizes after the last)
+            return
         put = self.put
         for m in messages:
             if type(m) is Broadcast:

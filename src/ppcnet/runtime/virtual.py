@@ -2,9 +2,13 @@
 
 The same Agents as the Zenoh runtime; a ``MemoryBus`` carries the same
 encoded payloads on the same key names, instantly, to the same subscribers
-(a receiver's out-neighbour keys, the monitor's everything). The injected
-latency model is applied by the receiving agent, as over Zenoh. Runs with
-the same seed produce identical event logs.
+(a receiver's out-neighbour keys, the monitor's everything). The agents
+hearing one sender share one subscription, which decodes each payload once
+and hands it to each of them in turn (Agent.on_decoded: every agent still
+checks sender, in-neighbour, replay and range, and counts what it drops,
+as Agent.on_payload does over Zenoh). The injected latency model is
+applied by the receiving agent, as over Zenoh. Runs with the same seed
+produce identical event logs.
 
 The driver is the VirtualClock's discipline (a heap of (t, order) with
 equal instants in scheduling order) written out inline: one heap entry per
@@ -27,6 +31,7 @@ import time
 from collections.abc import Callable
 
 from ..keys import Keys
+from ..messages import DecodeError, decode_broadcast
 from ..transport.memory import MemoryBus
 from .agent import Agent, Outbox
 
@@ -64,8 +69,10 @@ def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
     version: dict[int, int] = {q: 0 for q in agents}
     inf = math.inf
 
+    next_wake = {q: a.next_wake for q, a in agents.items()}
+
     def reschedule(q: int) -> None:
-        t = agents[q].next_wake()
+        t = next_wake[q]()
         if t == inf or scheduled.get(q) == t:
             return
         v = version[q] = version[q] + 1
@@ -73,19 +80,29 @@ def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
         now = clock.t
         push(heap, (t if t > now else now, next(order), q, v))
 
-    def deliver(i: int, q: int):
-        agent = agents[i]
-
+    def deliver(q: int, receivers: list[tuple[int, Agent]]):
+        """The subscription of q's in-process receivers, in the order they
+        subscribed: the payload decoded once (decode_broadcast), then handed
+        to each receiver as Agent.on_payload would (Agent.on_decoded)."""
         def cb(key: str, payload: bytes, now: float) -> None:
-            agent.on_payload(q, payload, now)      # key is keys.bcast(q): its node is q
-            reschedule(i)
+            try:                                   # key is keys.bcast(q): its node is q
+                decoded = decode_broadcast(payload)
+            except DecodeError as exc:
+                decoded = exc
+            for i, agent in receivers:
+                agent.on_decoded(q, decoded, now)
+                reschedule(i)
         return cb
 
     outbox = {q: Outbox(bus.put, keys, q, telemetry_batch=VIRTUAL_TELEMETRY_BATCH)
               for q in agents}
+    receivers: dict[int, list[tuple[int, Agent]]] = {}
     for i, agent in agents.items():
         for q in agent.in_neighbours:
-            bus.subscribe(keys.bcast(q), deliver(i, q))
+            if q not in receivers:
+                receivers[q] = []
+                bus.subscribe(keys.bcast(q), deliver(q, receivers[q]))
+            receivers[q].append((i, agent))
     if monitor is not None:
         bus.subscribe(keys.everything(), monitor.on_payload)
         if hasattr(monitor, "sink_flush_rows"):
@@ -101,6 +118,8 @@ def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
     horizon = max((a.horizon for a in agents.values()), default=0.0)
     tick = horizon / 1000                        # progress at most every 0.1 % of the horizon
     next_tick = 0.0 if progress else inf
+    wake = {q: a.wake for q, a in agents.items()}
+    send = {q: box.send for q, box in outbox.items()}
     while heap:
         t, _, q, v = pop(heap)
         clock.t = t
@@ -110,7 +129,7 @@ def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
         if v != version[q]:
             continue                               # superseded
         del scheduled[q]
-        outbox[q].send(agents[q].wake(t))
+        send[q](wake[q](t))
         reschedule(q)
         if t >= next_tick:
             next_tick = t + tick
