@@ -53,8 +53,8 @@ class Result:
     summary: dict
     trace: Samples
     scenario: Scenario
-    broadcasts: list[Broadcast] = field(default_factory=list, repr=False)
-    updates: list[Update] = field(default_factory=list, repr=False)
+    broadcasts: Sequence[Broadcast] = field(default_factory=list, repr=False)  # records.Broadcasts
+    updates: Sequence[Update] = field(default_factory=list, repr=False)
     paths: dict = field(default_factory=dict)
     reference: Trace | None = field(default=None, repr=False)
     network: object = field(default=None, repr=False)    # the network-aware constants audited

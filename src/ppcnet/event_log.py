@@ -82,7 +82,7 @@ def _reception_lines(node: int, rows: np.ndarray) -> str:
     if not np.isfinite(rows["t"] + rows["t_sent"] + rows["s_before"] + rows["s_after"]
                        + rows["latency_injected"]).all():     # (an overflow too: still exact)
         return _reception_dumps(node, rows)
-    wall = [repr(x) if x == x else "null" for x in rows["latency_wall"].tolist()]
+    wall = [repr(x) if isfinite(x) else "null" for x in rows["latency_wall"].tolist()]
     adverse = ["true" if a else "false" for a in rows["adverse"].tolist()]
     return "".join([fmt % z for z in zip(
         rows["t"].tolist(), rows["sender"].tolist(), rows["seq"].tolist(), rows["t_sent"].tolist(),

@@ -124,9 +124,9 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
     every follower's steps are final past it, with t their instants and z
     the (N, b - a) states there (views, valid during the call) and every
     event up to t[-1] in the trace's records; the window of columns held
-    meanwhile (stream.GridWindow) is bounded by how far apart the
-    followers' final steps are, not by the horizon (``trace.grid_held``:
-    the most columns held at once). ``trace.wall_time`` leaves out the time
+    meanwhile (stream.GridWindow) is bounded by a few blocks and the gap
+    between events, not by the horizon (``trace.grid_held``: the most
+    columns held at once). ``trace.wall_time`` leaves out the time
     spent in on_block."""
     wall0 = time.perf_counter()
     sc = scenario
@@ -176,6 +176,18 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
         if f.kept is not None:
             f.kept.extend(buf[:k])
         del buf[:k]
+
+    def settle(cut: float) -> None:
+        """Every follower's steps followed by one from ``cut`` or earlier made
+        final (the buffer's rule below, for all at once): a streamed window
+        waits on no follower that has received nothing for a while."""
+        for f in order:
+            steps = f.buf
+            n = 0
+            while n + 1 < len(steps) and steps[n + 1].t0 <= cut:
+                n += 1
+            if n:
+                final(f, n, steps[n].t0)
 
     c0_eff = effective_threshold(sc.leader_threshold)
     leader_seq = 0
@@ -337,7 +349,13 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
                 elif f.flow.t < horizon and q not in due:
                     heappush(behind, (f.flow.t, k, f.version))
         t_done = t_ev
+        if on_block is not None and window.wants_settle:
+            window.wants_settle = False
+            settle(t_done)
 
+    if on_block is not None:                        # the tails, a block of columns at a time
+        for b in range(window.done + block, gt.size, block):
+            settle(gt[b])
     for f in order:                                 # the rest of every trajectory is final
         if f.buf:
             final(f, len(f.buf), math.inf)

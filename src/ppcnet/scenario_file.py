@@ -213,8 +213,9 @@ for _cls in filter(None, (_Loader, _FastLoader)):
 
 
 #: what libyaml reads otherwise than PyYAML, or accepts where PyYAML refuses (fuzzed: tabs,
-#: tags, directives, block scalars, any character but printable ASCII): _Loader's alone
-_PYYAML_ONLY = re.compile(r"[^\n -~]|[!%|>]")
+#: tags, directives, block scalars, '?' in flow collections, any character but printable
+#: ASCII): _Loader's alone
+_PYYAML_ONLY = re.compile(r"[^\n -~]|[!%|>?]")
 
 
 def _load(text: str) -> Any:

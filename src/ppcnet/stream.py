@@ -20,15 +20,22 @@ from .scenario import Scenario
 from .trace import DEFAULT_GRID, Samples, Trace, _held, grid_filler, uniform_grid
 
 
+#: blocks of columns a streamed window holds before it asks for every follower settled
+SETTLE = 4
+
+
 class GridWindow:
     """The grid columns [off, off + width) of every follower's states: the
     only part of the grid held when the reference streams it (simulate's
     ``on_block``). fill() is grid_filler's, on the window: before a fill
     would write past it, every block of columns every follower has passed
     (final) goes to on_block, in grid order, and the window moves on to the
-    first column not yet given (growing if a follower needs more), so the
-    columns held are bounded by how far the followers' final steps are apart,
-    not by the horizon."""
+    first column not yet given (growing if a follower needs more). A follower
+    that receives nothing makes nothing final, and would hold the window back:
+    when it has grown past SETTLE blocks, ``wants_settle`` asks the reference to
+    make every follower final up to its last processed event (and it gives the
+    tails at the end a block at a time), so the columns held are bounded by a
+    few blocks and the gap between events, not by the horizon."""
 
     def __init__(self, t: np.ndarray, n: int, block: int, on_block, trace: Trace):
         self.t, self.n, self.block, self.on_block, self.trace = t, n, block, on_block, trace
@@ -36,6 +43,7 @@ class GridWindow:
         self.off = self.done = 0
         self.peak = 0                                 # the widest window held
         self.spent = 0.0                              # seconds spent in on_block
+        self.wants_settle = False                     # the window grew past SETTLE blocks
         self._place(min(t.size, 4 * block))
 
     def _place(self, width: int, keep=None) -> None:
@@ -74,6 +82,8 @@ class GridWindow:
         if need - self.done + self.block > width:
             width = 2 * (need - self.done) + self.block
         width = min(width, self.t.size - self.done)
+        if width > SETTLE * self.block:
+            self.wants_settle = True
         keep = self.z[:, self.done - self.off:end - self.off]
         self.off = self.done
         self._place(width, keep)

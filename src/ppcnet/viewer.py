@@ -45,6 +45,7 @@ network (``source="measured"``, at the end, for every instant logged so far).
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 import time
@@ -120,7 +121,8 @@ class RerunSink:
         self._fleet = is_fleet(sc)
         #: the per-follower series of telemetry are logged at every k-th grid instant (k = 0,
         #: k, 2k...): 1 up to FLEET followers, above a FLEET_SERIES_RATE Hz at most
-        self.series_every = max(1, round(telemetry_rate / FLEET_SERIES_RATE)) if self._fleet else 1
+        self.series_every = (max(1, math.ceil(telemetry_rate / FLEET_SERIES_RATE - 1e-9))
+                             if self._fleet else 1)
         self._rates: tuple[float, float] | None = None   # (per-follower, fleet) Hz logged
         self._bin = sc.horizon / 100                 # heat map: 100 bins over the horizon
         self._bins = np.zeros((len(self._ids) + 1, max(1, int(np.ceil(sc.horizon / self._bin - 1e-9)))))

@@ -89,14 +89,19 @@ def test_reception_lines_are_json_dumps_text(paper, n):
     big = [ReceptionRecord(3, 2.0 + k, 1, 10 + k, 1.9, False, 0.1, -0.2, 0.0, 1.0, math.nan,
                            -math.inf if k == n - 1 else 0.0) for k in range(n)]
     mon.on_payload("ppcnet/r/event/3", encode_reception(big))
+    # an infinite wall latency (a forged record: agents make none) is null, as json.dumps makes it
+    wild = [ReceptionRecord(3, 50.0 + k, 1, 100 + k, 49.0, False, 0.1, -0.2, 0.0, 1.0,
+                            math.inf if k == 0 else 0.5, 0.0) for k in range(n)]
+    mon.on_payload("ppcnet/r/event/3", encode_reception(wild))
     want = "".join(json.dumps({
         "type": "reception", "t": m.t, "node": m.node, "sender": m.sender, "seq": m.seq,
         "t_sent": m.t_sent, "adverse": m.adverse, "s_before": m.s_before, "s_after": m.s_after,
         "latency_wall": m.latency_wall if math.isfinite(m.latency_wall) else None,
-        "latency_injected": m.latency_injected}) + "\n" for m in recs + odd + big)
+        "latency_injected": m.latency_injected}) + "\n" for m in recs + odd + big + wild)
     assert "".join(mon.log.lines) == want
     assert "NaN" in want and "null" in want and "Infinity" in want
-    assert [r.seq for r in mon.receptions] == [*range(n), 9, *range(10, 10 + n)]
+    assert [r.seq for r in mon.receptions] == [*range(n), 9, *range(10, 10 + n),
+                                               *range(100, 100 + n)]
 
 
 def test_broadcast_lines_are_json_dumps_text(paper_virtual):

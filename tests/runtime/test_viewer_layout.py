@@ -224,3 +224,18 @@ def test_fleet_stats_are_nanmax_and_nanpercentile_bit_for_bit():
     for g, w in zip(got, want):
         assert np.array_equal(g, w, equal_nan=True)
     assert np.isnan(got[1][9]) and not np.isnan(got[1][7])
+
+
+@pytest.mark.parametrize("rate", [100.0, 25.0, 14.0, 10.0, 5.0, 1000.0])
+def test_a_fleets_per_follower_series_are_at_most_10_hz(tmp_path, rate):
+    from ppcnet.viewer import RerunSink
+    from ppcnet.viewer_layout import FLEET_SERIES_RATE
+    (tmp_path / "fleet.yaml").write_text(_fleet_yaml(FLEET + 1))
+    sc = load(tmp_path / "fleet.yaml")
+    sink = RerunSink(sc, certify(sc), memory=True, telemetry_rate=rate)
+    try:
+        every = sink.series_every
+        assert rate / every <= FLEET_SERIES_RATE * (1 + 1e-12)      # at most 10 Hz...
+        assert every == 1 or rate / (every - 1) > FLEET_SERIES_RATE  # ...and no sparser
+    finally:
+        sink.close()

@@ -52,6 +52,9 @@ DOCUMENTS = [
     "|##\n",
     ">#+|\n",
     "a: b\r\nc: d\r\n",
+    "x: [a?]\n",                               # libyaml accepts '?' in flow collections
+    "x: {k: v?}\n",
+    "{a?}\n",
 ]
 
 

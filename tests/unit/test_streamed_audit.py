@@ -19,7 +19,7 @@ from ppcnet.reference import simulate
 from ppcnet.scenario import load
 from ppcnet.records import (Broadcast, Broadcasts, Deliveries, Delivery, Update, Updates,
                             event_columns)
-from ppcnet.stream import StreamSamples
+from ppcnet.stream import SETTLE, StreamSamples
 from ppcnet.trace import _held_inputs, sample_reference, uniform_grid
 from ppcnet.transport.latency import LatencyModel, LinkModel
 from tests.conftest import CONFIGS
@@ -125,6 +125,40 @@ def test_the_streamed_window_does_not_grow_with_the_horizon():
         held[h] = tr.grid_held
     assert held[80] <= 4 * 500 * 2 and held[80] < uniform_grid(20, 1e-3).size / 5
     assert held[80] <= 2 * held[20] + 500
+
+
+def test_followers_that_receive_nothing_do_not_hold_the_window_back():
+    """constant_leader: after 3.6 s nobody broadcasts, so no follower makes a
+    step final by a reception; the window asks for every follower settled
+    (stream.SETTLE) and the reference gives the tails a block at a time, so
+    the columns held stay a few blocks at 60 s and 240 s alike (before: the
+    whole grid, 60001 and 240001 columns), and the summary is still the
+    whole grid's."""
+    held = {}
+    for h in (60, 240):
+        sc = load(CONFIGS / "constant_leader.yaml", [f"horizon={h}"])
+        blocks = []
+        tr = simulate(sc, on_block=lambda tr, t, z: blocks.append(t.size), block=500)
+        assert sum(blocks) == uniform_grid(h, 1e-3).size
+        assert tr.updates[-1].t < 5.0                          # quiet for most of the run
+        held[h] = tr.grid_held
+    assert max(held.values()) <= (2 * SETTLE + 2) * 500
+    sc = load(CONFIGS / "constant_leader.yaml", ["horizon=240"])
+    _, _, a, b = _both(sc, _injected(sc, None, 0, None))
+    assert a == b
+
+
+@pytest.mark.parametrize("name", ["paper.yaml", "large.yaml", "hetero.yaml"])
+def test_settling_every_follower_changes_no_bit(name, monkeypatch):
+    """stream.SETTLE 0: the window asks for every follower settled each time
+    it moves, the reference makes every step final up to its last event
+    then; summary and events are those of the whole grid all the same."""
+    import ppcnet.stream as stream
+    monkeypatch.setattr(stream, "SETTLE", 0)
+    monkeypatch.setattr(metrics, "CHUNK", 4001)
+    sc = load(CONFIGS / name, SHORT.get(name, ["horizon=10"]))
+    streamed, whole, a, b = _both(sc, _injected(sc, None, 0, None))
+    assert a == b and streamed.broadcasts == whole.broadcasts
 
 
 def test_the_streamed_reference_gives_the_same_events():
