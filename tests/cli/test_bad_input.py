@@ -210,3 +210,18 @@ def test_secure_refuses_a_bad_port_or_host(capsys, tmp_path):
     assert not (tmp_path / "s").exists()
     code, out, _ = run_cli(capsys, *base, "--host", "[::1]", "--port", "7448")
     assert code == 0 and "router.json5" in out
+
+
+def test_running_out_of_memory_is_one_line(capsys, monkeypatch, tmp_path):
+    """A MemoryError (the grid of a huge run) is one line and exit 1, and the
+    files a run makes at its end are not made."""
+    import ppcnet.reference
+
+    def exhausted(*args, **kwargs):
+        raise MemoryError
+    monkeypatch.setattr(ppcnet.reference, "simulate", exhausted)
+    out = tmp_path / "s.json"
+    code, _, err = run_cli(capsys, "simulate", str(CONFIGS / "paper.yaml"), "--json", str(out))
+    assert (code, err) == (1, "ppcnet: out of memory (a coarser --grid, a lower --telemetry-rate "
+                              "or a shorter horizon needs less)\n")
+    assert not out.exists()

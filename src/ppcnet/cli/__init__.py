@@ -52,6 +52,10 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     except BrokenPipeError:
         return 1
+    except MemoryError:             # one line, not a traceback; files are made only at the end
+        print("ppcnet: out of memory (a coarser --grid, a lower --telemetry-rate or a shorter "
+              "horizon needs less)", file=sys.stderr)
+        return 1
     finally:
         COMMAND.reset(token)
 
