@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 from array import array
 from collections.abc import Sequence
+from copy import deepcopy
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -103,6 +104,12 @@ class _Columns(Sequence):
         return NotImplemented
 
     __hash__ = None   # type: ignore[assignment]  (mutable, as a list)
+
+    def __copy__(self):
+        """A copy with columns of its own, as a list's copy shares no storage."""
+        return deepcopy(self)
+
+    copy = __copy__
 
     def __repr__(self) -> str:
         return f"<{type(self).__name__}: {len(self)} records>"

@@ -82,3 +82,20 @@ def test_a_telemetry_batch_in_the_inbox_holds_indices_not_rows(tmp_path):
     sink.flush()
     assert sink._have[sc.graph.ids.index(3) + 1, :4].all() and not sink._logged.any()
     sink.close()
+
+
+def test_a_monitor_that_cannot_be_made_leaves_no_files(tmp_path, monkeypatch):
+    """RunOutputs.open makes the folder, the event log and the sink, then the
+    Monitor on the sink's grid: a failure there too closes and discards them."""
+    import ppcnet.monitor
+    from ppcnet.options import OutputOptions
+    from ppcnet.runtime.outputs import RunOutputs
+
+    def broken(*args, **kwargs):
+        raise ValueError("share_grid: periods differ")
+    monkeypatch.setattr(ppcnet.monitor, "Monitor", broken)
+    sc = load(CONFIGS / "paper.yaml", ["horizon=1"])
+    out = RunOutputs(sc, certify(sc), "r", OutputOptions(out_dir=tmp_path / "o"), 100.0)
+    with pytest.raises(ValueError, match="periods differ"):
+        out.open()
+    assert not (tmp_path / "o").exists() and out.sink is None and out.log is None

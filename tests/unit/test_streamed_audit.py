@@ -245,3 +245,14 @@ def test_the_event_figures_from_columns_are_those_from_objects():
         mine = [u.s_after for u in ul if u.node == i]
         assert peak[i] == (max(mine) if mine else None)
     assert not math.isnan(metrics.jump_samples(sc, ul).max())
+
+
+def test_a_copy_of_the_records_has_columns_of_its_own():
+    import copy
+    tr = simulate(load(CONFIGS / "paper.yaml", ["horizon=1"]))
+    for recs in (tr.broadcasts, tr.updates):
+        n = len(recs)
+        for c in (copy.copy(recs), recs.copy()):
+            assert c == recs and type(c) is type(recs)
+            c.append(recs[0])
+            assert len(c) == n + 1 and len(recs) == n

@@ -301,14 +301,14 @@ class RunOutputs:
                                       mode=_RECORDING_NAMES.get((header or {}).get("mode")))
             except (RuntimeError, ValueError) as exc:
                 raise RunError(str(exc)) from None
+            self.monitor = Monitor(self.sc, self.cert, 1.0 / self.telemetry_rate, sink=self.sink,
+                                   log=self.log)      # (inside: a failure leaves nothing behind)
         except BaseException:
             self.close()
             self.discard()
             raise
         if self.sink.url:
             print(f"live viewer: rerun --connect {self.sink.url}", flush=True)
-        self.monitor = Monitor(self.sc, self.cert, 1.0 / self.telemetry_rate, sink=self.sink,
-                               log=self.log)
         return self.monitor
 
     def record_network(self, summary: dict) -> None:
