@@ -432,18 +432,11 @@ class FollowerCore:
             self._scan += 1
         flow = self.flow
         stop = flow.t + self.lookahead
-        if stop > flow.t and flow._adv is not None:
-            # search_step in a loop, in one call of the compiled kernel (FollowerFlow.advance)
-            hit = flow.advance(steps, stop, self.horizon, self._search_from, self.zhat, self.c_eff)
-            if hit is not None:
-                self._scan = len(steps) - 1
-                return hit, True
-            self._scan = len(steps)
-            if flow.t >= stop:
-                return flow.t, False
-            return math.inf, True
-        while flow.t < self.horizon:
-            hit = search_step(flow, steps, self._search_from, self.zhat, self.c_eff, self.horizon)
+        if flow.t < self.horizon:
+            # search_step in a loop (FollowerFlow.advance: one call of the compiled kernel
+            # where it is built), one step at least: a zero look-ahead too
+            hit = flow.advance(steps, stop if stop > flow.t else math.nextafter(flow.t, math.inf),
+                               self.horizon, self._search_from, self.zhat, self.c_eff)
             if hit is not None:
                 self._scan = len(steps) - 1
                 return hit, True
