@@ -1,12 +1,21 @@
-"""Builds the optional C kernel of flow.py; everything else is in pyproject.toml.
+"""Builds the optional C kernels; everything else is in pyproject.toml.
 
-optional=True: if the compiler is missing the install still succeeds and
-flow.py uses its pure-Python step and trigger search (same results, slower).
--ffp-contract=off: no fused multiply-adds, so the C arithmetic rounds like
-the Python it mirrors on every architecture.
+_flowc: flow.py's step, trigger search, grid fill and telemetry; _netc:
+reference.py's event loop over the ideal network (reference_compiled.py).
+Both include _flow_kernel.h. optional=True: if the compiler is missing the
+install still succeeds and the Python code runs instead (same results,
+slower). -ffp-contract=off: no fused multiply-adds, so the C arithmetic
+rounds like the Python it mirrors on every architecture.
 """
 
 from setuptools import Extension, setup
 
-setup(ext_modules=[Extension("ppcnet._flowc", ["src/ppcnet/_flowc.c"],
-                             extra_compile_args=["-O2", "-fno-fast-math", "-ffp-contract=off"], optional=True)])
+FLAGS = ["-O2", "-fno-fast-math", "-ffp-contract=off"]
+KERNEL = ["src/ppcnet/_flow_kernel.h"]
+
+setup(ext_modules=[
+    Extension("ppcnet._flowc", ["src/ppcnet/_flowc.c"], depends=KERNEL, extra_compile_args=FLAGS,
+              optional=True),
+    Extension("ppcnet._netc", ["src/ppcnet/_netc.c"], depends=KERNEL, extra_compile_args=FLAGS,
+              optional=True),
+])

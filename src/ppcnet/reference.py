@@ -48,6 +48,7 @@ from .flow import DEFAULT_ATOL, DEFAULT_RTOL, FollowerFlow, Step, effective_thre
 from .graph import LEADER
 from .leader import next_crossing
 from .node import apply_samples, held_input, law_of, sequence_steps, trigger_sample
+from . import reference_compiled
 from .records import Broadcasts, Deliveries, Updates
 from .scenario import Scenario
 from .stream import GridWindow
@@ -94,6 +95,7 @@ class _Follower:
 #: are the same for any reach: only the work wasted past receptions (the
 #: integrator's step count) depends on it.
 REACH = 1e-3
+LOOK = 0.0
 
 
 #: A follower's unsampled steps are checked for finality when it holds this many.
@@ -102,7 +104,8 @@ _BUFFER = 64
 
 def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
              latency: LatencyModel | None = None, grid: float = DEFAULT_GRID,
-             keep_steps: bool = False, on_block=None, block: int = 0) -> Trace:
+             keep_steps: bool = False, on_block=None, block: int = 0,
+             compiled: bool = True) -> Trace:
     """The exact hybrid solution of ``scenario``; with ``latency`` (a
     LatencyModel), over that network (see the module docstring): every
     sample after t = 0 reaches each out-neighbour at its release instant,
@@ -211,156 +214,165 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
     reach = horizon * REACH
     ideal = not network
 
-    while True:
-        # advance every follower whose next trigger is unknown and which is
-        # behind the earliest known event until it has one or has passed it;
-        # then that event is certain. Each follower's flow depends on its own
-        # receptions only, and its steps do not depend on how far it is
-        # advanced, so neither the order nor the reach changes any step.
-        t_ev = leader_next
-        if pending and pending[0][0] < t_ev:
-            t_ev = pending[0][0]
-        while triggers:
-            t_tr, k, v = triggers[0]
-            if order[k].version != v:
-                heappop(triggers)
-                continue
-            if t_tr < t_ev:
-                t_ev = t_tr
-            break
-        while behind and behind[0][0] < t_ev:
-            key, k, v = heappop(behind)
-            f = order[k]
-            if f.version != v:
-                continue
-            flow, steps, zhat, c_eff, t_from = f.flow, f.buf, f.zhat, f.c_eff, f.search_from
-            t_stop = t_ev
-            if ideal:      # on to where an in-neighbour may broadcast next, if later
-                bound = math.inf
-                for q in f.weights:
-                    if q == LEADER:
-                        e = leader_next
-                    else:
-                        g = fol[q]
-                        e = g.trigger if g.trigger != math.inf else g.flow.t
-                    if e < bound:
-                        bound = e
-                if bound > t_stop:
-                    t_stop = bound
-            if t_stop > key + reach:
-                t_stop = key + reach
-            hit = flow.advance(steps, t_stop, horizon, t_from, zhat, c_eff)
-            if hit is not None:
-                f.trigger = hit
-                heappush(triggers, (hit, k, v))
-                if hit < t_ev:
-                    t_ev = hit
-            elif flow.t < horizon:
-                heappush(behind, (flow.t, k, v))
-            if len(steps) >= _BUFFER:                 # bound the unsampled steps
-                n = 0
-                while n + 1 < len(steps) and steps[n + 1].t0 <= t_done:
-                    n += 1
-                if n:
-                    final(f, n, steps[n].t0)
-        if t_ev > horizon:
-            break
-
-        # S_l: every node triggering at t_ev; eq:sample_reset
-        fired: list[tuple[int, int, float]] = []
-        cutoff = t_ev + SIMULTANEOUS
-        if leader_next <= cutoff:
-            leader_seq += 1
-            leader_value = sc.leader(leader_next)
-            broadcast(t_ev, LEADER, leader_value, leader_seq)
-            fired.append((LEADER, leader_seq, leader_value))
-        firing = []
-        while triggers and triggers[0][0] <= cutoff:
-            _, k, v = heappop(triggers)
-            if order[k].version == v:
-                firing.append(k)
-        for k in sorted(firing):
-            f = order[k]
-            value = trigger_sample(f.buf[-1], f.trigger)  # the trigger lies in the last step
-            f.seq += 1
-            f.zhat = value
-            broadcast(t_ev, f.id, value, f.seq)
-            fired.append((f.id, f.seq, value))
-            f.trigger = math.inf
-            f.search_from = t_ev
-
-        # each sample to each out-neighbour: at its release, or lost
-        for q, seq, value in fired:
-            for i in out[q]:
-                d = latency.draw(q, i, seq) if network else 0.0
-                if d is None:
-                    delivery(q, i, seq, t_ev, None)
+    if compiled and ideal and not keep_steps and reference_compiled.available():
+        trace.stats = dict(zip(("steps", "rejected"), reference_compiled.run(
+            sc, order, out, leader_next, c0_eff, reach, rtol, atol, gt,
+            gz if on_block is None else None, None if on_block is None else window, trace)))
+    else:
+        while True:
+            # advance every follower whose next trigger is unknown and which is
+            # behind the earliest known event until it has one or has passed it;
+            # then that event is certain. Each follower's flow depends on its own
+            # receptions only, and its steps do not depend on how far it is
+            # advanced, so neither the order nor the reach changes any step.
+            t_ev = leader_next
+            if pending and pending[0][0] < t_ev:
+                t_ev = pending[0][0]
+            while triggers:
+                t_tr, k, v = triggers[0]
+                if order[k].version != v:
+                    heappop(triggers)
                     continue
-                t_rel = release(t_ev, d, last_release.get((q, i), -math.inf))
-                last_release[q, i] = t_rel
-                if network:
-                    delivery(q, i, seq, t_ev, t_rel)
-                heappush(pending, (t_rel, next(counter), i, q, seq, value))
-
-        # receptions: every delivery due now, aggregated per receiver; eq:s_reset
-        due: dict[int, dict[int, tuple[int, float]]] = {}
-        while pending and pending[0][0] <= cutoff:
-            t_rel, _, i, q, seq, value = heappop(pending)
-            due.setdefault(i, {})[q] = (seq, value)     # in order per edge: the newest is held
-        for i in sorted(due):
-            f = fol[i]
-            flow = f.flow
-            steps = f.buf
-            while steps and steps[-1].t0 >= t_ev:
-                steps.pop()
-            if steps:
-                steps[-1] = flow.land(steps[-1], t_ev)
-                final(f, len(steps), t_ev)          # the landed step and those before: final
-            f.trigger = math.inf
-            f.version += 1                          # its heap entries are stale now
-            f.search_from = t_ev
-            newest = {q: seq for q, (seq, _) in due[i].items()}
-            m = sequence_steps(f.held_seq, newest)
-            for q, (seq, value) in due[i].items():
-                f.held[q] = value
-                f.held_seq[q] = seq
-            r = held_input(f.weights, f.held)
-            update(apply_samples(flow, i, t_ev, flow.z, r, newest, f.delta, None,
-                                 tuple(newest.values()), m), r)
-            if flow.t < horizon:
-                heappush(behind, (flow.t, position[i], f.version))
-
-        # the new samples move every broadcaster's own trigger reference
-        for q, _, _ in fired:
-            if q == LEADER:
-                nxt = next_crossing(sc.leader, t_ev, leader_value, c0_eff, horizon)
-                leader_next = math.inf if nxt is None else nxt
-            else:
-                f = fol[q]
-                if f.trigger != math.inf:
+                if t_tr < t_ev:
+                    t_ev = t_tr
+                break
+            while behind and behind[0][0] < t_ev:
+                key, k, v = heappop(behind)
+                f = order[k]
+                if f.version != v:
                     continue
-                k = position[q]
-                hit = None
-                if f.buf and f.buf[-1].t1 > t_ev:
-                    hit = first_crossing(f.buf[-1], t_ev, f.zhat, f.c_eff)
+                flow, steps, zhat, c_eff, t_from = f.flow, f.buf, f.zhat, f.c_eff, f.search_from
+                t_stop = t_ev
+                if ideal:      # on to where an in-neighbour may broadcast next, if later
+                    bound = math.inf
+                    for q in f.weights:
+                        if q == LEADER:
+                            e = leader_next
+                        else:
+                            g = fol[q]
+                            e = g.trigger if g.trigger != math.inf else g.flow.t
+                        if e < bound:
+                            bound = e
+                    if bound > t_stop:
+                        t_stop = bound
+                if t_stop < key + LOOK:
+                    t_stop = key + LOOK
+                if t_stop > key + reach:
+                    t_stop = key + reach
+                hit = flow.advance(steps, t_stop, horizon, t_from, zhat, c_eff)
                 if hit is not None:
                     f.trigger = hit
-                    heappush(triggers, (hit, k, f.version))
-                elif f.flow.t < horizon and q not in due:
-                    heappush(behind, (f.flow.t, k, f.version))
-        t_done = t_ev
-        if on_block is not None and window.wants_settle:
-            window.wants_settle = False
-            settle(t_done)
+                    heappush(triggers, (hit, k, v))
+                    if hit < t_ev:
+                        t_ev = hit
+                elif flow.t < horizon:
+                    heappush(behind, (flow.t, k, v))
+                if len(steps) >= _BUFFER:                 # bound the unsampled steps
+                    n = 0
+                    while n + 1 < len(steps) and steps[n + 1].t0 <= t_done:
+                        n += 1
+                    if n:
+                        final(f, n, steps[n].t0)
+            if t_ev > horizon:
+                break
 
-    if on_block is not None:                        # the tails, a block of columns at a time
-        for b in range(window.done + block, gt.size, block):
-            settle(gt[b])
-    for f in order:                                 # the rest of every trajectory is final
-        if f.buf:
-            final(f, len(f.buf), math.inf)
-        elif f.last is not None:
-            f.g = fill(f.row, f.g, [f.last], 1, math.inf)
+            # S_l: every node triggering at t_ev; eq:sample_reset
+            fired: list[tuple[int, int, float]] = []
+            cutoff = t_ev + SIMULTANEOUS
+            if leader_next <= cutoff:
+                leader_seq += 1
+                leader_value = sc.leader(leader_next)
+                broadcast(t_ev, LEADER, leader_value, leader_seq)
+                fired.append((LEADER, leader_seq, leader_value))
+            firing = []
+            while triggers and triggers[0][0] <= cutoff:
+                _, k, v = heappop(triggers)
+                if order[k].version == v:
+                    firing.append(k)
+            for k in sorted(firing):
+                f = order[k]
+                value = trigger_sample(f.buf[-1], f.trigger)  # the trigger lies in the last step
+                f.seq += 1
+                f.zhat = value
+                broadcast(t_ev, f.id, value, f.seq)
+                fired.append((f.id, f.seq, value))
+                f.trigger = math.inf
+                f.search_from = t_ev
+
+            # each sample to each out-neighbour: at its release, or lost
+            for q, seq, value in fired:
+                for i in out[q]:
+                    d = latency.draw(q, i, seq) if network else 0.0
+                    if d is None:
+                        delivery(q, i, seq, t_ev, None)
+                        continue
+                    t_rel = release(t_ev, d, last_release.get((q, i), -math.inf))
+                    last_release[q, i] = t_rel
+                    if network:
+                        delivery(q, i, seq, t_ev, t_rel)
+                    heappush(pending, (t_rel, next(counter), i, q, seq, value))
+
+            # receptions: every delivery due now, aggregated per receiver; eq:s_reset
+            due: dict[int, dict[int, tuple[int, float]]] = {}
+            while pending and pending[0][0] <= cutoff:
+                t_rel, _, i, q, seq, value = heappop(pending)
+                due.setdefault(i, {})[q] = (seq, value)     # in order per edge: the newest is held
+            for i in sorted(due):
+                f = fol[i]
+                flow = f.flow
+                steps = f.buf
+                while steps and steps[-1].t0 >= t_ev:
+                    steps.pop()
+                if steps:
+                    steps[-1] = flow.land(steps[-1], t_ev)
+                    final(f, len(steps), t_ev)          # the landed step and those before: final
+                f.trigger = math.inf
+                f.version += 1                          # its heap entries are stale now
+                f.search_from = t_ev
+                newest = {q: seq for q, (seq, _) in due[i].items()}
+                m = sequence_steps(f.held_seq, newest)
+                for q, (seq, value) in due[i].items():
+                    f.held[q] = value
+                    f.held_seq[q] = seq
+                r = held_input(f.weights, f.held)
+                update(apply_samples(flow, i, t_ev, flow.z, r, newest, f.delta, None,
+                                     tuple(newest.values()), m), r)
+                if flow.t < horizon:
+                    heappush(behind, (flow.t, position[i], f.version))
+
+            # the new samples move every broadcaster's own trigger reference
+            for q, _, _ in fired:
+                if q == LEADER:
+                    nxt = next_crossing(sc.leader, t_ev, leader_value, c0_eff, horizon)
+                    leader_next = math.inf if nxt is None else nxt
+                else:
+                    f = fol[q]
+                    if f.trigger != math.inf:
+                        continue
+                    k = position[q]
+                    hit = None
+                    if f.buf and f.buf[-1].t1 > t_ev:
+                        hit = first_crossing(f.buf[-1], t_ev, f.zhat, f.c_eff)
+                    if hit is not None:
+                        f.trigger = hit
+                        heappush(triggers, (hit, k, f.version))
+                    elif f.flow.t < horizon and q not in due:
+                        heappush(behind, (f.flow.t, k, f.version))
+            t_done = t_ev
+            if on_block is not None and window.wants_settle:
+                window.wants_settle = False
+                settle(t_done)
+
+        if on_block is not None:                        # the tails, a block of columns at a time
+            for b in range(window.done + block, gt.size, block):
+                settle(gt[b])
+        for f in order:                                 # the rest of every trajectory is final
+            if f.buf:
+                final(f, len(f.buf), math.inf)
+            elif f.last is not None:
+                f.g = fill(f.row, f.g, [f.last], 1, math.inf)
+        trace.stats = {"steps": sum(f.flow.n_steps for f in order),
+                       "rejected": sum(f.flow.n_rejected for f in order)}
     if on_block is None:
         trace.grid = GridStates(grid, gt, gz)
         trace.grid_held = gt.size
@@ -369,8 +381,6 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
         trace.grid_held = window.peak
     if keep_steps:
         trace.steps = {f.id: f.kept for f in order}
-    trace.stats = {"steps": sum(f.flow.n_steps for f in order),
-                   "rejected": sum(f.flow.n_rejected for f in order)}
     if network:
         trace.network = latency
     # the simulation's own time: without what on_block spent (the streamed audit)

@@ -59,7 +59,7 @@ class GridWindow:
         if end > self.last and self.off + self.tw.size < self.t.size:
             need = self.t.size if end == math.inf else int(np.searchsorted(self.t, end, "left"))
             if need > self.off + self.tw.size:
-                self._room(need)
+                self.room(need, min(f.g for f in self.followers))
         return self._fill(row, g - self.off, steps, k, end) + self.off
 
     def flush(self, low: int) -> None:
@@ -75,8 +75,11 @@ class GridWindow:
             self.spent += time.perf_counter() - t0
             self.done = b
 
-    def _room(self, need: int) -> None:
-        self.flush(min(f.g for f in self.followers))
+    def room(self, need: int, low: int) -> None:
+        """Columns up to ``need`` (exclusive) held, every follower having
+        passed column ``low``: the blocks below it go to on_block first (fill's,
+        and the compiled event loop's, _netc.c)."""
+        self.flush(low)
         end = self.off + self.tw.size
         width = self.tw.size
         if need - self.done + self.block > width:

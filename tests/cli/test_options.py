@@ -138,7 +138,10 @@ def test_version_says_whether_the_c_kernel_is_used(capsys, monkeypatch):
     out = capsys.readouterr().out
     assert out == version_text() + "\n"
     if flow._c_step is not None:
-        assert out.startswith("ppcnet 0.1.0 (C kernel ppcnet._flowc in use; Python ")
+        assert out.startswith("ppcnet 0.1.0 (C kernel ppcnet._flowc in use")
+        from ppcnet import reference_compiled
+        loop = ", the reference's event loop ppcnet._netc too" if reference_compiled.available() else ""
+        assert out.startswith(f"ppcnet 0.1.0 (C kernel ppcnet._flowc in use{loop}; Python ")
     monkeypatch.setattr(flow, "_c_step", None)
     assert version_text().startswith("ppcnet 0.1.0 (C kernel ppcnet._flowc not built: "
                                      "pure-Python flow (same results, slower); Python ")

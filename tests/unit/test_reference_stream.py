@@ -131,6 +131,8 @@ def test_the_python_fallback_gives_the_same_run(monkeypatch):
     monkeypatch.setattr(trace_mod, "_flowc", None)
     import ppcnet.node as node_mod
     import ppcnet.reference as ref_mod
+    import ppcnet.reference_compiled as compiled_mod
+    monkeypatch.setattr(compiled_mod, "_netc", None)      # reference.py's own loop
     monkeypatch.setattr(node_mod, "first_crossing", flow_mod._py_first_crossing)
     monkeypatch.setattr(ref_mod, "first_crossing", flow_mod._py_first_crossing)
     py = simulate(sc)

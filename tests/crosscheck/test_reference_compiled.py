@@ -1,0 +1,118 @@
+"""The reference's compiled event loop (_netc.c, reference_compiled.py)
+against reference.py's own loop, which defines it: the same broadcasts,
+updates (with the r_i applied), integrator steps and grid, to the last bit,
+on every bundled scenario and on generated fleets of every topology, with
+the whole grid and streamed in blocks; and the same errors."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ppcnet import generate, reference_compiled
+from ppcnet.flow import StepError
+from ppcnet.reference import simulate
+from ppcnet.scenario import from_dict, load
+from ppcnet.transport.latency import LatencyModel, LinkModel
+from tests.conftest import CONFIGS
+
+needs_loop = pytest.mark.skipif(not reference_compiled.available(),
+                                reason="the compiled event loop is not built here")
+
+
+def records(trace):
+    return ([bytes(c) for c in trace.broadcasts._cols] + [bytes(c) for c in trace.updates._all()])
+
+
+def run(sc, compiled, block=0, **kw):
+    blocks = []
+    if block:
+        kw.update(on_block=lambda tr, t, z: blocks.append((t.copy(), z.copy())), block=block)
+    tr = simulate(sc, compiled=compiled, **kw)
+    grid = (tr.grid.z.tobytes() if not block else
+            b"".join(t.tobytes() + z.tobytes() for t, z in blocks))
+    return records(tr), grid, tr.stats, tr.grid_held
+
+
+def assert_same(sc, block=0, **kw):
+    py, c = run(sc, False, block, **kw), run(sc, True, block, **kw)
+    assert c[0] == py[0], "records differ"
+    assert c[1] == py[1], "grid differs"
+    assert c[2] == py[2] and c[3] == py[3]
+    return c
+
+
+@needs_loop
+@pytest.mark.parametrize("name", sorted(p.name for p in CONFIGS.glob("*.yaml")))
+@pytest.mark.parametrize("block", [0, 53])
+def test_every_bundled_scenario(name, block):
+    sc = load(CONFIGS / name, ["horizon=4"] if name == "fleet200.yaml" else [])
+    recs, _, stats, _ = assert_same(sc, block)
+    assert len(recs[0]) > 8 * (sc.graph.n + 1) and stats["steps"] > 0   # events after t = 0
+
+
+@needs_loop
+@pytest.mark.parametrize("topology", ["tree", "random", "ring", "grid", "complete"])
+def test_generated_fleets(topology):
+    sc = from_dict(generate.scenario(30, topology, 7, horizon=3.0), topology)
+    assert_same(sc)
+    assert_same(sc, block=17)
+
+
+@needs_loop
+def test_a_coarse_grid_and_tolerances():
+    sc = load(CONFIGS / "hetero.yaml")
+    assert_same(sc, grid=0.013, rtol=1e-7, atol=1e-9)
+
+
+@needs_loop
+def test_the_paper_is_the_papers_run():
+    """6960 broadcasts after t = 0 (the paper's figure), compiled."""
+    tr = simulate(load(CONFIGS / "paper.yaml"))
+    assert len(tr.broadcasts) - 7 == 6960
+
+
+@needs_loop
+def test_a_network_runs_the_python_loop(monkeypatch):
+    """With a latency model the compiled loop is not used (it has no pending
+    deliveries): a network run is the same with it or without it."""
+    def refuse(*a, **k):
+        raise AssertionError("the compiled loop ran over a network")
+    monkeypatch.setattr(reference_compiled, "run", refuse)
+    sc = load(CONFIGS / "paper.yaml", ["horizon=2"])
+    model = LatencyModel(LinkModel(0.002, 0.001, 0.05), {}, 3)
+    tr = simulate(sc, latency=model)
+    assert len(tr.deliveries) > 0
+    with pytest.raises(AssertionError, match="compiled loop ran"):
+        simulate(sc)
+    simulate(sc, keep_steps=True)             # kept steps: the Python loop too
+
+
+@needs_loop
+def test_the_same_step_error():
+    """A step size that underflows (tests/cli/test_stiff.py's numbers): both
+    loops raise the same StepError, with the same message."""
+    raw = generate.scenario(2, "tree", 1, horizon=1.0)
+    raw["followers"][0]["gain"] = 1e308
+    sc = from_dict(raw, "stiff")
+    msgs = []
+    for compiled in (False, True):
+        with pytest.raises(StepError) as exc:
+            simulate(sc, compiled=compiled)
+        msgs.append(str(exc.value))
+    assert msgs[0] == msgs[1] and "cannot step" in msgs[0]
+
+
+@needs_loop
+def test_an_error_in_a_block_propagates_with_the_records_so_far():
+    sc = load(CONFIGS / "paper.yaml")
+    seen = []
+
+    def block(tr, t, z):
+        seen.append(len(tr.broadcasts))
+        if t[-1] > 5.0:
+            raise KeyError("stop")
+    with pytest.raises(KeyError, match="stop"):
+        simulate(sc, on_block=block, block=500)
+    assert seen == sorted(seen) and seen[-1] > 7 and math.isfinite(seen[-1])
+    assert np.all(np.diff(seen) >= 0)
