@@ -15,9 +15,8 @@ import numpy as np
 
 from .graph import LEADER
 from .performance import s_decay
-from .records import group_rows
 from .scenario import Scenario
-from .trace import DEFAULT_GRID, Samples, Trace, _held, grid_filler, uniform_grid
+from .trace import DEFAULT_GRID, Samples, Trace, grid_filler, uniform_grid
 
 
 #: blocks of columns a streamed window holds before it asks for every follower settled
@@ -108,20 +107,26 @@ class StreamSamples:
         self.dt = dt
         self._sc = sc
         self._ids = sc.graph.ids
-        self._theta = [sc.follower[i].theta for i in self._ids]
+        nodes = [LEADER, *self._ids]
+        self._row = np.zeros(max(nodes) + 1, np.intp)       # node -> its row (leader: 0)
+        self._row[nodes] = np.arange(len(nodes))
+        self._theta = np.array([sc.follower[i].theta for i in self._ids])[:, None]
         self._z0 = sc.leader.values
         self._bpos = self._upos = 0
-        # per node: the last (instant, value) before the next block (None: none yet)
-        self._held: dict[int, tuple[float, float] | None] = dict.fromkeys([LEADER, *self._ids])
-        self._s = {i: (0.0, 0.0) for i in self._ids}         # (t, s_i) of the last update
+        # per node (the leader first): the last broadcast before the next block
+        self._bt = np.zeros(len(nodes))
+        self._bv = np.zeros(len(nodes))
+        self._known = np.zeros(len(nodes), bool)                # ... once there is one
+        n = len(self._ids)
+        self._tu, self._su = np.zeros(n), np.zeros(n)            # (t, s_i) of the last update
         self._r = None
         if network:
             z_init = sc.initial_state()
-            self._h, self._r = {}, {}
-            for i in self._ids:
+            self._h, self._r = np.empty((n, 1)), np.empty(n)
+            for k, i in enumerate(self._ids):
                 weights = sc.graph.in_weights(i)
-                self._h[i] = sum(weights.values())
-                self._r[i] = (0.0, sum(w * z_init[q] for q, w in weights.items()))
+                self._h[k] = sum(weights.values())
+                self._r[k] = sum(w * z_init[q] for q, w in weights.items())
 
     @property
     def t(self) -> np.ndarray:
@@ -133,57 +138,52 @@ class StreamSamples:
         bc = trace.broadcasts.since(self._bpos)
         nb = int(np.searchsorted(bc["t"], last, "right"))   # the records are in time order
         self._bpos += nb
-        new = {q: (bc["t"][k], bc["value"][k]) for q, k in group_rows(bc["node"][:nb]).items()}
-        rows = {}
-        for q in [LEADER, *self._ids]:
-            rows[q] = _carried(self._held, q, new.get(q), t)
+        bt, bv = bc["t"][:nb], bc["value"][:nb]
+        brow = self._row[bc["node"][:nb]]
+        k = _last_at(brow, bt, self._bt.size, t)
+        orphan = (k[:, 0] < 0) & ~self._known
+        for q in np.flatnonzero(orphan):      # _held's clip: before a node's first sample, that one
+            mine = np.flatnonzero(brow == q)
+            if mine.size == 0:
+                node = LEADER if q == 0 else self._ids[q - 1]
+                raise ValueError(f"node {node} has no broadcast at or before t = {t[0]!r}")
+            k[q, k[q] < 0] = mine[0]
+        zhat = np.where(k >= 0, bv[k] if nb else 0.0, self._bv[:, None])
+        done = k[:, -1] >= 0
+        self._bt[done], self._bv[done] = bt[k[done, -1]], bv[k[done, -1]]
+        self._known |= done
         uc = trace.updates.since(self._upos)
         nu = int(np.searchsorted(uc["t"], last, "right"))
         self._upos += nu
-        ups = group_rows(uc["node"][:nu])
-        n = len(self._ids)
-        s = np.empty((n, t.size))
-        ehat = None if self._r is None else np.empty((n, t.size))
-        if ehat is not None and "r" not in uc:
+        if self._r is not None and "r" not in uc:
             raise ValueError("the trace's updates carry no held inputs (r_i)")
-        for k, i in enumerate(self._ids):
-            k_new = ups.get(i)
-            tu0, su0 = self._s[i]
-            tu, su = _prefixed(tu0, su0, uc["t"], uc["s_after"], k_new)
-            kk = np.clip(np.searchsorted(tu, t, "right") - 1, 0, None)
-            s[k] = s_decay(su[kk], t - tu[kk], self._theta[k])
-            self._s[i] = (float(tu[-1]), float(su[-1]))
-            if ehat is not None:
-                tr0, r0 = self._r[i]
-                tr, ru = _prefixed(tr0, r0, uc["t"], uc["r"], k_new)
-                ehat[k] = self._h[i] * z[k] - ru[np.clip(np.searchsorted(tr, t, "right") - 1,
-                                                         0, None)]
-                self._r[i] = (float(tr[-1]), float(ru[-1]))
-        zhat = np.vstack([rows[i] for i in self._ids])
-        return Samples(t, self._z0(t), rows[LEADER], z, zhat, s, ehat)
+        ut, us = uc["t"][:nu], uc["s_after"][:nu]
+        k = _last_at(self._row[uc["node"][:nu]] - 1, ut, self._tu.size, t)
+        got = k >= 0
+        tu = np.where(got, ut[k] if nu else 0.0, self._tu[:, None])
+        su = np.where(got, us[k] if nu else 0.0, self._su[:, None])
+        s = s_decay(su, t - tu, self._theta)
+        ehat = None
+        if self._r is not None:
+            ru = np.where(got, uc["r"][:nu][k] if nu else 0.0, self._r[:, None])
+            ehat = self._h * z - ru
+        done = k[:, -1] >= 0
+        self._tu[done], self._su[done] = tu[done, -1], su[done, -1]
+        if self._r is not None:
+            self._r[done] = ru[done, -1]
+        return Samples(t, self._z0(t), zhat[0], z, zhat[1:], s, ehat)
 
 
-def _prefixed(t0: float, v0: float, t: np.ndarray, v: np.ndarray, k) -> tuple[np.ndarray, np.ndarray]:
-    """(t0, v0) followed by records k of (t, v)."""
-    if k is None:
-        return np.array([t0]), np.array([v0])
-    return np.concatenate([[t0], t[k]]), np.concatenate([[v0], v[k]])
-
-
-def _carried(held: dict, q: int, new, t: np.ndarray) -> np.ndarray:
-    """Node q's held sample at t: its last broadcast at or before each
-    instant, from ``held[q]`` (the last before this block) and ``new`` (its
-    broadcasts since), as _held selects it; updates held[q]."""
-    prev = held[q]
-    if new is None:
-        if prev is None:
-            raise ValueError(f"node {q} has no broadcast at or before t = {t[0]!r}")
-        return np.full(t.size, prev[1])
-    ts, vs = new
-    if prev is not None:
-        ts, vs = np.concatenate([[prev[0]], ts]), np.concatenate([[prev[1]], vs])
-    held[q] = (float(ts[-1]), float(vs[-1]))
-    return _held(ts, vs, t)
+def _last_at(rows: np.ndarray, times: np.ndarray, n: int, t: np.ndarray) -> np.ndarray:
+    """(n, t.size): for each row and instant of ``t``, the index of the row's
+    last record at or before it (``rows``, ``times``: the records, in time
+    order, none after t[-1]), or -1 (none): what _held's
+    searchsorted(times, t, "right") - 1 selects, for every row at once."""
+    k = np.full((n, t.size), -1, np.intp)
+    if times.size:
+        np.maximum.at(k, (rows, np.searchsorted(t, times, "left")), np.arange(times.size))
+        np.maximum.accumulate(k, axis=1, out=k)
+    return k
 
 
 def streams(whole: bool, network: bool, budget) -> bool:
