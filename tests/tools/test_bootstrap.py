@@ -40,8 +40,11 @@ def bootstrap(repo: Path, python: Path | str) -> subprocess.CompletedProcess:
     (repo / "src" / "ppcnet").mkdir(parents=True, exist_ok=True)
     (repo / "src" / "ppcnet" / "k.c").write_text("")
     env = {**os.environ, "PPCNET_PYTHON": str(python)}
-    return subprocess.run(["bash", "-c", 'source tools/_bootstrap && bootstrap ""'], cwd=repo,
-                          env=env, capture_output=True, text=True, timeout=60)
+    # under tools/run's `set -euo pipefail` (tools/test sets -uo only): a failing
+    # command anywhere in the bootstrap ends the script there, silently
+    return subprocess.run(["bash", "-c", 'set -euo pipefail; source tools/_bootstrap && '
+                           'bootstrap ""'], cwd=repo, env=env, capture_output=True, text=True,
+                          timeout=60)
 
 
 def test_an_old_python_is_refused_before_anything_is_made(tmp_path):
@@ -85,3 +88,14 @@ def test_a_real_python_310_is_refused(tmp_path):
     assert proc.returncode == 1
     assert "ppcnet needs Python >= 3.11, but" in proc.stderr and "is Python 3.10." in proc.stderr
     assert not (tmp_path / "repo" / ".venv").exists()
+
+
+def test_a_fresh_checkout_gets_to_the_install(tmp_path):
+    """No .venv yet (a fresh clone): made, then installed into, under set -e
+    as tools/run runs it (a missing install stamp once ended it silently
+    with exit 1 before the install)."""
+    repo = tmp_path / "repo"
+    proc = bootstrap(repo, fake_python(tmp_path / "bin" / "python3", "3.11.7"))
+    assert f"tools: creating {repo}/.venv with Python 3.11.7" in proc.stderr
+    assert "tools: installing ppcnet into" in proc.stderr
+    assert proc.returncode == 1 and "tools: pip install failed" in proc.stderr
