@@ -4,7 +4,7 @@
 import pytest
 
 from ppcnet import flow
-from ppcnet.cli import main, version_text
+from ppcnet.cli import UsageError, main, version_text
 from tests.conftest import CONFIGS
 
 PAPER = str(CONFIGS / "paper.yaml")
@@ -154,3 +154,25 @@ def test_monitor_and_launch_write_their_summary_to_a_file(tmp_path, monkeypatch,
     assert capsys.readouterr().err == (f"ppcnet {cmd}: --json must be a file here; '-' (stdout) is "
                                        "for run and simulate (got '-')\n")
     assert list(tmp_path.iterdir()) == []             # before: a file named '-' after the run
+
+
+def test_a_commands_own_parser_is_the_whole_ones(capsys):
+    """build_parser(only=COMMAND) (what main builds for `ppcnet COMMAND ...`)
+    gives every command the same help, defaults and errors as the whole parser."""
+    from ppcnet.cli import COMMANDS, build_parser
+    for name in COMMANDS:
+        texts = []
+        for only in (None, name):
+            with pytest.raises(SystemExit):
+                build_parser(only).parse_args([name, "--help"])
+            texts.append(capsys.readouterr().out)
+        assert texts[0] == texts[1] and name in texts[0]
+    full, one = build_parser(), build_parser("simulate")
+    argv = ["simulate", "configs/paper.yaml", "--grid", "0.002", "--set", "horizon=3"]
+    assert vars(full.parse_args(argv)) == vars(one.parse_args(argv))
+    errors = []
+    for parser in (full, one):
+        with pytest.raises(UsageError) as exc:
+            parser.parse_args(["simulate", "configs/paper.yaml", "--grid", "-1"])
+        errors.append(str(exc.value))
+    assert errors[0] == errors[1] and "--grid" in errors[0]

@@ -38,7 +38,9 @@ def main(argv: list[str] | None = None) -> int:
     # the command line, for the summaries' provenance: for this command only
     token = COMMAND.set(shlex.join(["ppcnet", *(sys.argv[1:] if argv is None else argv)]))
     try:
-        parser = build_parser()
+        given = sys.argv[1:] if argv is None else argv
+        # `ppcnet COMMAND ...`: only that command's parser is built (the same parse)
+        parser = build_parser(given[0] if given and given[0] in COMMANDS else None)
         args = parser.parse_args(argv)
         if args.command is None:        # a bare `ppcnet`: what it can do, as an error (like git)
             parser.print_help(sys.stderr)

@@ -268,13 +268,39 @@ def output_args(p, json_help="summary JSON (default: OUT/summary.json)"):
                    "(0: any free port)")
 
 
-def build_parser() -> argparse.ArgumentParser:
+class _Skipped:
+    """A command's parser that build_parser(only=...) does not build: every
+    call on it (add_argument, groups, set_defaults) does nothing."""
+
+    def __getattr__(self, name):
+        return lambda *args, **kwargs: self
+
+
+class _Commands(argparse._SubParsersAction):
+    """The commands' subparsers; with ``only`` a command's name, the other
+    commands' parsers are not built (_Skipped)."""
+
+    only: str | None = None
+
+    def add_parser(self, name, **kwargs):
+        if self.only is not None and name != self.only:
+            return _Skipped()
+        return super().add_parser(name, **kwargs)
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; with ``only`` (a command's name, the first
+    argument) just that command's parser under the top one: the same
+    parse of ``ppcnet ONLY ...``, without building the other commands'
+    (about 17 ms of a 0.3 s simulate)."""
     parser = _Parser(prog="ppcnet", description="Prescribed-performance leader-following "
                      "consensus with event-based broadcasting: reference, certificate, emulation.",
                      epilog="'ppcnet COMMAND --help' describes a command. Errors are one line "
                      "on stderr with exit code 2.")
     parser.add_argument("--version", action=_Version)
+    parser.register("action", "parsers", _Commands)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.only = only
 
     p = sub.add_parser("validate", help="check a scenario file; prints one OK line or the error")
     scenario_args(p)
