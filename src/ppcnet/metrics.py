@@ -29,11 +29,15 @@ from .scenario import Scenario
 from .trace import Broadcast, Samples, Update, event_columns, group_rows
 
 
-def signals(sc: Scenario, smp: Samples) -> dict[str, np.ndarray]:
-    """Derived signals: ehat, e, rho, u, normalized errors, leader error."""
+def signals(sc: Scenario, smp: Samples, control: bool = True) -> dict[str, np.ndarray]:
+    """Derived signals: ehat, e, rho, u, normalized errors, leader error
+    (without u where ``control`` is False: the audit does not use it)."""
     g = sc.graph
-    rho_t = np.vstack([rho(smp.t, sc.follower[i].rho0, sc.follower[i].rho_inf,
-                           sc.follower[i].decay) for i in g.ids])
+    law = [sc.follower[i] for i in g.ids]
+    # eq:rho for every follower at once: performance.rho's operations, elementwise
+    rho0, rho_inf, decay = (np.array([getattr(f, k) for f in law])[:, None]
+                            for k in ("rho0", "rho_inf", "decay"))
+    rho_t = (rho0 - rho_inf) * np.exp(-decay * smp.t[None, :]) + rho_inf
     if smp.ehat is not None:
         ehat = smp.ehat
     else:  # eq:sampled_error_stacked: ehat = H z - A zhat - b zhat_0
@@ -42,9 +46,11 @@ def signals(sc: Scenario, smp: Samples) -> dict[str, np.ndarray]:
     delta = np.array([sc.delta[i] for i in g.ids])[:, None]
     varrho = rho_t + smp.s
     gain = np.array([sc.follower[i].gain for i in g.ids])[:, None]
-    xi_hat = ehat / varrho
-    inside = np.abs(xi_hat) < 1.0
-    u = np.where(inside, -(gain / varrho) * phi_t(np.where(inside, xi_hat, 0.0)), np.nan)
+    u = None
+    if control:
+        xi_hat = ehat / varrho
+        inside = np.abs(xi_hat) < 1.0
+        u = np.where(inside, -(gain / varrho) * phi_t(np.where(inside, xi_hat, 0.0)), np.nan)
     return {
         "rho": rho_t, "ehat": ehat, "e": e, "u": u,
         "sampled_norm": np.abs(ehat) / varrho,
@@ -134,7 +140,7 @@ class Audit:
 
     def add(self, part: Samples) -> None:
         sc, cert, network, acc, counts = self.sc, self.cert, self.network, self.acc, self.counts
-        sig = signals(sc, part)
+        sig = signals(sc, part, control=False)
         sampled = sig["sampled_norm"]
         continuous = sig["continuous_norm"]
         acc.add("sampled", sampled)

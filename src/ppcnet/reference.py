@@ -33,6 +33,12 @@ cores and this scheduler check each other's scheduling (they agree to the
 last bit: tests/crosscheck/test_virtual_events.py, test_network_reference.py).
 A broken barrier, which thm:main excludes here, raises flow.BarrierError
 instead of being recovered as in the cores.
+
+Over the ideal network, without keep_steps, the loop below runs compiled
+(reference_compiled.py, _netc.c: this loop transcribed operation for
+operation, checked bit for bit against it by
+tests/crosscheck/test_reference_compiled.py); simulate(compiled=False), a
+latency model, keep_steps or a missing compiler run it as written here.
 """
 
 from __future__ import annotations
@@ -44,11 +50,11 @@ import time
 
 import numpy as np
 
+from . import reference_compiled
 from .flow import DEFAULT_ATOL, DEFAULT_RTOL, FollowerFlow, Step, effective_threshold, first_crossing
 from .graph import LEADER
 from .leader import next_crossing
 from .node import apply_samples, held_input, law_of, sequence_steps, trigger_sample
-from . import reference_compiled
 from .records import Broadcasts, Deliveries, Updates
 from .scenario import Scenario
 from .stream import GridWindow
@@ -95,7 +101,6 @@ class _Follower:
 #: are the same for any reach: only the work wasted past receptions (the
 #: integrator's step count) depends on it.
 REACH = 1e-3
-LOOK = 0.0
 
 
 #: A follower's unsampled steps are checked for finality when it holds this many.
@@ -255,8 +260,6 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
                             bound = e
                     if bound > t_stop:
                         t_stop = bound
-                if t_stop < key + LOOK:
-                    t_stop = key + LOOK
                 if t_stop > key + reach:
                     t_stop = key + reach
                 hit = flow.advance(steps, t_stop, horizon, t_from, zhat, c_eff)
