@@ -26,6 +26,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <math.h>
+#include <limits.h>
 #include <stdint.h>
 #include <string.h>
 
@@ -162,25 +163,32 @@ static int read_window(ctx_t *C) {
     }
     PyObject *z = PyObject_GetAttrString(C->window, "z");
     if (z == NULL) return -1;
-    int bad = PyObject_GetBuffer(z, &C->zb, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS);
+    int bad = PyObject_GetBuffer(z, &C->zb, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS | PyBUF_FORMAT);
     Py_DECREF(z);
     if (bad) return -1;
     C->have_zb = 1;
+    if (C->zb.format == NULL || strcmp(C->zb.format, "d") != 0) {
+        PyErr_SetString(PyExc_TypeError, "run: the window's z must be float64");
+        return -1;
+    }
     PyObject *off = PyObject_GetAttrString(C->window, "off");
     if (off == NULL) return -1;
     C->off = PyLong_AsSsize_t(off);
     Py_DECREF(off);
+    if (PyErr_Occurred()) return -1;
     PyObject *tw = PyObject_GetAttrString(C->window, "tw");
     if (tw == NULL) return -1;
     C->width = PyObject_Size(tw);
     Py_DECREF(tw);
+    if (C->width < 0) return -1;
     PyObject *wants = PyObject_GetAttrString(C->window, "wants_settle");
     if (wants == NULL) return -1;
     C->wants = PyObject_IsTrue(wants);
     Py_DECREF(wants);
     if (PyErr_Occurred()) return -1;
-    if (C->width < 1 || C->zb.len < (Py_ssize_t)sizeof(double) * C->N * C->width) {
-        PyErr_SetString(PyExc_ValueError, "run: the window's z is not (N, len(tw))");
+    if (C->width < 1 || C->off < 0 || C->off + C->width > C->size
+        || C->zb.len < (Py_ssize_t)sizeof(double) * C->N * C->width) {
+        PyErr_SetString(PyExc_ValueError, "run: the window is not (N, len(tw)) columns of the grid");
         return -1;
     }
     C->z = (double *)C->zb.buf;
@@ -215,6 +223,10 @@ static int make_room(ctx_t *C, double end) {
 static int final(ctx_t *C, fol_t *F, Py_ssize_t k, double end) {
     if (C->window != NULL && make_room(C, end)) return -1;
     Py_ssize_t g = F->g, top = C->off + C->width;
+    if (g < C->off) {           /* a column the window has passed on: GridWindow never does this */
+        PyErr_SetString(PyExc_RuntimeError, "run: a follower's grid column left the window");
+        return -1;
+    }
     double *out = C->z + F->row * C->width;     /* column g of the grid: out[g - off] */
     const double *t = C->t;
     for (Py_ssize_t n = 0; n < k; n++) {
@@ -381,6 +393,7 @@ static int int_tuple(PyObject *o, int n, int *out) {
     for (int j = 0; j < n; j++) {
         long v = PyLong_AsLong(PyTuple_GET_ITEM(o, j));
         if (v == -1 && PyErr_Occurred()) return -1;
+        if (v < -1 || v > INT_MAX) return -1;         /* no position or slot: the range check */
         out[j] = (int)v;
     }
     return 0;
@@ -390,9 +403,13 @@ static int load_follower(fol_t *F, PyObject *spec) {
     if (!PyTuple_Check(spec) || PyTuple_GET_SIZE(spec) != 24) return -1;
     double v[16];
     F->id = PyLong_AsLongLong(PyTuple_GET_ITEM(spec, 0));
-    F->row = PyLong_AsSsize_t(PyTuple_GET_ITEM(spec, 1));
-    for (int j = 0; j < 16; j++) v[j] = PyFloat_AsDouble(PyTuple_GET_ITEM(spec, 2 + j));
     if (PyErr_Occurred()) return -1;
+    F->row = PyLong_AsSsize_t(PyTuple_GET_ITEM(spec, 1));
+    if (PyErr_Occurred()) return -1;
+    for (int j = 0; j < 16; j++) {
+        v[j] = PyFloat_AsDouble(PyTuple_GET_ITEM(spec, 2 + j));
+        if (v[j] == -1.0 && PyErr_Occurred()) return -1;
+    }
     F->t = v[0]; F->z = v[1]; F->f = v[2]; F->h_next = v[3];
     law_t L = {v[4], v[5], v[6], v[7], v[8], v[9], v[10], v[11], v[12]};
     F->L = L;
@@ -426,10 +443,13 @@ static int load_follower(fol_t *F, PyObject *spec) {
         return -1;
     for (int j = 0; j < n; j++) {
         F->in_id[j] = PyLong_AsLongLong(PyTuple_GET_ITEM(in_id, j));
+        if (PyErr_Occurred()) return -1;
         F->w[j] = PyFloat_AsDouble(PyTuple_GET_ITEM(w, j));
+        if (PyErr_Occurred()) return -1;
         F->held[j] = PyFloat_AsDouble(PyTuple_GET_ITEM(held, j));
+        if (PyErr_Occurred()) return -1;
     }
-    return PyErr_Occurred() ? -1 : 0;
+    return 0;
 }
 
 static void free_follower(fol_t *F) {
@@ -495,7 +515,12 @@ static PyObject *run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     for (int j = 0; j < 4; j++) C.cols[BT + j] = PyTuple_GET_ITEM(args[11], j);
     for (int j = 0; j < 12; j++) C.cols[UT + j] = PyTuple_GET_ITEM(args[12], j);
     if (C.cols[UR] == Py_None) C.cols[UR] = NULL;
-    if (PyObject_GetBuffer(args[8], &C.tb, PyBUF_C_CONTIGUOUS) < 0) return NULL;
+    if (PyObject_GetBuffer(args[8], &C.tb, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return NULL;
+    if (C.tb.format == NULL || strcmp(C.tb.format, "d") != 0) {
+        PyBuffer_Release(&C.tb);
+        PyErr_SetString(PyExc_TypeError, "run: the grid must be float64");
+        return NULL;
+    }
     C.t = (const double *)C.tb.buf;
     C.size = C.tb.len / (Py_ssize_t)sizeof(double);
     C.F = PyMem_Calloc((size_t)C.N + 1, sizeof(fol_t));
@@ -512,6 +537,7 @@ static PyObject *run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
             goto done;
         }
     {
+        if (PyTuple_GET_SIZE(args[1]) != 2) goto bad_leader;
         PyObject *lp = PyTuple_GET_ITEM(args[1], 0), *ls = PyTuple_GET_ITEM(args[1], 1);
         if (!PyTuple_Check(lp)) goto bad_leader;
         C.n_leader_out = (int)PyTuple_GET_SIZE(lp);
@@ -537,10 +563,12 @@ static PyObject *run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
         if (C.leader_out[j] < 0 || C.leader_out[j] >= C.N || C.leader_slot[j] < 0
             || C.leader_slot[j] >= C.F[C.leader_out[j]].n_in) goto bad_index;
     if (args[9] != Py_None) {                  /* the whole grid */
-        if (PyObject_GetBuffer(args[9], &C.zb, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS) < 0) goto done;
+        if (PyObject_GetBuffer(args[9], &C.zb, PyBUF_WRITABLE | PyBUF_C_CONTIGUOUS | PyBUF_FORMAT)
+            < 0) goto done;
         C.have_zb = 1;
-        if (C.zb.len < (Py_ssize_t)sizeof(double) * C.N * C.size) {
-            PyErr_SetString(PyExc_ValueError, "run: gz is not (N, grid.size)");
+        if (C.zb.format == NULL || strcmp(C.zb.format, "d") != 0
+            || C.zb.len < (Py_ssize_t)sizeof(double) * C.N * C.size) {
+            PyErr_SetString(PyExc_ValueError, "run: gz is not a float64 (N, grid.size) array");
             goto done;
         }
         C.z = (double *)C.zb.buf;
@@ -561,7 +589,7 @@ static PyObject *run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     for (Py_ssize_t k = 0; k < C.N; k++)
         if (heap_push(&behind, 0.0, (long)k, 0)) goto nomem;
     double t_done = 0.0, horizon = C.horizon;
-    long events = 0;
+    long events = 0, polls = 0;
 
     for (;;) {
         double t_ev = leader_next;
@@ -576,6 +604,7 @@ static PyObject *run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
         }
         while (behind.n && behind.e[0].key < t_ev) {
             entry_t x = heap_pop(&behind);
+            if (++polls % 4096 == 0 && PyErr_CheckSignals()) goto done;   /* Ctrl-C */
             fol_t *F = &C.F[x.k];
             if (F->version != x.v) continue;
             double t_stop = t_ev, bound = INFINITY;   /* the ideal network's reach */
@@ -622,7 +651,8 @@ static PyObject *run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
                 PyErr_SetString(PyExc_TypeError, "run: leader_fire must return (value, next)");
             } else {
                 value = PyFloat_AsDouble(PyTuple_GET_ITEM(res, 0));
-                leader_after = PyFloat_AsDouble(PyTuple_GET_ITEM(res, 1));
+                if (!(value == -1.0 && PyErr_Occurred()))
+                    leader_after = PyFloat_AsDouble(PyTuple_GET_ITEM(res, 1));
             }
             Py_DECREF(res);
             if (PyErr_Occurred()) goto done;

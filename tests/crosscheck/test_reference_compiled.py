@@ -116,3 +116,53 @@ def test_an_error_in_a_block_propagates_with_the_records_so_far():
         simulate(sc, on_block=block, block=500)
     assert seen == sorted(seen) and seen[-1] > 7 and math.isfinite(seen[-1])
     assert np.all(np.diff(seen) >= 0)
+
+
+def _small(followers, edges, horizon=6.0, trajectory="0.5*sin(0.5*t)"):
+    return from_dict(dict(name="x", horizon=horizon,
+                          leader=dict(trajectory=trajectory, threshold=0.01),
+                          defaults=dict(rho_inf=0.1, decay=0.6, gain=1.0, theta=10.0,
+                                        threshold=0.01),
+                          followers=followers,
+                          edges=[{"from": q, "to": i} for q, i in edges]), "x")
+
+
+@needs_loop
+@pytest.mark.parametrize("block", [0, 1, 7])
+def test_simultaneous_triggers_and_updates_of_several_senders(block):
+    """Identical followers 1 and 2 hear the leader and each other: they fire
+    at the same instants, and follower 3 applies both at once (the firing
+    order by position, the receivers by id, several senders per update)."""
+    sc = _small([dict(id=1, z0=0.3, rho0=1.5), dict(id=2, z0=0.3, rho0=1.5),
+                 dict(id=3, z0=-0.2, rho0=2.0)],
+                [(0, 1), (0, 2), (1, 2), (2, 1), (1, 3), (2, 3)])
+    recs, *_ = assert_same(sc, block)
+    tr = simulate(sc)
+    assert sum(len(u.senders) > 1 for u in tr.updates) > 10
+
+
+@needs_loop
+def test_sparse_ids_and_a_follower_that_hears_a_silent_one():
+    """Sparse ids (positions are not ids); follower 5 hears 9 and 2, and 2
+    (a huge threshold) never fires after t = 0, so 7 receives nothing: its
+    steps pile up past the buffer and the streamed window asks for settling."""
+    sc = _small([dict(id=9, z0=1.0, rho0=1.5), dict(id=2, z0=-1.5, rho0=2.5, threshold=5.0),
+                 dict(id=5, z0=0.0, rho0=3.0), dict(id=7, z0=0.4, rho0=3.0)],
+                [(0, 9), (0, 2), (9, 5), (2, 5), (2, 7)], horizon=20.0)
+    assert sc.graph.ids == (2, 5, 7, 9)
+    for block in (0, 1, 50):
+        assert_same(sc, block)
+
+
+@needs_loop
+def test_a_horizon_on_an_event():
+    """The horizon exactly at a leader trigger and at a follower's: events at
+    t = horizon, landing on a step's end, the last step filled at the end."""
+    raw = generate.scenario(6, "random", 11, horizon=3.0)
+    tr = simulate(from_dict(raw, "h"))
+    t, node = np.array(tr.broadcasts._cols[0]), np.array(tr.broadcasts._cols[1])
+    for horizon in (t[(node == 0) & (t > 0)][3], t[(node != 0) & (t > 0)][40]):
+        sc = from_dict({**raw, "horizon": float(horizon)}, "h")
+        assert_same(sc)
+        assert_same(sc, 3)
+        assert_same(sc, 1, grid=float(horizon) / 7)
