@@ -10,6 +10,7 @@ forwards everything to a viewer sink (viewer.py) as it arrives.
 
 from __future__ import annotations
 
+from array import array
 from collections import Counter
 
 import numpy as np
@@ -21,8 +22,9 @@ from .event_log import _reception_lines
 from .messages import (RECEPTION_DTYPE, DecodeError, ReceptionRecord, Telemetry, decode_broadcast,
                        decode_reception_array, decode_telemetry, reception_records)
 from .metrics import summarize
+from .records import Broadcasts
 from .scenario import Scenario
-from .trace import Broadcast, Samples, Update
+from .trace import Samples, Update
 
 
 #: barrier faults listed per node in a summary (all are counted)
@@ -84,7 +86,7 @@ class Monitor:
         self.sink = sink
         self.log = log                       # where JSON lines go (a LineWriter), or None
         self.nodes = [LEADER, *scenario.graph.ids]
-        self.broadcasts: list[Broadcast] = []
+        self.broadcasts = Broadcasts()       # columns: 32 bytes a broadcast (records.py)
         self._rec_chunks: list[tuple[int, np.ndarray]] = []   # (receiver, RECEPTION_DTYPE rows)
         self._rec_count = 0
         self._rec_of: Counter[int] = Counter()          # records per receiver
@@ -95,7 +97,7 @@ class Monitor:
         self.dropped: Counter[str] = Counter()
         self._last_seq: dict[int, int] = {}
         self.clock = None        # a ScaledWallClock, when the run has one
-        self.trigger_errors: list[float] = []
+        self.trigger_errors = array("d")     # 8 bytes each
         self.t_reached = 0.0
         self.faults: list[dict] = []         # barrier faults reported by the agents (listed)
         self.fault_totals: dict[int, int] = {}   # ... and their number per node
@@ -271,7 +273,7 @@ class Monitor:
         """Broadcasts sent by q, applied by i, and (when the runtime can tell)
         accepted by i but still held at the horizon."""
         c = self.reception_columns() if cols is None else cols
-        sent = Counter(b.node for b in self.broadcasts)
+        sent = Counter(self.broadcasts.columns(("node",))["node"].tolist())
         got = Counter(zip(c["sender"].tolist(), c["node"].tolist()))
         out = {}
         for q, i, _ in self.sc.graph.edges:

@@ -162,7 +162,7 @@ class FollowerCore:
                  weights: dict[int, float], z0: float, initial_samples: dict[int, float],
                  horizon: float, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
                  lookahead: float = math.inf, t0: float = 0.0, s0: float = 0.0, seq0: int = 0,
-                 held_seq: dict[int, int | None] | None = None):
+                 held_seq: dict[int, int | None] | None = None, keep_receptions: bool = True):
         """A core starting at t0 (0 for a run's start; later for a rejoin) in
         state z0 with correction term s0, holding ``initial_samples`` with
         sequence numbers ``held_seq`` (default: 0 for each, the t = 0
@@ -170,7 +170,10 @@ class FollowerCore:
         sequence step); its first broadcast, at t0, carries sequence number
         seq0. If the barrier does not hold at t0 (a rejoin from a stale
         state), s0 is raised as after a reception that breaks it (a
-        BarrierFault at "start")."""
+        BarrierFault at "start"). ``receptions`` lists every aggregate
+        update (Update) or, with ``keep_receptions`` False, only the last
+        one (an agent's core: the monitor records every reception, and a
+        long run's cores keep no growing list)."""
         self.node = node
         self.lookahead = lookahead
         self.law = law
@@ -192,6 +195,7 @@ class FollowerCore:
         self._deadline: float | None = None
         self._exact = False                   # _deadline is a trigger, not a look-ahead end
         self.receptions: list[Update] = []
+        self._keep = keep_receptions
         self._tel_law: FollowerLaw | None = None  # telemetry_rows' constants were taken from
         self._tel_k: tuple = ()
 
@@ -294,8 +298,12 @@ class FollowerCore:
                 newest[sample.sender] = sample.seq
         m = sequence_steps(self.held_seq, newest)
         self.held_seq.update(newest)
-        self.receptions.append(apply_samples(self.flow, self.node, now, z, self._r(), newest,
-                                             self.delta, self.faults, tuple(newest.values()), m))
+        u = apply_samples(self.flow, self.node, now, z, self._r(), newest, self.delta, self.faults,
+                          tuple(newest.values()), m)
+        if self._keep or not self.receptions:
+            self.receptions.append(u)
+        else:
+            self.receptions[0] = u
         self._steps = []
         self._scan = 0
         self._search_from = now
@@ -447,9 +455,9 @@ class FollowerCore:
 
 
 def build_cores(scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,
-                lookahead: float = math.inf, nodes=None):
+                lookahead: float = math.inf, nodes=None, keep_receptions: bool = True):
     """One core per node of ``scenario`` (of ``nodes``, default all):
-    {0: LeaderCore, i: FollowerCore}."""
+    {0: LeaderCore, i: FollowerCore} (FollowerCore's ``keep_receptions``)."""
     sc = scenario
     z_init = sc.initial_state()
     cores: dict[int, LeaderCore | FollowerCore] = {}
@@ -461,7 +469,8 @@ def build_cores(scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL
         weights = sc.graph.in_weights(fid)
         cores[fid] = FollowerCore(fid, law_of(sc, fid), sc.follower[fid].threshold, sc.delta[fid],
                                   weights, z_init[fid], {q: z_init[q] for q in weights},
-                                  sc.horizon, rtol, atol, lookahead)
+                                  sc.horizon, rtol, atol, lookahead,
+                                  keep_receptions=keep_receptions)
     return cores
 
 

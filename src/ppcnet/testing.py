@@ -228,7 +228,8 @@ def assert_bounds(result, verdict: str | None = None) -> None:
 
 def virtual_run(sc, link=None, seed: int = 0, injections=(), period: float = 0.01):
     """A virtual-clock run at the level of its parts: (agents, monitor,
-    summary), as runtime.run does it without outputs."""
+    summary), as runtime.run does it without outputs; the agents' cores keep
+    every aggregate update (``core.receptions``), for comparing them."""
     from .certificate import certify
     from .keys import Keys
     from .monitor import Monitor
@@ -237,7 +238,7 @@ def virtual_run(sc, link=None, seed: int = 0, injections=(), period: float = 0.0
     from .transport.latency import LatencyModel, LinkModel
 
     agents = build_agents(sc, LatencyModel(link or LinkModel(), seed=seed), period, lookahead=0.02,
-                          telemetry_wake_every=0)
+                          telemetry_wake_every=0, keep_receptions=True)
     monitor = Monitor(sc, certify(sc), period)
     stats = run_virtual(agents, Keys("test"), monitor, injections=list(injections))
     in_flight = {q: a.in_flight() for q, a in agents.items()}

@@ -46,7 +46,8 @@ def scenarios():
 def virtual_with(sc, lm):
     """A virtual run of ``sc`` over the LatencyModel ``lm`` (per-edge models
     too): (agents, monitor)."""
-    agents = build_agents(sc, lm, 0.01, lookahead=0.02, telemetry_wake_every=0)
+    agents = build_agents(sc, lm, 0.01, lookahead=0.02, telemetry_wake_every=0,
+                          keep_receptions=True)
     monitor = Monitor(sc, certify(sc), 0.01)
     run_virtual(agents, Keys("test"), monitor)
     return agents, monitor

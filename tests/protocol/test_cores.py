@@ -7,10 +7,10 @@ import pytest
 from ppcnet.node import FollowerCore, LeaderCore, Sample, build_cores, law_of
 
 
-def drive(sc, lookahead=0.0):
+def drive(sc, lookahead=0.0, keep_receptions=True):
     """Zero-latency delivery: wake the earliest core, deliver its broadcasts
     to its out-neighbours at once (simultaneous triggers together)."""
-    cores = build_cores(sc, lookahead=lookahead)
+    cores = build_cores(sc, lookahead=lookahead, keep_receptions=keep_receptions)
     out = {q: sc.graph.out_neighbours(q) for q in cores}
     log = []
     for core in cores.values():
@@ -123,3 +123,14 @@ def test_the_leader_core_fires_on_the_lattice(paper):
     [touch] = leader.advance(3.2)           # the tangential contact with 1.0 at t = pi fires
     assert touch.t == pytest.approx(math.pi, abs=1e-4)
     assert leader.next_deadline() == pytest.approx(2 * math.pi - 2 * math.asin(0.99), abs=1e-6)
+
+
+
+def test_a_core_that_keeps_only_its_last_update_runs_the_same(paper):
+    """keep_receptions=False (an agent's core: the monitor records every
+    reception) holds one Update, the last, and changes nothing else."""
+    log_all, kept = drive(paper)
+    log_last, last = drive(paper, keep_receptions=False)
+    assert log_all == log_last and len(log_all) > 1000
+    for i in paper.graph.ids:
+        assert len(kept[i].receptions) > 100 and last[i].receptions == [kept[i].receptions[-1]]

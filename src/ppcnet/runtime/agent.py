@@ -322,12 +322,15 @@ class Outbox:
 
 def build_agents(scenario: Scenario, latency: LatencyModel, telemetry_period: float,
                  lookahead: float, rtol: float | None = None, atol: float | None = None,
-                 nodes=None, telemetry_wake_every: int = 1, cert=None) -> dict[int, Agent]:
+                 nodes=None, telemetry_wake_every: int = 1, cert=None,
+                 keep_receptions: bool = False) -> dict[int, Agent]:
     """One Agent per node (of ``nodes``, default all); ``cert``: the
     scenario's certificate, if the caller has it (certify takes seconds at
-    a thousand followers)."""
+    a thousand followers). The cores keep only their last aggregate update
+    (the monitor records every reception), unless ``keep_receptions``."""
     kw = {k: v for k, v in (("rtol", rtol), ("atol", atol)) if v is not None}
-    cores = build_cores(scenario, lookahead=lookahead, nodes=nodes, **kw)
+    cores = build_cores(scenario, lookahead=lookahead, nodes=nodes,
+                        keep_receptions=keep_receptions, **kw)
     values = plausible_range(scenario, cert)
     return {q: Agent(scenario, q, core, latency, telemetry_period, telemetry_wake_every, values)
             for q, core in cores.items()}
