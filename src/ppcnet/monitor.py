@@ -22,9 +22,9 @@ from .event_log import _reception_lines
 from .messages import (RECEPTION_DTYPE, DecodeError, ReceptionRecord, Telemetry, decode_broadcast,
                        decode_reception_array, decode_telemetry, reception_records)
 from .metrics import summarize
-from .records import Broadcasts
+from .records import Broadcasts, Updates
 from .scenario import Scenario
-from .trace import Samples, Update
+from .trace import Samples
 
 
 #: barrier faults listed per node in a summary (all are counted)
@@ -250,23 +250,21 @@ class Monitor:
                       zhat=fol[:, :, 2], s=fol[:, :, 4], ehat=fol[:, :, 3])
         return smp, reported - ks.size
 
-    def updates(self, cols: dict | None = None) -> list[Update]:
+    def updates(self, cols: dict | None = None) -> Updates:
         """Reception records grouped into aggregate updates (one per node and
-        instant, its senders in arrival order), sorted by (t, node)."""
+        instant, its senders in arrival order), sorted by (t, node): Update
+        records (no seqs, m = 1) as columns (records.Updates)."""
         c = self.reception_columns() if cols is None else cols
         if c["t"].size == 0:
-            return []
+            return Updates()
         order = np.lexsort((c["node"], c["t"]))          # stable: arrival order within a group
         node, t = c["node"][order], c["t"][order]
         first = np.flatnonzero(np.r_[True, (node[1:] != node[:-1]) | (t[1:] != t[:-1])])
-        ends = np.r_[first[1:], order.size].tolist()
-        senders = c["sender"][order].tolist()
         pick = order[first]
-        fields = zip(t[first].tolist(), node[first].tolist(), c["ehat_before"][pick].tolist(),
-                     c["ehat_after"][pick].tolist(), c["s_before"][pick].tolist(),
-                     c["s_after"][pick].tolist(), first.tolist(), ends)
-        return [Update(tt, q, tuple(senders[a:b]), eb, ea, sb, sa)
-                for tt, q, eb, ea, sb, sa, a, b in fields]
+        return Updates.from_arrays(t[first], node[first], c["ehat_before"][pick],
+                                   c["ehat_after"][pick], c["s_before"][pick],
+                                   c["s_after"][pick], c["sender"][order],
+                                   np.r_[first, order.size])
 
     def per_edge(self, in_flight: dict[int, Counter] | None = None,
                  cols: dict | None = None) -> dict[str, dict[str, int]]:

@@ -199,6 +199,25 @@ class Updates(_Columns):
         for u in items:
             self.append(u)
 
+    @classmethod
+    def from_arrays(cls, t, node, ehat_before, ehat_after, s_before, s_after, senders,
+                    sender_at) -> Updates:
+        """Records from numpy columns (no seqs, m = 1: what the monitor's
+        reception records give); ``senders`` flat, update k's are
+        senders[sender_at[k]:sender_at[k + 1]] (sender_at: len + 1 offsets)."""
+        u = cls()
+        n = len(t)
+        for col, v, kind in zip(u._cols, (t, node, ehat_before, ehat_after, s_before, s_after,
+                                          np.ones(n, np.int64)),
+                                (float, np.int64, float, float, float, float, np.int64)):
+            col.frombytes(np.ascontiguousarray(v, kind).tobytes())
+        u._senders.frombytes(np.ascontiguousarray(senders, np.int64).tobytes())
+        del u._sender_at[:]
+        u._sender_at.frombytes(np.ascontiguousarray(sender_at, np.int64).tobytes())
+        u._seq_at.frombytes(np.zeros(n, np.int64).tobytes())
+        u._r = None
+        return u
+
     def add(self, u: Update, r: float | None = None) -> None:
         ct, cn, eb, ea, sb, sa, cm = self._cols
         ct.append(u.t)
