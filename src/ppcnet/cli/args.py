@@ -463,9 +463,11 @@ def _scenario_name(text: str) -> str:
 
 def generate_parser(sub) -> None:
     """ppcnet generate (generate.py)."""
-    from ..generate import TOPOLOGIES
     p = sub.add_parser("generate", help="write a valid scenario of any size: a leader-rooted "
                        "spanning tree, generic values, deterministic for a seed")
+    if isinstance(p, _Skipped):          # (build_parser(only=...) for another command)
+        return
+    from ..generate import TOPOLOGIES
     p.add_argument("--followers", required=True, metavar="N",
                    type=_number("--followers", "an integer 1-100000", lambda x: 1 <= x <= 100_000,
                                 integer=True), help="number of followers")

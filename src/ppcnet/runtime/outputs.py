@@ -10,7 +10,6 @@ Monitor writing to them (the sink reads its grid), and the summary file."""
 from __future__ import annotations
 
 import os
-import secrets
 import socket
 import sys
 import time
@@ -47,6 +46,7 @@ OUTPUT_FILES = ("summary.json", "events.jsonl", "recording.rrd")
 def default_run_name(scenario_name: str) -> str:
     """<scenario>-<timestamp>-<4 hex digits>: two runs of one scenario started
     in the same second get different names (and folders, and key scopes)."""
+    import secrets           # (here: it loads hashlib and OpenSSL, which simulate never needs)
     return f"{scenario_name}-{time.strftime('%Y%m%d-%H%M%S')}-{secrets.token_hex(2)}"
 
 
