@@ -260,7 +260,7 @@ def estimate(text: str, horizon: float, n: int = 200_001):
     else:
         rate = math.inf
     if not math.isfinite(rate):
-        where = float(t[int(np.argmin(np.abs(t - 0.5 * (lo + hi))))])
+        where = float(t[int(np.argmin(np.abs(t - (lo + 0.5 * (hi - lo)))))])   # (no overflow)
         raise ExpressionError(f"has an unbounded rate |dz_0/dt| near t = {where:.4g}, but "
                               "Assumption ass:leader needs a bounded one")
     return float(z.min()), float(z.max()), rate, True
