@@ -1,11 +1,12 @@
-/* reference.simulate's event loop over the ideal network, compiled (issue 10):
+/* reference.simulate's event loop, compiled (issue 10), over the ideal network or a link model:
  * the same scheduler, the same protocol steps and the same arithmetic in the
  * same order as the Python loop of reference.py, which stays the definition
- * (and the path with a latency model, with keep_steps, or without a compiler).
+ * (and the path with keep_steps, or without a compiler).
  * tests/crosscheck/test_reference_compiled.py checks the two bit for bit.
  *
  * run(followers, leader_out, leader_next, leader_fire, horizon, reach, rtol, atol,
- *     grid, gz, window, broadcasts, updates, errors) -> (n_steps, n_rejected)
+ *     grid, gz, window, broadcasts, updates, errors, draw, deliveries)
+ *   -> (n_steps, n_rejected)
  *
  * followers: one tuple per follower, in reference.simulate's order (position k):
  *   (id, row, t, z, f, h_next, a, rho_inf, decay, theta, gain, h, r, s_seg, t_seg,
@@ -22,6 +23,11 @@
  *   the flat senders/seqs with their offsets and r), extended by frombytes before
  *   every call into Python that may read them (the window's blocks) and at the end.
  * errors: (flow.BarrierError, flow.StepError), raised as the Python loop raises them.
+ * draw: None (the ideal network: every sample applied at once), or a LatencyModel's
+ *   draw(sender, receiver, seq) -> delay or None (lost), called for every sample on
+ *   every edge in the Python loop's order; each is then recorded in ``deliveries``
+ *   (records.Deliveries._cols; release NaN: lost) and applied at its release
+ *   (transport.latency.release: in order per edge).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -49,6 +55,7 @@ typedef struct {
     int64_t seq;
     int n_in, n_out, n_due;
     int *in_pos, *out_pos, *out_slot, *due_slot;
+    double *out_last;           /* the last release on each out-edge (a latency model) */
     int64_t *in_id, *held_seq, *due_seq;
     double *w, *held, *due_val;
     step_t *buf, last;
@@ -60,6 +67,48 @@ typedef struct { double key; long k, v; } entry_t;
 typedef struct { entry_t *e; Py_ssize_t n, cap; } heap_t;
 
 typedef struct { char *p; size_t n, cap; } vec_t;
+
+/* a delivery in flight: (t_rel, n) orders it, as the Python loop's tuples do */
+typedef struct { double t_rel; long n; int pos, slot; int64_t seq; double value; } sample_t;
+typedef struct { sample_t *e; Py_ssize_t n, cap; } pending_t;
+
+static int pend_less(const sample_t *a, const sample_t *b) {
+    return a->t_rel != b->t_rel ? a->t_rel < b->t_rel : a->n < b->n;
+}
+
+static int pend_push(pending_t *H, const sample_t *x) {
+    if (H->n == H->cap) {
+        Py_ssize_t cap = H->cap ? 2 * H->cap : 256;
+        sample_t *e = PyMem_Realloc(H->e, sizeof(sample_t) * (size_t)cap);
+        if (e == NULL) return -1;
+        H->e = e;
+        H->cap = cap;
+    }
+    Py_ssize_t i = H->n++;
+    while (i > 0) {
+        Py_ssize_t p = (i - 1) / 2;
+        if (!pend_less(x, &H->e[p])) break;
+        H->e[i] = H->e[p];
+        i = p;
+    }
+    H->e[i] = *x;
+    return 0;
+}
+
+static sample_t pend_pop(pending_t *H) {
+    sample_t top = H->e[0], x = H->e[--H->n];
+    Py_ssize_t i = 0, n = H->n;
+    for (;;) {
+        Py_ssize_t c = 2 * i + 1;
+        if (c >= n) break;
+        if (c + 1 < n && pend_less(&H->e[c + 1], &H->e[c])) c++;
+        if (!pend_less(&H->e[c], &x)) break;
+        H->e[i] = H->e[c];
+        i = c;
+    }
+    if (n) H->e[i] = x;
+    return top;
+}
 
 static int less(const entry_t *a, const entry_t *b) {  /* Python's tuple order */
     if (a->key != b->key) return a->key < b->key;
@@ -117,12 +166,14 @@ static int vec_put(vec_t *V, const void *x) {   /* one 8-byte value */
 #define PUT_D(V, x) do { double _d = (x); if (vec_put((V), &_d)) goto nomem; } while (0)
 #define PUT_Q(V, x) do { int64_t _q = (x); if (vec_put((V), &_q)) goto nomem; } while (0)
 
-enum { BT, BN, BV, BS, UT, UN, UEB, UEA, USB, USA, UM, USEND, USEND_AT, USEQ, USEQ_AT, UR, NCOL };
+enum { BT, BN, BV, BS, UT, UN, UEB, UEA, USB, USA, UM, USEND, USEND_AT, USEQ, USEQ_AT, UR,
+       DS, DR, DQ, DT, DL, NCOL };
 
 typedef struct {
     fol_t *F;
     Py_ssize_t N;
     int *leader_out, *leader_slot, n_leader_out;
+    double *leader_last;
     double horizon, rtol, atol;
     const double *t;              /* the grid */
     Py_ssize_t size;
@@ -431,6 +482,12 @@ static int load_follower(fol_t *F, PyObject *spec) {
     F->due_val = PyMem_Calloc((size_t)n + 1, sizeof(double));
     F->out_pos = PyMem_Calloc((size_t)m + 1, sizeof(int));
     F->out_slot = PyMem_Calloc((size_t)m + 1, sizeof(int));
+    F->out_last = PyMem_Calloc((size_t)m + 1, sizeof(double));
+    if (!F->out_last) {
+        PyErr_NoMemory();
+        return -1;
+    }
+    for (int j = 0; j < m; j++) F->out_last[j] = -INFINITY;
     if (!F->in_pos || !F->due_slot || !F->in_id || !F->held_seq || !F->due_seq || !F->w
         || !F->held || !F->due_val || !F->out_pos || !F->out_slot) {
         PyErr_NoMemory();
@@ -456,6 +513,7 @@ static void free_follower(fol_t *F) {
     PyMem_Free(F->in_pos); PyMem_Free(F->due_slot); PyMem_Free(F->in_id);
     PyMem_Free(F->held_seq); PyMem_Free(F->due_seq); PyMem_Free(F->w); PyMem_Free(F->held);
     PyMem_Free(F->due_val); PyMem_Free(F->out_pos); PyMem_Free(F->out_slot); PyMem_Free(F->buf);
+    PyMem_Free(F->out_last);
 }
 
 /* reference.simulate's settle(cut) */
@@ -488,14 +546,19 @@ static void deliver(fol_t *R, int pos, int slot, int64_t seq, double value, int 
 typedef struct { int64_t node, seq; double value; int pos; } fired_t;
 
 static PyObject *run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 14 || !PyList_Check(args[0]) || !PyTuple_Check(args[1])
+    if (nargs != 16 || !PyList_Check(args[0]) || !PyTuple_Check(args[1])
         || !PyTuple_Check(args[11]) || PyTuple_GET_SIZE(args[11]) != 4
         || !PyTuple_Check(args[12]) || PyTuple_GET_SIZE(args[12]) != 12
-        || !PyTuple_Check(args[13]) || PyTuple_GET_SIZE(args[13]) != 2) {
+        || !PyTuple_Check(args[13]) || PyTuple_GET_SIZE(args[13]) != 2
+        || (args[14] != Py_None && (!PyTuple_Check(args[15]) || PyTuple_GET_SIZE(args[15]) != 5))) {
         PyErr_SetString(PyExc_TypeError, "run(followers, leader_out, leader_next, leader_fire, "
-                        "horizon, reach, rtol, atol, grid, gz, window, broadcasts, updates, errors)");
+                        "horizon, reach, rtol, atol, grid, gz, window, broadcasts, updates, errors, "
+                        "draw, deliveries)");
         return NULL;
     }
+    PyObject *draw = args[14] == Py_None ? NULL : args[14];   /* a latency model's draw */
+    pending_t pending = {0};
+    long n_pushed = 0;
     ctx_t C;
     memset(&C, 0, sizeof C);
     PyObject *result = NULL, *leader_fire = args[3];
@@ -514,6 +577,8 @@ static PyObject *run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     C.step_error = PyTuple_GET_ITEM(args[13], 1);
     for (int j = 0; j < 4; j++) C.cols[BT + j] = PyTuple_GET_ITEM(args[11], j);
     for (int j = 0; j < 12; j++) C.cols[UT + j] = PyTuple_GET_ITEM(args[12], j);
+    if (draw != NULL)
+        for (int j = 0; j < 5; j++) C.cols[DS + j] = PyTuple_GET_ITEM(args[15], j);
     if (C.cols[UR] == Py_None) C.cols[UR] = NULL;
     if (PyObject_GetBuffer(args[8], &C.tb, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT) < 0) return NULL;
     if (C.tb.format == NULL || strcmp(C.tb.format, "d") != 0) {
@@ -543,10 +608,12 @@ static PyObject *run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
         C.n_leader_out = (int)PyTuple_GET_SIZE(lp);
         C.leader_out = PyMem_Calloc((size_t)C.n_leader_out + 1, sizeof(int));
         C.leader_slot = PyMem_Calloc((size_t)C.n_leader_out + 1, sizeof(int));
-        if (!C.leader_out || !C.leader_slot) {
+        C.leader_last = PyMem_Calloc((size_t)C.n_leader_out + 1, sizeof(double));
+        if (!C.leader_out || !C.leader_slot || !C.leader_last) {
             PyErr_NoMemory();
             goto done;
         }
+        for (int j = 0; j < C.n_leader_out; j++) C.leader_last[j] = -INFINITY;
         if (int_tuple(lp, C.n_leader_out, C.leader_out) || int_tuple(ls, C.n_leader_out, C.leader_slot))
             goto bad_leader;
     }
@@ -593,6 +660,7 @@ static PyObject *run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
 
     for (;;) {
         double t_ev = leader_next;
+        if (pending.n && pending.e[0].t_rel < t_ev) t_ev = pending.e[0].t_rel;
         while (triggers.n) {
             entry_t *top = &triggers.e[0];
             if (C.F[top->k].version != top->v) {
@@ -608,7 +676,7 @@ static PyObject *run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
             fol_t *F = &C.F[x.k];
             if (F->version != x.v) continue;
             double t_stop = t_ev, bound = INFINITY;   /* the ideal network's reach */
-            for (int j = 0; j < F->n_in; j++) {
+            for (int j = 0; draw == NULL && j < F->n_in; j++) {
                 double e;
                 if (F->in_pos[j] < 0) {
                     e = leader_next;
@@ -618,7 +686,7 @@ static PyObject *run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
                 }
                 if (e < bound) bound = e;
             }
-            if (bound > t_stop) t_stop = bound;
+            if (draw == NULL && bound > t_stop) t_stop = bound;   /* (ideal only) */
             if (t_stop > x.key + reach) t_stop = x.key + reach;
             double hit;
             int found = advance(&C, F, t_stop, F->search_from, &hit);
@@ -698,14 +766,48 @@ static PyObject *run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
             F->search_from = t_ev;
         }
 
-        /* each sample to each out-neighbour, at once (the ideal network) */
+        /* each sample to each out-neighbour: at once (the ideal network), or at its
+         * release (transport.latency.release: in order per edge), or lost */
         Py_ssize_t n_due = 0;
         for (int a = 0; a < n_fired; a++) {
             int m = fired[a].pos < 0 ? C.n_leader_out : C.F[fired[a].pos].n_out;
             const int *pos = fired[a].pos < 0 ? C.leader_out : C.F[fired[a].pos].out_pos;
             const int *slot = fired[a].pos < 0 ? C.leader_slot : C.F[fired[a].pos].out_slot;
-            for (int j = 0; j < m; j++)
-                deliver(&C.F[pos[j]], pos[j], slot[j], fired[a].seq, fired[a].value, due_list, &n_due);
+            double *last = fired[a].pos < 0 ? C.leader_last : C.F[fired[a].pos].out_last;
+            for (int j = 0; j < m; j++) {
+                if (draw == NULL) {
+                    deliver(&C.F[pos[j]], pos[j], slot[j], fired[a].seq, fired[a].value, due_list,
+                            &n_due);
+                    continue;
+                }
+                int64_t receiver = C.F[pos[j]].id;
+                PyObject *d = PyObject_CallFunction(draw, "LLL", (long long)fired[a].node,
+                                                    (long long)receiver, (long long)fired[a].seq);
+                if (d == NULL) goto done;
+                double delay = 0.0, t_rel = NAN;
+                if (d != Py_None) {
+                    delay = PyFloat_AsDouble(d);
+                    if (delay == -1.0 && PyErr_Occurred()) {
+                        Py_DECREF(d);
+                        goto done;
+                    }
+                }
+                int lost = d == Py_None;
+                Py_DECREF(d);
+                if (!lost) {
+                    t_rel = t_ev + delay;                  /* release(t_ev, d, last) */
+                    if (!(t_rel >= last[j])) t_rel = last[j];
+                    last[j] = t_rel;
+                    sample_t x = {t_rel, n_pushed++, pos[j], slot[j], fired[a].seq, fired[a].value};
+                    if (pend_push(&pending, &x)) goto nomem;
+                }
+                PUT_Q(&C.vec[DS], fired[a].node); PUT_Q(&C.vec[DR], receiver);
+                PUT_Q(&C.vec[DQ], fired[a].seq); PUT_D(&C.vec[DT], t_ev); PUT_D(&C.vec[DL], t_rel);
+            }
+        }
+        while (pending.n && pending.e[0].t_rel <= cutoff) {   /* every delivery due now */
+            sample_t x = pend_pop(&pending);
+            deliver(&C.F[x.pos], x.pos, x.slot, x.seq, x.value, due_list, &n_due);
         }
         for (Py_ssize_t a = 1; a < n_due; a++) {  /* sorted(due): by id */
             int x = due_list[a];
@@ -847,6 +949,8 @@ done:
     PyMem_Free(C.F);
     PyMem_Free(C.leader_out);
     PyMem_Free(C.leader_slot);
+    PyMem_Free(C.leader_last);
+    PyMem_Free(pending.e);
     PyMem_Free(due_list);
     PyMem_Free(firing);
     PyMem_Free(fired);

@@ -34,11 +34,11 @@ last bit: tests/crosscheck/test_virtual_events.py, test_network_reference.py).
 A broken barrier, which thm:main excludes here, raises flow.BarrierError
 instead of being recovered as in the cores.
 
-Over the ideal network, without keep_steps, the loop below runs compiled
-(reference_compiled.py, _netc.c: this loop transcribed operation for
-operation, checked bit for bit against it by
-tests/crosscheck/test_reference_compiled.py); simulate(compiled=False), a
-latency model, keep_steps or a missing compiler run it as written here.
+Without keep_steps the loop below runs compiled (reference_compiled.py,
+_netc.c: this loop transcribed operation for operation, checked bit for bit
+against it by tests/crosscheck/test_reference_compiled.py, over the ideal
+network and link models); simulate(compiled=False), keep_steps or a
+missing compiler run it as written here.
 """
 
 from __future__ import annotations
@@ -219,10 +219,11 @@ def simulate(scenario: Scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAU
     reach = horizon * REACH
     ideal = not network
 
-    if compiled and ideal and not keep_steps and reference_compiled.available():
+    if compiled and not keep_steps and reference_compiled.available():
         trace.stats = dict(zip(("steps", "rejected"), reference_compiled.run(
             sc, order, out, leader_next, c0_eff, reach, rtol, atol, gt,
-            gz if on_block is None else None, None if on_block is None else window, trace)))
+            gz if on_block is None else None, None if on_block is None else window, trace,
+            latency if network else None)))
     else:
         while True:
             # advance every follower whose next trigger is unknown and which is

@@ -1,4 +1,4 @@
-"""reference.simulate's event loop over the ideal network, compiled (_netc.c).
+"""reference.simulate's event loop, compiled (_netc.c).
 
 The Python loop in reference.py is the definition; _netc.run is the same
 scheduler and the same protocol steps (node.py's held_input,
@@ -6,11 +6,11 @@ trigger_sample, sequence_steps, apply_samples with eq:s_reset, flow.py's
 step, land, reset and trigger search) transcribed into C, operation for
 operation, so that it gives the same steps, events and grid to the last
 bit (tests/crosscheck/test_reference_compiled.py, every bundled config and
-generated fleets, whole grid and streamed). It is used where the Python
-loop's per-event work is what a run costs: the ideal network (no latency
-model, or a zero one), without keep_steps, where the kernel is built.
-Everything else (a latency model, kept steps, no compiler) runs the Python
-loop.
+generated fleets, whole grid and streamed, ideal and over link models). It
+is used wherever the Python loop's per-event work is what a run costs:
+without keep_steps, where the kernel is built (over a latency model it
+calls the model's draw for every sample, in the Python loop's order). Kept
+steps and a missing compiler run the Python loop.
 """
 
 from __future__ import annotations
@@ -34,12 +34,14 @@ def available() -> bool:
 
 
 def run(sc, order, out, leader_next: float, c0_eff: float, reach: float, rtol: float,
-        atol: float, gt, gz, window, trace) -> tuple[int, int]:
+        atol: float, gt, gz, window, trace, latency=None) -> tuple[int, int]:
     """The event loop of reference.simulate from t = 0 (every follower of
     ``order`` as simulate set it up: flow reset, t = 0 samples held) to the
-    end of the horizon, the records appended to ``trace``'s and the grid
-    written into ``gz`` (the whole grid) or ``window`` (stream.GridWindow);
-    returns the integrator's (steps, rejected steps)."""
+    end of the horizon, over the ideal network or the LatencyModel
+    ``latency`` (its draw() called for every sample on every edge), the
+    records appended to ``trace``'s and the grid written into ``gz`` (the
+    whole grid) or ``window`` (stream.GridWindow); returns the integrator's
+    (steps, rejected steps)."""
     position = {f.id: k for k, f in enumerate(order)}
     slot = {f.id: {q: j for j, q in enumerate(f.weights)} for f in order}
     followers = []
@@ -67,4 +69,5 @@ def run(sc, order, out, leader_next: float, c0_eff: float, reach: float, rtol: f
     return _netc.run(followers, leader_out, leader_next, leader_fire, horizon, reach, rtol,
                      atol, gt, gz, window, b._cols,
                      (*u._cols, u._senders, u._sender_at, u._seqs, u._seq_at, u._r),
-                     (BarrierError, StepError))
+                     (BarrierError, StepError), None if latency is None else latency.draw,
+                     trace.deliveries._cols)

@@ -1,8 +1,9 @@
 """The reference's compiled event loop (_netc.c, reference_compiled.py)
 against reference.py's own loop, which defines it: the same broadcasts,
-updates (with the r_i applied), integrator steps and grid, to the last bit,
-on every bundled scenario and on generated fleets of every topology, with
-the whole grid and streamed in blocks; and the same errors."""
+updates (with the r_i applied), deliveries, integrator steps and grid, to
+the last bit, on every bundled scenario and on generated fleets of every
+topology, over the ideal network and link models, with the whole grid and
+streamed in blocks; and the same errors."""
 
 import math
 
@@ -21,7 +22,8 @@ needs_loop = pytest.mark.skipif(not reference_compiled.available(),
 
 
 def records(trace):
-    return ([bytes(c) for c in trace.broadcasts._cols] + [bytes(c) for c in trace.updates._all()])
+    return ([bytes(c) for c in trace.broadcasts._cols] + [bytes(c) for c in trace.updates._all()]
+            + [bytes(c) for c in trace.deliveries._cols])
 
 
 def run(sc, compiled, block=0, **kw):
@@ -72,20 +74,48 @@ def test_the_paper_is_the_papers_run():
     assert len(tr.broadcasts) - 7 == 6960
 
 
+LINKS = [LinkModel(0.002, 0.001, 0.02), LinkModel(0.02, 0.01, 0.1), LinkModel(0.0, 0.003, 0.0)]
+
+
 @needs_loop
-def test_a_network_runs_the_python_loop(monkeypatch):
-    """With a latency model the compiled loop is not used (it has no pending
-    deliveries): a network run is the same with it or without it."""
+@pytest.mark.parametrize("name", ["paper.yaml", "large.yaml", "hetero.yaml"])
+@pytest.mark.parametrize("link", range(len(LINKS)))
+def test_over_a_link_model(name, link):
+    """Delays, jitter that reorders releases (held back in order per edge)
+    and losses (sequence gaps: m > 1): the same deliveries too."""
+    sc = load(CONFIGS / name, ["horizon=6"])
+    for block in (0, 61):
+        assert_same(sc, block, latency=LatencyModel(LINKS[link], {}, 3))
+    tr = simulate(sc, latency=LatencyModel(LINKS[link], {}, 3))
+    py = simulate(sc, latency=LatencyModel(LINKS[link], {}, 3), compiled=False)
+    assert [bytes(x) for x in tr.deliveries._cols] == [bytes(x) for x in py.deliveries._cols]
+    assert len(tr.deliveries) > 100 and tr.network is not None
+    if LINKS[link].loss:
+        assert any(d.release is None for d in tr.deliveries)
+        assert max(tr.updates.columns(("m",))["m"]) > 1
+
+
+@needs_loop
+def test_per_edge_models_and_a_generated_fleet():
+    sc = from_dict(generate.scenario(40, "random", 5, horizon=3.0), "r")
+    edges = {(q, i): LinkModel(0.01 * (k % 3), 0.002, 0.05 * (k % 2))
+             for k, (q, i, _) in enumerate(sc.graph.edges)}
+    for block in (0, 29):
+        assert_same(sc, block, latency=LatencyModel(LinkModel(0.001), edges, 9))
+
+
+def test_kept_steps_run_the_python_loop(monkeypatch):
+    """keep_steps (the steps themselves, for tests and resampling) is the
+    Python loop's alone."""
     def refuse(*a, **k):
-        raise AssertionError("the compiled loop ran over a network")
+        raise AssertionError("the compiled loop ran")
     monkeypatch.setattr(reference_compiled, "run", refuse)
     sc = load(CONFIGS / "paper.yaml", ["horizon=2"])
-    model = LatencyModel(LinkModel(0.002, 0.001, 0.05), {}, 3)
-    tr = simulate(sc, latency=model)
-    assert len(tr.deliveries) > 0
-    with pytest.raises(AssertionError, match="compiled loop ran"):
-        simulate(sc)
-    simulate(sc, keep_steps=True)             # kept steps: the Python loop too
+    tr = simulate(sc, keep_steps=True)
+    assert sum(len(v) for v in tr.steps.values()) == tr.stats["steps"]
+    if reference_compiled.available():
+        with pytest.raises(AssertionError, match="compiled loop ran"):
+            simulate(sc)
 
 
 @needs_loop
