@@ -49,6 +49,18 @@ def test_simulate_loads_none_of_the_emulator(tmp_path, extra):
     assert heavy(modules) == []
 
 
+def test_simulate_over_the_ideal_network_loads_no_openssl_nor_the_generator(tmp_path):
+    """hashlib (OpenSSL) is for the link models' draws and secrets for run
+    names; the generator and the other commands' parsers are not built."""
+    code, modules = loaded_by(["simulate", PAPER, "--set", "horizon=2", "--json", "s.json"],
+                              tmp_path)
+    assert code == 0
+    assert not {"hashlib", "_hashlib", "secrets", "ppcnet.generate"} & modules
+    code, modules = loaded_by(["simulate", PAPER, "--set", "horizon=2", "--json", "n.json",
+                               "--latency", "0.01,0.005"], tmp_path)
+    assert code == 0 and "hashlib" in modules         # the probe sees the draws' import
+
+
 def test_the_loaded_check_sees_an_emulation(tmp_path):
     # the same probe on `run --clock virtual` finds the monitor: it can fail
     code, modules = loaded_by(["run", PAPER, "--clock", "virtual", "--set", "horizon=0.5",
