@@ -1,7 +1,8 @@
 """Builds the optional C kernels; everything else is in pyproject.toml.
 
 _flowc: flow.py's step, trigger search, grid fill and telemetry; _netc:
-reference.py's event loop over the ideal network (reference_compiled.py).
+reference.py's event loop, over the ideal network and link models
+(reference_compiled.py).
 Both include _flow_kernel.h. optional=True: if the compiler is missing the
 install still succeeds and the Python code runs instead (same results,
 slower). -ffp-contract=off: no fused multiply-adds, so the C arithmetic

@@ -203,7 +203,7 @@ class FollowerCore:
     def resume(cls, scenario, node: int, z: float, s_reported: float, t_reported: float,
                held: dict[int, float], seq_reported: int, now: float,
                lookahead: float = math.inf, rtol: float = DEFAULT_RTOL,
-               atol: float = DEFAULT_ATOL) -> FollowerCore:
+               atol: float = DEFAULT_ATOL, keep_receptions: bool = True) -> FollowerCore:
         """Follower ``node`` of ``scenario`` continuing a run at simulated time
         ``now`` (a rejoin) from the state it last reported at ``t_reported``:
         state ``z``, correction term ``s_reported`` decayed by eq:s_flow over
@@ -220,7 +220,7 @@ class FollowerCore:
         return cls(node, law_of(scenario, node), f.threshold, scenario.delta[node],
                    scenario.graph.in_weights(node), z, held, scenario.horizon, rtol, atol,
                    lookahead, t0=now, s0=s0, seq0=seq_reported + 1,
-                   held_seq={q: None for q in held})
+                   held_seq={q: None for q in held}, keep_receptions=keep_receptions)
 
     def set_lookahead(self, lookahead: float) -> None:
         """Integrate at most ``lookahead`` simulated seconds past the last step

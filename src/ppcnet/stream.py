@@ -108,8 +108,7 @@ class StreamSamples:
         self._sc = sc
         self._ids = sc.graph.ids
         nodes = [LEADER, *self._ids]
-        self._row = np.zeros(max(nodes) + 1, np.intp)       # node -> its row (leader: 0)
-        self._row[nodes] = np.arange(len(nodes))
+        self._nodes = np.array(nodes, np.int64)    # sorted (graph.ids are): row = searchsorted
         self._theta = np.array([sc.follower[i].theta for i in self._ids])[:, None]
         self._z0 = sc.leader.values
         self._bpos = self._upos = 0
@@ -133,13 +132,18 @@ class StreamSamples:
         """The whole grid (made on demand: the blocks come with their own)."""
         return uniform_grid(self._sc.horizon, self.dt)
 
+    def _rows(self, node: np.ndarray) -> np.ndarray:
+        """Each record's row (the leader's 0, then the followers in id order);
+        ids may be as large as scenario.MAX_NODE_ID, so no table indexed by id."""
+        return np.searchsorted(self._nodes, node)
+
     def block(self, trace: Trace, t: np.ndarray, z: np.ndarray) -> Samples:
         last = t[-1]
         bc = trace.broadcasts.since(self._bpos)
         nb = int(np.searchsorted(bc["t"], last, "right"))   # the records are in time order
         self._bpos += nb
         bt, bv = bc["t"][:nb], bc["value"][:nb]
-        brow = self._row[bc["node"][:nb]]
+        brow = self._rows(bc["node"][:nb])
         k = _last_at(brow, bt, self._bt.size, t)
         orphan = (k[:, 0] < 0) & ~self._known
         for q in np.flatnonzero(orphan):      # _held's clip: before a node's first sample, that one
@@ -158,7 +162,7 @@ class StreamSamples:
         if self._r is not None and "r" not in uc:
             raise ValueError("the trace's updates carry no held inputs (r_i)")
         ut, us = uc["t"][:nu], uc["s_after"][:nu]
-        k = _last_at(self._row[uc["node"][:nu]] - 1, ut, self._tu.size, t)
+        k = _last_at(self._rows(uc["node"][:nu]) - 1, ut, self._tu.size, t)
         got = k >= 0
         tu = np.where(got, ut[k] if nu else 0.0, self._tu[:, None])
         su = np.where(got, us[k] if nu else 0.0, self._su[:, None])

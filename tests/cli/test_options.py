@@ -158,7 +158,9 @@ def test_monitor_and_launch_write_their_summary_to_a_file(tmp_path, monkeypatch,
 
 def test_a_commands_own_parser_is_the_whole_ones(capsys):
     """build_parser(only=COMMAND) (what main builds for `ppcnet COMMAND ...`)
-    gives every command the same help, defaults and errors as the whole parser."""
+    gives every command the same help and the same options (defaults,
+    choices, types) as the whole parser, and simulate the same parse and
+    errors."""
     from ppcnet.cli import COMMANDS, build_parser
     for name in COMMANDS:
         texts = []
@@ -167,7 +169,16 @@ def test_a_commands_own_parser_is_the_whole_ones(capsys):
                 build_parser(only).parse_args([name, "--help"])
             texts.append(capsys.readouterr().out)
         assert texts[0] == texts[1] and name in texts[0]
-    full, one = build_parser(), build_parser("simulate")
+    def options(parser, name):
+        sub = next(a for a in parser._actions if a.dest == "command").choices[name]
+        return sub.prog, sub._defaults, [
+            (a.dest, tuple(a.option_strings), repr(a.default), a.nargs, a.required,
+             None if a.choices is None else tuple(a.choices), a.const,
+             getattr(a.type, "__qualname__", repr(a.type))) for a in sub._actions]
+    whole = build_parser()
+    for name in COMMANDS:                    # every option, default, choice and type alike
+        assert options(whole, name) == options(build_parser(name), name), name
+    full, one = whole, build_parser("simulate")
     argv = ["simulate", "configs/paper.yaml", "--grid", "0.002", "--set", "horizon=3"]
     assert vars(full.parse_args(argv)) == vars(one.parse_args(argv))
     errors = []

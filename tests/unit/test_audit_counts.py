@@ -138,3 +138,27 @@ def test_continuous_violations_counted_against_rho_plus_delta_plus_s(paper):
     assert summary["violations"]["continuous"] == int(np.sum(~(np.abs(ratio) < 1))) == 3 + 6
     assert summary["violations"]["sampled"] == 0
     np.testing.assert_allclose(signals(paper, smp)["continuous_norm"], np.abs(ratio), rtol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["paper.yaml", "hetero.yaml", "large.yaml"])
+def test_signals_rho_is_performance_rho_of_each_follower(name):
+    """metrics.signals computes rho_i for every follower at once; it is
+    performance.rho row by row, to the bit, on whole and partial grids; and
+    control=False (the audit's) changes nothing but u."""
+    from ppcnet.performance import rho
+    from ppcnet.reference import simulate
+    from ppcnet.scenario import load
+    from tests.conftest import CONFIGS
+    sc = load(CONFIGS / name, ["horizon=3"])
+    smp = sample_reference(simulate(sc))
+    for cols in ((0, smp.t.size), (17, 300), (5, 6)):
+        part = smp.columns(*cols)
+        sig = signals(sc, part)
+        rows = np.vstack([rho(part.t, sc.follower[i].rho0, sc.follower[i].rho_inf,
+                              sc.follower[i].decay) for i in sc.graph.ids])
+        assert sig["rho"].tobytes() == rows.tobytes()
+        lean = signals(sc, part, control=False)
+        assert lean["u"] is None and sig["u"] is not None
+        for k in sig:
+            if k != "u":
+                assert lean[k].tobytes() == sig[k].tobytes(), k

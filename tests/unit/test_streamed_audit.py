@@ -256,3 +256,23 @@ def test_a_copy_of_the_records_has_columns_of_its_own():
             assert c == recs and type(c) is type(recs)
             c.append(recs[0])
             assert len(c) == n + 1 and len(recs) == n
+
+
+def test_the_largest_follower_ids_stream_too(monkeypatch):
+    """Follower ids up to scenario.MAX_NODE_ID (2**32 - 1): the streamed
+    sampling finds each record's row by search, with no table indexed by id
+    (one once asked for 30 GB here); the summary is the whole grid's."""
+    from ppcnet import generate
+    from ppcnet.scenario import MAX_NODE_ID, from_dict
+    monkeypatch.setattr(metrics, "CHUNK", 997)
+    raw = generate.scenario(5, "random", 2, horizon=2.0)
+    new = {i: MAX_NODE_ID - 5 + i for i in range(1, 6)}      # the largest ids there are
+    for f in raw["followers"]:
+        f["id"] = new[f["id"]]
+    for e in raw["edges"]:
+        e["from"], e["to"] = new.get(e["from"], e["from"]), new[e["to"]]
+    sc = from_dict(raw, "big-ids")
+    assert max(sc.graph.ids) == MAX_NODE_ID
+    streamed, whole, a, b = _both(sc, _injected(sc, None, 0, None))
+    assert a == b and streamed.reference.grid is None
+    assert a["transmissions"]["total"] > 50

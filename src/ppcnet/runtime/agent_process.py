@@ -196,7 +196,7 @@ def _rejoining_agent(sc: Scenario, node: int, latency, period, state: dict, now:
     held = {q: float(state["held"][str(q)]) for q in weights}
     z, t_last = float(state["z"]), float(state["t"])
     core = FollowerCore.resume(sc, node, z, float(state["s"]), t_last, held, int(state["seq"]),
-                               now, lookahead=0.05)
+                               now, lookahead=0.05, keep_receptions=False)
     agent = Agent(sc, node, core, latency, period, telemetry_wake_every=10)
     agent.resume(now, {int(q): int(v) for q, v in state.get("last_seq", {}).items()})
     return agent, {"t": now, "from_t": t_last, "z": z, "s": core.flow.s_seg,
