@@ -110,3 +110,21 @@ def test_a_baseline_is_held_to_the_whole_grid_limit(capsys):
     assert main(["simulate", str(CONFIGS / "paper.yaml"), "--grid", "1e-5", "--baseline",
                  "periodic"]) == 2
     assert "at most 1e+07" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [
+    ["simulate", "PAPER", "--json", "{d}/same", "--trace", "{d}/same"],
+    ["simulate", "PAPER", "--json", "{d}/same", "--rrd", "{d}/x/../same"],
+    ["run", "PAPER", "--clock", "virtual", "--out", "{d}/r", "--json", "{d}/r/events.jsonl",
+     "--no-progress"],
+])
+def test_one_file_named_for_two_outputs_is_refused(tmp_path, capsys, argv):
+    """Two outputs on one file (explicitly, through '..', or an explicit one
+    on a default one) would overwrite one with the other: one line, exit 2,
+    nothing made."""
+    (tmp_path / "x").mkdir()
+    argv = [a.replace("PAPER", str(CONFIGS / "paper.yaml")).format(d=tmp_path) for a in argv]
+    assert main([*argv, "--set", "horizon=1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "named for two outputs" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x"] and not any((tmp_path / "x").iterdir())

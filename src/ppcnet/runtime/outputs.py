@@ -5,7 +5,10 @@ once every check has passed, removed again when the run fails.
 recording, trace: checked, claimed exclusively, discarded on failure);
 ``RunOutputs`` is what ``run`` and ``monitor`` share around it: the ``--serve``
 port, the event log (LineWriter), the Rerun sink and the live viewer line, the
-Monitor writing to them (the sink reads its grid), and the summary file."""
+Monitor writing to them (the sink reads its grid), and the summary file.
+
+This module is longer than 400 lines: the outputs' checks, creation and
+removal stay in one place, with the run's writers they guard."""
 
 from __future__ import annotations
 
@@ -100,9 +103,12 @@ class Outputs:
         written or that would overwrite an earlier run's; creates nothing."""
         claimed = set(self._claimed())
         redraw = self._new_name is not None and self.fixed_dir is None
+        files = [os.path.realpath(p) for p in self.paths if p not in (None, "-")]
         for p in self.paths:
             if p in (None, "-"):
                 continue
+            if files.count(os.path.realpath(p)) > 1:       # one would overwrite the other
+                raise RunError(f"{p}: named for two outputs; each needs a file of its own")
             self._existed[p] = os.path.lexists(p)
             if p in claimed and self._existed[p] and redraw:
                 continue            # a generated name that is taken: make() draws another
