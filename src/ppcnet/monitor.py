@@ -95,6 +95,7 @@ class Monitor:
         if sink is not None and hasattr(sink, "share_grid"):
             sink.share_grid(self.grid)       # the sink reads the rows here: no second copy
         self.dropped: Counter[str] = Counter()
+        self.rows_rejected: Counter[int] = Counter()   # telemetry rows of a node, refused
         self._last_seq: dict[int, int] = {}
         self.clock = None        # a ScaledWallClock, when the run has one
         self.trigger_errors = array("d")     # 8 bytes each
@@ -162,6 +163,7 @@ class Monitor:
         k = self.grid.index(rows)
         if k is None:
             self.dropped["telemetry_out_of_range"] += 1
+            self.rows_rejected[node] += len(rows)    # they came: not "missing" (monitor_process)
             return
         self.grid.add(node, rows, k)
         self.t_reached = max(self.t_reached, float(rows[-1, 0]))

@@ -286,11 +286,14 @@ def format_emulation(summary: dict) -> str:
         + (", ".join(f"{k} {n}" for k, n in sorted(dropped.items())) if dropped else "none"),
     ]
     tel = summary.get("telemetry") or {}
-    if tel.get("rows_missing") or tel.get("incomplete_instants"):
+    if tel.get("rows_missing") or tel.get("rows_rejected") or tel.get("incomplete_instants"):
         # telemetry goes at low priority with congestion control DROP (transport/zenoh.py)
         missing = (f"{tel['rows_missing']} of {tel['rows_announced']} rows announced never arrived "
                    "(low priority, congestion control DROP: shed under load, or still on the way "
                    "when the monitor stopped waiting); " if tel.get("rows_missing") else "")
+        if tel.get("rows_rejected"):
+            missing += (f"{tel['rows_rejected']} rows arrived off the grid and were refused "
+                        "(dropped packets: telemetry_out_of_range); ")
         lines.append(f"  telemetry: {missing}the audit left out {tel.get('incomplete_instants', 0)} "
                      "grid instants that some node did not report")
     return "\n".join(lines)

@@ -146,3 +146,28 @@ def test_telemetry_that_never_arrived_is_reported_and_nothing_when_all_did():
     assert line == ("  telemetry: 7 of 707 rows announced never arrived (low priority, congestion "
                     "control DROP: shed under load, or still on the way when the monitor stopped "
                     "waiting); the audit left out 3 grid instants that some node did not report")
+
+
+def test_refused_telemetry_is_rejected_not_missing():
+    """Rows of a node that arrive off the grid are refused and counted as
+    rejected, not as rows that never arrived (the monitor's own count, which
+    monitor_process subtracts; the report says both)."""
+    import ppcnet
+    from ppcnet.certificate import certify
+    from ppcnet.keys import Keys
+    from ppcnet.messages import Telemetry, encode_telemetry
+    from ppcnet.monitor import Monitor
+    from ppcnet.report import format_emulation
+    from tests.conftest import CONFIGS
+    sc = ppcnet.load(CONFIGS / "paper.yaml", overrides={"horizon": 1})
+    mon = Monitor(sc, certify(sc), 0.01)
+    keys = Keys("r")
+    off = [Telemetry(3, 5.0 + 0.01 * k, 2.0, 2.0, 0.1, 0.05, 1.0, 0.0) for k in range(4)]
+    mon.on_payload(keys.telemetry(3), encode_telemetry(off))          # past the 1 s horizon
+    assert mon.rows_rejected[3] == 4 and mon.dropped["telemetry_out_of_range"] == 1
+    assert mon.grid.count(3) == 0
+    summary = ppcnet.emulate(sc, clock="virtual").summary
+    summary["telemetry"].update(rows_announced=100, rows_received=96, rows_rejected=4,
+                                rows_missing=0)
+    line = format_emulation(summary).splitlines()[-1]
+    assert "4 rows arrived off the grid and were refused" in line and "never arrived" not in line

@@ -293,10 +293,14 @@ class MonitorProcess:
                                   budget=opts.budget)
         summary["lag"] = lag_summary(lags)
         # telemetry travels with congestion control DROP: what the agents sent and never came
+        # (rows that came but were refused, off the grid, are counted apart: rows_rejected)
         announced = {q: int(m.get("telemetry", 0)) for q, m in done_msgs.items()}
+        rejected = monitor.rows_rejected
         summary["telemetry"].update(
             rows_announced=sum(announced.values()), rows_received=monitor.grid.total(),
-            rows_missing=sum(max(0, n - monitor.grid.count(q)) for q, n in announced.items()))
+            rows_rejected=sum(rejected.values()),
+            rows_missing=sum(max(0, n - monitor.grid.count(q) - rejected[q])
+                             for q, n in announced.items()))
         scale = self.clock.time_scale if self.clock is not None else 1.0
         summary["latency_sim"] = {k: None if v is None else v * scale
                                   for k, v in summary["latency"].items()}
