@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -71,8 +72,9 @@ class Certificate:
     #: None: the ideal network, or a zero budget, whose constants are these
     network: object = None
 
-    @property
+    @cached_property
     def sbar(self) -> dict[int, float]:
+        """{i: sbar_i} (eq:sbar), made once: shared by every caller, not to be changed."""
         return {f.id: f.sbar for f in self.followers}
 
     def leader_bound(self, rho: np.ndarray) -> np.ndarray:

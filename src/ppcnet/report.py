@@ -126,13 +126,12 @@ def format_summary(summary: dict, cert: Certificate | None = None) -> str:
         f"  {'node':>4} {'tx':>6} {'min gap [s]':>12} {'tau_q [s]':>10} {'max s_i':>10} "
         f"{'sbar_i':>10} {'s/sbar':>9} {'adverse':>8}",
     ]
-    taus, sbars = {}, {}
+    taus = {}
     if cert:
         taus = {"0": cert.tau0, **{str(f.id): f.tau for f in cert.followers}}
-        sbars = cert.sbar                       # (a dict made per access: once, not per row)
     for node, count in tx["per_node"].items():
         s = summary["max_s"].get(node)
-        sbar = sbars.get(int(node)) if node != "0" else None
+        sbar = cert.sbar.get(int(node)) if cert and node != "0" else None
         adv = summary["adverse_receptions"].get(node)
         tau = taus.get(node)
         lines.append(f"  {node:>4} {count:>6} {_fmt(gap['per_node'][node]):>12} "

@@ -86,23 +86,11 @@ class LatencyModel:
 _TO_UNIT = 2.0 ** -53
 
 
-def _blake2b():
-    """hashlib.blake2b, imported at the first draw: hashlib loads OpenSSL
-    (about 5 ms), which a run over the ideal network never needs."""
-    global _blake2b_fn
-    if _blake2b_fn is None:
-        import hashlib
-        _blake2b_fn = hashlib.blake2b
-    return _blake2b_fn
-
-
-_blake2b_fn = None
-
-
 def uniforms(seed: int, sender: int, receiver: int, seq: int) -> tuple[float, float]:
     """(u_loss, u_jitter), each in [0, 1): the two halves of the 16-byte
     BLAKE2b digest of "seed,sender,receiver,seq", top 53 bits each."""
-    d = _blake2b()(f"{seed},{sender},{receiver},{seq}".encode(), digest_size=16).digest()
+    import hashlib      # (here: it loads OpenSSL, which a run over the ideal network never needs)
+    d = hashlib.blake2b(f"{seed},{sender},{receiver},{seq}".encode(), digest_size=16).digest()
     return ((int.from_bytes(d[:8], "little") >> 11) * _TO_UNIT,
             (int.from_bytes(d[8:], "little") >> 11) * _TO_UNIT)
 
