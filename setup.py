@@ -2,8 +2,8 @@
 
 _flowc: flow.py's step, trigger search, grid fill and telemetry; _netc:
 reference.py's event loop, over the ideal network and link models
-(reference_compiled.py).
-Both include _flow_kernel.h. optional=True: if the compiler is missing the
+(reference_compiled.py); _corec: node.FollowerCore's per-event methods
+(node_compiled.py). All include _flow_kernel.h. optional=True: if the compiler is missing the
 install still succeeds and the Python code runs instead (same results,
 slower). -ffp-contract=off: no fused multiply-adds, so the C arithmetic
 rounds like the Python it mirrors on every architecture.
@@ -17,6 +17,8 @@ KERNEL = ["src/ppcnet/_flow_kernel.h"]
 setup(ext_modules=[
     Extension("ppcnet._flowc", ["src/ppcnet/_flowc.c"], depends=KERNEL, extra_compile_args=FLAGS,
               optional=True),
+    Extension("ppcnet._corec", ["src/ppcnet/_corec.c"], depends=KERNEL,
+              extra_compile_args=FLAGS, optional=True),
     Extension("ppcnet._netc", ["src/ppcnet/_netc.c"], depends=KERNEL, extra_compile_args=FLAGS,
               optional=True),
 ])

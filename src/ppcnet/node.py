@@ -310,6 +310,14 @@ class FollowerCore:
         self._deadline = None
         return out
 
+    def last_reception(self) -> tuple | None:
+        """(adverse, ehat_before, ehat_after, s_before, s_after) of the last
+        aggregate update (eq:s_reset), or None before the first."""
+        if not self.receptions:
+            return None
+        u = self.receptions[-1]
+        return (u.adverse, u.ehat_before, u.ehat_after, u.s_before, u.s_after)
+
     # -- state for telemetry -----------------------------------------------------------
     def state(self, now: float, exact: bool = False) -> float:
         """z_i(now), for now at or after the last reception. ``exact`` lands the
@@ -516,12 +524,20 @@ def restart(flow: FollowerFlow, node: int, t: float, z: float, r: float, s: floa
     except BarrierError as exc:
         if faults is None:
             raise
-        law = flow.law
-        ehat = law.h * z - r
-        s_raised = recovered_s(ehat, rho(t, law.rho0, law.rho_inf, law.decay))
-        faults.append(BarrierFault(t, node, float(exc.args[0]), ehat, s, s_raised, at))
+        s_raised = barrier_recovery(flow.law, node, t, z, r, s, float(exc.args[0]), at, faults)
         flow.reset(t, z, r, s_raised)
         return s_raised
+
+
+def barrier_recovery(law: FollowerLaw, node: int, t: float, z: float, r: float, s: float,
+                     xi: float, at: str, faults: list[BarrierFault]) -> float:
+    """restart()'s fault path: the barrier is broken at t (|xi| >= 1 with s):
+    a BarrierFault recorded in ``faults``, and the s_i to restart with
+    (performance.recovered_s). Also called by the compiled core."""
+    ehat = law.h * z - r
+    s_raised = recovered_s(ehat, rho(t, law.rho0, law.rho_inf, law.decay))
+    faults.append(BarrierFault(t, node, xi, ehat, s, s_raised, at))
+    return s_raised
 
 
 #: The largest m of the sequence-aware eq:s_reset. A longer gap in a sender's

@@ -226,10 +226,12 @@ def assert_bounds(result, verdict: str | None = None) -> None:
 
 # -- the project's own tests --------------------------------------------------------------------
 
-def virtual_run(sc, link=None, seed: int = 0, injections=(), period: float = 0.01):
+def virtual_run(sc, link=None, seed: int = 0, injections=(), period: float = 0.01,
+                compiled: bool = True):
     """A virtual-clock run at the level of its parts: (agents, monitor,
     summary), as runtime.run does it without outputs; the agents' cores keep
-    every aggregate update (``core.receptions``), for comparing them."""
+    every aggregate update (``core.receptions``), for comparing them
+    (``compiled``: build_agents')."""
     from .certificate import certify
     from .keys import Keys
     from .monitor import Monitor
@@ -238,7 +240,7 @@ def virtual_run(sc, link=None, seed: int = 0, injections=(), period: float = 0.0
     from .transport.latency import LatencyModel, LinkModel
 
     agents = build_agents(sc, LatencyModel(link or LinkModel(), seed=seed), period, lookahead=0.02,
-                          telemetry_wake_every=0, keep_receptions=True)
+                          telemetry_wake_every=0, keep_receptions=True, compiled=compiled)
     monitor = Monitor(sc, certify(sc), period)
     stats = run_virtual(agents, Keys("test"), monitor, injections=list(injections))
     in_flight = {q: a.in_flight() for q, a in agents.items()}

@@ -25,6 +25,7 @@ from ..keys import Keys
 from ..messages import (DecodeError, ReceptionRecord, Telemetry, TelemetryRows, decode_broadcast,
                         encode_broadcast, encode_reception, encode_telemetry_rows)
 from ..node import FollowerCore, LeaderCore, Sample, build_cores
+from ..node_compiled import compile_core
 from ..scenario import Scenario
 from ..trace import Broadcast
 from ..transport.latency import LatencyModel, release
@@ -208,9 +209,7 @@ class Agent:
                 if bs:
                     self.sent += len(bs)
                     out += bs
-                rec = core.receptions[-1]
-                adverse, eb, ea, sb, sa = (rec.adverse, rec.ehat_before, rec.ehat_after,
-                                           rec.s_before, rec.s_after)
+                adverse, eb, ea, sb, sa = core.last_reception()
                 node = self.node
                 for _, _, m, lw, inj in batch:
                     out.append(ReceptionRecord(node, t_apply, m.node, m.seq, m.t, adverse, eb, ea,
@@ -323,14 +322,18 @@ class Outbox:
 def build_agents(scenario: Scenario, latency: LatencyModel, telemetry_period: float,
                  lookahead: float, rtol: float | None = None, atol: float | None = None,
                  nodes=None, telemetry_wake_every: int = 1, cert=None,
-                 keep_receptions: bool = False) -> dict[int, Agent]:
+                 keep_receptions: bool = False, compiled: bool = True) -> dict[int, Agent]:
     """One Agent per node (of ``nodes``, default all); ``cert``: the
     scenario's certificate, if the caller has it (certify takes seconds at
     a thousand followers). The cores keep only their last aggregate update
-    (the monitor records every reception), unless ``keep_receptions``."""
+    (the monitor records every reception), unless ``keep_receptions``. The
+    followers' cores are compiled (node_compiled.py: the same results)
+    where the kernel is built, unless ``compiled`` is False."""
     kw = {k: v for k, v in (("rtol", rtol), ("atol", atol)) if v is not None}
     cores = build_cores(scenario, lookahead=lookahead, nodes=nodes,
                         keep_receptions=keep_receptions, **kw)
+    if compiled:
+        cores = {q: compile_core(core) for q, core in cores.items()}
     values = plausible_range(scenario, cert)
     return {q: Agent(scenario, q, core, latency, telemetry_period, telemetry_wake_every, values)
             for q, core in cores.items()}

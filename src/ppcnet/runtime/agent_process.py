@@ -27,6 +27,7 @@ from ..clock import ScaledWallClock
 from ..keys import Keys
 from ..monitor import MAX_LISTED_FAULTS
 from ..node import FollowerCore
+from ..node_compiled import compile_core
 from ..options import AgentOptions
 from ..report import json_safe
 from ..scenario import Scenario
@@ -197,7 +198,8 @@ def _rejoining_agent(sc: Scenario, node: int, latency, period, state: dict, now:
     z, t_last = float(state["z"]), float(state["t"])
     core = FollowerCore.resume(sc, node, z, float(state["s"]), t_last, held, int(state["seq"]),
                                now, lookahead=0.05, keep_receptions=False)
-    agent = Agent(sc, node, core, latency, period, telemetry_wake_every=10)
+    resumed = {"t": now, "from_t": t_last, "z": z, "s": core.flow.s_seg,
+               "s_raised_for_barrier": bool(core.faults)}
+    agent = Agent(sc, node, compile_core(core), latency, period, telemetry_wake_every=10)
     agent.resume(now, {int(q): int(v) for q, v in state.get("last_seq", {}).items()})
-    return agent, {"t": now, "from_t": t_last, "z": z, "s": core.flow.s_seg,
-                   "s_raised_for_barrier": bool(core.faults)}
+    return agent, resumed

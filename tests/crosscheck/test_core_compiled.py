@@ -1,0 +1,187 @@
+"""The compiled follower core (_corec.c, node_compiled.py) against
+node.FollowerCore, which defines it: driven the same way, they give the same
+broadcasts, aggregate updates, telemetry rows and faults to the last bit.
+Checked through whole virtual-clock runs (every bundled scenario, ideal and
+over a link model, generated fleets of every topology, forged samples that
+break the barrier) and by driving one core directly with the calls a driver
+makes (receptions with sequence gaps, unknown senders, several samples of
+one sender, a rejoined core, look-ahead changes, the errors)."""
+
+import math
+import random
+from array import array
+
+import numpy as np
+import pytest
+
+from ppcnet import generate, node_compiled
+from ppcnet.flow import StepError
+from ppcnet.messages import encode_broadcast
+from ppcnet.node import FollowerCore, Sample, build_cores
+from ppcnet.scenario import from_dict, load
+from ppcnet.testing import virtual_run
+from ppcnet.trace import Broadcast
+from ppcnet.transport.latency import LinkModel
+from tests.conftest import CONFIGS
+
+pytestmark = pytest.mark.skipif(not node_compiled.available(),
+                                reason="the compiled core is not built here")
+
+
+def outcome(sc, **kw):
+    """Everything a virtual run gives that the cores decide, as bytes and reprs."""
+    agents, monitor, summary = virtual_run(sc, **kw)
+    summary.pop("wall_time")
+    cores = {q: (repr(a.core.receptions), repr(a.core.faults), a.core.seq, a.core.zhat)
+             for q, a in agents.items() if q}
+    return (repr(list(monitor.broadcasts)), repr(monitor.receptions),
+            monitor.grid.data.tobytes(), monitor.grid.have.tobytes(), repr(summary), cores)
+
+
+def assert_same_run(sc, **kw):
+    py, c = outcome(sc, compiled=False, **kw), outcome(sc, compiled=True, **kw)
+    for name, a, b in zip(("broadcasts", "receptions", "telemetry", "telemetry rows",
+                           "summary", "cores"), py, c):
+        assert a == b, f"{sc.name}: the compiled core's {name} differ"
+
+
+def test_the_agents_cores_are_compiled(paper):
+    agents, _, _ = virtual_run(paper)
+    kinds = {q: type(a.core).__name__ for q, a in agents.items()}
+    assert kinds == {0: "LeaderCore", **{i: "CompiledFollowerCore" for i in paper.graph.ids}}
+    agents, _, _ = virtual_run(paper, compiled=False)
+    assert {type(a.core).__name__ for q, a in agents.items() if q} == {"FollowerCore"}
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in CONFIGS.glob("*.yaml")))
+@pytest.mark.parametrize("link", [None, LinkModel(0.01, 0.005, 0.02)], ids=["ideal", "link"])
+def test_every_bundled_scenario(name, link):
+    overrides = ["horizon=2"] if name == "fleet200" else []
+    assert_same_run(load(CONFIGS / f"{name}.yaml", overrides), link=link)
+
+
+@pytest.mark.parametrize("topology", generate.TOPOLOGIES)
+def test_generated_fleets(topology):
+    sc = from_dict(generate.scenario(30, topology, seed=3, extra_edges=2, horizon=3.0),
+                   f"gen-{topology}")
+    assert_same_run(sc, link=LinkModel(0.004, 0.004, 0.05), seed=2)
+
+
+def test_forged_samples_that_break_the_barrier(paper):
+    forged = [(5.0 + 0.01 * k, "ppcnet/test/bcast/1", encode_broadcast(Broadcast(5.0, 1, 5.0, 10**6 + k)))
+              for k in range(20)]
+    assert_same_run(paper, injections=forged)
+    agents, _, summary = virtual_run(paper, injections=forged)
+    assert summary["barrier_faults"]["total"] == 2          # the fault path ran, compiled
+
+
+# -- one core, driven directly --------------------------------------------------------------
+
+def pair(sc, fid, lookahead):
+    core = build_cores(sc, lookahead=lookahead, nodes={fid})[fid]
+    twin = build_cores(sc, lookahead=lookahead, nodes={fid})[fid]
+    return core, node_compiled.compile_core(twin)
+
+
+def drive(core, script):
+    """The calls of ``script`` on ``core``: what each returned (reprs; errors by type)."""
+    seen = []
+    for call, *args in script:
+        try:
+            if call == "telemetry_rows":
+                ts, into = args
+                rows = array("d") if into == "array" else []
+                add = rows if into == "array" else rows.append
+                out = core.telemetry_rows(list(ts), 0.5, add)
+                seen.append((repr(out), repr(list(rows))))
+            elif call == "set_lookahead":
+                core.set_lookahead(*args)
+            else:
+                seen.append(repr(getattr(core, call)(*args)))
+        except (StepError, ArithmeticError, ValueError, AssertionError, IndexError) as exc:
+            seen.append(type(exc).__name__)
+        seen.append((core.t, core.seq, core.zhat, repr(core.receptions), repr(core.faults),
+                     repr(core.last_reception())))
+    return seen
+
+
+def script_for(sc, fid, rng, n=300):
+    """Calls a driver makes, in increasing time, with the odd stale or early one."""
+    senders = list(sc.graph.in_weights(fid)) + [9999]           # 9999: not an in-neighbour
+    seqs = {q: 0 for q in senders}
+    t, script = 0.0, []
+    for _ in range(n):
+        t += rng.expovariate(40.0)
+        kind = rng.random()
+        if kind < 0.45:
+            batch = []
+            for _ in range(rng.choice([1, 1, 1, 2, 3])):
+                q = rng.choice(senders)
+                seqs[q] += rng.choice([1, 1, 1, 2, 5, 200])      # losses, a forged jump
+                value = 0.1 * rng.uniform(-1, 1) + (-0.4 if q else 0.2)
+                batch.append(Sample(q, value, seqs[q], t))
+            script.append(("receive", batch if len(batch) > 1 else batch[0], t))
+        elif kind < 0.7:
+            script.append(("advance", t))
+        elif kind < 0.8:
+            script.append(("next_deadline",))
+        elif kind < 0.9:
+            ts = [t + 0.01 * k for k in range(rng.randint(1, 30))]
+            script.append(("telemetry_rows", ts, rng.choice(["array", "callable"])))
+            t = ts[-1]
+        elif kind < 0.95:
+            script.append(("state", t))
+            script.append(("telemetry", t))
+        else:
+            script.append(("set_lookahead", rng.choice([0.0, 0.02, 0.5, math.inf])))
+    return script
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_a_core_driven_directly(paper, seed):
+    rng = random.Random(seed)
+    fid = rng.choice(paper.graph.ids)
+    lookahead = rng.choice([0.02, 0.1, math.inf])
+    core, compiled = pair(paper, fid, lookahead)
+    assert type(compiled).__name__ == "CompiledFollowerCore"
+    script = script_for(paper, fid, rng)
+    assert drive(core, script) == drive(compiled, script)
+
+
+def test_a_rejoined_core(paper):
+    """FollowerCore.resume's core (held sequence numbers not known, s decayed,
+    possibly broken at its start) compiles to the same core."""
+    held = {q: -0.35 for q in paper.graph.in_weights(3)}
+    for z in (-0.4, 3.0):                                      # 3.0: broken at the start
+        a = FollowerCore.resume(paper, 3, z, 0.02, 4.0, held, 41, 4.5, lookahead=0.05,
+                                keep_receptions=False)
+        b = node_compiled.compile_core(FollowerCore.resume(paper, 3, z, 0.02, 4.0, held, 41, 4.5,
+                                                           lookahead=0.05, keep_receptions=False))
+        script = [("advance", 4.6), ("receive", Sample(1, -0.3, 50, 4.6), 4.61),
+                  ("telemetry_rows", [4.62, 4.63, 4.7], "array"), ("next_deadline",),
+                  ("advance", 6.0), ("receive", Sample(2, -0.2, 7, 6.0), 6.0)]
+        assert drive(a, script) == drive(b, script)
+        assert b.faults == a.faults and (z < 3.0 or len(b.faults) == 1)
+        assert b.start() == a.start()
+
+
+def test_errors_are_the_pythons(paper):
+    core, compiled = pair(paper, 3, 0.02)
+    for c in (core, compiled):
+        with pytest.raises(TypeError):
+            c.telemetry_rows([0.1], 0.0)
+    # a step that cannot be taken: a horizon made unreachable
+    for c in (core, compiled):
+        c.receive(Sample(1, -0.4, 1, 0.0), 0.0)
+    script = [("state", math.nan), ("advance", 1.0), ("telemetry_rows", [1.5, float("inf")], "array")]
+    assert drive(core, script) == drive(compiled, script)
+
+
+def test_compile_core_keeps_what_it_cannot_compile(paper):
+    cores = build_cores(paper)
+    assert node_compiled.compile_core(cores[0]) is cores[0]                 # the leader
+    started = cores[3]
+    started.next_deadline()                                                  # not at its start
+    with pytest.raises(ValueError):
+        node_compiled.CompiledFollowerCore(started)
+    assert np.isfinite(node_compiled.compile_core(build_cores(paper)[3]).next_deadline())
