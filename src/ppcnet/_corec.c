@@ -21,14 +21,11 @@
 
 #include "_flow_kernel.h"
 
-typedef struct { double t0, h, z0, z1, f0, f1, q0, q1, q2, q3; } step_t;
-
 typedef struct {
     PyObject_HEAD
     law_t L;                        /* the flow's constants and segment (FollowerFlow._k) */
     double rtol, atol, horizon, lookahead, c_eff, delta;
-    double ft, fz, ff, h_next;      /* FollowerFlow.t, z, f, h_next */
-    long n_steps, n_rejected;
+    flow_t F;                       /* FollowerFlow.t, z, f, h_next, n_steps, n_rejected */
     double t, zhat, search_from, deadline;
     int has_deadline, exact;        /* _deadline is not None; _exact */
     long long node;
@@ -88,87 +85,29 @@ static int push_step(Core *C, const step_t *S) {
     return 0;
 }
 
-/* FollowerFlow.step(t_end): one accepted step from the flow's state; 0, or -1 (StepError) */
-static int flow_step(Core *C, double t_end, step_t *S) {
-    double o[8], t = C->ft;
-    if (!do_step(&C->L, t, C->fz, C->ff, C->h_next, t_end, C->rtol, C->atol, 0, o)) {
-        step_error(C, t, t_end);
-        return -1;
-    }
-    C->h_next = o[6];
-    C->n_rejected += (long)o[7];
-    double t1 = t + o[0];
-    if (t_end - t1 <= 1e-12 * fmax(1.0, fabs(t_end))) t1 = t_end;
-    step_t U = {t, t1 - t, C->fz, o[1], C->ff, o[2], C->ff, o[3], o[4], o[5]};
-    *S = U;
-    C->ft = t1; C->fz = o[1]; C->ff = o[2];
-    C->n_steps++;
-    return 0;
+/* FollowerFlow.step(t_end) (_flow_kernel.h), StepError raised: 0, or -1 */
+static int step(Core *C, double t_end, step_t *S) {
+    if (flow_step(&C->L, C->rtol, C->atol, &C->F, t_end, S)) return 0;
+    step_error(C, C->F.t, t_end);
+    return -1;
+}
+
+/* FollowerFlow.land(S, t) (_flow_kernel.h), StepError raised: 0, or -1 */
+static int land(Core *C, const step_t *S, double t, step_t *sub) {
+    if (flow_land(&C->L, C->rtol, C->atol, &C->F, S, t, sub)) return 0;
+    step_error(C, C->F.t, t);
+    return -1;
 }
 
 /* FollowerFlow.advance(steps, t_stop, t_end, t_from, zhat, c_eff), the compiled path:
  * 1 and *hit, 0 without a crossing, -1 (StepError) */
 static int flow_advance(Core *C, double t_stop, double t_end, double t_from, double *hit) {
     step_t S;
-    while (C->ft < t_stop && C->ft < t_end) {
-        if (flow_step(C, t_end, &S) || push_step(C, &S)) return -1;
+    while (C->F.t < t_stop && C->F.t < t_end) {
+        if (step(C, t_end, &S) || push_step(C, &S)) return -1;
         if (crossing((const double *)&S, t_from, C->zhat, C->c_eff, hit)) return 1;
     }
     return 0;
-}
-
-/* FollowerFlow.land(S, t): the flow's state becomes z(t); *sub the sub-step [S.t0, t] */
-static int flow_land(Core *C, const step_t *S, double t, step_t *sub) {
-    C->h_next = S->h;
-    if (t >= S->t0 + S->h) {
-        C->ft = S->t0 + S->h; C->fz = S->z1; C->ff = S->f1;
-        *sub = *S;
-        return 0;
-    }
-    double h = t - S->t0, o[8];
-    if (h <= 0.0) {
-        C->ft = S->t0; C->fz = S->z0; C->ff = S->f0;
-        step_t Z = {S->t0, 0.0, S->z0, S->z0, S->f0, S->f0, S->f0, 0.0, 0.0, 0.0};
-        *sub = Z;
-        return 0;
-    }
-    if (do_step(&C->L, S->t0, S->z0, S->f0, h, t, C->rtol, C->atol, 1, o)) {
-        step_t U = {S->t0, h, S->z0, o[1], S->f0, o[2], S->f0, o[3], o[4], o[5]};
-        *sub = U;
-    } else {                                   /* FollowerFlow._land_adaptive */
-        double saved = C->h_next;
-        step_t T;
-        C->ft = S->t0; C->fz = S->z0; C->ff = S->f0;
-        C->h_next = t - S->t0;
-        while (C->ft < t)
-            if (flow_step(C, t, &T)) return -1;
-        C->h_next = saved;
-        double lam = (t - S->t0) / S->h;
-        step_t U = {S->t0, t - S->t0, S->z0, C->fz, S->f0, C->ff, S->q0, lam * S->q1,
-                    lam * lam * S->q2, lam * lam * lam * S->q3};
-        *sub = U;
-    }
-    C->ft = t; C->fz = sub->z1; C->ff = sub->f1;
-    return 0;
-}
-
-/* FollowerFlow.reset(t, z, r, s): 1, or 0 outside the barrier domain with *xi (BarrierError) */
-static int flow_reset(Core *C, double t, double z, double r, double s, double *xi_out) {
-    law_t *L = &C->L;
-    C->ft = t; C->fz = z; L->r = r; L->s_seg = s; L->t_seg = t;
-    if (!rate(L, t, z, &C->ff)) {
-        double vr = L->a * exp(-L->decay * t) + L->rinf + L->s_seg * exp(-L->theta * (t - L->t_seg));
-        *xi_out = (L->hh * z - L->r) / vr;
-        return 0;
-    }
-    /* FollowerFlow.stiffness */
-    double vr = L->a * exp(-L->decay * t) + L->rinf + L->s_seg * exp(-L->theta * (t - L->t_seg));
-    double xi = (L->hh * z - L->r) / vr;
-    double w = 1.0 - xi * xi;
-    double k = L->gain * L->hh / (vr * vr) * (1.0 + 2.0 * xi * atanh(xi)) / (w * w);
-    double h0 = k > 0.0 ? 0.1 / k : INFINITY;
-    if (C->h_next <= 0.0 || h0 < C->h_next) C->h_next = h0;
-    return 1;
 }
 
 /* node.restart(flow, node, t, z, r, s, "reception", faults): the s the flow runs with,
@@ -176,37 +115,17 @@ static int flow_reset(Core *C, double t, double z, double r, double s, double *x
  * Python recovery: a BarrierFault recorded, s raised) and restarts with its s. */
 static double restart(Core *C, double t, double z, double r, double s) {
     double xi;
-    if (flow_reset(C, t, z, r, s, &xi)) return s;
+    if (flow_reset(&C->L, &C->F, t, z, r, s, &xi)) return s;
     PyObject *res = PyObject_CallMethod((PyObject *)C, "_fault", "ddddd", t, z, r, s, xi);
     if (res == NULL) return NAN;
     double raised = PyFloat_AsDouble(res);
     Py_DECREF(res);
     if (raised == -1.0 && PyErr_Occurred()) return NAN;
-    if (!flow_reset(C, t, z, r, raised, &xi)) {
+    if (!flow_reset(&C->L, &C->F, t, z, r, raised, &xi)) {
         raise_with(C->barrier_error, Py_BuildValue("(d)", xi));
         return NAN;
     }
     return raised;
-}
-
-/* node.held_input: sum(w * held[q] for q in weights), as this interpreter's sum() adds */
-static double held_input(const Core *C) {
-#if PY_VERSION_HEX >= 0x030C0000
-    /* Python 3.12's sum() of floats: Neumaier's compensated summation (as _netc.c) */
-    if (C->n_in == 0) return 0.0;
-    double s = 0.0 + C->w[0] * C->held[0], c = 0.0;
-    for (int j = 1; j < C->n_in; j++) {
-        double x = C->w[j] * C->held[j], t = s + x;
-        if (fabs(s) >= fabs(x)) c += (s - t) + x; else c += (x - t) + s;
-        s = t;
-    }
-    if (c != 0.0 && isfinite(c)) s += c;
-    return s;
-#else
-    double s = 0.0;
-    for (int j = 0; j < C->n_in; j++) s += C->w[j] * C->held[j];
-    return s;
-#endif
 }
 
 /* ---- FollowerCore ------------------------------------------------------------------------- */
@@ -223,9 +142,9 @@ static int find_trigger(Core *C) {
         }
         C->scan++;
     }
-    double stop = C->ft + C->lookahead;
-    if (C->ft < C->horizon) {
-        int found = flow_advance(C, stop > C->ft ? stop : nextafter(C->ft, INFINITY), C->horizon,
+    double stop = C->F.t + C->lookahead;
+    if (C->F.t < C->horizon) {
+        int found = flow_advance(C, stop > C->F.t ? stop : nextafter(C->F.t, INFINITY), C->horizon,
                                  C->search_from, &hit);
         if (found < 0) return -1;
         n = C->hi - C->lo;
@@ -235,8 +154,8 @@ static int find_trigger(Core *C) {
             return 0;
         }
         C->scan = n;
-        if (C->ft >= stop) {
-            C->deadline = C->ft; C->exact = 0;
+        if (C->F.t >= stop) {
+            C->deadline = C->F.t; C->exact = 0;
             return 0;
         }
     }
@@ -330,26 +249,26 @@ static const step_t *step_at(Core *C, double t) {
 
 /* FollowerCore.state(now, exact): 0 and *z, or -1 */
 static int core_state(Core *C, double now, int exact, double *z) {
-    if (C->hi == C->lo && now <= C->ft) {
-        *z = C->fz;
+    if (C->hi == C->lo && now <= C->F.t) {
+        *z = C->F.z;
         return 0;
     }
     step_t S;
-    while (C->ft < now && C->ft < C->horizon)
-        if (flow_step(C, C->horizon, &S) || push_step(C, &S)) return -1;
-    if (now >= C->ft) {
+    while (C->F.t < now && C->F.t < C->horizon)
+        if (step(C, C->horizon, &S) || push_step(C, &S)) return -1;
+    if (now >= C->F.t) {
         if (exact && C->hi > C->lo) {
             step_t last = C->buf[C->hi - 1], sub;
-            if (flow_land(C, &last, now, &sub)) return -1;
+            if (land(C, &last, now, &sub)) return -1;
         }
-        *z = C->fz;
+        *z = C->F.z;
         return 0;
     }
     const step_t *at = step_at(C, now);
     if (at == NULL) return -1;
     if (exact) {
         step_t copy = *at, sub;
-        if (flow_land(C, &copy, now, &sub)) return -1;
+        if (land(C, &copy, now, &sub)) return -1;
         *z = sub.z1;
     } else {
         double th = (now - at->t0) / at->h;
@@ -443,7 +362,7 @@ static PyObject *Core_receive(Core *C, PyObject *const *args, Py_ssize_t nargs) 
         C->seq_known[j] = 1;
     }
     /* node.apply_samples */
-    double r = held_input(C), hh = C->L.hh;
+    double r = held_sum(C->w, C->held, C->n_in), hh = C->L.hh;
     double eb = hh * z - C->L.r, ea = hh * z - r;
     double sb = C->L.s_seg * exp(-C->L.theta * (now - C->L.t_seg));      /* flow.s_at */
     double s = fabs(ea) > fabs(eb) ? sb + (double)m * C->delta : sb;      /* eq:s_reset */
@@ -539,7 +458,7 @@ static PyObject *Core_telemetry_rows(Core *C, PyObject *const *args, Py_ssize_t 
                 forget(C, t);
         }
         /* FollowerCore._telemetry_row */
-        if (C->hi > C->lo && t < C->ft) {
+        if (C->hi > C->lo && t < C->F.t) {
             const step_t *S = step_at(C, t);
             if (S == NULL) goto fail;
             double th = (t - S->t0) / S->h;
@@ -571,9 +490,11 @@ static PyObject *Core_telemetry_rows(Core *C, PyObject *const *args, Py_ssize_t 
         }
     }
     if (to_array && m) {
-        PyObject *b = PyBytes_FromStringAndSize((const char *)rows, (Py_ssize_t)(sizeof(double) * 8 * m));
+        PyObject *b = PyBytes_FromStringAndSize((const char *)rows,
+                                                (Py_ssize_t)(sizeof(double) * 8 * m));
         if (b == NULL) goto fail;
-        PyObject *res = PyObject_CallMethod(add, "frombytes", "N", b);
+        PyObject *res = PyObject_CallMethod(add, "frombytes", "O", b);
+        Py_DECREF(b);
         if (res == NULL) goto fail;
         Py_DECREF(res);
     }
@@ -608,7 +529,7 @@ static PyObject *Core_load(Core *C, PyObject *spec) {
     C->L = L;
     C->rtol = v[6]; C->atol = v[7]; C->horizon = v[8]; C->lookahead = v[9];
     C->c_eff = v[10]; C->delta = v[11];
-    C->ft = v[12]; C->fz = v[13]; C->ff = v[14]; C->h_next = v[18];
+    C->F.t = v[12]; C->F.z = v[13]; C->F.f = v[14]; C->F.h_next = v[18];
     C->t = v[19]; C->zhat = v[20]; C->search_from = v[21];
     C->seq = PyLong_AsLongLong(PyTuple_GET_ITEM(spec, 23));
     if (PyErr_Occurred()) return NULL;
@@ -696,8 +617,8 @@ static PyMemberDef Core_members[] = {
     {"_r", T_DOUBLE, offsetof(Core, L.r), READONLY, "the flow's held input r_i"},
     {"_s_seg", T_DOUBLE, offsetof(Core, L.s_seg), READONLY, "the flow's s_i at its segment start"},
     {"_t_seg", T_DOUBLE, offsetof(Core, L.t_seg), READONLY, "the flow's segment start"},
-    {"n_steps", T_LONG, offsetof(Core, n_steps), READONLY, "steps taken"},
-    {"n_rejected", T_LONG, offsetof(Core, n_rejected), READONLY, "trial steps rejected"},
+    {"n_steps", T_LONG, offsetof(Core, F.n_steps), READONLY, "steps taken"},
+    {"n_rejected", T_LONG, offsetof(Core, F.n_rejected), READONLY, "trial steps rejected"},
     {NULL}
 };
 

@@ -1,8 +1,10 @@
 /* The numerical kernel shared by the compiled modules (_flowc.c: flow.py's step,
- * trigger search, grid fill and telemetry; _netc.c: reference.py's event loop):
- * FollowerFlow's Dormand-Prince 5(4) step and first_crossing's search, the same
- * arithmetic in the same order as the Python (flow.py, roots.py), tested bitwise
- * against it. Static functions, included once per module. */
+ * trigger search, grid fill and telemetry; _netc.c: reference.py's event loop;
+ * _corec.c: the agents' follower cores): FollowerFlow's Dormand-Prince 5(4) step,
+ * first_crossing's search, and FollowerFlow's step, land and reset and node's
+ * held_input on a flow_t, the same arithmetic in the same order as the Python
+ * (flow.py, roots.py, node.py), tested bitwise against it. Static functions,
+ * included once per module. */
 #ifndef PPCNET_FLOW_KERNEL_H
 #define PPCNET_FLOW_KERNEL_H
 #include <math.h>
@@ -170,6 +172,108 @@ static int crossing(const double v[10], double t_from, double zhat, double c_eff
     }
     *hit = t0 + h * bracketed_root(&D, lo, hi, g_lo, g_hi, 1e-15 * (fabs(zhat) + c_eff), 1e-15);
     return 1;
+}
+
+/* ---- FollowerFlow's state and the methods of it the compiled drivers share
+ * (_netc.c: the reference's loop; _corec.c: the agents' cores) ----------------------- */
+
+typedef struct { double t0, h, z0, z1, f0, f1, q0, q1, q2, q3; } step_t;   /* flow.Step */
+
+typedef struct {                    /* FollowerFlow.t, z, f, h_next and its counters */
+    double t, z, f, h_next;
+    long n_steps, n_rejected;
+} flow_t;
+
+/* FollowerFlow.step(t_end): 1 and the step in *S, or 0 where it cannot be taken
+ * (FollowerFlow raises StepError(F->t, t_end)) */
+static inline int flow_step(const law_t *L, double rtol, double atol, flow_t *F, double t_end,
+                     step_t *S) {
+    double o[8], t = F->t;
+    if (!do_step(L, t, F->z, F->f, F->h_next, t_end, rtol, atol, 0, o)) return 0;
+    F->h_next = o[6];
+    F->n_rejected += (long)o[7];
+    double t1 = t + o[0];
+    if (t_end - t1 <= 1e-12 * fmax(1.0, fabs(t_end))) t1 = t_end;
+    step_t U = {t, t1 - t, F->z, o[1], F->f, o[2], F->f, o[3], o[4], o[5]};
+    *S = U;
+    F->t = t1; F->z = o[1]; F->f = o[2];
+    F->n_steps++;
+    return 1;
+}
+
+/* FollowerFlow.land(S, t): the flow's state becomes z(t) and *sub the sub-step [S.t0, t]
+ * (sub may be S); 1, or 0 where a step of _land_adaptive cannot be taken (StepError(F->t, t)) */
+static inline int flow_land(const law_t *L, double rtol, double atol, flow_t *F, const step_t *S,
+                     double t, step_t *sub) {
+    F->h_next = S->h;
+    if (t >= S->t0 + S->h) {
+        F->t = S->t0 + S->h; F->z = S->z1; F->f = S->f1;
+        *sub = *S;
+        return 1;
+    }
+    double h = t - S->t0, o[8];
+    if (h <= 0.0) {
+        F->t = S->t0; F->z = S->z0; F->f = S->f0;
+        step_t Z = {S->t0, 0.0, S->z0, S->z0, S->f0, S->f0, S->f0, 0.0, 0.0, 0.0};
+        *sub = Z;
+        return 1;
+    }
+    if (do_step(L, S->t0, S->z0, S->f0, h, t, rtol, atol, 1, o)) {
+        step_t U = {S->t0, h, S->z0, o[1], S->f0, o[2], S->f0, o[3], o[4], o[5]};
+        *sub = U;
+    } else {                                   /* FollowerFlow._land_adaptive */
+        double saved = F->h_next;
+        step_t T;
+        F->t = S->t0; F->z = S->z0; F->f = S->f0;
+        F->h_next = t - S->t0;
+        while (F->t < t)
+            if (!flow_step(L, rtol, atol, F, t, &T)) return 0;
+        F->h_next = saved;
+        double lam = (t - S->t0) / S->h;
+        step_t U = {S->t0, t - S->t0, S->z0, F->z, S->f0, F->f, S->q0, lam * S->q1,
+                    lam * lam * S->q2, lam * lam * lam * S->q3};
+        *sub = U;
+    }
+    F->t = t; F->z = sub->z1; F->f = sub->f1;
+    return 1;
+}
+
+/* FollowerFlow.reset(t, z, r, s) with its stiffness: 1, or 0 outside the barrier domain
+ * with *xi (FollowerFlow raises BarrierError(xi)) */
+static inline int flow_reset(law_t *L, flow_t *F, double t, double z, double r, double s,
+                             double *xi) {
+    F->t = t; F->z = z; L->r = r; L->s_seg = s; L->t_seg = t;
+    double vr = L->a * exp(-L->decay * t) + L->rinf + L->s_seg * exp(-L->theta * (t - L->t_seg));
+    if (!rate(L, t, z, &F->f)) {
+        *xi = (L->hh * z - L->r) / vr;
+        return 0;
+    }
+    double x = (L->hh * z - L->r) / vr;                 /* FollowerFlow.stiffness */
+    double w = 1.0 - x * x;
+    double k = L->gain * L->hh / (vr * vr) * (1.0 + 2.0 * x * atanh(x)) / (w * w);
+    double h0 = k > 0.0 ? 0.1 / k : INFINITY;
+    if (F->h_next <= 0.0 || h0 < F->h_next) F->h_next = h0;
+    return 1;
+}
+
+/* node.held_input: sum(w * held[q] for q in weights), as this interpreter's sum() adds */
+static inline double held_sum(const double *w, const double *held, int n) {
+#if PY_VERSION_HEX >= 0x030C0000
+    /* Python 3.12's sum() of floats: Neumaier's compensated summation */
+    if (n == 0) return 0.0;
+    double s = 0.0 + w[0] * held[0], c = 0.0;
+    for (int j = 1; j < n; j++) {
+        double x = w[j] * held[j], t = s + x;
+        if (fabs(s) >= fabs(x)) c += (s - t) + x; else c += (x - t) + s;
+        s = t;
+    }
+    if (c != 0.0 && isfinite(c)) s += c;
+    return s;
+#else
+    double s = 0.0;
+    for (int j = 0; j < n; j++) s += w[j] * held[j];
+    return s;
+#endif
 }
 
 #endif

@@ -42,12 +42,9 @@
 #define SIMULTANEOUS 1e-12  /* reference.SIMULTANEOUS */
 #define MAX_SEQUENCE_STEPS 100  /* node.MAX_SEQUENCE_STEPS */
 
-typedef struct { double t0, h, z0, z1, f0, f1, q0, q1, q2, q3; } step_t;
-
 typedef struct {
-    double t, z, f, h_next;
+    flow_t fl;                  /* FollowerFlow.t, z, f, h_next, n_steps, n_rejected */
     law_t L;
-    long n_steps, n_rejected;
     int64_t id;
     Py_ssize_t row, g;
     double zhat, c_eff, search_from, trigger, delta;
@@ -329,23 +326,17 @@ static void step_error(ctx_t *C, double t, double t_end) {
 
 /* FollowerFlow.advance (the compiled path): 1 and *hit, 0 without a crossing, -1 on error */
 static int advance(ctx_t *C, fol_t *F, double t_stop, double t_from, double *hit) {
-    double t_end = C->horizon, snap = 1e-12 * fmax(1.0, fabs(t_end)), o[8];
-    while (F->t < t_stop && F->t < t_end) {
-        if (!do_step(&F->L, F->t, F->z, F->f, F->h_next, t_end, C->rtol, C->atol, 0, o)) {
-            step_error(C, F->t, t_end);
+    double t_end = C->horizon;
+    step_t S;
+    while (F->fl.t < t_stop && F->fl.t < t_end) {
+        if (!flow_step(&F->L, C->rtol, C->atol, &F->fl, t_end, &S)) {
+            step_error(C, F->fl.t, t_end);
             return -1;
         }
-        F->h_next = o[6];
-        F->n_rejected += (long)o[7];
-        double t1 = F->t + o[0];
-        if (t_end - t1 <= snap) t1 = t_end;
-        step_t S = {F->t, t1 - F->t, F->z, o[1], F->f, o[2], F->f, o[3], o[4], o[5]};
         if (push_step(F, &S)) {
             PyErr_NoMemory();
             return -1;
         }
-        F->t = t1; F->z = o[1]; F->f = o[2];
-        F->n_steps++;
         if (crossing((const double *)&S, t_from, F->zhat, F->c_eff, hit)) return 1;
     }
     return 0;
@@ -353,88 +344,21 @@ static int advance(ctx_t *C, fol_t *F, double t_stop, double t_from, double *hit
 
 /* FollowerFlow.land(S, t): S becomes the sub-step [S.t0, t], the flow's state z(t) */
 static int land(ctx_t *C, fol_t *F, step_t *S, double t) {
-    F->h_next = S->h;
-    if (t >= S->t0 + S->h) {
-        F->t = S->t0 + S->h; F->z = S->z1; F->f = S->f1;
-        return 0;
-    }
-    double h = t - S->t0, o[8];
-    if (h <= 0.0) {
-        F->t = S->t0; F->z = S->z0; F->f = S->f0;
-        step_t Z = {S->t0, 0.0, S->z0, S->z0, S->f0, S->f0, S->f0, 0.0, 0.0, 0.0};
-        *S = Z;
-        return 0;
-    }
-    if (do_step(&F->L, S->t0, S->z0, S->f0, h, t, C->rtol, C->atol, 1, o)) {
-        step_t U = {S->t0, h, S->z0, o[1], S->f0, o[2], S->f0, o[3], o[4], o[5]};
-        *S = U;
-    } else {                                /* FollowerFlow._land_adaptive */
-        double saved = F->h_next, snap = 1e-12 * fmax(1.0, fabs(t));
-        F->t = S->t0; F->z = S->z0; F->f = S->f0;
-        F->h_next = t - S->t0;
-        while (F->t < t) {
-            if (!do_step(&F->L, F->t, F->z, F->f, F->h_next, t, C->rtol, C->atol, 0, o)) {
-                step_error(C, F->t, t);
-                return -1;
-            }
-            F->h_next = o[6];
-            F->n_rejected += (long)o[7];
-            double t1 = F->t + o[0];
-            if (t - t1 <= snap) t1 = t;
-            F->t = t1; F->z = o[1]; F->f = o[2];
-            F->n_steps++;
-        }
-        F->h_next = saved;
-        double lam = (t - S->t0) / S->h;
-        step_t U = {S->t0, t - S->t0, S->z0, F->z, S->f0, F->f, S->q0, lam * S->q1,
-                    lam * lam * S->q2, lam * lam * lam * S->q3};
-        *S = U;
-    }
-    F->t = t; F->z = S->z1; F->f = S->f1;
-    return 0;
+    if (flow_land(&F->L, C->rtol, C->atol, &F->fl, S, t, S)) return 0;
+    step_error(C, F->fl.t, t);
+    return -1;
 }
 
 /* FollowerFlow.reset(t, z, r, s); -1 with BarrierError(xi) raised outside (-1, 1) */
 static int reset(ctx_t *C, fol_t *F, double t, double z, double r, double s) {
-    law_t *L = &F->L;
-    F->t = t; F->z = z; L->r = r; L->s_seg = s; L->t_seg = t;
-    if (!rate(L, t, z, &F->f)) {
-        double vr = L->a * exp(-L->decay * t) + L->rinf + L->s_seg * exp(-L->theta * (t - L->t_seg));
-        PyObject *e = PyObject_CallFunction(C->barrier_error, "d", (L->hh * z - L->r) / vr);
-        if (e != NULL) {
-            PyErr_SetObject(C->barrier_error, e);
-            Py_DECREF(e);
-        }
-        return -1;
+    double xi;
+    if (flow_reset(&F->L, &F->fl, t, z, r, s, &xi)) return 0;
+    PyObject *e = PyObject_CallFunction(C->barrier_error, "d", xi);
+    if (e != NULL) {
+        PyErr_SetObject(C->barrier_error, e);
+        Py_DECREF(e);
     }
-    /* FollowerFlow.stiffness */
-    double vr = L->a * exp(-L->decay * t) + L->rinf + L->s_seg * exp(-L->theta * (t - L->t_seg));
-    double xi = (L->hh * z - L->r) / vr;
-    double w = 1.0 - xi * xi;
-    double k = L->gain * L->hh / (vr * vr) * (1.0 + 2.0 * xi * atanh(xi)) / (w * w);
-    double h0 = k > 0.0 ? 0.1 / k : INFINITY;
-    if (F->h_next <= 0.0 || h0 < F->h_next) F->h_next = h0;
-    return 0;
-}
-
-/* node.held_input: sum(w * held[q] for q in weights), as this interpreter's sum() adds */
-static double held_input(const fol_t *F) {
-#if PY_VERSION_HEX >= 0x030C0000
-    /* Python 3.12's sum() of floats: Neumaier's compensated summation */
-    if (F->n_in == 0) return 0.0;
-    double s = 0.0 + F->w[0] * F->held[0], c = 0.0;
-    for (int j = 1; j < F->n_in; j++) {
-        double x = F->w[j] * F->held[j], t = s + x;
-        if (fabs(s) >= fabs(x)) c += (s - t) + x; else c += (x - t) + s;
-        s = t;
-    }
-    if (c != 0.0 && isfinite(c)) s += c;
-    return s;
-#else
-    double s = 0.0;
-    for (int j = 0; j < F->n_in; j++) s += F->w[j] * F->held[j];
-    return s;
-#endif
+    return -1;
 }
 
 /* ---- reading the arguments ---------------------------------------------------------- */
@@ -461,7 +385,7 @@ static int load_follower(fol_t *F, PyObject *spec) {
         v[j] = PyFloat_AsDouble(PyTuple_GET_ITEM(spec, 2 + j));
         if (v[j] == -1.0 && PyErr_Occurred()) return -1;
     }
-    F->t = v[0]; F->z = v[1]; F->f = v[2]; F->h_next = v[3];
+    F->fl.t = v[0]; F->fl.z = v[1]; F->fl.f = v[2]; F->fl.h_next = v[3];
     law_t L = {v[4], v[5], v[6], v[7], v[8], v[9], v[10], v[11], v[12]};
     F->L = L;
     F->zhat = v[13]; F->c_eff = v[14]; F->delta = v[15];
@@ -682,7 +606,7 @@ static PyObject *run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
                     e = leader_next;
                 } else {
                     fol_t *G = &C.F[F->in_pos[j]];
-                    e = G->trigger != INFINITY ? G->trigger : G->t;
+                    e = G->trigger != INFINITY ? G->trigger : G->fl.t;
                 }
                 if (e < bound) bound = e;
             }
@@ -695,8 +619,8 @@ static PyObject *run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
                 F->trigger = hit;
                 if (heap_push(&triggers, hit, x.k, x.v)) goto nomem;
                 if (hit < t_ev) t_ev = hit;
-            } else if (F->t < horizon) {
-                if (heap_push(&behind, F->t, x.k, x.v)) goto nomem;
+            } else if (F->fl.t < horizon) {
+                if (heap_push(&behind, F->fl.t, x.k, x.v)) goto nomem;
             }
             Py_ssize_t len = F->hi - F->lo;
             if (len >= BUFFER) {                   /* bound the unsampled steps */
@@ -843,9 +767,9 @@ static PyObject *run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
                 F->held[F->due_slot[d]] = F->due_val[d];
                 F->held_seq[F->due_slot[d]] = F->due_seq[d];
             }
-            double r = held_input(F);
+            double r = held_sum(F->w, F->held, F->n_in);
             /* node.apply_samples */
-            double z = F->z, hh = F->L.hh;
+            double z = F->fl.z, hh = F->L.hh;
             double ehat_before = hh * z - F->L.r, ehat_after = hh * z - r;
             double s_before = F->L.s_seg * exp(-F->L.theta * (t_ev - F->L.t_seg));
             double s_after = fabs(ehat_after) > fabs(ehat_before)   /* performance.s_reset */
@@ -863,7 +787,7 @@ static PyObject *run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
             PUT_Q(&C.vec[USEND_AT], C.n_send);
             PUT_Q(&C.vec[USEQ_AT], C.n_seq);
             if (C.cols[UR] != NULL) PUT_D(&C.vec[UR], r);
-            if (F->t < horizon && heap_push(&behind, F->t, (long)k, F->version)) goto nomem;
+            if (F->fl.t < horizon && heap_push(&behind, F->fl.t, (long)k, F->version)) goto nomem;
         }
 
         /* the new samples move every broadcaster's own trigger reference */
@@ -882,8 +806,8 @@ static PyObject *run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
             if (found) {
                 F->trigger = hit;
                 if (heap_push(&triggers, hit, (long)k, F->version)) goto nomem;
-            } else if (F->t < horizon && F->n_due == 0) {
-                if (heap_push(&behind, F->t, (long)k, F->version)) goto nomem;
+            } else if (F->fl.t < horizon && F->n_due == 0) {
+                if (heap_push(&behind, F->fl.t, (long)k, F->version)) goto nomem;
             }
         }
         for (Py_ssize_t a = 0; a < n_due; a++) C.F[due_list[a]].n_due = 0;
@@ -923,8 +847,8 @@ static PyObject *run(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
     if (flush_records(&C)) goto done;
     long n_steps = 0, n_rejected = 0;
     for (Py_ssize_t k = 0; k < C.N; k++) {
-        n_steps += C.F[k].n_steps;
-        n_rejected += C.F[k].n_rejected;
+        n_steps += C.F[k].fl.n_steps;
+        n_rejected += C.F[k].fl.n_rejected;
     }
     result = Py_BuildValue("(ll)", n_steps, n_rejected);
     goto done;
