@@ -189,3 +189,22 @@ def test_a_commands_own_parser_is_the_whole_ones(capsys):
             parser.parse_args(["simulate", "configs/paper.yaml", "--grid", "-1"])
         errors.append(str(exc.value))
     assert errors[0] == errors[1] and "--grid" in errors[0]
+
+
+def test_the_command_runs_blas_on_one_thread_unless_told_otherwise():
+    """cli sets OPENBLAS/OMP/MKL_NUM_THREADS=1 before numpy loads (results that
+    do not depend on the cores; no spinning BLAS threads beside a run's
+    processes), and leaves a value the environment gives alone."""
+    import os
+    import subprocess
+    import sys
+    probe = ("import ppcnet.cli, os, numpy; "
+             "print([os.environ[v] for v in ppcnet.cli.BLAS_THREADS])")
+    env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS",
+                                                            "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True,
+                         check=True).stdout
+    assert out.strip() == "['1', '1', '1']"
+    out = subprocess.run([sys.executable, "-c", probe], env={**env, "OPENBLAS_NUM_THREADS": "2"},
+                         capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "['2', '1', '1']"

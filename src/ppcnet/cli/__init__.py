@@ -8,10 +8,23 @@ interrupted (or a run stopped before its horizon), 1 a broken pipe.
 
 from __future__ import annotations
 
+import os
 import sys
 from importlib import import_module
 
-from .args import UsageError, build_parser, version_text
+#: numpy's BLAS on one thread in the command and the processes it starts (they
+#: inherit it), unless the environment already says otherwise; set before
+#: numpy is imported. A run's processes share the machine's cores, where
+#: BLAS threads spinning for work only take CPU from them (`simulate` of 1000
+#: followers: 6.6-8.2 s on one thread against 10.7-11.2 s on two, with the
+#: machine loaded), and a result must not depend on how many cores it ran on
+#: (the smallest singular value of a 1000-follower W differs in its last bits
+#: between one and two threads).
+BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+for _var in BLAS_THREADS:
+    os.environ.setdefault(_var, "1")
+
+from .args import UsageError, build_parser, version_text  # noqa: E402
 
 __all__ = ["main", "console", "build_parser", "version_text", "UsageError"]
 
