@@ -41,8 +41,8 @@ typedef struct {
     int has_last, u_n, u_m;
     unsigned long long max_m;       /* node.MAX_SEQUENCE_STEPS, when the core was made */
     double u_t, u_eb, u_ea, u_sb, u_sa;
-    long long *u_senders;
-    unsigned long long *u_seqs;
+    long long *u_senders, *new_senders;     /* the last update's; the batch being applied */
+    unsigned long long *u_seqs, *new_seqs;
     PyObject *bcast_type, *step_error, *barrier_error;
 } Core;
 
@@ -314,19 +314,21 @@ static PyObject *Core_state(Core *C, PyObject *const *args, Py_ssize_t nargs) {
 
 /* receive(samples, now): FollowerCore.receive for a list of Samples (sender, value, seq, ...) */
 static PyObject *Core_receive(Core *C, PyObject *const *args, Py_ssize_t nargs) {
-    if (nargs != 2 || !PyList_Check(args[0])) {
-        PyErr_SetString(PyExc_TypeError, "receive(samples: list, now)");
+    if (nargs != 2) {
+        PyErr_SetString(PyExc_TypeError, "receive(samples, now)");
         return NULL;
     }
-    PyObject *samples = args[0], *out = NULL;
     double now = PyFloat_AsDouble(args[1]), z;
     if (now == -1.0 && PyErr_Occurred()) return NULL;
+    /* a copy: nothing called from here (a value's __float__) can change what is read */
+    PyObject *samples = PySequence_Tuple(args[0]), *out = NULL;
+    if (samples == NULL) return NULL;
     if (core_advance(C, now, &out) || core_state(C, now, 1, &z)) goto fail;
     /* newest: {sender: seq} in the order senders first appear (a dict's order) */
     int n_new = 0;
-    Py_ssize_t n = PyList_GET_SIZE(samples);
+    Py_ssize_t n = PyTuple_GET_SIZE(samples);
     for (Py_ssize_t k = 0; k < n; k++) {
-        PyObject *s = PyList_GET_ITEM(samples, k);
+        PyObject *s = PyTuple_GET_ITEM(samples, k);
         if (!PyTuple_Check(s) || PyTuple_GET_SIZE(s) < 3) {
             PyErr_SetString(PyExc_TypeError, "receive: a sample is not a Sample");
             goto fail;
@@ -342,23 +344,24 @@ static PyObject *Core_receive(Core *C, PyObject *const *args, Py_ssize_t nargs) 
         if (PyErr_Occurred()) goto fail;
         C->held[j] = value;
         int d = 0;
-        while (d < n_new && C->u_senders[d] != sender) d++;
-        if (d == n_new) C->u_senders[n_new++] = sender;
-        C->u_seqs[d] = seq;
+        while (d < n_new && C->new_senders[d] != sender) d++;
+        if (d == n_new) C->new_senders[n_new++] = sender;
+        C->new_seqs[d] = seq;
     }
     /* node.sequence_steps, then held_seq.update(newest) */
     unsigned long long m = 1;
     for (int d = 0; d < n_new; d++) {
         int j = 0;
-        while (C->in_id[j] != C->u_senders[d]) j++;
-        if (C->seq_known[j] && C->u_seqs[d] > C->held_seq[j] && C->u_seqs[d] - C->held_seq[j] > m)
-            m = C->u_seqs[d] - C->held_seq[j];
+        while (C->in_id[j] != C->new_senders[d]) j++;
+        if (C->seq_known[j] && C->new_seqs[d] > C->held_seq[j]
+            && C->new_seqs[d] - C->held_seq[j] > m)
+            m = C->new_seqs[d] - C->held_seq[j];
     }
     if (m > C->max_m) m = C->max_m;
     for (int d = 0; d < n_new; d++) {
         int j = 0;
-        while (C->in_id[j] != C->u_senders[d]) j++;
-        C->held_seq[j] = C->u_seqs[d];
+        while (C->in_id[j] != C->new_senders[d]) j++;
+        C->held_seq[j] = C->new_seqs[d];
         C->seq_known[j] = 1;
     }
     /* node.apply_samples */
@@ -369,14 +372,18 @@ static PyObject *Core_receive(Core *C, PyObject *const *args, Py_ssize_t nargs) 
     double sa = restart(C, now, z, r, s);
     if (isnan(sa) && PyErr_Occurred()) goto fail;
     C->has_last = 1;
+    memcpy(C->u_senders, C->new_senders, sizeof(long long) * (size_t)n_new);
+    memcpy(C->u_seqs, C->new_seqs, sizeof(unsigned long long) * (size_t)n_new);
     C->u_n = n_new; C->u_m = (int)m;
     C->u_t = now; C->u_eb = eb; C->u_ea = ea; C->u_sb = sb; C->u_sa = sa;
     C->lo = C->hi = 0;                                   /* self._steps = [] */
     C->scan = 0;
     C->search_from = now;
     C->has_deadline = 0;
+    Py_DECREF(samples);
     return empty_or(out);
 fail:
+    Py_DECREF(samples);
     Py_XDECREF(out);
     return NULL;
 }
@@ -424,31 +431,58 @@ fail:
     return NULL;
 }
 
-/* telemetry_rows(ts, lag, add): FollowerCore.telemetry_rows; ``add`` an array('d') (the
- * rows' values appended, by one frombytes) or a callable taking each row's tuple */
+/* the rows made into an array('d'), by one frombytes: 0, or -1 */
+static int add_rows(PyObject *add, const double *rows, Py_ssize_t m) {
+    if (m == 0) return 0;
+    PyObject *b = PyBytes_FromStringAndSize((const char *)rows,
+                                            (Py_ssize_t)(sizeof(double) * 8 * m));
+    if (b == NULL) return -1;
+    PyObject *res = PyObject_CallMethod(add, "frombytes", "O", b);
+    Py_DECREF(b);
+    if (res == NULL) return -1;
+    Py_DECREF(res);
+    return 0;
+}
+
+/* telemetry_rows(ts, lag, add): FollowerCore.telemetry_rows. ``add`` an array('d'): the
+ * rows' values appended (by frombytes, at the end, or at an error: the rows made before
+ * it are there, as the Python leaves them); another array: its extend(row) per row; else
+ * a callable taking each row's tuple */
 static PyObject *Core_telemetry_rows(Core *C, PyObject *const *args, Py_ssize_t nargs) {
     if (nargs != 3) {
         PyErr_SetString(PyExc_TypeError, "telemetry_rows(ts, lag, add)");
         return NULL;
     }
-    PyObject *ts = PySequence_Fast(args[0], "telemetry_rows: ts is not a sequence");
-    if (ts == NULL) return NULL;
     double lag = PyFloat_AsDouble(args[1]);
-    if (lag == -1.0 && PyErr_Occurred()) {
-        Py_DECREF(ts);
-        return NULL;
+    if (lag == -1.0 && PyErr_Occurred()) return NULL;
+    PyObject *ts = PySequence_Tuple(args[0]);          /* a copy, as in receive */
+    if (ts == NULL) return NULL;
+    PyObject *add = args[2], *per_row = NULL, *out = NULL;
+    int to_array = 0;
+    if (strcmp(Py_TYPE(add)->tp_name, "array.array") == 0) {
+        PyObject *code = PyObject_GetAttrString(add, "typecode");
+        if (code == NULL) {
+            Py_DECREF(ts);
+            return NULL;
+        }
+        to_array = PyUnicode_Check(code) && PyUnicode_CompareWithASCIIString(code, "d") == 0;
+        Py_DECREF(code);
+        if (!to_array && (per_row = PyObject_GetAttrString(add, "extend")) == NULL) {
+            Py_DECREF(ts);
+            return NULL;
+        }
+    } else {
+        per_row = Py_NewRef(add);
     }
-    PyObject *add = args[2], *out = NULL;
-    int to_array = strcmp(Py_TYPE(add)->tp_name, "array.array") == 0;
-    Py_ssize_t n = PySequence_Fast_GET_SIZE(ts), m = 0;
+    Py_ssize_t n = PyTuple_GET_SIZE(ts), m = 0;
     double *rows = PyMem_Malloc(sizeof(double) * 8 * (size_t)(n ? n : 1));
     if (rows == NULL) {
-        Py_DECREF(ts);
-        return PyErr_NoMemory();
+        PyErr_NoMemory();
+        goto fail;
     }
     const law_t *L = &C->L;
     for (Py_ssize_t i = 0; i < n; i++) {
-        double t = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(ts, i)), z;
+        double t = PyFloat_AsDouble(PyTuple_GET_ITEM(ts, i)), z;
         if (t == -1.0 && PyErr_Occurred()) goto fail;
         if (!C->has_deadline || C->deadline <= t) {
             if (core_advance(C, t, &out)) goto fail;
@@ -483,27 +517,28 @@ static PyObject *Core_telemetry_rows(Core *C, PyObject *const *args, Py_ssize_t 
         row[0] = t; row[1] = z; row[2] = C->zhat; row[3] = ehat;
         row[4] = s; row[5] = rho_i; row[6] = u; row[7] = lag;
         if (!to_array) {
-            PyObject *res = PyObject_CallFunction(add, "((dddddddd))", row[0], row[1], row[2],
+            PyObject *res = PyObject_CallFunction(per_row, "((dddddddd))", row[0], row[1], row[2],
                                                   row[3], row[4], row[5], row[6], row[7]);
             if (res == NULL) goto fail;
             Py_DECREF(res);
         }
     }
-    if (to_array && m) {
-        PyObject *b = PyBytes_FromStringAndSize((const char *)rows,
-                                                (Py_ssize_t)(sizeof(double) * 8 * m));
-        if (b == NULL) goto fail;
-        PyObject *res = PyObject_CallMethod(add, "frombytes", "O", b);
-        Py_DECREF(b);
-        if (res == NULL) goto fail;
-        Py_DECREF(res);
-    }
+    if (to_array && add_rows(add, rows, m)) goto fail_added;
     PyMem_Free(rows);
     Py_DECREF(ts);
+    Py_XDECREF(per_row);
     return empty_or(out);
 fail:
+    if (to_array && rows != NULL) {                     /* the rows made before the error */
+        PyObject *type, *value, *tb;
+        PyErr_Fetch(&type, &value, &tb);
+        if (add_rows(add, rows, m)) PyErr_Clear();
+        PyErr_Restore(type, value, tb);
+    }
+fail_added:
     PyMem_Free(rows);
     Py_DECREF(ts);
+    Py_XDECREF(per_row);
     Py_XDECREF(out);
     return NULL;
 }
@@ -551,8 +586,10 @@ static PyObject *Core_load(Core *C, PyObject *spec) {
     C->seq_known = PyMem_Calloc(k, 1);
     C->u_senders = PyMem_Calloc(k, sizeof(long long));
     C->u_seqs = PyMem_Calloc(k, sizeof(unsigned long long));
+    C->new_senders = PyMem_Calloc(k, sizeof(long long));
+    C->new_seqs = PyMem_Calloc(k, sizeof(unsigned long long));
     if (!C->in_id || !C->w || !C->held || !C->held_seq || !C->seq_known || !C->u_senders
-        || !C->u_seqs)
+        || !C->u_seqs || !C->new_senders || !C->new_seqs)
         return PyErr_NoMemory();
     C->n_in = n;
     for (int j = 0; j < n; j++) {
@@ -578,18 +615,13 @@ static void Core_dealloc(Core *C) {
     PyObject_GC_UnTrack(C);
     PyMem_Free(C->buf); PyMem_Free(C->in_id); PyMem_Free(C->w); PyMem_Free(C->held);
     PyMem_Free(C->held_seq); PyMem_Free(C->seq_known); PyMem_Free(C->u_senders);
-    PyMem_Free(C->u_seqs);
+    PyMem_Free(C->u_seqs); PyMem_Free(C->new_senders); PyMem_Free(C->new_seqs);
     Py_CLEAR(C->bcast_type); Py_CLEAR(C->step_error); Py_CLEAR(C->barrier_error);
     Py_TYPE(C)->tp_free((PyObject *)C);
 }
 
 static int Core_traverse(Core *C, visitproc visit, void *arg) {
     Py_VISIT(C->bcast_type); Py_VISIT(C->step_error); Py_VISIT(C->barrier_error);
-    return 0;
-}
-
-static int Core_clear(Core *C) {
-    Py_CLEAR(C->bcast_type); Py_CLEAR(C->step_error); Py_CLEAR(C->barrier_error);
     return 0;
 }
 
@@ -631,7 +663,6 @@ static PyTypeObject CoreType = {
     .tp_new = PyType_GenericNew,
     .tp_dealloc = (destructor)Core_dealloc,
     .tp_traverse = (traverseproc)Core_traverse,
-    .tp_clear = (inquiry)Core_clear,
     .tp_methods = Core_methods,
     .tp_members = Core_members,
 };

@@ -184,16 +184,17 @@ typedef struct {                    /* FollowerFlow.t, z, f, h_next and its coun
     long n_steps, n_rejected;
 } flow_t;
 
-/* FollowerFlow.step(t_end): 1 and the step in *S, or 0 where it cannot be taken
- * (FollowerFlow raises StepError(F->t, t_end)) */
+/* FollowerFlow.step(t_end): 1 and the step in *S, or 0 where it cannot be taken, or
+ * would not move t (FollowerFlow raises StepError(F->t, t_end)); F unchanged then */
 static inline int flow_step(const law_t *L, double rtol, double atol, flow_t *F, double t_end,
                      step_t *S) {
     double o[8], t = F->t;
     if (!do_step(L, t, F->z, F->f, F->h_next, t_end, rtol, atol, 0, o)) return 0;
-    F->h_next = o[6];
-    F->n_rejected += (long)o[7];
     double t1 = t + o[0];
     if (t_end - t1 <= 1e-12 * fmax(1.0, fabs(t_end))) t1 = t_end;
+    if (t1 == t) return 0;                  /* a step too small to move t: no progress */
+    F->h_next = o[6];
+    F->n_rejected += (long)o[7];
     step_t U = {t, t1 - t, F->z, o[1], F->f, o[2], F->f, o[3], o[4], o[5]};
     *S = U;
     F->t = t1; F->z = o[1]; F->f = o[2];

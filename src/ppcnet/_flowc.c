@@ -92,10 +92,14 @@ static PyObject *advance(PyObject *self, PyObject *const *args, Py_ssize_t nargs
             failed = 1;
             break;
         }
-        h_next = o[6];
-        n_rejected += (long)o[7];
         double t1 = t + o[0];
         if (t_end - t1 <= snap) t1 = t_end;
+        if (t1 == t) {                      /* a step too small to move t (FollowerFlow.step) */
+            failed = 1;
+            break;
+        }
+        h_next = o[6];
+        n_rejected += (long)o[7];
         double sv[10] = {t, t1 - t, z, o[1], f0, o[2], f0, o[3], o[4], o[5]};
         PyObject *st = type->tp_alloc(type, 10);
         if (st == NULL) return NULL;

@@ -218,7 +218,9 @@ class FollowerFlow:
         return z1, k2, k3, k4, k5, k6, k7
 
     def step(self, t_end: float) -> Step:
-        """Take one accepted adaptive step from the current state, not past t_end."""
+        """Take one accepted adaptive step from the current state, not past t_end
+        (StepError where none can be taken, or none that moves t: next to the
+        barrier, as a forged sample can put it, h can fall below t's ulp)."""
         if self._c is None:
             return self._py_step(t_end)
         t, z, f0 = self.t, self.z, self.f
@@ -227,11 +229,11 @@ class FollowerFlow:
                 t, z, f0, self.h_next, t_end, self.rtol, self.atol, 0.0, *self._k)
         except ArithmeticError:
             raise StepError(t, t_end) from None
+        t1 = t_end if t_end - (t + h) <= 1e-12 * max(1.0, abs(t_end)) else t + h    # snapped
+        if t1 == t:                     # a step too small to move t: the flow cannot go on
+            raise StepError(t, t_end)
         self.h_next = h_next
         self.n_rejected += rejected
-        t1 = t + h
-        if t_end - t1 <= 1e-12 * max(1.0, abs(t_end)):
-            t1 = t_end
         self.t, self.z, self.f = t1, z1, k7
         self.n_steps += 1
         return Step(t, t1 - t, z, z1, f0, k7, f0, q1, q2, q3)
@@ -282,9 +284,9 @@ class FollowerFlow:
                 break
             self.n_rejected += 1
             h *= max(0.2, 0.9 * errn ** -0.2)
-        t1 = t + h
-        if t_end - t1 <= 1e-12 * max(1.0, abs(t_end)):
-            t1 = t_end
+        t1 = t_end if t_end - (t + h) <= 1e-12 * max(1.0, abs(t_end)) else t + h    # snapped
+        if t1 == t:                     # (step's check)
+            raise StepError(t, t_end)
         self.t, self.z, self.f = t1, z1, k7
         self.n_steps += 1
         return self._dense(t, z, f0, t1 - t, (z1, k2, k3, k4, k5, k6, k7))

@@ -368,8 +368,8 @@ class FollowerCore:
             # the compiled loop (_flowc.telemetry) takes the instants where nothing fires
             # and the state is in the stored steps; the Python loop the others (and all,
             # where it is not built)
-            if type(ts) is list and flow._adv is not None:
-                kernel, buf = _c_telemetry, add
+            if type(ts) is list and flow._adv is not None and add.typecode == "d":
+                kernel, buf = _c_telemetry, add       # (its rows are doubles, as bytes)
             add = add.extend
         i, n = 0, len(ts)
         while i < n:

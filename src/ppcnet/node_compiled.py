@@ -31,7 +31,7 @@ try:  # the compiled core (setup.py); node.FollowerCore computes the same
 except ImportError:  # pragma: no cover - exercised where no compiler is available
     _Core = None
 
-__all__ = ["CompiledFollowerCore", "available", "compile_core"]
+__all__ = ["CompiledFollowerCore", "available", "compilable", "compile_core"]
 
 
 def available() -> bool:
@@ -46,9 +46,9 @@ if _Core is not None:
         telemetry, receptions, faults, set_lookahead here."""
 
         def __init__(self, core: FollowerCore):
-            if core._steps or core._deadline is not None or core.flow._adv is None:
+            if not compilable(core):
                 raise ValueError("a compiled core is made from a FollowerCore at its start, "
-                                 "with the compiled flow")
+                                 "with the compiled flow and a sequence number below 2**62")
             flow, law = core.flow, core.law
             self.node = core.node
             self.law = law
@@ -75,9 +75,7 @@ if _Core is not None:
         def receive(self, samples, now: float) -> list[Broadcast]:
             """FollowerCore.receive."""
             if isinstance(samples, Sample):
-                samples = [samples]
-            elif type(samples) is not list:
-                samples = list(samples)
+                samples = (samples,)
             out = self._receive(samples, now)
             if self._keep:
                 self._receptions.append(self._update())
@@ -117,9 +115,19 @@ else:  # pragma: no cover
     CompiledFollowerCore = None
 
 
+def compilable(core) -> bool:
+    """Whether ``core`` is a FollowerCore at its start (nothing advanced,
+    integrated or received since it was made) with the compiled flow, whose
+    sequence numbers the compiled core's 64-bit counter holds (a rejoin
+    from a reported one near 2**63 stays in Python)."""
+    return (type(core) is FollowerCore and core.flow._adv is not None and not core._steps
+            and core._deadline is None and not core.receptions and core.flow.n_steps == 0
+            and 0 <= core.seq < 2**62)
+
+
 def compile_core(core):
-    """``core`` as a CompiledFollowerCore, where the kernel is built and it is
-    a FollowerCore at its start with the compiled flow; else ``core``."""
-    if _Core is None or type(core) is not FollowerCore or core.flow._adv is None:
+    """``core`` as a CompiledFollowerCore where the kernel is built and it is
+    compilable(); else ``core``."""
+    if _Core is None or not compilable(core):
         return core
     return CompiledFollowerCore(core)

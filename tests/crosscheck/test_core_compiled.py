@@ -77,31 +77,32 @@ def test_forged_samples_that_break_the_barrier(paper):
 
 # -- one core, driven directly --------------------------------------------------------------
 
-def pair(sc, fid, lookahead):
-    core = build_cores(sc, lookahead=lookahead, nodes={fid})[fid]
-    twin = build_cores(sc, lookahead=lookahead, nodes={fid})[fid]
+def pair(sc, fid, lookahead, keep=True):
+    core = build_cores(sc, lookahead=lookahead, nodes={fid}, keep_receptions=keep)[fid]
+    twin = build_cores(sc, lookahead=lookahead, nodes={fid}, keep_receptions=keep)[fid]
     return core, node_compiled.compile_core(twin)
 
 
 def drive(core, script):
-    """The calls of ``script`` on ``core``: what each returned (reprs; errors by type)."""
+    """The calls of ``script`` on ``core``: what each returned (reprs; errors by
+    type), the telemetry rows it added (also when it raised) and its state after."""
     seen = []
     for call, *args in script:
+        rows = None
         try:
             if call == "telemetry_rows":
                 ts, into = args
-                rows = array("d") if into == "array" else []
-                add = rows if into == "array" else rows.append
-                out = core.telemetry_rows(list(ts), 0.5, add)
-                seen.append((repr(out), repr(list(rows))))
+                rows = array(into) if into in ("d", "f") else []
+                add = rows if into in ("d", "f") else rows.append
+                seen.append(repr(core.telemetry_rows(list(ts), 0.5, add)))
             elif call == "set_lookahead":
                 core.set_lookahead(*args)
             else:
                 seen.append(repr(getattr(core, call)(*args)))
         except (StepError, ArithmeticError, ValueError, AssertionError, IndexError) as exc:
             seen.append(type(exc).__name__)
-        seen.append((core.t, core.seq, core.zhat, repr(core.receptions), repr(core.faults),
-                     repr(core.last_reception())))
+        seen.append((repr(rows), core.t, core.seq, core.zhat, repr(core.receptions),
+                     repr(core.faults), repr(core.last_reception()), repr(core.held)))
     return seen
 
 
@@ -119,6 +120,8 @@ def script_for(sc, fid, rng, n=300):
                 q = rng.choice(senders)
                 seqs[q] += rng.choice([1, 1, 1, 2, 5, 200])      # losses, a forged jump
                 value = 0.1 * rng.uniform(-1, 1) + (-0.4 if q else 0.2)
+                if rng.random() < 0.02:
+                    value = rng.choice([math.nan, 3.0])      # a receive that raises, or breaks
                 batch.append(Sample(q, value, seqs[q], t))
             script.append(("receive", batch if len(batch) > 1 else batch[0], t))
         elif kind < 0.7:
@@ -127,7 +130,9 @@ def script_for(sc, fid, rng, n=300):
             script.append(("next_deadline",))
         elif kind < 0.9:
             ts = [t + 0.01 * k for k in range(rng.randint(1, 30))]
-            script.append(("telemetry_rows", ts, rng.choice(["array", "callable"])))
+            script.append(("telemetry_rows", ts, rng.choice(["d", "d", "f", "callable"])))
+            if rng.random() < 0.05:                          # an instant no step holds
+                script.append(("telemetry_rows", [t + 0.001, math.nan, t + 0.002], "d"))
             t = ts[-1]
         elif kind < 0.95:
             script.append(("state", t))
@@ -137,12 +142,13 @@ def script_for(sc, fid, rng, n=300):
     return script
 
 
+@pytest.mark.parametrize("keep", [True, False], ids=["keep", "last"])
 @pytest.mark.parametrize("seed", range(6))
-def test_a_core_driven_directly(paper, seed):
+def test_a_core_driven_directly(paper, seed, keep):
     rng = random.Random(seed)
     fid = rng.choice(paper.graph.ids)
     lookahead = rng.choice([0.02, 0.1, math.inf])
-    core, compiled = pair(paper, fid, lookahead)
+    core, compiled = pair(paper, fid, lookahead, keep)
     assert type(compiled).__name__ == "CompiledFollowerCore"
     script = script_for(paper, fid, rng)
     assert drive(core, script) == drive(compiled, script)
@@ -158,7 +164,7 @@ def test_a_rejoined_core(paper):
         b = node_compiled.compile_core(FollowerCore.resume(paper, 3, z, 0.02, 4.0, held, 41, 4.5,
                                                            lookahead=0.05, keep_receptions=False))
         script = [("advance", 4.6), ("receive", Sample(1, -0.3, 50, 4.6), 4.61),
-                  ("telemetry_rows", [4.62, 4.63, 4.7], "array"), ("next_deadline",),
+                  ("telemetry_rows", [4.62, 4.63, 4.7], "d"), ("next_deadline",),
                   ("advance", 6.0), ("receive", Sample(2, -0.2, 7, 6.0), 6.0)]
         assert drive(a, script) == drive(b, script)
         assert b.faults == a.faults and (z < 3.0 or len(b.faults) == 1)
@@ -173,8 +179,40 @@ def test_errors_are_the_pythons(paper):
     # a step that cannot be taken: a horizon made unreachable
     for c in (core, compiled):
         c.receive(Sample(1, -0.4, 1, 0.0), 0.0)
-    script = [("state", math.nan), ("advance", 1.0), ("telemetry_rows", [1.5, float("inf")], "array")]
+    script = [("state", math.nan), ("advance", 1.0), ("telemetry_rows", [1.5, float("inf")], "d")]
     assert drive(core, script) == drive(compiled, script)
+
+
+def test_a_step_too_small_to_move_t_is_a_step_error(paper):
+    """A forged in-range value that puts |xi_3| within 2e-15 of 1 shrinks the
+    step below the resolution of t (h_next about 3e-34 at t = 10): every flow
+    refuses the step with StepError (it used to be a zero-length step: a
+    ZeroDivisionError in Python, and NaN broadcasts forever compiled)."""
+    forged = Sample(1, 1.9077195475289848, 1, 10.0)
+    core, compiled = pair(paper, 3, 0.02, keep=False)
+    script = [("advance", 10.0), ("receive", forged, 10.0), ("advance", 10.0)]
+    assert drive(core, script) == drive(compiled, script)
+    assert drive(core, [("advance", 10.0)])[0] == "StepError"
+
+
+def test_a_hostile_caller_cannot_crash_it(paper):
+    """The compiled core reads copies of what it is given: a callable that
+    empties the instants, or a value whose __float__ empties the samples,
+    changes nothing it reads."""
+    compiled = pair(paper, 3, 0.02)[1]
+    ts = [0.01, 0.02, 0.03]
+    seen = []
+    compiled.telemetry_rows(ts, 0.0, lambda row: (seen.append(row), ts.clear()))
+    assert [row[0] for row in seen] == [0.01, 0.02, 0.03]
+    samples = []
+
+    class Value(float):
+        def __float__(self):
+            samples.clear()
+            return -0.4
+    samples += [Sample(1, Value(-0.4), 1, 0.05), Sample(1, -0.41, 2, 0.05)]
+    compiled.receive(samples, 0.05)
+    assert compiled.held == {1: -0.41} and compiled.last_reception() is not None
 
 
 def test_compile_core_keeps_what_it_cannot_compile(paper):
@@ -184,4 +222,12 @@ def test_compile_core_keeps_what_it_cannot_compile(paper):
     started.next_deadline()                                                  # not at its start
     with pytest.raises(ValueError):
         node_compiled.CompiledFollowerCore(started)
+    assert node_compiled.compile_core(started) is started
+    received = build_cores(paper)[4]
+    received.receive(Sample(1, -0.4, 1, 0.0), 0.0)
+    received._steps, received._deadline = [], None                           # (as at a start)
+    assert node_compiled.compile_core(received) is received                 # it has received
+    held = {q: -0.35 for q in paper.graph.in_weights(3)}
+    late = FollowerCore.resume(paper, 3, -0.4, 0.02, 4.0, held, 2**63 - 2, 4.5)
+    assert node_compiled.compile_core(late) is late                        # seq beyond 2**62
     assert np.isfinite(node_compiled.compile_core(build_cores(paper)[3]).next_deadline())
