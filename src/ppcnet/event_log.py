@@ -59,24 +59,32 @@ def _finite(x: float):
 assert RECEPTION_DTYPE.names == ("t", "sender", "seq", "t_sent", "adverse", "ehat_before",
                                  "ehat_after", "s_before", "s_after", "latency_wall",
                                  "latency_injected")     # _reception_lines unpacks rows so
-_RECEPTION_LINE = ('{"type": "reception", "t": %r, "node": %d, "sender": %d, "seq": %d, '
-                   '"t_sent": %r, "adverse": %s, "s_before": %r, "s_after": %r, '
+_RECEPTION_LINE = ('{"type": "reception", "t": %s, "node": %d, "sender": %d, "seq": %d, '
+                   '"t_sent": %s, "adverse": %s, "s_before": %r, "s_after": %r, '
                    '"latency_wall": %s, "latency_injected": %r}\n')
+_LINE_OF: dict[int, str] = {}        # receiver -> _RECEPTION_LINE with it put in
 
 
 def _reception_lines(node: int, rows: np.ndarray) -> str:
     """The event log's lines of a batch of reception records: the text
     json.dumps gives each record's dict (floats as repr, the wall latency
     null when unknown), formatted with the receiver put in once; a small
-    batch (a wall-clock run's) row by row, a large one over its columns."""
-    fmt = _RECEPTION_LINE.replace("%d", str(int(node)), 1)
+    batch (a wall-clock run's) row by row, a large one over its columns.
+    t_sent is t itself on an ideal network (a sample applied as it is
+    sent): its text is then made once (not for 0.0, which may be -0.0)."""
+    fmt = _LINE_OF.get(node)
+    if fmt is None:
+        fmt = _RECEPTION_LINE.replace("%d", str(int(node)), 1)
+        if len(_LINE_OF) < 1 << 16:
+            _LINE_OF[node] = fmt
     if rows.size <= 16:
         out = []
         for t, q, seq, ts, adv, _, _, sb, sa, lw, li in rows.tolist():
-            if not (isfinite(t) and isfinite(ts) and isfinite(sb) and isfinite(sa)
-                    and isfinite(li)):
+            if not isfinite(t + ts + sb + sa + li):     # (an overflow too: still exact)
                 return _reception_dumps(node, rows)
-            out.append(fmt % (t, q, seq, ts, "true" if adv else "false", sb, sa,
+            tt = repr(t)
+            out.append(fmt % (tt, q, seq, tt if ts == t and t > 0.0 else repr(ts),
+                              "true" if adv else "false", sb, sa,
                               repr(lw) if isfinite(lw) else "null", li))
         return "".join(out)
     if not np.isfinite(rows["t"] + rows["t_sent"] + rows["s_before"] + rows["s_after"]
@@ -84,8 +92,11 @@ def _reception_lines(node: int, rows: np.ndarray) -> str:
         return _reception_dumps(node, rows)
     wall = [repr(x) if isfinite(x) else "null" for x in rows["latency_wall"].tolist()]
     adverse = ["true" if a else "false" for a in rows["adverse"].tolist()]
+    t = [repr(x) for x in rows["t"].tolist()]
+    t_sent = [a if y == x and x > 0.0 else repr(y)
+              for a, x, y in zip(t, rows["t"].tolist(), rows["t_sent"].tolist())]
     return "".join([fmt % z for z in zip(
-        rows["t"].tolist(), rows["sender"].tolist(), rows["seq"].tolist(), rows["t_sent"].tolist(),
+        t, rows["sender"].tolist(), rows["seq"].tolist(), t_sent,
         adverse, rows["s_before"].tolist(), rows["s_after"].tolist(), wall,
         rows["latency_injected"].tolist())])
 

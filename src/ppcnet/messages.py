@@ -133,6 +133,14 @@ def encode_broadcast(b: Broadcast, t_wall: float = 0.0) -> bytes:
 def decode_broadcast(payload: bytes) -> tuple[Broadcast, float]:
     """Decode and check a broadcast; raises DecodeError(reason) with reason in
     size (too short), oversized, version, kind, non_finite."""
+    sender, seq, t_sim, value, t_wall = decode_broadcast_fields(payload)
+    return Broadcast(t_sim, sender, value, seq), t_wall
+
+
+def decode_broadcast_fields(payload: bytes) -> tuple[int, int, float, float, float]:
+    """decode_broadcast's checks, and the fields without the record:
+    (sender, seq, t_sim, value, t_wall), for a reader that keeps columns
+    (the monitor)."""
     if len(payload) != BROADCAST_SIZE:                  # size, version, kind, then the values
         raise DecodeError("oversized" if len(payload) > BROADCAST_SIZE else "size")
     version, kind, sender, seq, t_sim, value, t_wall, _ = _BCAST.unpack(payload)
@@ -143,7 +151,7 @@ def decode_broadcast(payload: bytes) -> tuple[Broadcast, float]:
     isfinite = math.isfinite
     if not (isfinite(t_sim) and isfinite(value) and isfinite(t_wall)) or t_sim < 0:
         raise DecodeError("non_finite")
-    return Broadcast(t_sim, sender, value, seq), t_wall
+    return sender, seq, t_sim, value, t_wall
 
 
 def _decode_header(payload: bytes, kind: int, row_size: int) -> tuple[int, int]:
@@ -220,6 +228,47 @@ def decode_telemetry(payload: bytes):
     if not (np.isfinite(t).all() and np.isfinite(z).all() and (t >= 0).all()):
         raise DecodeError("non_finite")
     return node, cols.T
+
+
+class ReceptionRows:
+    """Reception records of one receiver on their way out, each packed as it
+    is made into one buffer of wire rows (_RECEP_ROW: the fields of
+    ReceptionRecord after ``node``), so that a batch is encoded with one
+    copy (encode_reception_rows). ``count`` is the number of rows."""
+
+    __slots__ = ("node", "buf", "count")
+
+    def __init__(self, node: int):
+        self.node = node
+        self.buf = bytearray()
+        self.count = 0
+
+    def add(self, t: float, sender: int, seq: int, t_sent: float, adverse: bool,
+            ehat_before: float, ehat_after: float, s_before: float, s_after: float,
+            latency_wall: float, latency_injected: float) -> None:
+        """One record of ``node`` (the fields of ReceptionRecord after it)."""
+        self.buf += _RECEP_ROW.pack(t, sender, seq, t_sent, 1 if adverse else 0, ehat_before,
+                                    ehat_after, s_before, s_after, latency_wall,
+                                    latency_injected)
+        self.count += 1
+
+    def extend(self, other: ReceptionRows) -> None:
+        self.buf += other.buf
+        self.count += other.count
+
+    def __len__(self) -> int:
+        return self.count
+
+    def records(self) -> list[ReceptionRecord]:
+        """The rows as ReceptionRecords."""
+        return reception_records(self.node, np.frombuffer(bytes(self.buf), RECEPTION_DTYPE))
+
+
+def encode_reception_rows(rows: ReceptionRows) -> bytes:
+    """ReceptionRows as one batch (1 to MAX_BATCH rows)."""
+    if not 0 < rows.count <= MAX_BATCH:
+        raise ValueError(f"a batch holds 1 to {MAX_BATCH} rows")
+    return _BATCH.pack(VERSION, KIND_RECEPTION, rows.node, rows.count) + rows.buf
 
 
 def encode_reception(rows: list[ReceptionRecord]) -> bytes:

@@ -19,8 +19,9 @@ from .certificate import Certificate
 from .graph import LEADER
 from .network_measure import evaluate
 from .event_log import _reception_lines
-from .messages import (RECEPTION_DTYPE, DecodeError, ReceptionRecord, Telemetry, decode_broadcast,
-                       decode_reception_array, decode_telemetry, reception_records)
+from .messages import (RECEPTION_DTYPE, DecodeError, ReceptionRecord, Telemetry,
+                       decode_broadcast_fields, decode_reception_array, decode_telemetry,
+                       reception_records)
 from .metrics import summarize
 from .records import Broadcasts, Updates
 from .scenario import Scenario
@@ -109,27 +110,27 @@ class Monitor:
 
     # -- inputs (payloads as they arrive on a run's keys) --------------------------------
     def on_broadcast(self, key_node: int | None, payload: bytes) -> None:
-        try:
-            b, t_wall = decode_broadcast(payload)
+        try:     # (the fields alone: the record is kept as columns)
+            node, seq, t, value, t_wall = decode_broadcast_fields(payload)
         except DecodeError as exc:
             self.dropped[exc.reason] += 1
             return
-        if b.node != key_node or b.node not in self.grid.row_of:
-            self.dropped["sender_mismatch" if b.node != key_node else "unknown_node"] += 1
+        if node != key_node or node not in self.grid.row_of:
+            self.dropped["sender_mismatch" if node != key_node else "unknown_node"] += 1
             return
-        if b.seq <= self._last_seq.get(b.node, -1):
+        if seq <= self._last_seq.get(node, -1):
             self.dropped["replayed"] += 1
             return
-        self._last_seq[b.node] = b.seq
-        if self.clock is not None and b.t > 0.0 and t_wall > 0.0:
+        self._last_seq[node] = seq
+        if self.clock is not None and t > 0.0 and t_wall > 0.0:
             # publication time minus the exact crossing instant on the wall clock
-            self.trigger_errors.append(t_wall - self.clock.to_wall(b.t))
-        self.broadcasts.append(b)
+            self.trigger_errors.append(t_wall - self.clock.to_wall(t))
+        self.broadcasts.add(t, node, value, seq)
         if self.log:      # json.dumps's text (t, value are finite: decode_broadcast checks)
-            self.log.write_text(f'{{"type": "broadcast", "t": {b.t!r}, "node": {b.node}, '
-                                f'"seq": {b.seq}, "value": {b.value!r}}}\n')
+            self.log.write_text(f'{{"type": "broadcast", "t": {t!r}, "node": {node}, '
+                                f'"seq": {seq}, "value": {value!r}}}\n')
         if self.sink:
-            self.sink.broadcast(b)
+            self.sink.broadcast(node, t)
 
     def on_payload(self, key: str, payload: bytes, *_ignored) -> None:
         """Dispatch a payload from any of the run's keys (``.../<kind>/<node>``;

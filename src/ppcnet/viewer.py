@@ -271,8 +271,9 @@ class RerunSink:
                 np.rint(rows[:, 0] / self._period).astype(np.int64) if k is None else k)
         self._inbox.append(("t", item, time.time()))
 
-    def broadcast(self, b) -> None:
-        self._inbox.append(("b", b, time.time()))
+    def broadcast(self, node: int, t: float) -> None:
+        """Node ``node`` broadcast at simulated time ``t``."""
+        self._inbox.append(("b", (node, t), time.time()))
 
     def receptions(self, node: int, rows) -> None:
         """A batch of reception records of receiver ``node`` (RECEPTION_DTYPE rows)."""
@@ -294,8 +295,9 @@ class RerunSink:
                 tel_ks.append(k)
                 tel_walls.append(wall)
             elif kind == "b":
-                events[item.node][0].append(item.t)
-                events[item.node][1].append(wall)
+                ts, ws = events[item[0]]
+                ts.append(item[1])
+                ws.append(wall)
             else:
                 recs.append(item)
                 rec_walls.append(wall)

@@ -11,7 +11,7 @@ from collections import defaultdict
 import pytest
 
 from ppcnet.trace import Broadcast
-from ppcnet.messages import ReceptionRecord, encode_broadcast
+from ppcnet.messages import ReceptionRows, encode_broadcast
 from ppcnet.runtime.agent import build_agents
 from ppcnet.options import Injected, OutputOptions, RunOptions
 from ppcnet.runtime.run import execute
@@ -41,7 +41,7 @@ def test_the_same_sequence_number_twice_is_one_sample_and_one_replay(agent3):
     agent3.on_payload(1, payload(5, 0.1, 1.999), 0.11)
     assert agent3.dropped == {"replayed": 2}
     assert agent3.in_flight() == {1: 1}
-    records = [m for m in agent3.wake(0.2) if isinstance(m, ReceptionRecord)]
+    records = [r for m in agent3.wake(0.2) if isinstance(m, ReceptionRows) for r in m.records()]
     assert [(r.sender, r.seq, r.t) for r in records] == [(1, 5, 0.1)]
     assert agent3.core.held[1] == 2.001
     # once applied, the latest sequence number is still a replay; an older one too

@@ -23,7 +23,7 @@ class Sink:
     def fault(self, node, t_sim, what):
         self.faults.append((node, what))
 
-    def broadcast(self, b):
+    def broadcast(self, node, t):
         pass
 
     def telemetry(self, node, rows):

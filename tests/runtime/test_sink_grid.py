@@ -33,7 +33,7 @@ def two_recordings(tmp_path_factory):
     # the same input to a sink of its own, in another order: telemetry last
     own = RerunSink(sc, cert, rrd=str(d / "own.rrd"), telemetry_rate=1 / PERIOD)
     for b in monitor.broadcasts:
-        own.broadcast(b)
+        own.broadcast(b.node, b.t)
     for node, rows in monitor._rec_chunks:
         own.receptions(node, rows)
     g = monitor.grid

@@ -2,9 +2,10 @@
 
 The virtual driver decodes a broadcast once and hands it to every receiver
 (Agent.on_decoded) where each receiver used to decode it (Agent.on_payload);
-reception batches are packed in one go and their t column checked through a
-strided view; ReceptionRecord is a named tuple. Each must give exactly what
-the longer way gives.
+reception batches are packed in one go (an agent's records row by row as
+they are made, ReceptionRows) and their t column checked through a strided
+view; ReceptionRecord is a named tuple. Each must give exactly what the
+longer way gives.
 """
 
 import dataclasses
@@ -16,8 +17,9 @@ import numpy as np
 import pytest
 
 from ppcnet.messages import (_BATCH, _RECEP_ROW, KIND_RECEPTION, VERSION, DecodeError,
-                             ReceptionRecord, TelemetryRows, decode_broadcast, decode_reception_array,
-                             encode_broadcast, encode_reception)
+                             ReceptionRecord, ReceptionRows, TelemetryRows, decode_broadcast,
+                             decode_reception_array, encode_broadcast, encode_reception,
+                             encode_reception_rows)
 from ppcnet.runtime.agent import build_agents
 from ppcnet.trace import Broadcast
 from ppcnet.transport.latency import LatencyModel, LinkModel
@@ -53,9 +55,10 @@ def state(agent):
 
 
 def outputs(messages):
-    """An agent's outputs, comparable (TelemetryRows by their bytes; records by
-    their repr, nan and all)."""
-    return [m.buf.tobytes() if isinstance(m, TelemetryRows) else repr(m) for m in messages]
+    """An agent's outputs, comparable (telemetry and reception rows by their
+    bytes; broadcasts by their repr)."""
+    return [bytes(m.buf) if isinstance(m, (TelemetryRows, ReceptionRows)) else repr(m)
+            for m in messages]
 
 
 @pytest.mark.parametrize("link", [LinkModel(), LinkModel(0.01, 0.005, 0.2)])
@@ -101,6 +104,21 @@ def records(rng, n, node=4):
 def test_encode_reception_is_the_row_by_row_encoding(n):
     recs = records(random.Random(n), n)
     assert encode_reception(recs) == old_encode_reception(recs)
+
+
+@pytest.mark.parametrize("n", [1, 10, 4096])
+def test_reception_rows_are_the_row_by_row_encoding(n):
+    """Records packed one at a time as an agent makes them (ReceptionRows.add)
+    encode as the records themselves do, and read back as them."""
+    recs = records(random.Random(n), n)
+    rows = ReceptionRows(4)
+    for m in recs:
+        rows.add(*m[1:])
+    assert len(rows) == n
+    assert encode_reception_rows(rows) == old_encode_reception(recs) == encode_reception(recs)
+    assert repr(rows.records()) == repr(recs)
+    with pytest.raises(ValueError):
+        encode_reception_rows(ReceptionRows(4))
 
 
 def test_decode_reception_refuses_a_non_finite_t_in_any_row():

@@ -22,8 +22,9 @@ import math
 from collections import Counter
 
 from ..keys import Keys
-from ..messages import (DecodeError, ReceptionRecord, Telemetry, TelemetryRows, decode_broadcast,
-                        encode_broadcast, encode_reception, encode_telemetry_rows)
+from ..messages import (_RECEP_ROW, DecodeError, ReceptionRecord, ReceptionRows, Telemetry,
+                        TelemetryRows, decode_broadcast, encode_broadcast, encode_reception_rows,
+                        encode_telemetry_rows)
 from ..node import FollowerCore, LeaderCore, Sample, build_cores
 from ..scenario import Scenario
 from ..trace import Broadcast
@@ -180,13 +181,15 @@ class Agent:
 
     def wake(self, now: float, lag: float = 0.0) -> list:
         """Process everything due up to ``now`` in time order; returns the
-        messages to publish: Broadcast, ReceptionRecord and, when telemetry
-        instants were due, one TelemetryRows holding them."""
+        messages to publish: Broadcast and, when samples were applied, one
+        ReceptionRows holding their records (packed as they are made) and,
+        when telemetry instants were due, one TelemetryRows holding them."""
         out: list = []
         core = self.core
         pending = self._pending
         heappop = heapq.heappop
         tel: TelemetryRows | None = None
+        recs: ReceptionRows | None = None
         inf = math.inf
         period, last = self.period, self.horizon + 1e-12
         k = self._k_tel
@@ -209,12 +212,15 @@ class Agent:
                     self.sent += len(bs)
                     out += bs
                 rec = core.receptions[-1]
-                adverse, eb, ea, sb, sa = (rec.adverse, rec.ehat_before, rec.ehat_after,
-                                           rec.s_before, rec.s_after)
-                node = self.node
+                adverse, eb, ea, sb, sa = (1 if rec.adverse else 0, rec.ehat_before,
+                                           rec.ehat_after, rec.s_before, rec.s_after)
+                if recs is None:
+                    recs = ReceptionRows(self.node)
+                    out.append(recs)
+                buf, pack = recs.buf, _RECEP_ROW.pack       # ReceptionRows.add, inline
                 for _, _, m, lw, inj in batch:
-                    out.append(ReceptionRecord(node, t_apply, m.node, m.seq, m.t, adverse, eb, ea,
-                                               sb, sa, lw, inj))
+                    buf += pack(t_apply, m.node, m.seq, m.t, adverse, eb, ea, sb, sa, lw, inj)
+                recs.count += len(batch)
                 self.records += len(batch)
                 continue
             if t_tel > now:
@@ -264,7 +270,8 @@ class Agent:
 
 class Outbox:
     """Encodes one agent's outputs onto the run's keys: broadcasts at once;
-    reception records in batches of ``batch`` rows, sent also whenever
+    reception records (ReceptionRows, or ReceptionRecords one by one) in
+    batches of ``batch`` rows, sent also whenever
     ``batch`` telemetry instants have passed since the last records went out
     (a record reaches the monitor within ``batch`` instants, 0.1 simulated s
     at 100 Hz); telemetry as columnar batches, at those same moments (default)
@@ -284,30 +291,33 @@ class Outbox:
         self._tel_key = keys.telemetry(node)
         self._tel = TelemetryRows(node)
         self._tel_since = 0                # telemetry rows since the records last went out
-        self._rec: list[ReceptionRecord] = []
+        self._rec = ReceptionRows(node)
 
     def send(self, messages: list, t_wall: float = 0.0) -> None:
         if not messages:        # (nothing new: the batches were below their sizes after the last)
             return
         put = self.put
         for m in messages:
-            if type(m) is Broadcast:
+            tm = type(m)
+            if tm is Broadcast:
                 put(self._bcast_key, encode_broadcast(m, t_wall))
-            elif type(m) is TelemetryRows:
-                self._tel.extend(m)
-                self._tel_since += len(m)
+            elif tm is TelemetryRows:
+                self._tel.buf.extend(m.buf)             # (TelemetryRows.extend)
+                self._tel_since += len(m.buf) >> 3      # (len(m): 8 values a row)
+            elif tm is ReceptionRows:
+                self._rec.extend(m)
             elif isinstance(m, ReceptionRecord):
-                self._rec.append(m)
-        if self._tel_since >= self.batch or len(self._rec) >= self.batch:
+                self._rec.add(*m[1:])
+        if self._tel_since >= self.batch or self._rec.count >= self.batch:
             self._send_records()
             if self.telemetry_batch is None or len(self._tel) >= self.telemetry_batch:
                 self._send_telemetry()
 
     def _send_records(self) -> None:
         self._tel_since = 0
-        if self._rec:
-            self.put(self._event_key, encode_reception(self._rec))
-            self._rec = []
+        if self._rec.count:
+            self.put(self._event_key, encode_reception_rows(self._rec))
+            self._rec = ReceptionRows(self.node)
 
     def _send_telemetry(self) -> None:
         if len(self._tel):
