@@ -65,25 +65,30 @@ _RECEPTION_LINE = ('{"type": "reception", "t": %s, "node": %d, "sender": %d, "se
 _LINE_OF: dict[int, str] = {}        # receiver -> _RECEPTION_LINE with it put in
 
 
-def _reception_lines(node: int, rows: np.ndarray) -> str:
+def _reception_lines(node: int, rows: np.ndarray, known: dict[float, str] | None = None) -> str:
     """The event log's lines of a batch of reception records: the text
     json.dumps gives each record's dict (floats as repr, the wall latency
     null when unknown), formatted with the receiver put in once; a small
     batch (a wall-clock run's) row by row, a large one over its columns.
-    t_sent is t itself on an ideal network (a sample applied as it is
-    sent): its text is then made once (not for 0.0, which may be -0.0)."""
+
+    The instants t and t_sent repeat a broadcast's (t_sent is its t, and so
+    is t on an ideal network, where a sample is applied as it is sent): their
+    text is taken from ``known`` (the repr of instants > 0, the monitor's
+    recent broadcasts) when it is there, and t_sent's is t's when they are
+    equal (not at 0.0, which may be -0.0)."""
     fmt = _LINE_OF.get(node)
     if fmt is None:
         fmt = _RECEPTION_LINE.replace("%d", str(int(node)), 1)
         if len(_LINE_OF) < 1 << 16:
             _LINE_OF[node] = fmt
+    get = (known or {}).get
     if rows.size <= 16:
         out = []
         for t, q, seq, ts, adv, _, _, sb, sa, lw, li in rows.tolist():
             if not isfinite(t + ts + sb + sa + li):     # (an overflow too: still exact)
                 return _reception_dumps(node, rows)
-            tt = repr(t)
-            out.append(fmt % (tt, q, seq, tt if ts == t and t > 0.0 else repr(ts),
+            tt = get(t) or repr(t)
+            out.append(fmt % (tt, q, seq, tt if ts == t and t > 0.0 else get(ts) or repr(ts),
                               "true" if adv else "false", sb, sa,
                               repr(lw) if isfinite(lw) else "null", li))
         return "".join(out)
@@ -92,9 +97,10 @@ def _reception_lines(node: int, rows: np.ndarray) -> str:
         return _reception_dumps(node, rows)
     wall = [repr(x) if isfinite(x) else "null" for x in rows["latency_wall"].tolist()]
     adverse = ["true" if a else "false" for a in rows["adverse"].tolist()]
-    t = [repr(x) for x in rows["t"].tolist()]
-    t_sent = [a if y == x and x > 0.0 else repr(y)
-              for a, x, y in zip(t, rows["t"].tolist(), rows["t_sent"].tolist())]
+    t_col = rows["t"].tolist()
+    t = [get(x) or repr(x) for x in t_col]
+    t_sent = [a if y == x and x > 0.0 else get(y) or repr(y)
+              for a, x, y in zip(t, t_col, rows["t_sent"].tolist())]
     return "".join([fmt % z for z in zip(
         t, rows["sender"].tolist(), rows["seq"].tolist(), t_sent,
         adverse, rows["s_before"].tolist(), rows["s_after"].tolist(), wall,

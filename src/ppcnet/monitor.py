@@ -30,6 +30,9 @@ from .trace import Samples
 
 #: barrier faults listed per node in a summary (all are counted)
 MAX_LISTED_FAULTS = 100
+#: broadcast instants whose text the monitor keeps for the receptions' lines
+#: (forgotten all at once beyond: a record follows its broadcast closely)
+KNOWN_INSTANTS = 1 << 16
 
 
 class TelemetryGrid:
@@ -107,6 +110,7 @@ class Monitor:
         self.sink_flush_rows = 0     # flush the sink every so many rows (0: its thread does)
         self._rows_unflushed = 0
         self._routes: dict[str, tuple] = {}      # key -> (handler, node); handler None: a bad key
+        self._instants: dict[float, str] = {}    # repr of recent broadcast instants > 0
 
     # -- inputs (payloads as they arrive on a run's keys) --------------------------------
     def on_broadcast(self, key_node: int | None, payload: bytes) -> None:
@@ -127,7 +131,13 @@ class Monitor:
             self.trigger_errors.append(t_wall - self.clock.to_wall(t))
         self.broadcasts.add(t, node, value, seq)
         if self.log:      # json.dumps's text (t, value are finite: decode_broadcast checks)
-            self.log.write_text(f'{{"type": "broadcast", "t": {t!r}, "node": {node}, '
+            text = repr(t)
+            if t > 0.0:                     # (not 0.0, which may be -0.0: the same key)
+                known = self._instants
+                if len(known) >= KNOWN_INSTANTS:
+                    known.clear()
+                known[t] = text
+            self.log.write_text(f'{{"type": "broadcast", "t": {text}, "node": {node}, '
                                 f'"seq": {seq}, "value": {value!r}}}\n')
         if self.sink:
             self.sink.broadcast(node, t)
@@ -188,7 +198,7 @@ class Monitor:
         self._rec_count += rows.size
         self._rec_of[node] += rows.size
         if self.log:
-            self.log.write_text(_reception_lines(node, rows))
+            self.log.write_text(_reception_lines(node, rows, self._instants))
         if self.sink:
             self.sink.receptions(node, rows)
 

@@ -104,6 +104,36 @@ def test_reception_lines_are_json_dumps_text(paper, n):
                                                *range(100, 100 + n)]
 
 
+@pytest.mark.parametrize("n", [7, 40])     # a small batch is formatted row by row, a large by columns
+def test_reception_lines_that_repeat_broadcast_instants_are_json_dumps_text(paper, n):
+    """t and t_sent equal to each other and to the instants of broadcasts the
+    monitor has logged (whose text it reuses), also at 0.0 and -0.0, and
+    instants it never saw: the text json.dumps gives every line."""
+    from ppcnet.messages import encode_broadcast
+    from ppcnet.trace import Broadcast
+    mon = Monitor(paper, certify(paper), 0.01)
+    mon.log = Log()
+    times = [0.0, -0.0, *(0.1 * k + 1 / 3 for k in range(n))]
+    bs = [Broadcast(t, 1, 0.5, k) for k, t in enumerate(times)]
+    for b in bs:
+        mon.on_payload("ppcnet/r/bcast/1", encode_broadcast(b))
+    pairs = [(t, t) for t in times] + [(0.0, -0.0), (-0.0, 0.0), (times[3], times[2]),
+                                      (times[4] + 1e-3, times[4]), (1 / 7, 1 / 7), (2 / 7, 0.0)]
+    recs = [ReceptionRecord(3, t, 1, k, ts, False, 0.1, -0.2, 0.0, 1.0, math.nan, 0.0)
+            for k, (t, ts) in enumerate(pairs)]
+    for a in range(0, len(recs), n):
+        mon.on_payload("ppcnet/r/event/3", encode_reception(recs[a:a + n]))
+    want = [json.dumps({"type": "broadcast", "t": b.t, "node": b.node, "seq": b.seq,
+                        "value": b.value}) + "\n" for b in bs]
+    want.append("".join(json.dumps({
+        "type": "reception", "t": m.t, "node": m.node, "sender": m.sender, "seq": m.seq,
+        "t_sent": m.t_sent, "adverse": m.adverse, "s_before": m.s_before, "s_after": m.s_after,
+        "latency_wall": None, "latency_injected": m.latency_injected}) + "\n" for m in recs))
+    got = mon.log.lines
+    assert got[:len(bs)] == want[:-1] and "".join(got[len(bs):]) == want[-1]
+    assert '"t": -0.0' in want[-1] and '"t_sent": -0.0' in want[-1]
+
+
 def test_broadcast_lines_are_json_dumps_text(paper_virtual):
     from ppcnet.messages import encode_broadcast
     from ppcnet.trace import Broadcast
