@@ -281,15 +281,26 @@ def encode_reception(rows: list[ReceptionRecord]) -> bytes:
         [pack(m[1], m[2], m[3], m[4], int(m[5]), *m[6:]) for m in rows])
 
 
+_T_COLUMNS: dict[int, struct.Struct] = {}     # count -> the t column of count rows
+
+
+def _t_column(count: int) -> struct.Struct:
+    """The t fields of ``count`` reception rows as one struct (t, then the
+    rest of the row skipped): one unpack reads the column."""
+    s = _T_COLUMNS.get(count)
+    if s is None:
+        s = _T_COLUMNS[count] = struct.Struct("<" + f"d{_RECEP_ROW.size - 8}x" * count)
+    return s
+
+
 def decode_reception_array(payload: bytes) -> tuple[int, np.ndarray]:
     """Decode and check a reception batch: (receiver, rows) with the rows as
     a RECEPTION_DTYPE record array (a read-only view of the payload);
     DecodeError(reason) like decode_broadcast."""
     node, count = _decode_header(payload, KIND_RECEPTION, _RECEP_ROW.size)
-    # the t column, checked through a strided view of it (the record array's
-    # field access costs more than the check at a batch's usual ten rows)
-    t = np.ndarray((count,), "<f8", payload, _BATCH.size, (_RECEP_ROW.size,))
-    if not all(map(math.isfinite, t.tolist())):
+    # the t column, checked as read by one struct (the record array's field access,
+    # or a strided view of it, costs more than the check at a batch's usual ten rows)
+    if not all(map(math.isfinite, _t_column(count).unpack_from(payload, _BATCH.size))):
         raise DecodeError("non_finite")
     return node, np.frombuffer(payload, dtype=RECEPTION_DTYPE, offset=_BATCH.size, count=count)
 

@@ -59,7 +59,9 @@ class Agent:
         self.horizon = scenario.horizon
         self.in_neighbours = set(scenario.graph.in_weights(node)) if node else set()
         self.latency = latency
+        self._no_delay = latency.is_zero          # every draw 0.0: none is made
         self.period = telemetry_period
+        self._last = self.horizon + 1e-12         # the last telemetry instant is at most this
         # only every n-th telemetry instant wakes the agent; the ones between are
         # emitted, exactly, whenever it wakes (0: never; the virtual clock, where
         # nobody watches in between, and the last instants at the horizon)
@@ -126,7 +128,7 @@ class Agent:
             self.dropped["out_of_range"] += 1     # and its sequence number is not taken
             return
         self._last_seq[sender] = msg.seq
-        delay = self.latency.draw(sender, self.node, msg.seq)
+        delay = 0.0 if self._no_delay else self.latency.draw(sender, self.node, msg.seq)
         if delay is None:
             self.lost_injected += 1
             self.lost_injected_from[sender] += 1
@@ -139,14 +141,15 @@ class Agent:
     # -- scheduling ------------------------------------------------------------------
     def _next_telemetry(self) -> float:
         t = self._k_tel * self.period
-        return t if t <= self.horizon + 1e-12 else math.inf
+        return t if t <= self._last else math.inf
 
     def next_wake(self) -> float:
         t = self.core.next_deadline()
         pending = self._pending
         if pending and pending[0][0] < t:
             t = pending[0][0]
-        if self._k_tel * self.period <= self.horizon + 1e-12:      # _next_telemetry() < inf
+        last = self._last
+        if self._k_tel * self.period <= last:                      # _next_telemetry() < inf
             n = self.telemetry_wake_every
             if n:
                 # the next index of this agent's turn (its position mod n): the agents of
@@ -156,7 +159,7 @@ class Agent:
                 t = min(t, k * self.period, self.horizon)
             elif t > self.horizon:
                 t = self.horizon
-        return t if t <= self.horizon + 1e-12 else math.inf
+        return t if t <= last else math.inf
 
     def last_seq(self, sender: int) -> int:
         """The highest sequence number accepted from ``sender`` (-1: none)."""
@@ -191,7 +194,7 @@ class Agent:
         tel: TelemetryRows | None = None
         recs: ReceptionRows | None = None
         inf = math.inf
-        period, last = self.period, self.horizon + 1e-12
+        period, last = self.period, self._last
         k = self._k_tel
         t_tel = k * period                          # the next telemetry instant (_next_telemetry)
         if t_tel > last:
