@@ -19,8 +19,9 @@ from .certificate import Certificate
 from .graph import LEADER
 from .network_measure import evaluate
 from .event_log import _reception_lines
-from .messages import (RECEPTION_DTYPE, DecodeError, ReceptionRecord, Telemetry, decode_broadcast,
-                       decode_reception_array, decode_telemetry, reception_records)
+from .messages import (RECEPTION_DTYPE, DecodeError, ReceptionRecord, Telemetry,
+                       decode_broadcast_fields, decode_reception_array, decode_telemetry,
+                       reception_records)
 from .metrics import summarize
 from .records import Broadcasts, Updates
 from .scenario import Scenario
@@ -29,6 +30,9 @@ from .trace import Samples
 
 #: barrier faults listed per node in a summary (all are counted)
 MAX_LISTED_FAULTS = 100
+#: broadcast instants whose text the monitor keeps for the receptions' lines
+#: (forgotten all at once beyond: a record follows its broadcast closely)
+KNOWN_INSTANTS = 1 << 16
 
 
 class TelemetryGrid:
@@ -106,30 +110,37 @@ class Monitor:
         self.sink_flush_rows = 0     # flush the sink every so many rows (0: its thread does)
         self._rows_unflushed = 0
         self._routes: dict[str, tuple] = {}      # key -> (handler, node); handler None: a bad key
+        self._instants: dict[float, str] = {}    # repr of recent broadcast instants > 0
 
     # -- inputs (payloads as they arrive on a run's keys) --------------------------------
     def on_broadcast(self, key_node: int | None, payload: bytes) -> None:
-        try:
-            b, t_wall = decode_broadcast(payload)
+        try:     # (the fields alone: the record is kept as columns)
+            node, seq, t, value, t_wall = decode_broadcast_fields(payload)
         except DecodeError as exc:
             self.dropped[exc.reason] += 1
             return
-        if b.node != key_node or b.node not in self.grid.row_of:
-            self.dropped["sender_mismatch" if b.node != key_node else "unknown_node"] += 1
+        if node != key_node or node not in self.grid.row_of:
+            self.dropped["sender_mismatch" if node != key_node else "unknown_node"] += 1
             return
-        if b.seq <= self._last_seq.get(b.node, -1):
+        if seq <= self._last_seq.get(node, -1):
             self.dropped["replayed"] += 1
             return
-        self._last_seq[b.node] = b.seq
-        if self.clock is not None and b.t > 0.0 and t_wall > 0.0:
+        self._last_seq[node] = seq
+        if self.clock is not None and t > 0.0 and t_wall > 0.0:
             # publication time minus the exact crossing instant on the wall clock
-            self.trigger_errors.append(t_wall - self.clock.to_wall(b.t))
-        self.broadcasts.append(b)
+            self.trigger_errors.append(t_wall - self.clock.to_wall(t))
+        self.broadcasts.add(t, node, value, seq)
         if self.log:      # json.dumps's text (t, value are finite: decode_broadcast checks)
-            self.log.write_text(f'{{"type": "broadcast", "t": {b.t!r}, "node": {b.node}, '
-                                f'"seq": {b.seq}, "value": {b.value!r}}}\n')
+            text = repr(t)
+            if t > 0.0:                     # (not 0.0, which may be -0.0: the same key)
+                known = self._instants
+                if len(known) >= KNOWN_INSTANTS:
+                    known.clear()
+                known[t] = text
+            self.log.write_text(f'{{"type": "broadcast", "t": {text}, "node": {node}, '
+                                f'"seq": {seq}, "value": {value!r}}}\n')
         if self.sink:
-            self.sink.broadcast(b)
+            self.sink.broadcast(node, t)
 
     def on_payload(self, key: str, payload: bytes, *_ignored) -> None:
         """Dispatch a payload from any of the run's keys (``.../<kind>/<node>``;
@@ -187,7 +198,7 @@ class Monitor:
         self._rec_count += rows.size
         self._rec_of[node] += rows.size
         if self.log:
-            self.log.write_text(_reception_lines(node, rows))
+            self.log.write_text(_reception_lines(node, rows, self._instants))
         if self.sink:
             self.sink.receptions(node, rows)
 
