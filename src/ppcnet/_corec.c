@@ -573,7 +573,7 @@ static PyObject *Core_load(Core *C, PyObject *spec) {
     if (!PyTuple_Check(ids) || !PyTuple_Check(w) || !PyTuple_Check(held) || !PyTuple_Check(hs)
         || PyTuple_GET_SIZE(w) != PyTuple_GET_SIZE(ids) || PyTuple_GET_SIZE(held) != PyTuple_GET_SIZE(ids)
         || PyTuple_GET_SIZE(hs) != PyTuple_GET_SIZE(ids) || PyTuple_GET_SIZE(ids) > INT_MAX / 2
-        || C->n_in) {
+        || C->in_id != NULL) {                          /* (loaded once) */
         PyErr_SetString(PyExc_TypeError, "_load: in-neighbours, weights, held, held_seq");
         return NULL;
     }

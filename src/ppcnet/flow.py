@@ -285,7 +285,7 @@ class FollowerFlow:
             self.n_rejected += 1
             h *= max(0.2, 0.9 * errn ** -0.2)
         t1 = t_end if t_end - (t + h) <= 1e-12 * max(1.0, abs(t_end)) else t + h    # snapped
-        if t1 == t:                     # (step's check)
+        if t1 == t:                     # (step's check; h_next, n_rejected moved on)
             raise StepError(t, t_end)
         self.t, self.z, self.f = t1, z1, k7
         self.n_steps += 1

@@ -282,6 +282,10 @@ def encode_reception(rows: list[ReceptionRecord]) -> bytes:
 
 
 _T_COLUMNS: dict[int, struct.Struct] = {}     # count -> the t column of count rows
+#: the largest batch whose t column gets a struct of its own: at most about 1 MB of them,
+#: whatever counts a (hostile) sender uses; larger batches read it as a strided array
+_T_COLUMN_MAX = 256
+_T_ROW = struct.Struct(f"<d{_RECEP_ROW.size - 8}x")
 
 
 def _t_column(count: int) -> struct.Struct:
@@ -293,6 +297,14 @@ def _t_column(count: int) -> struct.Struct:
     return s
 
 
+def _t_finite(payload: bytes, count: int) -> bool:
+    """Whether the t column of a reception batch of ``count`` rows is finite."""
+    if count <= _T_COLUMN_MAX:
+        return all(map(math.isfinite, _t_column(count).unpack_from(payload, _BATCH.size)))
+    return all(math.isfinite(t) for (t,) in _T_ROW.iter_unpack(
+        memoryview(payload)[_BATCH.size:_BATCH.size + count * _RECEP_ROW.size]))
+
+
 def decode_reception_array(payload: bytes) -> tuple[int, np.ndarray]:
     """Decode and check a reception batch: (receiver, rows) with the rows as
     a RECEPTION_DTYPE record array (a read-only view of the payload);
@@ -300,7 +312,7 @@ def decode_reception_array(payload: bytes) -> tuple[int, np.ndarray]:
     node, count = _decode_header(payload, KIND_RECEPTION, _RECEP_ROW.size)
     # the t column, checked as read by one struct (the record array's field access,
     # or a strided view of it, costs more than the check at a batch's usual ten rows)
-    if not all(map(math.isfinite, _t_column(count).unpack_from(payload, _BATCH.size))):
+    if not _t_finite(payload, count):
         raise DecodeError("non_finite")
     return node, np.frombuffer(payload, dtype=RECEPTION_DTYPE, offset=_BATCH.size, count=count)
 

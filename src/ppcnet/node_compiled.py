@@ -14,6 +14,10 @@ at its start (``compile_core``), so construction and rejoin
 (node.barrier_recovery, called back from C where a sample breaks the
 barrier). Every driver's agents use it where the kernel is built
 (runtime/agent.py build_agents); node.build_cores keeps the Python cores.
+
+Where the two differ (inputs no driver gives): a sample value is read as a
+float (the Python core holds the object itself); it has no ``flow``, its
+``held`` is a copy, ``state`` takes no keywords, and times become floats.
 """
 
 from __future__ import annotations

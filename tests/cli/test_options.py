@@ -198,7 +198,7 @@ def test_the_command_runs_blas_on_one_thread_unless_told_otherwise():
     import os
     import subprocess
     import sys
-    probe = ("import ppcnet.cli, os, numpy; "
+    probe = ("import sys, os, ppcnet.cli; assert 'numpy' not in sys.modules; import numpy; "
              "print([os.environ[v] for v in ppcnet.cli.BLAS_THREADS])")
     env = {k: v for k, v in os.environ.items() if k not in ("OPENBLAS_NUM_THREADS",
                                                             "OMP_NUM_THREADS", "MKL_NUM_THREADS")}

@@ -206,11 +206,11 @@ def test_a_hostile_caller_cannot_crash_it(paper):
     assert [row[0] for row in seen] == [0.01, 0.02, 0.03]
     samples = []
 
-    class Value(float):
+    class Value:                       # (not a float: the C reads it through __float__)
         def __float__(self):
             samples.clear()
             return -0.4
-    samples += [Sample(1, Value(-0.4), 1, 0.05), Sample(1, -0.41, 2, 0.05)]
+    samples += [Sample(1, Value(), 1, 0.05), Sample(1, -0.41, 2, 0.05)]
     compiled.receive(samples, 0.05)
     assert compiled.held == {1: -0.41} and compiled.last_reception() is not None
 

@@ -3,8 +3,8 @@
 The virtual driver decodes a broadcast once and hands it to every receiver
 (Agent.on_decoded) where each receiver used to decode it (Agent.on_payload);
 reception batches are packed in one go (an agent's records row by row as
-they are made, ReceptionRows) and their t column checked through a strided
-view; ReceptionRecord is a named tuple. Each must give exactly what the
+they are made, ReceptionRows) and their t column checked by one struct (row
+by row above 256 rows); ReceptionRecord is a named tuple. Each must give exactly what the
 longer way gives.
 """
 
@@ -142,6 +142,24 @@ def test_decode_reception_refuses_a_non_finite_t_in_any_row():
     _, rows = decode_reception_array(bytes(odd))
     assert rows.size == 12 and math.isinf(rows["ehat_before"][3])
     assert math.isnan(rows["latency_wall"][3])
+
+
+def test_large_reception_batches_are_checked_row_by_row_and_cached_structs_stay_few():
+    """Above 256 rows the t column is read row by row: the same refusals, and
+    no struct kept per count (a sender cycling through counts up to
+    MAX_BATCH would otherwise grow the monitor by hundreds of MB)."""
+    from ppcnet import messages
+    recs = records(random.Random(11), 300)
+    good = encode_reception(recs)
+    before = set(messages._T_COLUMNS)
+    node, rows = decode_reception_array(good)
+    assert node == 4 and np.array_equal(rows["t"], [m.t for m in recs])
+    for k in (0, 257, 299):
+        at = _BATCH.size + k * _RECEP_ROW.size
+        with pytest.raises(DecodeError) as exc:
+            decode_reception_array(good[:at] + struct.pack("<d", math.nan) + good[at + 8:])
+        assert exc.value.reason == "non_finite"
+    assert set(messages._T_COLUMNS) == before and max(before, default=0) <= 256
 
 
 def test_reception_record_is_immutable_and_equal_by_fields():
