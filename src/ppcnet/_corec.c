@@ -111,11 +111,19 @@ static int flow_advance(Core *C, double t_stop, double t_end, double t_from, dou
 }
 
 /* node.restart(flow, node, t, z, r, s, "reception", faults): the s the flow runs with,
- * or NAN with an exception. A broken barrier calls self._fault(t, z, r, s, xi) (the
- * Python recovery: a BarrierFault recorded, s raised) and restarts with its s. */
+ * or NAN with an exception. A broken barrier (or one within round-off, where the first
+ * step cannot move t) calls self._fault(t, z, r, s, xi) (the Python recovery: a
+ * BarrierFault recorded, s raised) and restarts with its s. */
 static double restart(Core *C, double t, double z, double r, double s) {
-    double xi;
-    if (flow_reset(&C->L, &C->F, t, z, r, s, &xi)) return s;
+    double xi, h_next = C->F.h_next;
+    if (flow_reset(&C->L, &C->F, t, z, r, s, &xi)) {
+        if (t + C->F.h_next != t) return s;
+        /* within round-off of the barrier: no step can move t (node.restart) */
+        const law_t *L = &C->L;
+        double vr = L->a * exp(-L->decay * t) + L->rinf + L->s_seg * exp(-L->theta * (t - L->t_seg));
+        xi = (L->hh * z - L->r) / vr;                   /* flow.ehat(z) / flow.varrho(t) */
+        C->F.h_next = h_next;                           /* sized anew for s_raised */
+    }
     PyObject *res = PyObject_CallMethod((PyObject *)C, "_fault", "ddddd", t, z, r, s, xi);
     if (res == NULL) return NAN;
     double raised = PyFloat_AsDouble(res);

@@ -74,6 +74,7 @@ class Sample(NamedTuple):
 @dataclass(frozen=True, slots=True)
 class BarrierFault:
     """Follower ``node`` found |xi| = |ehat| / (rho_i(t) + s) >= 1 at ``t``
+    (or so close to 1 that its flow could not take a step: restart())
     (``at``: "reception", after eq:s_reset, or "start", a core started
     there, as a rejoin can be) and went on with s_i = ``s_raised``
     (performance.recovered_s)."""
@@ -517,21 +518,30 @@ def restart(flow: FollowerFlow, node: int, t: float, z: float, r: float, s: floa
     recovery, outside the paper). With ``faults`` None (the reference, where
     thm:main excludes it) the BarrierError propagates. The barrier test is
     the flow's own (FollowerFlow.rate refuses to start outside (-1, 1)):
-    nothing is computed on the normal path."""
+    nothing is computed on the normal path. With ``faults`` a list, a barrier
+    that holds only within round-off counts as broken too: |xi| so close to
+    1 that the first step (0.1 / stiffness) cannot move t (a forged sample
+    can put it there; the flow would end the run with StepError)."""
+    h_next = flow.h_next
     try:
         flow.reset(t, z, r, s)
-        return s
+        if faults is None or t + flow.h_next != t:
+            return s
+        xi = flow.ehat(z) / flow.varrho(t)
+        flow.h_next = h_next             # (the first step is sized anew for s_raised)
     except BarrierError as exc:
         if faults is None:
             raise
-        s_raised = barrier_recovery(flow.law, node, t, z, r, s, float(exc.args[0]), at, faults)
-        flow.reset(t, z, r, s_raised)
-        return s_raised
+        xi = float(exc.args[0])
+    s_raised = barrier_recovery(flow.law, node, t, z, r, s, xi, at, faults)
+    flow.reset(t, z, r, s_raised)
+    return s_raised
 
 
 def barrier_recovery(law: FollowerLaw, node: int, t: float, z: float, r: float, s: float,
                      xi: float, at: str, faults: list[BarrierFault]) -> float:
-    """restart()'s fault path: the barrier is broken at t (|xi| >= 1 with s):
+    """restart()'s fault path: the barrier is broken at t (|xi| >= 1 with s, or
+    within round-off of 1):
     a BarrierFault recorded in ``faults``, and the s_i to restart with
     (performance.recovered_s). Also called by the compiled core."""
     ehat = law.h * z - r

@@ -183,16 +183,39 @@ def test_errors_are_the_pythons(paper):
     assert drive(core, script) == drive(compiled, script)
 
 
-def test_a_step_too_small_to_move_t_is_a_step_error(paper):
-    """A forged in-range value that puts |xi_3| within 2e-15 of 1 shrinks the
-    step below the resolution of t (h_next about 3e-34 at t = 10): every flow
-    refuses the step with StepError (it used to be a zero-length step: a
-    ZeroDivisionError in Python, and NaN broadcasts forever compiled)."""
+def test_a_barrier_within_round_off_is_recovered_as_broken(paper):
+    """A forged in-range value that puts |xi_3| within 2e-15 of 1 leaves a
+    first step (0.1 / stiffness, about 3e-34 at t = 10) that cannot move t.
+    Both cores treat it as a broken barrier (a BarrierFault, s_i raised until
+    |xi| = 0.9) and go on; it used to end the run (a zero-length step: a
+    ZeroDivisionError in Python, NaN broadcasts forever compiled)."""
     forged = Sample(1, 1.9077195475289848, 1, 10.0)
     core, compiled = pair(paper, 3, 0.02, keep=False)
-    script = [("advance", 10.0), ("receive", forged, 10.0), ("advance", 10.0)]
-    assert drive(core, script) == drive(compiled, script)
-    assert drive(core, [("advance", 10.0)])[0] == "StepError"
+    script = [("advance", 10.0), ("receive", forged, 10.0), ("advance", 10.0),
+              ("advance", 12.0), ("telemetry_rows", [12.01, 12.02], "d")]
+    seen = drive(core, script)
+    assert seen == drive(compiled, script)
+    assert not any(isinstance(x, str) and x.endswith("Error") for x in seen)
+    for c in (core, compiled):
+        (fault,) = c.faults
+        assert fault.t == 10.0 and fault.at == "reception" and 0.99 < abs(fault.xi) < 1.0
+        assert c.last_reception()[4] == fault.s_raised > fault.s and c.t == 12.02
+
+
+def test_an_agent_survives_the_forged_value(paper):
+    """The same value as a forged broadcast on the wire: the agent's run goes
+    on (what ended it with StepError)."""
+    from ppcnet.messages import encode_broadcast as enc
+    from ppcnet.runtime.agent import build_agents
+    from ppcnet.transport.latency import LatencyModel
+    agent = build_agents(paper, LatencyModel(), 0.01, lookahead=0.02, telemetry_wake_every=0,
+                         nodes={3})[3]
+    agent.start()
+    agent.wake(10.0)
+    agent.on_payload(1, enc(Broadcast(10.0, 1, 1.9077195475289848, 1), 0.0), 10.0)
+    agent.wake(10.0)
+    agent.wake(paper.horizon)
+    assert agent.core.t == paper.horizon and len(agent.faults()) == 1
 
 
 def test_a_hostile_caller_cannot_crash_it(paper):
