@@ -118,10 +118,8 @@ static double restart(Core *C, double t, double z, double r, double s) {
     double xi, h_next = C->F.h_next;
     if (flow_reset(&C->L, &C->F, t, z, r, s, &xi)) {
         if (t + C->F.h_next != t) return s;
-        /* within round-off of the barrier: no step can move t (node.restart) */
-        const law_t *L = &C->L;
-        double vr = L->a * exp(-L->decay * t) + L->rinf + L->s_seg * exp(-L->theta * (t - L->t_seg));
-        xi = (L->hh * z - L->r) / vr;                   /* flow.ehat(z) / flow.varrho(t) */
+        /* within round-off of the barrier (xi as flow_reset found it): no step can move t
+         * (node.restart) */
         C->F.h_next = h_next;                           /* sized anew for s_raised */
     }
     PyObject *res = PyObject_CallMethod((PyObject *)C, "_fault", "ddddd", t, z, r, s, xi);

@@ -240,17 +240,14 @@ static inline int flow_land(const law_t *L, double rtol, double atol, flow_t *F,
 }
 
 /* FollowerFlow.reset(t, z, r, s) with its stiffness: 1, or 0 outside the barrier domain
- * with *xi (FollowerFlow raises BarrierError(xi)) */
+ * (FollowerFlow raises BarrierError(xi)); *xi = ehat / varrho at t, either way */
 static inline int flow_reset(law_t *L, flow_t *F, double t, double z, double r, double s,
                              double *xi) {
     F->t = t; F->z = z; L->r = r; L->s_seg = s; L->t_seg = t;
     double vr = L->a * exp(-L->decay * t) + L->rinf + L->s_seg * exp(-L->theta * (t - L->t_seg));
-    if (!rate(L, t, z, &F->f)) {
-        *xi = (L->hh * z - L->r) / vr;
-        return 0;
-    }
-    double x = (L->hh * z - L->r) / vr;                 /* FollowerFlow.stiffness */
-    double w = 1.0 - x * x;
+    double x = *xi = (L->hh * z - L->r) / vr;           /* flow.ehat(z) / flow.varrho(t) */
+    if (!rate(L, t, z, &F->f)) return 0;
+    double w = 1.0 - x * x;                             /* FollowerFlow.stiffness */
     double k = L->gain * L->hh / (vr * vr) * (1.0 + 2.0 * x * atanh(x)) / (w * w);
     double h0 = k > 0.0 ? 0.1 / k : INFINITY;
     if (F->h_next <= 0.0 || h0 < F->h_next) F->h_next = h0;

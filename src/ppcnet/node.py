@@ -338,12 +338,7 @@ class FollowerCore:
     def telemetry(self, now: float) -> dict[str, float]:
         """z, zhat, ehat, s, rho, u at ``now`` (ehat and u on the held samples)."""
         z = self.state(now)
-        law = self.law
-        rho_i = rho(now, law.rho0, law.rho_inf, law.decay)
-        s = self.flow.s_at(now)
-        ehat = law.h * z - self.flow.r
-        u = control(ehat, rho_i + s, law.gain) if abs(ehat) < rho_i + s else math.nan
-        return {"z": z, "zhat": self.zhat, "ehat": ehat, "s": s, "rho": rho_i, "u": u}
+        return telemetry_values(self.law, now, z, self.zhat, self.flow.r, self.flow.s_at(now))
 
     def telemetry_rows(self, ts, lag: float, add) -> list[Broadcast]:
         """advance(t) and then add(row) for each instant t of ``ts`` (in
@@ -461,6 +456,17 @@ class FollowerCore:
             if flow.t >= stop:
                 return flow.t, False
         return math.inf, True
+
+
+def telemetry_values(law: FollowerLaw, now: float, z: float, zhat: float, r: float,
+                     s: float) -> dict[str, float]:
+    """A follower's telemetry at ``now`` from its state z, sample zhat, held
+    input r and correction term s: z, zhat, ehat, s, rho, u (eq:rho,
+    eq:consensus_dynamics; u NaN outside the barrier)."""
+    rho_i = rho(now, law.rho0, law.rho_inf, law.decay)
+    ehat = law.h * z - r
+    u = control(ehat, rho_i + s, law.gain) if abs(ehat) < rho_i + s else math.nan
+    return {"z": z, "zhat": zhat, "ehat": ehat, "s": s, "rho": rho_i, "u": u}
 
 
 def build_cores(scenario, rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL,

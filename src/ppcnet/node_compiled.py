@@ -22,12 +22,10 @@ float (the Python core holds the object itself); it has no ``flow``, its
 
 from __future__ import annotations
 
-import math
-
 from . import node
 from .flow import BarrierError, StepError
-from .node import FollowerCore, Sample, barrier_recovery
-from .performance import control, rho
+from .node import FollowerCore, Sample, barrier_recovery, telemetry_values
+from .performance import s_decay
 from .trace import Broadcast, Update
 
 try:  # the compiled core (setup.py); node.FollowerCore computes the same
@@ -109,12 +107,8 @@ if _Core is not None:
         def telemetry(self, now: float) -> dict[str, float]:
             """FollowerCore.telemetry."""
             z = self.state(now)
-            law = self.law
-            rho_i = rho(now, law.rho0, law.rho_inf, law.decay)
-            s = self._s_seg * math.exp(-law.theta * (now - self._t_seg))    # flow.s_at
-            ehat = law.h * z - self._r
-            u = control(ehat, rho_i + s, law.gain) if abs(ehat) < rho_i + s else math.nan
-            return {"z": z, "zhat": self.zhat, "ehat": ehat, "s": s, "rho": rho_i, "u": u}
+            s = s_decay(self._s_seg, now - self._t_seg, self.law.theta)      # flow.s_at
+            return telemetry_values(self.law, now, z, self.zhat, self._r, s)
 else:  # pragma: no cover
     CompiledFollowerCore = None
 
