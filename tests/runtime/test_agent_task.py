@@ -1,4 +1,4 @@
-"""AgentTask, the wall-clock driver of one agent, without a network."""
+"""WallScheduler, the wall-clock driver of a process's agents, without a network."""
 
 import asyncio
 import math
@@ -11,7 +11,7 @@ from ppcnet.trace import Broadcast
 from ppcnet.messages import encode_broadcast
 from ppcnet.keys import Keys
 from ppcnet.runtime.agent import build_agents
-from ppcnet.runtime.wall import AgentTask
+from ppcnet.runtime.scheduler import AgentTask, WallScheduler
 from ppcnet.transport.latency import LatencyModel, LinkModel
 
 
@@ -24,13 +24,14 @@ def test_a_sample_that_arrives_before_the_start_is_timed_on_the_run_s_clock(pape
                              nodes={1}, telemetry_wake_every=10)[1]
         clock = ScaledWallClock(1.0)           # not started: the epoch is not known yet
         task = AgentTask(agent, Keys("t"), lambda key, payload: None, clock)
+        scheduler = WallScheduler({1: task}, clock)
         wall = time.monotonic()
-        task.on_sample("ppcnet/t/bcast/0", encode_broadcast(Broadcast(0.02, 0, 0.0099, 1), wall),
-                       wall)
+        scheduler.hearing(0)("ppcnet/t/bcast/0",
+                             encode_broadcast(Broadcast(0.02, 0, 0.0099, 1), wall), wall)
         assert agent.records == 0 and not agent.in_flight()
         clock.start(wall - 0.5)               # the run began 0.5 s before that arrival
-        runner = asyncio.ensure_future(task.run())
-        await asyncio.sleep(0)                # the task runs up to its first wait
+        runner = asyncio.ensure_future(scheduler.run())
+        await asyncio.sleep(0)                # the scheduler runs up to its first wait
         try:
             assert agent.records == 1
             rec = agent.core.receptions[-1]
@@ -58,7 +59,7 @@ def test_the_task_takes_every_time_from_its_clock(paper):
         clock = ScaledWallClock(10.0, wall=wall)
         clock.start()
         task = AgentTask(agent, Keys("t"), lambda key, payload: None, clock)
-        await asyncio.wait_for(task.run(), timeout=30)
+        await asyncio.wait_for(WallScheduler({0: task}, clock).run(), timeout=30)
         return agent, task
 
     agent, task = asyncio.run(main())
@@ -136,3 +137,52 @@ def test_the_agents_of_a_process_take_turns_for_their_telemetry_batches(paper):
         assert math.isclose(a.next_wake(), (q % 10) * 0.01)
         a._k_tel = q % 10 + 1                             # past this phase: the next turn
         assert math.isclose(a.next_wake(), (q % 10 + 10) * 0.01)
+
+
+def test_a_sample_after_the_horizon_is_held_not_lost(paper):
+    # in launch mode the process's one agent finishes first, then waits for its
+    # in-neighbours' last samples (their sequence numbers): those must still be
+    # taken (last_seq) and counted as in flight, not dropped by a finished scheduler
+    sc = load(paper.source, ["horizon=0.2"])
+
+    async def main():
+        agent = build_agents(sc, LatencyModel(LinkModel(), {}, seed=0), 0.01, lookahead=0.05,
+                             nodes={1}, telemetry_wake_every=10)[1]
+        clock = ScaledWallClock(10.0)
+        clock.start()
+        task = AgentTask(agent, Keys("t"), lambda key, payload: None, clock)
+        scheduler = WallScheduler({1: task}, clock)
+        await asyncio.wait_for(scheduler.run(), timeout=30)
+        wall = clock.wall()
+        scheduler.hearing(0)("ppcnet/t/bcast/0",
+                             encode_broadcast(Broadcast(0.3, 0, 0.01, 7), wall), wall)
+        await asyncio.sleep(0)
+        return agent
+    agent = asyncio.run(main())
+    assert agent.last_seq(0) == 7
+    assert agent.in_flight() == {0: 1}
+
+
+def test_one_scheduler_hands_its_own_agents_broadcasts_to_their_listeners(paper):
+    # no network at all (the put drops everything): every broadcast of the process's
+    # agents reaches each agent that hears it, through Outbox.local alone
+    sc = load(paper.source, ["horizon=1"])
+    puts = []
+
+    async def main():
+        agents = build_agents(sc, LatencyModel(LinkModel(), {}, seed=0), 0.01, lookahead=0.5,
+                              telemetry_wake_every=10)
+        clock = ScaledWallClock(10.0)
+        clock.start()
+        tasks = {q: AgentTask(a, Keys("t"), lambda key, payload: puts.append(key), clock)
+                 for q, a in agents.items()}
+        await asyncio.wait_for(WallScheduler(tasks, clock).run(), timeout=30)
+        await asyncio.sleep(0)
+        return agents
+    agents = asyncio.run(main())
+    edges = [(i, q) for i, a in agents.items() for q in a.in_neighbours]
+    assert edges and all(agents[q].core.seq > 0 for _, q in edges)
+    for i, q in edges:
+        assert agents[i].last_seq(q) == agents[q].core.seq, (q, i)
+    assert sum(a.records for a in agents.values()) > 0
+    assert sum(1 for k in puts if "/bcast/" in k) == sum(a.sent for a in agents.values())

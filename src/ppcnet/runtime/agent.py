@@ -20,6 +20,7 @@ import heapq
 import itertools
 import math
 from collections import Counter
+from collections.abc import Callable
 
 from ..keys import Keys
 from ..messages import (_RECEP_ROW, DecodeError, ReceptionRecord, ReceptionRows, Telemetry,
@@ -97,14 +98,15 @@ class Agent:
             return
         self.on_broadcast(key_node, msg, t_wall, t_recv, wall_recv)
 
-    def on_decoded(self, key_node: int | None, decoded, t_recv: float) -> None:
+    def on_decoded(self, key_node: int | None, decoded, t_recv: float,
+                   wall_recv: float | None = None) -> None:
         """on_payload of a payload already decoded by decode_broadcast:
         ``decoded`` its (Broadcast, t_wall), or the DecodeError it raised
         (counted by reason, as on_payload does). A driver that delivers one
         payload to many agents of one process decodes it once
-        (runtime/virtual.py); every agent still checks what it holds."""
+        (runtime/virtual.py, runtime/wall.py); every agent still checks what it holds."""
         if type(decoded) is tuple:
-            self.on_broadcast(key_node, decoded[0], decoded[1], t_recv)
+            self.on_broadcast(key_node, decoded[0], decoded[1], t_recv, wall_recv)
         else:
             self.dropped[decoded.reason] += 1
 
@@ -280,13 +282,16 @@ class Outbox:
     at 100 Hz); telemetry as columnar batches, at those same moments (default)
     or, with ``telemetry_batch``, at the first of them when it holds at least
     that many rows (a batch holds at most messages.MAX_BATCH rows; more are
-    split). flush() sends what is left."""
+    split). flush() sends what is left. ``local``, when set, is also handed
+    each broadcast's payload as it goes out: a driver delivers it to the
+    agents of its own process that hear this one (runtime/wall.py)."""
 
     def __init__(self, put, keys: Keys, node: int, batch: int = 10,
                  telemetry_batch: int | None = None):
         from ..messages import MAX_BATCH
         self.put, self.keys, self.node, self.batch = put, keys, node, batch
         self.telemetry_batch = telemetry_batch
+        self.local: Callable[[bytes], None] | None = None
         if not 0 < (telemetry_batch or batch) <= MAX_BATCH or not 0 < batch <= MAX_BATCH:
             raise ValueError(f"batches hold 1 to {MAX_BATCH} rows")
         self._bcast_key = keys.bcast(node)
@@ -303,7 +308,10 @@ class Outbox:
         for m in messages:
             tm = type(m)
             if tm is Broadcast:
-                put(self._bcast_key, encode_broadcast(m, t_wall))
+                payload = encode_broadcast(m, t_wall)
+                put(self._bcast_key, payload)
+                if self.local is not None:
+                    self.local(payload)
             elif tm is TelemetryRows:
                 self._tel.buf.extend(m.buf)             # (TelemetryRows.extend)
                 self._tel_since += len(m.buf) >> 3      # (len(m): 8 values a row)

@@ -2,8 +2,8 @@
 
 The agent subscribes to its in-neighbours' broadcasts and to the run's
 control keys, declares its liveliness token, waits for the start barrier
-(runtime/session.py) and then runs its Agent as one AgentTask on the scaled
-wall clock (runtime/wall.py). At the horizon it announces its last sequence
+(runtime/session.py) and then runs its Agents on one WallScheduler on the
+scaled wall clock (runtime/wall.py). At the horizon it announces its last sequence
 number (``ctl/end/<node>``), waits until every in-neighbour's last sample is
 here, and publishes its final report (``ctl/done/<node>``, checked by the
 monitor's parse_done).
@@ -34,7 +34,8 @@ from ..scenario import Scenario
 from ..transport.zenoh import ZenohTransport
 from .agent import Agent, build_agents
 from .session import DRAIN_TIMEOUT, ProcessError, control, epoch_to_monotonic, open_transport, session_config
-from .wall import SWITCH_INTERVAL, AgentTask, lag_stats, on_loop, run_precise, subscribe_broadcasts
+from .scheduler import AgentTask, WallScheduler
+from .wall import SWITCH_INTERVAL, lag_stats, on_loop, run_precise, subscribe_broadcasts
 
 
 def agent_main(opts: AgentOptions) -> int:
@@ -59,8 +60,8 @@ def agent_main(opts: AgentOptions) -> int:
 
 async def _agents(opts: AgentOptions, transport: ZenohTransport) -> int:
     """The process's nodes (``--node``: one, or a group with
-    ``launch --agents-per-process`` / ``run --workers``), each an AgentTask
-    on one loop, one Zenoh session and one clock."""
+    ``launch --agents-per-process`` / ``run --workers``), on one
+    WallScheduler: one loop, one Zenoh session and one clock."""
     sc, nodes = opts.scenario, opts.nodes
     keys = Keys(opts.run)
     loop = asyncio.get_running_loop()
@@ -86,8 +87,9 @@ async def _agents(opts: AgentOptions, transport: ZenohTransport) -> int:
                               telemetry_wake_every=10)
     clock = ScaledWallClock()              # started once the run's epoch is known
     tasks = {q: AgentTask(a, keys, transport.put, clock) for q, a in agents.items()}
+    scheduler = WallScheduler(tasks, clock)
 
-    subscribe_broadcasts(transport, keys, loop, tasks)
+    subscribe_broadcasts(transport, keys, loop, scheduler)
     # in-neighbours announce the end of their broadcasts with their last sequence
     # number (ctl/end/<q>); once each one's last sample is here, nothing is in
     # flight. (The marker may overtake the sample: another subscriber, another thread.)
@@ -125,19 +127,13 @@ async def _agents(opts: AgentOptions, transport: ZenohTransport) -> int:
             clock.start(epoch_to_monotonic(epoch), scale)
         for agent in agents.values():
             agent.core.set_lookahead(0.05 * clock.time_scale)
-        runners = [asyncio.ensure_future(t.run()) for t in tasks.values()]
+        runner = asyncio.ensure_future(scheduler.run())
         stopper = asyncio.ensure_future(stop.wait())
-        pending = set(runners)
-        while pending and not stop.is_set():
-            done, pending = await asyncio.wait(pending | {stopper},
-                                               return_when=asyncio.FIRST_COMPLETED)
-            pending.discard(stopper)
-            for r in done:
-                if r is not stopper and not r.cancelled() and r.exception():
-                    raise r.exception()
-        complete = not stop.is_set() and all(r.done() for r in runners)
-        for r in runners:
-            r.cancel()
+        await asyncio.wait({runner, stopper}, return_when=asyncio.FIRST_COMPLETED)
+        if runner.done() and not runner.cancelled() and runner.exception():
+            raise runner.exception()
+        complete = not stop.is_set() and runner.done()
+        runner.cancel()
         stopper.cancel()
         for q, agent in agents.items():
             transport.put(keys.ctl(f"end/{q}"), json.dumps({"seq": agent.core.seq}).encode())

@@ -1,12 +1,13 @@
-"""Every agent as an asyncio task in one process, over real Zenoh, on the
-scaled wall clock.
+"""Every agent of one process on one asyncio loop, over real Zenoh, on the
+scaled wall clock: the Zenoh side of it.
 
-Each task waits for its agent's next wake instant (a trigger crossing, a
-held sample's release or a telemetry instant) or for a sample, whichever is
-first; there is no polling tick. Zenoh callbacks, on Zenoh's threads, stamp
-the arrival with the monotonic clock and hand the payload to the loop with
-``call_soon_threadsafe``. Lag (how late a task ran for the instant it woke
-for) is measured per agent and reported.
+The agents themselves are driven by one WallScheduler per process
+(runtime/scheduler.py: a heap of wake instants and one loop timer). Here:
+Zenoh callbacks, on Zenoh's threads, stamp the arrival with the monotonic
+clock and hand the payload to the loop (``on_loop``: one wake-up per
+burst); ``subscribe_broadcasts`` gives the scheduler the broadcasts of
+other sessions; ``run_precise`` is the loop; ``run_inprocess`` runs a whole
+fleet (and the monitor) in one process; lag statistics.
 """
 
 from __future__ import annotations
@@ -14,7 +15,6 @@ from __future__ import annotations
 import asyncio
 import collections
 import gc
-import math
 import selectors
 import signal
 import time
@@ -25,74 +25,12 @@ import numpy as np
 
 from ..clock import ScaledWallClock
 from ..keys import Keys
-from .agent import Agent, Outbox
+from .agent import Agent
+from .scheduler import AgentTask, WallScheduler
 
 #: the interpreter's GIL switch interval during a wall-clock run (default 5 ms):
 #: Zenoh callbacks need the GIL promptly, so a busy loop is asked to yield it sooner
 SWITCH_INTERVAL = 5e-4
-
-
-class AgentTask:
-    """One agent on the scaled wall clock: sleeps until the agent's next wake
-    instant or a sample, whichever comes first. Every time it reads comes
-    from ``clock``; samples that arrive before the clock has started (this
-    process has not yet heard the run's epoch) are kept and timed once it has."""
-
-    def __init__(self, agent: Agent, keys: Keys, put, clock: ScaledWallClock, batch: int = 10):
-        self.agent = agent
-        self.keys = keys
-        self.outbox = Outbox(put, keys, agent.node, batch)
-        self.clock = clock
-        self.lags: list[float] = []
-        self._waiter: asyncio.Future | None = None
-        self._early: list | None = [] if not clock.started else None
-
-    def on_sample(self, key: str, payload: bytes, wall: float) -> None:
-        """On the loop thread: a payload that Zenoh received at ``wall``."""
-        if self._early is not None:
-            # before this agent knows the run's epoch (its start message may
-            # come after another agent's first broadcast): timed once it does
-            self._early.append((key, payload, wall))
-            return
-        self.agent.on_payload(self.keys.node_of(key), payload, self.clock.to_sim(wall), wall)
-        w = self._waiter
-        if w is not None and not w.done():
-            w.set_result(None)
-
-    def publish(self, messages: list) -> None:
-        self.outbox.send(messages, self.clock.wall())
-
-    async def run(self) -> None:
-        loop = asyncio.get_running_loop()
-        agent, clock = self.agent, self.clock
-        self.publish(agent.start())
-        early, self._early = self._early or [], None
-        for key, payload, wall in early:       # the epoch is known now
-            self.on_sample(key, payload, wall)
-        while True:
-            t_next = agent.next_wake()
-            if t_next == math.inf:
-                self.outbox.flush()
-                return
-            target = clock.to_wall(t_next)
-            wait = target - clock.wall()
-            if wait > 0:
-                # the loop keeps its own time: the clock says how long to wait, not when
-                self._waiter = fut = loop.create_future()
-                handle = loop.call_later(wait, _resolve, fut)
-                try:
-                    await fut
-                finally:
-                    handle.cancel()
-                    self._waiter = None
-            wall = clock.wall()
-            now = min(clock.to_sim(wall), agent.horizon)
-            if now >= t_next:
-                lag = wall - target
-                self.lags.append(lag)
-            else:
-                lag = 0.0          # woken by a sample, ahead of the scheduled instant
-            self.publish(agent.wake(now, lag))
 
 
 class _Inbox:
@@ -159,19 +97,14 @@ def on_loop(loop: asyncio.AbstractEventLoop, fn):
     return callback
 
 
-def subscribe_broadcasts(transport, keys: Keys, loop, tasks: dict[int, "AgentTask"]) -> None:
-    """One subscription per broadcasting node the tasks hear (not one per
-    edge): its samples go to every task that hears it, in arrival order, with
-    one Zenoh callback, one copy of the payload and one wake-up per burst."""
-    hearing: dict[int, list[AgentTask]] = {}
-    for task in tasks.values():
-        for q in task.agent.in_neighbours:
-            hearing.setdefault(q, []).append(task)
-    for q, listeners in hearing.items():
-        def fan_out(key, payload, wall, listeners=listeners):
-            for task in listeners:
-                task.on_sample(key, payload, wall)
-        transport.subscribe(keys.bcast(q), on_loop(loop, fan_out))
+def subscribe_broadcasts(transport, keys: Keys, loop, scheduler: WallScheduler) -> None:
+    """One subscription per broadcasting node the scheduler's agents hear
+    (not one per edge), its samples handed to the loop (on_loop: in arrival
+    order, one wake-up per burst) and there to WallScheduler.hearing. Only
+    other sessions' samples: the scheduler delivers its own agents'
+    broadcasts itself (Outbox.local), without a Zenoh thread's round trip."""
+    for q in scheduler.heard:
+        transport.subscribe(keys.bcast(q), on_loop(loop, scheduler.hearing(q)), remote_only=True)
 
 
 def run_precise(coro):
@@ -205,22 +138,19 @@ def install_stop(loop, stop: asyncio.Event) -> None:
             pass
 
 
-def _resolve(fut: asyncio.Future) -> None:
-    if not fut.done():
-        fut.set_result(None)
-
-
 async def run_inprocess(agents: dict[int, Agent], keys: Keys, transport, clock_scale: float,
                         monitor=None, progress: Callable[[float], None] | None = None,
                         stop: asyncio.Event | None = None, drain_timeout: float = 5.0) -> dict:
-    """Run every agent as a task over ``transport`` (put/subscribe); returns
-    run statistics. ``stop`` ends the run early (complete=False)."""
+    """Run every agent on one WallScheduler over ``transport``
+    (put/subscribe); returns run statistics. ``stop`` ends the run early
+    (complete=False)."""
     loop = asyncio.get_running_loop()
     # the epoch is set once everything is subscribed
     clock = ScaledWallClock(clock_scale)
     tasks = {q: AgentTask(a, keys, transport.put, clock) for q, a in agents.items()}
+    scheduler = WallScheduler(tasks, clock)
 
-    subscribe_broadcasts(transport, keys, loop, tasks)
+    subscribe_broadcasts(transport, keys, loop, scheduler)
     if monitor is not None:
         transport.subscribe(keys.everything(), on_loop(loop, monitor.on_payload))
 
@@ -228,28 +158,24 @@ async def run_inprocess(agents: dict[int, Agent], keys: Keys, transport, clock_s
     clock.start()
     if monitor is not None:
         monitor.clock = clock
-    runners = [asyncio.ensure_future(t.run()) for t in tasks.values()]
+    runner = asyncio.ensure_future(scheduler.run())
     stopper = asyncio.ensure_future(stop.wait()) if stop is not None else None
     horizon = next(iter(agents.values())).horizon
     complete = True
     try:
-        pending = set(runners)
-        while pending:
-            waits = pending | ({stopper} if stopper else set())
+        while not runner.done():
+            waits = {runner} | ({stopper} if stopper else set())
             done, _ = await asyncio.wait(waits, timeout=0.2, return_when=asyncio.FIRST_COMPLETED)
-            for t in done:
-                if t is stopper:
-                    complete = False
-                    pending = set()
-                    break
-                t.result()           # raise an agent's exception here
-            pending -= done
+            if stopper in done:
+                complete = False
+                break
+            if runner in done:
+                runner.result()          # raise an agent's exception here
             if progress:
                 progress(min(clock.now(), horizon))
     finally:
-        for r in runners:
-            r.cancel()
-        await asyncio.gather(*runners, return_exceptions=True)
+        runner.cancel()
+        await asyncio.gather(runner, return_exceptions=True)
         if stopper:
             stopper.cancel()
     run_wall = time.perf_counter() - wall0

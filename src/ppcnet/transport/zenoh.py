@@ -128,11 +128,16 @@ class ZenohTransport:
         else:
             pub.put(payload, encoding=zenoh.Encoding(encoding))
 
-    def subscribe(self, key: str, callback: Callable[[str, bytes, float], None]) -> None:
+    def subscribe(self, key: str, callback: Callable[[str, bytes, float], None],
+                  remote_only: bool = False) -> None:
+        """``callback`` on Zenoh's thread for each sample on ``key``; with
+        ``remote_only``, not for this session's own puts (Zenoh's
+        allowed_origin=REMOTE: a driver delivers those itself)."""
         def on_sample(sample: zenoh.Sample) -> None:
             t = time.monotonic()
             callback(str(sample.key_expr), sample.payload.to_bytes(), t)
-        self._subs.append(self.session.declare_subscriber(key, on_sample))
+        origin = zenoh.Locality.REMOTE if remote_only else None
+        self._subs.append(self.session.declare_subscriber(key, on_sample, allowed_origin=origin))
 
     def close(self) -> None:
         for sub in self._subs:

@@ -1,0 +1,218 @@
+"""One process's agents on the scaled wall clock: ``WallScheduler``.
+
+The virtual driver's discipline (runtime/virtual.py) on the wall clock: a
+heap of wake instants (an agent's next_wake: a trigger crossing, a held
+sample's release or a telemetry instant; a later schedule for the same
+agent supersedes its entry) and one loop timer, for the earliest of them;
+there is no polling tick, and no task, future or timer per agent. A
+broadcast (from Zenoh, runtime/wall.py, or from an agent of this process as
+it goes out, Outbox.local) is decoded once, handed to every agent of the
+process that hears its sender (Agent.on_decoded: each still checks what it
+holds) and those agents are woken at once, in one pass after the burst.
+Lag (how late an agent ran for the instant it woke for) is kept per agent.
+Sans-IO but for the loop's timer: every time comes from the clock.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import heapq
+import itertools
+import math
+from collections.abc import Callable
+
+from ..clock import ScaledWallClock
+from ..keys import Keys
+from ..messages import DecodeError, decode_broadcast
+from .agent import Agent, Outbox
+
+
+class AgentTask:
+    """One agent on the scaled wall clock, as a WallScheduler drives it: its
+    outbox (broadcasts stamped with the wall time they leave) and its lags."""
+
+    def __init__(self, agent: Agent, keys: Keys, put, clock: ScaledWallClock, batch: int = 10):
+        self.agent = agent
+        self.outbox = Outbox(put, keys, agent.node, batch)
+        self.clock = clock
+        self.lags: list[float] = []
+
+    def publish(self, messages: list) -> None:
+        self.outbox.send(messages, self.clock.wall())
+
+
+class WallScheduler:
+    """The agents of one process (``tasks``) on one loop and one clock (see
+    the module's docstring). ``hearing(q)`` is the loop-side callback of the
+    subscription to q's broadcasts; ``run()`` starts every agent and returns
+    once each has reached its horizon (flushing its outbox as it does). A
+    sample that arrives before run() (this process has not heard the run's
+    epoch yet: another agent's first broadcast may overtake the start
+    message) is kept and timed once it has."""
+
+    def __init__(self, tasks: dict[int, AgentTask], clock: ScaledWallClock):
+        self.tasks = tasks
+        self.clock = clock
+        self._next_wake = {q: t.agent.next_wake for q, t in tasks.items()}
+        self._heap: list[tuple[float, int, int, int]] = []     # (t, order, node, version)
+        self._order = itertools.count()
+        self._version = dict.fromkeys(tasks, 0)
+        self._scheduled: dict[int, float] = {}
+        self._live = set(tasks)                  # agents not at their horizon yet
+        self._touched: dict[int, None] = {}      # given samples since the last pass, in order
+        self._early: list = []                   # (q, payload, wall) before run()
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._done: asyncio.Future | None = None
+        self._timer: asyncio.TimerHandle | None = None
+        self._timer_at = math.inf
+        self._pass_pending = False
+        hearing: dict[int, list[AgentTask]] = {}
+        for task in tasks.values():
+            for q in task.agent.in_neighbours:
+                hearing.setdefault(q, []).append(task)
+        self.heard = hearing                     # sender -> the tasks that hear it
+        # a broadcast of this process is handed to its listeners here as it goes out
+        # (subscribe_broadcasts takes only other sessions' samples from Zenoh)
+        for q, task in tasks.items():
+            if q in hearing:
+                task.outbox.local = self._local(q)
+
+    def hearing(self, q: int) -> Callable[[str, bytes, float], None]:
+        """The callback(key, payload, wall) of q's broadcasts, on the loop:
+        decoded once (a malformed payload is counted by every agent that
+        hears q, as Agent.on_payload does), then held by each listener; an
+        agent at its horizon is not woken again, and what it is given then
+        stays held (Agent.in_flight), as the run's end expects."""
+        listeners = self.heard[q]
+
+        def on_sample(key: str, payload: bytes, wall: float) -> None:
+            if self._done is None:                 # before run()
+                self._early.append((q, payload, wall))
+                return
+            try:                                   # the key is keys.bcast(q): its node is q
+                decoded = decode_broadcast(payload)
+            except DecodeError as exc:
+                decoded = exc
+            t_recv = self.clock.to_sim(wall)
+            touched = self._touched
+            for task in listeners:
+                agent = task.agent
+                agent.on_decoded(q, decoded, t_recv, wall)
+                touched[agent.node] = None
+            if not self._pass_pending:
+                self._pass_pending = True
+                self._loop.call_soon(self._pass)
+        return on_sample
+
+    def _local(self, q: int) -> Callable[[bytes], None]:
+        hear, wall = self.hearing(q), self.clock.wall
+        key = f"bcast/{q}"
+
+        def local(payload: bytes) -> None:
+            hear(key, payload, wall())
+        return local
+
+    async def run(self) -> None:
+        self._loop = loop = asyncio.get_running_loop()
+        self._done = done = loop.create_future()
+        for task in self.tasks.values():
+            task.publish(task.agent.start())
+        early, self._early = self._early, []
+        for q, payload, wall in early:             # the epoch is known now
+            self.hearing(q)("", payload, wall)
+        now = self.clock.now()
+        for q in self.tasks:
+            self._reschedule(q, now)
+        self._pass()
+        try:
+            await done
+        finally:
+            if not done.done():
+                done.cancel()
+            if self._timer is not None:
+                self._timer.cancel()
+                self._timer = None
+
+    # -- the loop's work -------------------------------------------------------------
+    def _pass(self) -> None:
+        self._pass_pending = False
+        if self._done.done():
+            return
+        try:
+            self._run_due()
+        except BaseException as exc:  # noqa: BLE001 - an agent's exception ends run()
+            self._done.set_exception(exc)
+
+    def _run_due(self) -> None:
+        """Wake the agents given samples (lag 0: woken by a sample, not for an
+        instant), then every agent whose instant has come (lag: how late),
+        each at the present; reschedule each; arm the timer for the next."""
+        clock, tasks = self.clock, self.tasks
+        wall = clock.wall()
+        now = clock.to_sim(wall)
+        if self._touched:
+            touched, self._touched = self._touched, {}
+            for q in touched:
+                if q in self._live:
+                    task = tasks[q]
+                    agent = task.agent
+                    task.publish(agent.wake(now if now <= agent.horizon else agent.horizon, 0.0))
+                    self._reschedule(q, now)
+        heap, version = self._heap, self._version
+        pop = heapq.heappop
+        while heap:
+            t = heap[0][0]
+            if t > now:
+                wall = clock.wall()                 # time moved on while the agents worked
+                now = clock.to_sim(wall)
+                if t > now:
+                    break
+            _, _, q, v = pop(heap)
+            if v != version[q]:
+                continue                            # superseded
+            del self._scheduled[q]
+            task = tasks[q]
+            agent = task.agent
+            lag = wall - clock.to_wall(t)
+            task.lags.append(lag)
+            task.publish(agent.wake(now if now <= agent.horizon else agent.horizon, lag))
+            self._reschedule(q, now)
+        self._arm()
+
+    def _reschedule(self, q: int, now: float) -> None:
+        t = self._next_wake[q]()
+        if t == math.inf:                           # at its horizon: this agent is done
+            self._version[q] += 1
+            self._scheduled.pop(q, None)
+            if q in self._live:
+                self._live.discard(q)
+                self.tasks[q].outbox.flush()
+                if not self._live:
+                    self._done.set_result(None)
+            return
+        if self._scheduled.get(q) == t:
+            return
+        v = self._version[q] = self._version[q] + 1
+        self._scheduled[q] = t
+        heapq.heappush(self._heap, (t, next(self._order), q, v))
+
+    def _arm(self) -> None:
+        heap, version = self._heap, self._version
+        while heap and heap[0][3] != version[heap[0][2]]:
+            heapq.heappop(heap)                     # superseded entries on top
+        t = heap[0][0] if heap and not self._done.done() else math.inf
+        if t == self._timer_at:
+            return
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        self._timer_at = t
+        if t < math.inf:
+            # the loop keeps its own time: the clock says how long to wait, not when
+            wait = self.clock.to_wall(t) - self.clock.wall()
+            self._timer = self._loop.call_later(wait if wait > 0 else 0.0, self._on_timer)
+
+    def _on_timer(self) -> None:
+        self._timer = None
+        self._timer_at = math.inf
+        self._pass()
