@@ -120,9 +120,8 @@ class WallScheduler:
         early, self._early = self._early, []
         for q, payload, wall in early:             # the epoch is known now
             self.hearing(q)("", payload, wall)
-        now = self.clock.now()
         for q in self.tasks:
-            self._reschedule(q, now)
+            self._reschedule(q)
         self._pass()
         try:
             await done
@@ -144,9 +143,10 @@ class WallScheduler:
             self._done.set_exception(exc)
 
     def _run_due(self) -> None:
-        """Wake the agents given samples (lag 0: woken by a sample, not for an
-        instant), then every agent whose instant has come (lag: how late),
-        each at the present; reschedule each; arm the timer for the next."""
+        """Wake the agents given samples (lag 0: woken by a sample, unless its
+        instant has come as well), then every agent whose instant has come
+        (lag: how late), each at the present; reschedule each; arm the timer
+        for the next."""
         clock, tasks = self.clock, self.tasks
         wall = clock.wall()
         now = clock.to_sim(wall)
@@ -156,8 +156,14 @@ class WallScheduler:
                 if q in self._live:
                     task = tasks[q]
                     agent = task.agent
-                    task.publish(agent.wake(now if now <= agent.horizon else agent.horizon, 0.0))
-                    self._reschedule(q, now)
+                    t = self._scheduled.get(q, math.inf)
+                    if t <= now:                    # its instant has come too: this is that wake
+                        lag = wall - clock.to_wall(t)
+                        task.lags.append(lag)
+                    else:
+                        lag = 0.0
+                    task.publish(agent.wake(now if now <= agent.horizon else agent.horizon, lag))
+                    self._reschedule(q)
         heap, version = self._heap, self._version
         pop = heapq.heappop
         while heap:
@@ -176,10 +182,10 @@ class WallScheduler:
             lag = wall - clock.to_wall(t)
             task.lags.append(lag)
             task.publish(agent.wake(now if now <= agent.horizon else agent.horizon, lag))
-            self._reschedule(q, now)
+            self._reschedule(q)
         self._arm()
 
-    def _reschedule(self, q: int, now: float) -> None:
+    def _reschedule(self, q: int) -> None:
         t = self._next_wake[q]()
         if t == math.inf:                           # at its horizon: this agent is done
             self._version[q] += 1
