@@ -35,7 +35,7 @@ from ..transport.zenoh import ZenohTransport
 from .agent import Agent, build_agents
 from .session import DRAIN_TIMEOUT, ProcessError, control, epoch_to_monotonic, open_transport, session_config
 from .scheduler import AgentTask, WallScheduler
-from .wall import SWITCH_INTERVAL, lag_stats, on_loop, run_precise, subscribe_broadcasts
+from .wall import SWITCH_INTERVAL, freeze_heap, lag_stats, on_loop, run_precise, subscribe_broadcasts
 
 
 def agent_main(opts: AgentOptions) -> int:
@@ -90,6 +90,7 @@ async def _agents(opts: AgentOptions, transport: ZenohTransport) -> int:
     scheduler = WallScheduler(tasks, clock)
 
     subscribe_broadcasts(transport, keys, loop, scheduler)
+    freeze_heap()                          # the agents just built, out of the collector's way
     # in-neighbours announce the end of their broadcasts with their last sequence
     # number (ctl/end/<q>); once each one's last sample is here, nothing is in
     # flight. (The marker may overtake the sample: another subscriber, another thread.)

@@ -157,7 +157,7 @@ class _Run:
         # was before (SIG_IGN in a background job, say): put back what the caller had
         handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
-            return run_precise(self.wall(signals=True))
+            return run_precise(self.wall(signals=True, freeze=True))
         finally:
             if not frozen:
                 gc.unfreeze()
@@ -166,14 +166,19 @@ class _Run:
                     if h is not None:
                         signal.signal(s, h)
 
-    async def wall(self, signals: bool) -> dict:
-        from .wall import run_inprocess
+    async def wall(self, signals: bool, freeze: bool = False) -> dict:
+        """The wall-clock run on the running loop; ``freeze``: the agents,
+        once built, go to the collector's permanent generation too
+        (wall.freeze_heap; wall_blocking undoes it after)."""
+        from .wall import freeze_heap, run_inprocess
         opts = self.opts
         # simulated look-ahead worth about 50 ms of wall time
         lookahead = opts.lookahead or 0.05 * opts.time_scale
         # telemetry goes out in batches of 10 instants (0.1 simulated s at 100 Hz)
         self.agents = build_agents(self.sc, self.latency, self.period, lookahead=lookahead,
                                    telemetry_wake_every=10, cert=self.cert)
+        if freeze:
+            freeze_heap()
         old_interval = sys.getswitchinterval()
         sys.setswitchinterval(SWITCH_INTERVAL)
         try:

@@ -107,17 +107,24 @@ def subscribe_broadcasts(transport, keys: Keys, loop, scheduler: WallScheduler) 
         transport.subscribe(keys.bcast(q), on_loop(loop, scheduler.hearing(q)), remote_only=True)
 
 
+def freeze_heap() -> None:
+    """Collect, then move every live object to the collector's permanent
+    generation: the imports (numpy, zenoh, rerun, pyarrow) leave hundreds of
+    thousands of long-lived objects, and so do a fleet's agents once built;
+    frozen, they are not rescanned in the middle of a run (a full collection
+    paused the loop 44 ms; a young one that still held the agents being
+    built, 9 ms in a 100-agent worker)."""
+    gc.collect()
+    gc.freeze()
+
+
 def run_precise(coro):
     """asyncio.run on a select()-based loop: select() takes its timeout in
     microseconds, where epoll rounds it up to whole milliseconds, so timers
     (trigger instants) fire within tens of microseconds instead of up to 1 ms
     late. A run has a handful of file descriptors, where select() is cheap."""
     loop = asyncio.SelectorEventLoop(selectors.SelectSelector())
-    # The imports (numpy, zenoh, rerun, pyarrow) leave hundreds of thousands of
-    # long-lived objects; freezing them keeps the collector from rescanning
-    # them in the middle of a run (a full collection paused the loop 44 ms).
-    gc.collect()
-    gc.freeze()
+    freeze_heap()
     try:
         asyncio.set_event_loop(loop)
         return loop.run_until_complete(coro)
