@@ -1,4 +1,4 @@
-"""Every agent as an asyncio task in one process over real Zenoh on
+"""Every agent on one asyncio loop in one process over real Zenoh on
 127.0.0.1, at time scale 10, with an outsider publishing garbage."""
 
 import json

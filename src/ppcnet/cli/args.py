@@ -344,7 +344,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
                    "its event-triggered run's mean inter-event time, so each node sends as many), "
                    "and compare: the summary's 'communication' block")
 
-    p = sub.add_parser("run", help="every agent as an asyncio task over Zenoh (or the virtual "
+    p = sub.add_parser("run", help="every agent on one asyncio loop over Zenoh (or the virtual "
                        "clock), the monitor streaming to Rerun")
     scenario_args(p)
     p.add_argument("--clock", choices=("wall", "virtual"), default="wall",
