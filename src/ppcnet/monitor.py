@@ -23,6 +23,7 @@ from .messages import (RECEPTION_DTYPE, DecodeError, ReceptionRecord, Telemetry,
                        decode_broadcast_fields, decode_reception_array, decode_telemetry,
                        reception_records)
 from .metrics import summarize
+from .reception_store import ReceptionStore
 from .records import Broadcasts, Updates
 from .scenario import Scenario
 from .trace import Samples
@@ -31,8 +32,9 @@ from .trace import Samples
 #: barrier faults listed per node in a summary (all are counted)
 MAX_LISTED_FAULTS = 100
 #: broadcast instants whose text the monitor keeps for the receptions' lines
-#: (forgotten all at once beyond: a record follows its broadcast closely)
-KNOWN_INSTANTS = 1 << 16
+#: (forgotten all at once beyond: a record follows its broadcast closely; about
+#: 1 MB at most; a forgotten one is written by repr, the same text)
+KNOWN_INSTANTS = 1 << 13
 
 
 class TelemetryGrid:
@@ -91,7 +93,7 @@ class Monitor:
         self.log = log                       # where JSON lines go (a LineWriter), or None
         self.nodes = [LEADER, *scenario.graph.ids]
         self.broadcasts = Broadcasts()       # columns: 32 bytes a broadcast (records.py)
-        self._rec_chunks: list[tuple[int, np.ndarray]] = []   # (receiver, RECEPTION_DTYPE rows)
+        self._recs = ReceptionStore()        # every record: 81 bytes each (reception_store.py)
         self._rec_count = 0
         self._rec_of: Counter[int] = Counter()          # records per receiver
         self._rec_list: list[ReceptionRecord] = []      # receptions, built when asked for
@@ -107,8 +109,11 @@ class Monitor:
         self.faults: list[dict] = []         # barrier faults reported by the agents (listed)
         self.fault_totals: dict[int, int] = {}   # ... and their number per node
         self.network = None      # the network-aware constants of the last summary
-        self.sink_flush_rows = 0     # flush the sink every so many rows (0: its thread does)
-        self._rows_unflushed = 0
+        #: flush the sink once it holds so many items (telemetry rows, broadcasts, reception
+        #: records; 0: its own thread flushes it)
+        self.sink_flush_rows = 0
+        self._sink_mark = 0          # items handed to the sink (rows + ...) at its last flush
+        self._rows_in = 0            # telemetry rows handed to the sink
         self._routes: dict[str, tuple] = {}      # key -> (handler, node); handler None: a bad key
         self._instants: dict[float, str] = {}    # repr of recent broadcast instants > 0
 
@@ -180,10 +185,17 @@ class Monitor:
         self.t_reached = max(self.t_reached, float(rows[-1, 0]))
         if self.sink:
             self.sink.telemetry(node, rows)
-            self._rows_unflushed += len(rows)
-            if self.sink_flush_rows and self._rows_unflushed >= self.sink_flush_rows:
-                self._rows_unflushed = 0
-                self.sink.flush()      # what it holds goes to the recording, not kept to the end
+            self._rows_in += len(rows)
+            if self.sink_flush_rows:
+                self._flush_sink_if_full()
+
+    def _flush_sink_if_full(self) -> None:
+        """Flush the sink once it holds sink_flush_rows items: what it holds goes
+        to the recording, not kept to the end."""
+        handed = self._rows_in + len(self.broadcasts) + self._rec_count
+        if handed - self._sink_mark >= self.sink_flush_rows:
+            self._sink_mark = handed
+            self.sink.flush()
 
     def on_reception(self, key_node: int | None, payload: bytes) -> None:
         try:
@@ -194,13 +206,15 @@ class Monitor:
         if node != key_node:
             self.dropped["event_sender_mismatch"] += 1
             return
-        self._rec_chunks.append((node, rows))
+        self._recs.add(node, rows)
         self._rec_count += rows.size
         self._rec_of[node] += rows.size
         if self.log:
             self.log.write_text(_reception_lines(node, rows, self._instants))
         if self.sink:
             self.sink.receptions(node, rows)
+            if self.sink_flush_rows:
+                self._flush_sink_if_full()
 
     @property
     def n_receptions(self) -> int:
@@ -214,24 +228,19 @@ class Monitor:
     @property
     def receptions(self) -> list[ReceptionRecord]:
         """Every reception record received, in arrival order (built from the
-        columnar batches when asked for; use reception_columns() at scale)."""
-        if len(self._rec_list) < self._rec_count:
-            done = len(self._rec_list)
-            seen = 0
-            for node, rows in self._rec_chunks:
-                if seen + rows.size > done:
-                    self._rec_list += reception_records(node, rows[max(0, done - seen):])
-                seen += rows.size
+        columns when asked for; use reception_columns() at scale)."""
+        done = len(self._rec_list)
+        if done < self._rec_count:
+            for node, rows in self._recs.runs(done):
+                self._rec_list += reception_records(node, rows)
         return self._rec_list
 
     def reception_columns(self) -> dict[str, np.ndarray]:
         """Every reception record's fields as arrays (RECEPTION_DTYPE's and
         ``node``, the receiver), in arrival order."""
-        chunks = self._rec_chunks
-        rows = join_rows([r for _, r in chunks])
+        rows, node = self._recs.arrays()
         cols = {name: rows[name] for name in RECEPTION_DTYPE.names}
-        cols["node"] = np.repeat(np.array([q for q, _ in chunks], np.int64),
-                                 [r.size for _, r in chunks])
+        cols["node"] = node
         return cols
 
     def add_faults(self, node: int, faults: list[dict], total: int | None = None) -> None:

@@ -34,7 +34,7 @@ def two_recordings(tmp_path_factory):
     own = RerunSink(sc, cert, rrd=str(d / "own.rrd"), telemetry_rate=1 / PERIOD)
     for b in monitor.broadcasts:
         own.broadcast(b.node, b.t)
-    for node, rows in monitor._rec_chunks:
+    for node, rows in monitor._recs.runs():
         own.receptions(node, rows)
     g = monitor.grid
     for q in g.nodes:

@@ -18,8 +18,11 @@ no closure per entry, since at fleet size the scheduling is per-event work.
 Nobody watches telemetry in between, so an agent's telemetry goes out in
 large columnar batches (Outbox ``telemetry_batch``); reception records keep
 the wall-clock cadence, so the event log is the same as ever. The monitor
-flushes its viewer sink every VIRTUAL_SINK_FLUSH_ROWS telemetry rows (on the
-wall clock the sink's own thread does).
+flushes its viewer sink every so many items it handed it (telemetry rows,
+broadcasts and reception records: VIRTUAL_SINK_FLUSH_ITEMS, or
+VIRTUAL_SINK_FLUSH_PER_NODE per node in a fleet, where a flush costs a
+send_columns call per entity), so the sink holds a bounded amount whatever
+the horizon (on the wall clock the sink's own thread flushes).
 """
 
 from __future__ import annotations
@@ -37,9 +40,13 @@ from .agent import Agent, Outbox
 
 #: telemetry rows per columnar batch under the virtual clock (messages.MAX_BATCH at most)
 VIRTUAL_TELEMETRY_BATCH = 1024
-#: the monitor flushes its viewer sink after this many telemetry rows (16 MB of
-#: rows; with no thread of its own to flush, the sink would hold the whole run)
-VIRTUAL_SINK_FLUSH_ROWS = 1 << 18
+#: the monitor flushes its viewer sink after this many items handed to it (telemetry
+#: rows, broadcasts, reception records; a few MB held: with no thread of its own to
+#: flush, the sink would hold the whole run) ...
+VIRTUAL_SINK_FLUSH_ITEMS = 1 << 15
+#: ... or this many per node, if more (a flush makes a send_columns call per entity,
+#: 7 per follower: a fleet's flushes stay as few as before, about one per 2^18 rows)
+VIRTUAL_SINK_FLUSH_PER_NODE = 512
 
 
 class _SimTime:
@@ -106,7 +113,8 @@ def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
     if monitor is not None:
         bus.subscribe(keys.everything(), monitor.on_payload)
         if hasattr(monitor, "sink_flush_rows"):
-            monitor.sink_flush_rows = VIRTUAL_SINK_FLUSH_ROWS
+            monitor.sink_flush_rows = max(VIRTUAL_SINK_FLUSH_ITEMS,
+                                          VIRTUAL_SINK_FLUSH_PER_NODE * len(agents))
     for t, key, payload in injections:
         if t < 0:
             raise ValueError(f"cannot schedule in the past: {t} < 0")

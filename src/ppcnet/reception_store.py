@@ -1,0 +1,72 @@
+"""The monitor's reception records, kept whole as typed columns.
+
+The end-of-run audit needs every record (the aggregate updates and their
+jumps, the network measured per edge, exact latency quantiles), so they are
+kept, but as packed rows in fixed-size chunks: RECEPTION_DTYPE's 77 bytes and
+the receiver's 4 a record, plus at most one partly filled chunk, instead of
+the arrival's payload, array and tuple per batch (about 130 bytes a record
+on the paper's virtual run, more for small batches). Pure: no I/O.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .messages import RECEPTION_DTYPE
+
+#: records per chunk (81 bytes each: a chunk is 324 KB)
+CHUNK_ROWS = 1 << 12
+#: bytes kept per record
+RECORD_BYTES = RECEPTION_DTYPE.itemsize + 4
+
+
+class ReceptionStore:
+    """Reception batches of any receiver, in arrival order."""
+
+    def __init__(self, chunk_rows: int = CHUNK_ROWS):
+        self.chunk_rows = chunk_rows
+        self._chunks: list[tuple[np.ndarray, np.ndarray]] = []   # (rows, receiver), full
+        self._rows = np.empty(0, RECEPTION_DTYPE)                # the chunk being filled
+        self._node = np.empty(0, np.uint32)
+        self._fill = 0
+        self.count = 0
+
+    def add(self, node: int, rows: np.ndarray) -> None:
+        """A batch of RECEPTION_DTYPE rows of receiver ``node`` (copied)."""
+        n, a = rows.size, 0
+        while a < n:
+            if self._fill == self._rows.size:
+                if self._fill:
+                    self._chunks.append((self._rows, self._node))
+                self._rows = np.empty(self.chunk_rows, RECEPTION_DTYPE)
+                self._node = np.empty(self.chunk_rows, np.uint32)
+                self._fill = 0
+            f = self._fill
+            take = min(n - a, self._rows.size - f)
+            self._rows[f:f + take] = rows[a:a + take]
+            self._node[f:f + take] = node
+            self._fill = f + take
+            a += take
+        self.count += n
+
+    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """(rows, receiver as int64): every record, in arrival order (a copy)."""
+        parts = [*self._chunks, (self._rows[:self._fill], self._node[:self._fill])]
+        rows = np.concatenate([r for r, _ in parts])
+        node = np.concatenate([q for _, q in parts]).astype(np.int64)
+        return rows, node
+
+    def runs(self, start: int = 0):
+        """(receiver, rows) for the records from ``start`` on, in arrival
+        order, a run of one receiver at a time."""
+        rows, node = self.arrays()
+        rows, node = rows[start:], node[start:]
+        if not node.size:
+            return
+        cut = np.flatnonzero(node[1:] != node[:-1]) + 1
+        for a, b in zip([0, *cut.tolist()], [*cut.tolist(), node.size]):
+            yield int(node[a]), rows[a:b]
+
+    def nbytes(self) -> int:
+        """The bytes held (every chunk allocated, the partly filled one whole)."""
+        return sum(r.nbytes + q.nbytes for r, q in self._chunks) + self._rows.nbytes + self._node.nbytes
