@@ -311,9 +311,7 @@ class Monitor:
         the receptions measured (network_measure.evaluate)."""
         smp, missing = self.samples()
         c = self.reception_columns()
-        net, network = evaluate(self.sc, self.cert, zip(
-            c["sender"].tolist(), c["node"].tolist(), c["seq"].tolist(), c["t_sent"].tolist(),
-            c["t"].tolist()), budget)
+        net, network = evaluate(self.sc, self.cert, c, budget)
         self.network = net
         out = summarize(self.sc, self.cert, smp, self.broadcasts, self.updates(c), mode, wall_time,
                         network=net)

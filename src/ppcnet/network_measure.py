@@ -24,9 +24,9 @@ from __future__ import annotations
 
 import bisect
 import math
-from collections import defaultdict
-from collections.abc import Iterable
 from dataclasses import dataclass
+
+import numpy as np
 
 from .network_certificate import EdgeBudget, NetworkBudget
 
@@ -56,28 +56,55 @@ class EdgeMeasure:
                 "losses_max_consecutive": self.losses_max_consecutive, "lost": self.lost}
 
 
-def _by_edge(receptions: Iterable[Reception]) -> dict[tuple[int, int], list[tuple[int, float]]]:
-    edges: dict[tuple[int, int], list[tuple[int, float]]] = defaultdict(list)
-    for q, i, seq, t_sent, t_applied in receptions:
-        if seq > 0:
-            edges[q, i].append((seq, t_applied - t_sent))
-    return edges
+def _by_edge(receptions) -> dict[tuple[int, int], tuple[np.ndarray, np.ndarray]]:
+    """Per edge (from, to) its samples after t = 0 as (seq, delay) arrays,
+    in arrival order. ``receptions``: Reception tuples, or columns (a dict of
+    arrays ``sender``, ``node``, ``seq``, ``t_sent``, ``t``: the monitor's
+    reception_columns)."""
+    if isinstance(receptions, dict):
+        q, i, seq, t_sent, t = (np.asarray(receptions[k]) for k in
+                                ("sender", "node", "seq", "t_sent", "t"))
+    else:
+        rows = list(receptions)
+        q, i, seq = (np.array([r[k] for r in rows], dt).reshape(-1)
+                     for k, dt in ((0, np.int64), (1, np.int64), (2, np.uint64)))
+        t_sent, t = (np.array([r[k] for r in rows], float).reshape(-1) for k in (3, 4))
+    sel = seq > 0
+    q, i, seq = q[sel].astype(np.int64), i[sel].astype(np.int64), seq[sel]
+    if not q.size:
+        return {}
+    delay = t[sel] - t_sent[sel]               # (the same double as Python's a - b)
+    order = np.lexsort((i, q))                 # stable: arrival order within an edge
+    q, i = q[order], i[order]
+    first = np.flatnonzero(np.r_[True, (q[1:] != q[:-1]) | (i[1:] != i[:-1])]).tolist()
+    return {(int(q[a]), int(i[a])): (seq[order[a:b]], delay[order[a:b]])
+            for a, b in zip(first, [*first[1:], q.size])}
 
 
-def _missing_runs(rows: list[tuple[int, float]]) -> list[int]:
-    """The lengths of the runs of sequence numbers missing before each
-    applied one (from seq 1 on)."""
-    seqs = sorted({s for s, _ in rows})
-    return [b - a - 1 for a, b in zip([0, *seqs], seqs)]
+def _missing_runs(seqs: np.ndarray) -> list[int]:
+    """The lengths (> 0) of the runs of sequence numbers missing before
+    applied ones (from seq 1 on)."""
+    u = np.unique(seqs)
+    gaps = np.diff(u, prepend=np.uint64(0)) - np.uint64(1)
+    return gaps[gaps > 0].tolist()
 
 
-def measure(receptions: Iterable[Reception]) -> dict[tuple[int, int], EdgeMeasure]:
-    """The measured network per edge that carried a sample after t = 0."""
+def _extremes(delays: np.ndarray) -> tuple[float, float]:
+    """min and max as Python's min() and max() of the list give them (a NaN,
+    which only a forged record can carry, keeps their order-dependent answer)."""
+    if np.isnan(delays).any():
+        d = delays.tolist()
+        return min(d), max(d)
+    return float(delays.min()), float(delays.max())
+
+
+def measure(receptions) -> dict[tuple[int, int], EdgeMeasure]:
+    """The measured network per edge that carried a sample after t = 0
+    (``receptions``: Reception tuples or columns, as _by_edge takes)."""
     out = {}
-    for edge, rows in sorted(_by_edge(receptions).items()):
-        delays = [d for _, d in rows]
-        gaps = _missing_runs(rows)
-        out[edge] = EdgeMeasure(len(rows), min(delays), max(delays), max(gaps, default=0),
+    for edge, (seqs, delays) in sorted(_by_edge(receptions).items()):
+        gaps = _missing_runs(seqs)
+        out[edge] = EdgeMeasure(int(seqs.size), *_extremes(delays), max(gaps, default=0),
                                 sum(gaps))
     return out
 
@@ -107,7 +134,7 @@ def summary(measured: dict[tuple[int, int], EdgeMeasure], source: str = "measure
             "edges": {f"{q}->{i}": m.to_dict() for (q, i), m in measured.items()}}
 
 
-def outside_budget(receptions: Iterable[Reception], budget: NetworkBudget) -> dict[str, int]:
+def outside_budget(receptions, budget: NetworkBudget) -> dict[str, int]:
     """Samples that break ``budget``, per kind, counted as generously as the
     budget allows: on each edge the delay window [d_min, d_min + J] inside
     [0, D] is placed where it holds the most samples; ``delay`` counts the
@@ -115,19 +142,28 @@ def outside_budget(receptions: Iterable[Reception], budget: NetworkBudget) -> di
     ``losses`` the sequence numbers missing in runs longer than L (each
     missing one of such a run counts)."""
     delay_bad = loss_bad = 0
-    for (q, i), rows in _by_edge(receptions).items():
+    for (q, i), (seqs, delays) in _by_edge(receptions).items():
         e = budget.on(q, i)
-        delays = sorted(d for _, d in rows)
-        inside = [d for d in delays if -ROUNDING <= d <= e.delay + ROUNDING]
-        best = 0
-        for k, lo in enumerate(inside):            # the window starting at each sample
-            best = max(best, bisect.bisect_right(inside, lo + e.jitter + ROUNDING) - k)
-        delay_bad += len(delays) - best
-        loss_bad += sum(g for g in _missing_runs(rows) if g > e.losses)
+        delay_bad += delays.size - _best_window(delays, e.delay, e.jitter)
+        loss_bad += sum(g for g in _missing_runs(seqs) if g > e.losses)
     return {"delay": delay_bad, "losses": loss_bad}
 
 
-def evaluate(sc, cert, receptions: Iterable[Reception], budget: NetworkBudget | None = None):
+def _best_window(delays: np.ndarray, bound: float, jitter: float) -> int:
+    """The most samples a window [d, d + jitter] inside [0, bound] holds."""
+    if np.isnan(delays).any():             # (forged records only: Python's sort and bisect)
+        inside = [d for d in sorted(delays.tolist()) if -ROUNDING <= d <= bound + ROUNDING]
+        return max((bisect.bisect_right(inside, lo + jitter + ROUNDING) - k
+                    for k, lo in enumerate(inside)), default=0)
+    d = np.sort(delays)
+    inside = d[(-ROUNDING <= d) & (d <= bound + ROUNDING)]
+    if not inside.size:
+        return 0
+    ends = np.searchsorted(inside, inside + jitter + ROUNDING, side="right")
+    return int((ends - np.arange(inside.size)).max())
+
+
+def evaluate(sc, cert, receptions, budget: NetworkBudget | None = None):
     """The network-aware certificate a run is audited against: under the
     declared ``budget``, or else under the network the run measured (its
     tightest budget). ``cert`` is the ideal certificate. Returns the
@@ -135,7 +171,8 @@ def evaluate(sc, cert, receptions: Iterable[Reception], budget: NetworkBudget | 
     the source (``budget`` or ``measured``), and with a budget the budget
     and the samples outside it."""
     from .network_certificate import network_constants
-    receptions = list(receptions)
+    if not isinstance(receptions, dict):
+        receptions = list(receptions)
     measured = measure(receptions)
     used = as_budget(measured) if budget is None else budget
     info = summary(measured, "measured" if budget is None else "budget")

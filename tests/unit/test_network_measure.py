@@ -1,5 +1,7 @@
 """The measured network and the samples outside a budget (network_measure)."""
 
+import math
+
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -54,3 +56,71 @@ def test_a_run_is_inside_the_budget_it_measured(rows):
             smaller = as_budget({**measured, e: type(m)(m.received, m.delay_min, m.delay_max,
                                                         m.losses_max_consecutive - 1, m.lost)})
             assert outside_budget(rows, smaller)["losses"] > 0
+
+
+# the per-row measure and budget count these vectorised ones replaced, kept to compare
+def _per_row_edges(rows):
+    edges = {}
+    for q, i, seq, t_sent, t_applied in rows:
+        if seq > 0:
+            edges.setdefault((q, i), []).append((seq, t_applied - t_sent))
+    return edges
+
+
+def _per_row_gaps(rows):
+    seqs = sorted({s for s, _ in rows})
+    return [b - a - 1 for a, b in zip([0, *seqs], seqs)]
+
+
+def _per_row(rows, budget):
+    import bisect
+    from ppcnet.network_measure import ROUNDING
+    measured, delay_bad, loss_bad = {}, 0, 0
+    for edge, rs in sorted(_per_row_edges(rows).items()):
+        delays = [d for _, d in rs]
+        gaps = _per_row_gaps(rs)
+        measured[edge] = (len(rs), min(delays), max(delays), max(gaps, default=0), sum(gaps))
+        e = budget.on(*edge)
+        inside = [d for d in sorted(delays) if -ROUNDING <= d <= e.delay + ROUNDING]
+        best = 0
+        for k, lo in enumerate(inside):
+            best = max(best, bisect.bisect_right(inside, lo + e.jitter + ROUNDING) - k)
+        delay_bad += len(delays) - best
+        loss_bad += sum(g for g in gaps if g > e.losses)
+    return measured, {"delay": delay_bad, "losses": loss_bad}
+
+
+def _columns(rows):
+    import numpy as np
+    return {k: np.array([r[j] for r in rows], dt) for j, (k, dt) in enumerate(
+        (("sender", np.int64), ("node", np.int64), ("seq", np.uint64), ("t_sent", float),
+         ("t", float)))}
+
+
+any_receptions = st.lists(st.tuples(st.integers(0, 2), st.integers(1, 3), st.integers(0, 12),
+                                    st.floats(-1, 30), st.floats(-0.01, 0.05)), max_size=60)
+
+
+@settings(max_examples=300, deadline=None)
+@given(any_receptions, st.floats(0, 0.05), st.floats(0, 0.05), st.integers(0, 3))
+def test_the_columns_give_the_per_row_figures_bit_for_bit(rows, delay, jitter, losses):
+    """Out of order, repeated, seq 0 and negative delays: tuples and columns
+    (the monitor's reception_columns) both give the per-row figures exactly."""
+    rows = [(q, i, seq, t, t + d) for q, i, seq, t, d in rows]
+    budget = NetworkBudget(max(delay, jitter), min(delay, jitter), losses)
+    want_measured, want_outside = _per_row(rows, budget)
+    for given_rows in (rows, _columns(rows)):
+        got = {e: (m.received, m.delay_min, m.delay_max, m.losses_max_consecutive, m.lost)
+               for e, m in measure(given_rows).items()}
+        assert list(got.items()) == list(want_measured.items())
+        assert outside_budget(given_rows, budget) == want_outside
+
+
+def test_a_forged_nan_delay_is_measured_as_python_s_min_and_max_do():
+    rows = [(0, 1, 1, 1.0, 1.01), (0, 1, 2, 2.0, float("nan")), (0, 1, 3, 3.0, 3.02)]
+    want, outside = _per_row(rows, NetworkBudget(0.02, 0.01, 0))
+    for given_rows in (rows, _columns(rows)):
+        m = measure(given_rows)[0, 1]
+        assert [repr(x) for x in (m.delay_min, m.delay_max)] == [repr(x) for x in want[0, 1][1:3]]
+        assert math.isfinite(m.delay_min) and math.isfinite(m.delay_max)    # (numpy: NaN)
+        assert outside_budget(given_rows, NetworkBudget(0.02, 0.01, 0)) == outside
