@@ -82,6 +82,18 @@ class TelemetryGrid:
         """Grid indices every node has reported."""
         return np.nonzero(self.have.all(axis=0))[0]
 
+    def samples(self, ks: np.ndarray, followers: list[int]) -> Samples:
+        """The rows of grid instants ``ks`` as Samples (rows ``followers``):
+        one copy of those rows, laid out as the audit has always had them
+        (data[rows][:, ks], two copies: (N, K, 8) in (K, N, 8) memory order).
+        numpy takes the order of its reductions from the strides (the norm
+        over followers), so another layout changes last bits."""
+        lead = self.data[self.row_of[LEADER], ks]
+        rows = [self.row_of[i] for i in followers]
+        fol = self.data.transpose(1, 0, 2)[np.ix_(ks, rows)].transpose(1, 0, 2)   # (N, K, 8)
+        return Samples(t=lead[:, 0], z0=lead[:, 1], zhat0=lead[:, 2], z=fol[:, :, 1],
+                       zhat=fol[:, :, 2], s=fol[:, :, 4], ehat=fol[:, :, 3])
+
 
 class Monitor:
     def __init__(self, scenario: Scenario, cert: Certificate, telemetry_period: float,
@@ -266,11 +278,7 @@ class Monitor:
         g = self.grid
         ks = g.complete()
         reported = int(np.count_nonzero(g.have.any(axis=0)))
-        lead = g.data[g.row_of[LEADER], ks]
-        fol = g.data[[g.row_of[i] for i in self.sc.graph.ids]][:, ks]      # (N, T, 8)
-        smp = Samples(t=lead[:, 0], z0=lead[:, 1], zhat0=lead[:, 2], z=fol[:, :, 1],
-                      zhat=fol[:, :, 2], s=fol[:, :, 4], ehat=fol[:, :, 3])
-        return smp, reported - ks.size
+        return g.samples(ks, self.sc.graph.ids), reported - ks.size
 
     def updates(self, cols: dict | None = None) -> Updates:
         """Reception records grouped into aggregate updates (one per node and

@@ -119,3 +119,19 @@ def test_the_sink_holds_a_bounded_amount_between_flushes(tmp_path, monkeypatch):
     # came between two checks (broadcasts: at most one telemetry batch apart)
     assert max(held_long) <= 2 * items and max(held_short) <= 2 * items
     assert not sink._buf or not any(sink._buf.values())      # (sent at close)
+
+
+def test_the_grid_gives_the_samples_the_old_two_copies_gave_in_one(tmp_path, monkeypatch):
+    monitor, _, _ = run(2.0, tmp_path, 1 << 11, monkeypatch)
+    g, ids = monitor.grid, monitor.sc.graph.ids
+    ks = g.complete()[::3]
+    smp = g.samples(ks, ids)
+    lead = g.data[g.row_of[0], ks]
+    fol = g.data[[g.row_of[i] for i in ids]][:, ks]          # the two copies it replaced
+    for got, want in ((smp.t, lead[:, 0]), (smp.z0, lead[:, 1]), (smp.zhat0, lead[:, 2]),
+                      (smp.z, fol[:, :, 1]), (smp.zhat, fol[:, :, 2]), (smp.s, fol[:, :, 4]),
+                      (smp.ehat, fol[:, :, 3])):
+        # the same values in the same layout: numpy's reductions (the norm over
+        # followers) take their order from the strides, so their last bits too
+        assert got.shape == want.shape and got.strides == want.strides
+        assert np.array_equal(got, want, equal_nan=True)
