@@ -6,6 +6,15 @@ It rebuilds the paper's signals on the common telemetry grid and hands them
 to the same metric code as ``ppcnet simulate`` (metrics.py), adds what only
 an emulation has (latency, lag, per-edge delivery, dropped packets), and
 forwards everything to a viewer sink (viewer.py) as it arrives.
+
+What it keeps grows with the run by typed columns only: every reception
+record (reception_store.py, 81 bytes) and broadcast (records.Broadcasts, 32
+bytes; on the wall clock 8 more for its trigger error), which the end-of-run
+audit reads whole (the updates and their jumps, the measured network per
+edge, exact latency quantiles). The telemetry grid is allocated once for the
+horizon (65 bytes a node and telemetry instant), because the network-aware
+audit is made against the network measured at the end, the lag quantiles are
+exact, and the recording's measured envelope and the API's Result read it.
 """
 
 from __future__ import annotations
