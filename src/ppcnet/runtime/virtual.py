@@ -41,10 +41,11 @@ from .agent import Agent, Outbox
 #: telemetry rows per columnar batch under the virtual clock (messages.MAX_BATCH at most)
 VIRTUAL_TELEMETRY_BATCH = 1024
 #: the monitor flushes its viewer sink after this many items handed to it (telemetry
-#: rows, broadcasts, reception records; about 3 MB held on the paper, whose 30 s
-#: make 34,000; with no thread of its own to flush, the sink would hold the whole
-#: run; 2^13 grows the paper's RSS no less over a horizon of 1000, 2^16 more) ...
-VIRTUAL_SINK_FLUSH_ITEMS = 1 << 15
+#: rows, broadcasts, reception records; about 4 MB held: with no thread of its own to
+#: flush, the sink would hold the whole run). The paper's 30 s make 34,000, so it
+#: flushes at close only, as before (a flush costs it ~29 M instructions); smaller
+#: bounds (2^15, 2^13) grew the paper's RSS no less over a horizon of 1000) ...
+VIRTUAL_SINK_FLUSH_ITEMS = 40_000
 #: ... or this many per node, if more (a flush makes a send_columns call per entity,
 #: 7 per follower: a fleet's flushes stay as few as before, about one per 2^18 rows)
 VIRTUAL_SINK_FLUSH_PER_NODE = 512
