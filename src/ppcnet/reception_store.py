@@ -18,10 +18,15 @@ from .messages import RECEPTION_DTYPE
 CHUNK_ROWS = 1 << 12
 #: bytes kept per record
 RECORD_BYTES = RECEPTION_DTYPE.itemsize + 4
+#: batches noted before they are packed (each holds its payload until then)
+PENDING = 256
 
 
 class ReceptionStore:
-    """Reception batches of any receiver, in arrival order."""
+    """Reception batches of any receiver, in arrival order: a batch is
+    noted as it comes (the arrival's rows, a view on its payload) and packed
+    into the chunks PENDING batches at a time (one bytes join), so at most
+    that many payloads are held."""
 
     def __init__(self, chunk_rows: int = CHUNK_ROWS):
         self.chunk_rows = chunk_rows
@@ -29,10 +34,27 @@ class ReceptionStore:
         self._rows = np.empty(0, RECEPTION_DTYPE)                # the chunk being filled
         self._node = np.empty(0, np.uint32)
         self._fill = 0
+        self._pending: list[np.ndarray] = []                     # batches not packed yet
+        self._pending_of: list[int] = []                         # ... their receivers
         self.count = 0
 
     def add(self, node: int, rows: np.ndarray) -> None:
-        """A batch of RECEPTION_DTYPE rows of receiver ``node`` (copied)."""
+        """A batch of RECEPTION_DTYPE rows of receiver ``node`` (packed, a copy,
+        within PENDING batches)."""
+        self._pending.append(rows)
+        self._pending_of.append(node)
+        self.count += rows.size
+        if len(self._pending) >= PENDING:
+            self._pack()
+
+    def _pack(self) -> None:
+        batches, of = self._pending, self._pending_of
+        if not batches:
+            return
+        rows = np.frombuffer(b"".join([np.ascontiguousarray(r).data for r in batches]),
+                             RECEPTION_DTYPE)
+        node = np.repeat(np.array(of, np.uint32), [r.size for r in batches])
+        self._pending, self._pending_of = [], []
         n, a = rows.size, 0
         while a < n:
             if self._fill == self._rows.size:
@@ -44,13 +66,13 @@ class ReceptionStore:
             f = self._fill
             take = min(n - a, self._rows.size - f)
             self._rows[f:f + take] = rows[a:a + take]
-            self._node[f:f + take] = node
+            self._node[f:f + take] = node[a:a + take]
             self._fill = f + take
             a += take
-        self.count += n
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
         """(rows, receiver as int64): every record, in arrival order (a copy)."""
+        self._pack()
         parts = [*self._chunks, (self._rows[:self._fill], self._node[:self._fill])]
         rows = np.concatenate([r for r, _ in parts])
         node = np.concatenate([q for _, q in parts]).astype(np.int64)
@@ -68,5 +90,6 @@ class ReceptionStore:
             yield int(node[a]), rows[a:b]
 
     def nbytes(self) -> int:
-        """The bytes held (every chunk allocated, the partly filled one whole)."""
-        return sum(r.nbytes + q.nbytes for r, q in self._chunks) + self._rows.nbytes + self._node.nbytes
+        """The bytes held (every chunk allocated, the partly filled one whole,
+        the pending batches' rows)."""
+        return sum(r.nbytes for r in self._pending) + sum(r.nbytes + q.nbytes for r, q in self._chunks) + self._rows.nbytes + self._node.nbytes

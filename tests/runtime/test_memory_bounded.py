@@ -14,7 +14,7 @@ import pytest
 from ppcnet.certificate import certify
 from ppcnet.keys import Keys
 from ppcnet.monitor import KNOWN_INSTANTS, Monitor
-from ppcnet.reception_store import CHUNK_ROWS, RECORD_BYTES
+from ppcnet.reception_store import CHUNK_ROWS, PENDING, RECORD_BYTES, ReceptionStore
 from ppcnet.runtime import virtual
 from ppcnet.runtime.agent import build_agents
 from ppcnet.scenario import load
@@ -94,6 +94,9 @@ def test_the_monitor_keeps_typed_columns_only(tmp_path, monkeypatch, link):
     long, _, _ = run(16.0, tmp_path, 1 << 11, monkeypatch, link)
     assert long.n_receptions > 1.5 * short.n_receptions > 0
     assert len(long.broadcasts) > 1.5 * len(short.broadcasts)
+    for m in (short, long):        # fewer than PENDING batches wait to be packed, then none
+        assert len(m._recs._pending) < PENDING
+        m._recs._pack()
     objects_short, bytes_short = reachable(short)
     objects_long, bytes_long = reachable(long)
     # a new chunk of records is three objects (its two arrays and their tuple)
@@ -135,3 +138,28 @@ def test_the_grid_gives_the_samples_the_old_two_copies_gave_in_one(tmp_path, mon
         # followers) take their order from the strides, so their last bits too
         assert got.shape == want.shape and got.strides == want.strides
         assert np.array_equal(got, want, equal_nan=True)
+
+
+def test_the_store_gives_every_batch_back_in_arrival_order(monkeypatch):
+    from ppcnet import reception_store
+    from ppcnet.messages import RECEPTION_DTYPE
+    monkeypatch.setattr(reception_store, "PENDING", 3)
+    rng = np.random.default_rng(5)
+    store, batches = ReceptionStore(chunk_rows=7), []
+    for _ in range(40):
+        rows = np.zeros(int(rng.integers(0, 12)), RECEPTION_DTYPE)
+        for name in RECEPTION_DTYPE.names:
+            rows[name] = rng.integers(0, 1000, rows.size)
+        rows = np.frombuffer(b"xx" + rows.tobytes(), RECEPTION_DTYPE, offset=2)   # as decoded
+        node = int(rng.integers(1, 4))
+        store.add(node, rows)
+        batches.append((node, rows.copy()))
+        assert len(store._pending) < 3 and store.count == sum(r.size for _, r in batches)
+    rows, node = store.arrays()
+    want = np.concatenate([r for _, r in batches])
+    assert rows.tobytes() == want.tobytes()
+    assert node.tolist() == [q for q, r in batches for _ in range(r.size)]
+    runs = list(store.runs(5))
+    assert np.concatenate([r for _, r in runs]).tobytes() == want[5:].tobytes()
+    assert all(a[0] != b[0] for a, b in zip(runs, runs[1:]))     # runs of one receiver
+    assert store.nbytes() <= RECORD_BYTES * (want.size + 7)
