@@ -104,6 +104,20 @@ class TelemetryGrid:
                        zhat=fol[:, :, 2], s=fol[:, :, 4], ehat=fol[:, :, 3])
 
 
+class GridColumns:
+    """The grid instants ``ks`` of followers ``followers`` for
+    metrics.summarize: ``t`` and ``columns(a, b)``, each block's Samples
+    copied when asked for (TelemetryGrid.samples, the same layout), so the
+    audit holds one block, not the run's samples."""
+
+    def __init__(self, grid: TelemetryGrid, ks: np.ndarray, followers: list[int]):
+        self.grid, self.ks, self.followers = grid, ks, followers
+        self.t = grid.data[grid.row_of[LEADER], ks, 0]
+
+    def columns(self, a: int, b: int) -> Samples:
+        return self.grid.samples(self.ks[a:b], self.followers)
+
+
 class Monitor:
     def __init__(self, scenario: Scenario, cert: Certificate, telemetry_period: float,
                  sink=None, log=None):
@@ -284,10 +298,15 @@ class Monitor:
     def samples(self) -> tuple[Samples, int]:
         """Signals on the telemetry grid instants every node reported; returns
         (samples, number of grid instants left out for missing telemetry)."""
+        smp, missing = self.grid_columns()
+        return smp.columns(0, smp.t.size), missing
+
+    def grid_columns(self) -> tuple[GridColumns, int]:
+        """samples() a block of columns at a time (as summarize takes them)."""
         g = self.grid
         ks = g.complete()
         reported = int(np.count_nonzero(g.have.any(axis=0)))
-        return g.samples(ks, self.sc.graph.ids), reported - ks.size
+        return GridColumns(g, ks, self.sc.graph.ids), reported - ks.size
 
     def updates(self, cols: dict | None = None) -> Updates:
         """Reception records grouped into aggregate updates (one per node and
@@ -326,7 +345,7 @@ class Monitor:
         the network-aware certificate (docs/network.md) under ``budget``
         (network_certificate.NetworkBudget) or, by default, under the network
         the receptions measured (network_measure.evaluate)."""
-        smp, missing = self.samples()
+        smp, missing = self.grid_columns()     # (the audit copies a block at a time)
         c = self.reception_columns()
         net, network = evaluate(self.sc, self.cert, c, budget)
         self.network = net

@@ -163,3 +163,15 @@ def test_the_store_gives_every_batch_back_in_arrival_order(monkeypatch):
     assert np.concatenate([r for _, r in runs]).tobytes() == want[5:].tobytes()
     assert all(a[0] != b[0] for a, b in zip(runs, runs[1:]))     # runs of one receiver
     assert store.nbytes() <= RECORD_BYTES * (want.size + 7)
+
+
+def test_the_summary_audits_blocks_laid_out_as_the_whole_samples(tmp_path, monkeypatch):
+    monitor, _, _ = run(3.0, tmp_path, 1 << 11, monkeypatch)
+    whole, missing = monitor.samples()
+    cols, missing_too = monitor.grid_columns()
+    assert missing == missing_too and np.array_equal(cols.t, whole.t)
+    for a, b in ((0, 7), (5, 90), (100, cols.t.size)):
+        got, want = cols.columns(a, b), whole.columns(a, b)
+        for f in ("t", "z0", "zhat0", "z", "zhat", "s", "ehat"):
+            g, w = getattr(got, f), getattr(want, f)
+            assert g.strides == w.strides and np.array_equal(g, w, equal_nan=True)
