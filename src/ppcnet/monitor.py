@@ -6,6 +6,15 @@ It rebuilds the paper's signals on the common telemetry grid and hands them
 to the same metric code as ``ppcnet simulate`` (metrics.py), adds what only
 an emulation has (latency, lag, per-edge delivery, dropped packets), and
 forwards everything to a viewer sink (viewer.py) as it arrives.
+
+What it keeps grows with the run by typed columns only: every reception
+record (reception_store.py, 81 bytes) and broadcast (records.Broadcasts, 32
+bytes; on the wall clock 8 more for its trigger error), which the end-of-run
+audit reads whole (the updates and their jumps, the measured network per
+edge, exact latency quantiles). The telemetry grid is allocated once for the
+horizon (65 bytes a node and telemetry instant), because the network-aware
+audit is made against the network measured at the end, the lag quantiles are
+exact, and the recording's measured envelope and the API's Result read it.
 """
 
 from __future__ import annotations
@@ -23,6 +32,7 @@ from .messages import (RECEPTION_DTYPE, DecodeError, ReceptionRecord, Telemetry,
                        decode_broadcast_fields, decode_reception_array, decode_telemetry,
                        reception_records)
 from .metrics import summarize
+from .reception_store import ReceptionStore
 from .records import Broadcasts, Updates
 from .scenario import Scenario
 from .trace import Samples
@@ -31,8 +41,9 @@ from .trace import Samples
 #: barrier faults listed per node in a summary (all are counted)
 MAX_LISTED_FAULTS = 100
 #: broadcast instants whose text the monitor keeps for the receptions' lines
-#: (forgotten all at once beyond: a record follows its broadcast closely)
-KNOWN_INSTANTS = 1 << 16
+#: (forgotten all at once beyond: a record follows its broadcast closely; about
+#: 1 MB at most; a forgotten one is written by repr, the same text)
+KNOWN_INSTANTS = 1 << 13
 
 
 class TelemetryGrid:
@@ -80,6 +91,32 @@ class TelemetryGrid:
         """Grid indices every node has reported."""
         return np.nonzero(self.have.all(axis=0))[0]
 
+    def samples(self, ks: np.ndarray, followers: list[int]) -> Samples:
+        """The rows of grid instants ``ks`` as Samples (rows ``followers``):
+        one copy of those rows, laid out as the audit has always had them
+        (data[rows][:, ks], two copies: (N, K, 8) in (K, N, 8) memory order).
+        numpy takes the order of its reductions from the strides (the norm
+        over followers), so another layout changes last bits."""
+        lead = self.data[self.row_of[LEADER], ks]
+        rows = [self.row_of[i] for i in followers]
+        fol = self.data.transpose(1, 0, 2)[np.ix_(ks, rows)].transpose(1, 0, 2)   # (N, K, 8)
+        return Samples(t=lead[:, 0], z0=lead[:, 1], zhat0=lead[:, 2], z=fol[:, :, 1],
+                       zhat=fol[:, :, 2], s=fol[:, :, 4], ehat=fol[:, :, 3])
+
+
+class GridColumns:
+    """The grid instants ``ks`` of followers ``followers`` for
+    metrics.summarize: ``t`` and ``columns(a, b)``, each block's Samples
+    copied when asked for (TelemetryGrid.samples, the same layout), so the
+    audit holds one block, not the run's samples."""
+
+    def __init__(self, grid: TelemetryGrid, ks: np.ndarray, followers: list[int]):
+        self.grid, self.ks, self.followers = grid, ks, followers
+        self.t = grid.data[grid.row_of[LEADER], ks, 0]
+
+    def columns(self, a: int, b: int) -> Samples:
+        return self.grid.samples(self.ks[a:b], self.followers)
+
 
 class Monitor:
     def __init__(self, scenario: Scenario, cert: Certificate, telemetry_period: float,
@@ -91,7 +128,7 @@ class Monitor:
         self.log = log                       # where JSON lines go (a LineWriter), or None
         self.nodes = [LEADER, *scenario.graph.ids]
         self.broadcasts = Broadcasts()       # columns: 32 bytes a broadcast (records.py)
-        self._rec_chunks: list[tuple[int, np.ndarray]] = []   # (receiver, RECEPTION_DTYPE rows)
+        self._recs = ReceptionStore()        # every record: 81 bytes each (reception_store.py)
         self._rec_count = 0
         self._rec_of: Counter[int] = Counter()          # records per receiver
         self._rec_list: list[ReceptionRecord] = []      # receptions, built when asked for
@@ -107,8 +144,11 @@ class Monitor:
         self.faults: list[dict] = []         # barrier faults reported by the agents (listed)
         self.fault_totals: dict[int, int] = {}   # ... and their number per node
         self.network = None      # the network-aware constants of the last summary
-        self.sink_flush_rows = 0     # flush the sink every so many rows (0: its thread does)
-        self._rows_unflushed = 0
+        #: flush the sink once it holds so many items (telemetry rows, broadcasts, reception
+        #: records; 0: its own thread flushes it)
+        self.sink_flush_rows = 0
+        self._sink_mark = 0          # items handed to the sink (rows + ...) at its last flush
+        self._rows_in = 0            # telemetry rows handed to the sink
         self._routes: dict[str, tuple] = {}      # key -> (handler, node); handler None: a bad key
         self._instants: dict[float, str] = {}    # repr of recent broadcast instants > 0
 
@@ -180,10 +220,17 @@ class Monitor:
         self.t_reached = max(self.t_reached, float(rows[-1, 0]))
         if self.sink:
             self.sink.telemetry(node, rows)
-            self._rows_unflushed += len(rows)
-            if self.sink_flush_rows and self._rows_unflushed >= self.sink_flush_rows:
-                self._rows_unflushed = 0
-                self.sink.flush()      # what it holds goes to the recording, not kept to the end
+            self._rows_in += len(rows)
+            if self.sink_flush_rows:
+                self._flush_sink_if_full()
+
+    def _flush_sink_if_full(self) -> None:
+        """Flush the sink once it holds sink_flush_rows items: what it holds goes
+        to the recording, not kept to the end."""
+        handed = self._rows_in + len(self.broadcasts) + self._rec_count
+        if handed - self._sink_mark >= self.sink_flush_rows:
+            self._sink_mark = handed
+            self.sink.flush()
 
     def on_reception(self, key_node: int | None, payload: bytes) -> None:
         try:
@@ -194,13 +241,15 @@ class Monitor:
         if node != key_node:
             self.dropped["event_sender_mismatch"] += 1
             return
-        self._rec_chunks.append((node, rows))
+        self._recs.add(node, rows)
         self._rec_count += rows.size
         self._rec_of[node] += rows.size
         if self.log:
             self.log.write_text(_reception_lines(node, rows, self._instants))
         if self.sink:
             self.sink.receptions(node, rows)
+            if self.sink_flush_rows:
+                self._flush_sink_if_full()
 
     @property
     def n_receptions(self) -> int:
@@ -214,24 +263,19 @@ class Monitor:
     @property
     def receptions(self) -> list[ReceptionRecord]:
         """Every reception record received, in arrival order (built from the
-        columnar batches when asked for; use reception_columns() at scale)."""
-        if len(self._rec_list) < self._rec_count:
-            done = len(self._rec_list)
-            seen = 0
-            for node, rows in self._rec_chunks:
-                if seen + rows.size > done:
-                    self._rec_list += reception_records(node, rows[max(0, done - seen):])
-                seen += rows.size
+        columns when asked for; use reception_columns() at scale)."""
+        done = len(self._rec_list)
+        if done < self._rec_count:
+            for node, rows in self._recs.runs(done):
+                self._rec_list += reception_records(node, rows)
         return self._rec_list
 
     def reception_columns(self) -> dict[str, np.ndarray]:
         """Every reception record's fields as arrays (RECEPTION_DTYPE's and
         ``node``, the receiver), in arrival order."""
-        chunks = self._rec_chunks
-        rows = join_rows([r for _, r in chunks])
+        rows, node = self._recs.arrays()
         cols = {name: rows[name] for name in RECEPTION_DTYPE.names}
-        cols["node"] = np.repeat(np.array([q for q, _ in chunks], np.int64),
-                                 [r.size for _, r in chunks])
+        cols["node"] = node
         return cols
 
     def add_faults(self, node: int, faults: list[dict], total: int | None = None) -> None:
@@ -254,14 +298,15 @@ class Monitor:
     def samples(self) -> tuple[Samples, int]:
         """Signals on the telemetry grid instants every node reported; returns
         (samples, number of grid instants left out for missing telemetry)."""
+        smp, missing = self.grid_columns()
+        return smp.columns(0, smp.t.size), missing
+
+    def grid_columns(self) -> tuple[GridColumns, int]:
+        """samples() a block of columns at a time (as summarize takes them)."""
         g = self.grid
         ks = g.complete()
         reported = int(np.count_nonzero(g.have.any(axis=0)))
-        lead = g.data[g.row_of[LEADER], ks]
-        fol = g.data[[g.row_of[i] for i in self.sc.graph.ids]][:, ks]      # (N, T, 8)
-        smp = Samples(t=lead[:, 0], z0=lead[:, 1], zhat0=lead[:, 2], z=fol[:, :, 1],
-                      zhat=fol[:, :, 2], s=fol[:, :, 4], ehat=fol[:, :, 3])
-        return smp, reported - ks.size
+        return GridColumns(g, ks, self.sc.graph.ids), reported - ks.size
 
     def updates(self, cols: dict | None = None) -> Updates:
         """Reception records grouped into aggregate updates (one per node and
@@ -300,11 +345,9 @@ class Monitor:
         the network-aware certificate (docs/network.md) under ``budget``
         (network_certificate.NetworkBudget) or, by default, under the network
         the receptions measured (network_measure.evaluate)."""
-        smp, missing = self.samples()
+        smp, missing = self.grid_columns()     # (the audit copies a block at a time)
         c = self.reception_columns()
-        net, network = evaluate(self.sc, self.cert, zip(
-            c["sender"].tolist(), c["node"].tolist(), c["seq"].tolist(), c["t_sent"].tolist(),
-            c["t"].tolist()), budget)
+        net, network = evaluate(self.sc, self.cert, c, budget)
         self.network = net
         out = summarize(self.sc, self.cert, smp, self.broadcasts, self.updates(c), mode, wall_time,
                         network=net)
