@@ -11,7 +11,8 @@
  * if a stage leaves the barrier domain).
  * advance(...): FollowerFlow.advance's loop (steps and trigger search) in one call;
  * fill(...): trace.grid_filler's dense output on the metric grid;
- * telemetry(...): FollowerCore.telemetry_rows' loop while nothing fires.
+ * telemetry(...): FollowerCore.telemetry_rows' loop while nothing fires;
+ * leader_crossing(...): leader.next_crossing's search (below).
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -302,6 +303,225 @@ static PyObject *telemetry(PyObject *self, PyObject *const *args, Py_ssize_t nar
     return res;
 }
 
+/* ---- the leader's crossing search: leader._py_next_crossing, compiled ----------------
+ * leader_crossing(ops, values, scalar, max_rate, t_from, zhat, c_eff, t_end) -> float or None
+ * z_0 is the trajectory's program (leader._program: postfix operations, one byte each, and
+ * the numbers they push), evaluated operation for operation as its scalar function does;
+ * where that function would raise and take numpy's path (a division by zero, a math
+ * function of a non-finite value or with a non-finite result) the point is handed back to
+ * ``scalar`` itself, so every value is the scalar function's. */
+enum { OP_T, OP_NUMBER, OP_NEG, OP_ADD, OP_SUB, OP_MUL, OP_DIV, OP_POW, OP_SIN, OP_COS,
+       OP_TAN, OP_EXP, OP_LOG, OP_SQRT, OP_TANH, OP_ATAN, OP_ABS, OP_MIN, OP_MAX, OP_COUNT };
+
+typedef struct {
+    const unsigned char *ops;
+    Py_ssize_t n;
+    const double *values;
+    double *stack;
+    PyObject *scalar;
+    int failed;          /* a Python error is set: the search stops */
+} program_t;
+
+/* 1 and z_0(t) in *out, or 0 where the scalar function would raise */
+static int run_program(const program_t *P, double t, double *out) {
+    double *sp = P->stack;
+    const double *val = P->values;
+    for (Py_ssize_t k = 0; k < P->n; k++) {
+        unsigned char op = P->ops[k];
+        double x, y, r;
+        switch (op) {
+        case OP_T: *sp++ = t; continue;
+        case OP_NUMBER: *sp++ = *val++; continue;
+        case OP_NEG: sp[-1] = -sp[-1]; continue;
+        case OP_ABS: sp[-1] = fabs(sp[-1]); continue;
+        case OP_ADD: sp--; sp[-1] = sp[-1] + sp[0]; continue;
+        case OP_SUB: sp--; sp[-1] = sp[-1] - sp[0]; continue;
+        case OP_MUL: sp--; sp[-1] = sp[-1] * sp[0]; continue;
+        case OP_DIV:                                  /* ZeroDivisionError in Python */
+            sp--;
+            if (sp[0] == 0.0) return 0;
+            sp[-1] = sp[-1] / sp[0];
+            continue;
+        case OP_MIN:                                  /* leader._min, _max */
+            sp--; x = sp[-1]; y = sp[0];
+            sp[-1] = x <= y ? x : (y < x ? y : Py_NAN);
+            continue;
+        case OP_MAX:
+            sp--; x = sp[-1]; y = sp[0];
+            sp[-1] = x >= y ? x : (y > x ? y : Py_NAN);
+            continue;
+        case OP_POW:                                  /* math.pow of finite values: libm's */
+            sp--; x = sp[-1]; y = sp[0];
+            if (!isfinite(x) || !isfinite(y)) return 0;
+            r = pow(x, y);
+            break;
+        default:                                      /* math.<name> of a finite value */
+            x = sp[-1];
+            if (!isfinite(x)) return 0;
+            switch (op) {
+            case OP_SIN: r = sin(x); break;
+            case OP_COS: r = cos(x); break;
+            case OP_TAN: r = tan(x); break;
+            case OP_EXP: r = exp(x); break;
+            case OP_LOG: if (!(x > 0.0)) return 0; r = log(x); break;
+            case OP_SQRT: r = sqrt(x); break;
+            case OP_TANH: r = tanh(x); break;
+            default: r = atan(x); break;               /* OP_ATAN (checked at the call) */
+            }
+        }
+        if (!isfinite(r)) return 0;
+        sp[-1] = r;
+    }
+    *out = sp[-1];
+    return 1;
+}
+
+static double z0_at(program_t *P, double t) {
+    double z;
+    if (run_program(P, t, &z)) return z;
+    PyObject *arg = PyFloat_FromDouble(t);
+    if (arg == NULL) { P->failed = 1; return 0.0; }
+    PyObject *res = PyObject_CallOneArg(P->scalar, arg);
+    Py_DECREF(arg);
+    if (res == NULL) { P->failed = 1; return 0.0; }
+    z = PyFloat_AsDouble(res);
+    Py_DECREF(res);
+    if (z == -1.0 && PyErr_Occurred()) P->failed = 1;
+    return z;
+}
+
+static inline double py_min(double a, double b) { return b < a ? b : a; }   /* min(a, b) */
+static inline double py_max(double a, double b) { return b > a ? b : a; }   /* max(a, b) */
+
+static double py_ulp(double x) {                  /* math.ulp */
+    if (isnan(x)) return x;
+    x = fabs(x);
+    if (isinf(x)) return x;
+    double x2 = nextafter(x, Py_HUGE_VAL);
+    if (isinf(x2)) return x - nextafter(x, -Py_HUGE_VAL);
+    return x2 - x;
+}
+
+typedef struct { program_t *P; double zhat, delta, t_end, c_eff; } search_t;
+
+static double lg_of(search_t *S, double t) { return fabs(z0_at(S->P, t) - S->zhat); }
+
+static double d_of(search_t *S, double t) {
+    double hi = z0_at(S->P, py_min(t + S->delta, S->t_end));
+    return hi - z0_at(S->P, py_max(t - S->delta, 0.0));
+}
+
+/* roots.sign_change of d_of */
+static double sign_change_d(search_t *S, double a, double b, double df_a, double xtol) {
+    for (int k = 0; k < 60 && !S->P->failed; k++) {
+        double m = 0.5 * (a + b);
+        if (d_of(S, m) * df_a > 0.0) a = m;
+        else b = m;
+        if (b - a <= xtol) break;
+    }
+    return 0.5 * (a + b);
+}
+
+/* roots.bracketed_root of lg_of - c_eff; 0 with ZeroDivisionError set where Python raises */
+static int root_g(search_t *S, double a, double b, double fa, double fb, double ftol,
+                  double xtol, double *out) {
+    int side = 0;
+    double fb_true = fb;
+    for (int k = 0; k < 80; k++) {
+        if (fb_true < ftol || b - a <= xtol) break;
+        if (fb - fa == 0.0) {
+            PyErr_SetString(PyExc_ZeroDivisionError, "float division by zero");
+            return 0;
+        }
+        double c = (a * fb - b * fa) / (fb - fa);
+        if (!(a < c && c < b)) c = 0.5 * (a + b);
+        double fc = lg_of(S, c) - S->c_eff;
+        if (S->P->failed) return 0;
+        if (fc >= 0.0) {
+            b = c; fb = fc; fb_true = fc;
+            if (side == 1) fa *= 0.5;
+            side = 1;
+        } else {
+            a = c; fa = fc;
+            if (side == -1) fb *= 0.5;
+            side = -1;
+        }
+    }
+    *out = b;
+    return 1;
+}
+
+static PyObject *leader_crossing(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 8 || !PyBytes_Check(args[0]) || !PyBytes_Check(args[1])
+            || !PyCallable_Check(args[2])) {
+        PyErr_SetString(PyExc_TypeError, "leader_crossing(ops: bytes, values: bytes, scalar, "
+                                         "max_rate, t_from, zhat, c_eff, t_end)");
+        return NULL;
+    }
+    double x[5];
+    for (int k = 0; k < 5; k++) {
+        x[k] = PyFloat_AsDouble(args[3 + k]);
+        if (x[k] == -1.0 && PyErr_Occurred()) return NULL;
+    }
+    double v = x[0], t_from = x[1], zhat = x[2], c_eff = x[3], t_end = x[4];
+    program_t P = {(const unsigned char *)PyBytes_AS_STRING(args[0]), PyBytes_GET_SIZE(args[0]),
+                   (const double *)PyBytes_AS_STRING(args[1]), NULL, args[2], 0};
+    /* the program checked: known operations, a stack that never runs dry and ends with
+     * one value, one number for each push */
+    Py_ssize_t depth = 0, numbers = 0;
+    for (Py_ssize_t k = 0; k < P.n; k++) {
+        unsigned char op = P.ops[k];
+        int pops = op >= OP_COUNT ? -1 : (op == OP_T || op == OP_NUMBER) ? 0
+                   : (op >= OP_ADD && op <= OP_POW) || op == OP_MIN || op == OP_MAX ? 2 : 1;
+        if (pops < 0 || depth < pops) { depth = -1; break; }
+        numbers += op == OP_NUMBER;
+        depth += 1 - pops;
+    }
+    if (depth != 1 || numbers * (Py_ssize_t)sizeof(double) != PyBytes_GET_SIZE(args[1])) {
+        PyErr_SetString(PyExc_ValueError, "leader_crossing: not a trajectory's program");
+        return NULL;
+    }
+    if (v <= 0.0) Py_RETURN_NONE;         /* a constant leader never drifts from its sample */
+    double small[64];
+    P.stack = P.n <= 64 ? small : PyMem_Malloc(sizeof(double) * (size_t)P.n);
+    if (P.stack == NULL) return PyErr_NoMemory();
+    double span = py_max(1.0, fabs(t_end));
+    search_t S = {&P, zhat, 1e-6 * span, t_end, c_eff};
+    double width = py_max(0.25 * c_eff / v, 4.0 * py_ulp(span));
+    PyObject *res = NULL;
+    double a = t_from, da = d_of(&S, a);
+    int found = 0;
+    double hit_t = 0.0;
+    while (!P.failed && a < t_end) {
+        double b = py_min(a + width, t_end);
+        double db = d_of(&S, b);
+        double hit = b, g_hit = lg_of(&S, b);
+        if (g_hit < c_eff && da * db < 0.0) {          /* an extremum of z_0 inside */
+            hit = sign_change_d(&S, a, b, da, 1e-13 * span);
+            g_hit = lg_of(&S, hit);
+        }
+        if (P.failed) break;
+        if (g_hit >= c_eff) {
+            double fa = lg_of(&S, a) - c_eff;
+            if (P.failed) break;
+            if (root_g(&S, a, hit, fa, g_hit - c_eff, 1e-16 * (c_eff + 1.0),
+                       1e-15 * py_max(1.0, fabs(hit)), &hit_t))
+                found = 1;
+            else
+                P.failed = 1;
+            break;
+        }
+        a = b;
+        da = db;
+    }
+    if (!P.failed) {
+        if (found) res = PyFloat_FromDouble(hit_t);
+        else { Py_INCREF(Py_None); res = Py_None; }
+    }
+    if (P.stack != small) PyMem_Free(P.stack);
+    return res;
+}
+
 static PyMethodDef methods[] = {
     {"step", (PyCFunction)(void (*)(void))step, METH_FASTCALL, "One Dormand-Prince 5(4) step."},
     {"first_crossing", (PyCFunction)(void (*)(void))first_crossing, METH_FASTCALL,
@@ -312,6 +532,8 @@ static PyMethodDef methods[] = {
      "A step's dense output on the metric grid."},
     {"telemetry", (PyCFunction)(void (*)(void))telemetry, METH_FASTCALL,
      "FollowerCore.telemetry_rows' loop while nothing fires."},
+    {"leader_crossing", (PyCFunction)(void (*)(void))leader_crossing, METH_FASTCALL,
+     "leader.next_crossing's search on the trajectory's program."},
     {NULL, NULL, 0, NULL},
 };
 

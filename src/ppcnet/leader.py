@@ -22,11 +22,17 @@ from __future__ import annotations
 
 import ast
 import math
+import struct
 from dataclasses import dataclass
 
 import numpy as np
 
 from .roots import bracketed_root, sign_change
+
+try:  # the compiled crossing search (setup.py); next_crossing below defines it
+    from ._flowc import leader_crossing as _c_crossing
+except ImportError:  # pragma: no cover - exercised where no compiler is available
+    _c_crossing = None
 
 FUNCTIONS = ("sin", "cos", "tan", "exp", "log", "sqrt", "tanh", "atan", "abs", "min", "max")
 CONSTANTS = {"pi": math.pi, "e": math.e}
@@ -132,6 +138,12 @@ def compile_expression(text: str):
     """Parse and whitelist ``text``; returns (scalar function, array function).
 
     Neither function raises: see the module docstring."""
+    return _compile(text)[:2]
+
+
+def _compile(text: str):
+    """compile_expression's two functions and the expression as a program
+    for the compiled crossing search (``_program``)."""
     if not isinstance(text, str) or not text.strip():
         raise ExpressionError("must be a non-empty expression in t")
     if len(text) > MAX_LENGTH:
@@ -174,7 +186,46 @@ def compile_expression(text: str):
             # 1/0, 0**-1, exp(1000), sqrt(-1)...: the IEEE value numpy gives
             return float(array(t))
 
-    return scalar, array
+    return scalar, array, _program(body, floats.numbers)
+
+
+#: the compiled evaluator's operations (_flowc.c's OP_*, in this order): t, a number,
+#: unary minus, the binary operations, the functions of one argument, min and max
+_OPS = {name: k for k, name in enumerate(
+    ("t", "number", "neg", "add", "sub", "mul", "div", "pow",
+     "sin", "cos", "tan", "exp", "log", "sqrt", "tanh", "atan", "abs", "min", "max"))}
+_BINOP_NAMES = {ast.Add: "add", ast.Sub: "sub", ast.Mult: "mul", ast.Div: "div"}
+
+
+def _program(body: ast.AST, numbers: list[float]) -> tuple[bytes, bytes]:
+    """The expression ``body`` (after _Floats) in postfix: (operations, one byte
+    each; the numbers they push, as doubles). The compiled evaluator computes
+    what the scalar function computes, operation for operation, and hands
+    back to it every point where that would raise (see _flowc.c)."""
+    ops, values = bytearray(), []
+
+    def emit(node: ast.AST) -> None:       # at most MAX_DEPTH deep (checked before)
+        if isinstance(node, ast.Name):
+            if node.id == "t":
+                ops.append(_OPS["t"])
+            else:                                      # _k<i>, pi, e
+                ops.append(_OPS["number"])
+                values.append(numbers[int(node.id[2:])] if node.id.startswith("_k")
+                              else CONSTANTS[node.id])
+        elif isinstance(node, ast.UnaryOp):
+            emit(node.operand)
+            if isinstance(node.op, ast.USub):
+                ops.append(_OPS["neg"])                # (+x is x)
+        elif isinstance(node, ast.BinOp):
+            emit(node.left)
+            emit(node.right)
+            ops.append(_OPS[_BINOP_NAMES[type(node.op)]])
+        else:                                          # a call: FUNCTIONS or _pow
+            for arg in node.args:
+                emit(arg)
+            ops.append(_OPS["pow" if node.func.id == "_pow" else node.func.id])
+    emit(body)
+    return bytes(ops), struct.pack(f"={len(values)}d", *values)
 
 
 @dataclass(frozen=True)
@@ -189,9 +240,10 @@ class LeaderTrajectory:
     rate_estimated: bool
 
     def __post_init__(self):
-        scalar, array = compile_expression(self.text)
+        scalar, array, program = _compile(self.text)
         object.__setattr__(self, "_scalar", scalar)
         object.__setattr__(self, "_array", array)
+        object.__setattr__(self, "_program", program)
 
     def __call__(self, t: float) -> float:
         return self._scalar(t)  # type: ignore[attr-defined]
@@ -266,8 +318,8 @@ def estimate(text: str, horizon: float, n: int = 200_001):
     return float(z.min()), float(z.max()), rate, True
 
 
-def next_crossing(traj: LeaderTrajectory, t_from: float, zhat: float, c_eff: float,
-                  t_end: float) -> float | None:
+def _py_next_crossing(traj: LeaderTrajectory, t_from: float, zhat: float, c_eff: float,
+                      t_end: float) -> float | None:
     """First t in (t_from, t_end] with |z_0(t) - zhat| >= c_eff, or None.
 
     The search walks intervals of width c_eff / (4 vbar_0), across which z_0
@@ -308,3 +360,21 @@ def next_crossing(traj: LeaderTrajectory, t_from: float, zhat: float, c_eff: flo
                                   1e-16 * (c_eff + 1.0), 1e-15 * max(1.0, abs(hit)))
         a, da = b, db
     return None
+
+
+def _compiled_next_crossing(traj: LeaderTrajectory, t_from: float, zhat: float, c_eff: float,
+                            t_end: float) -> float | None:
+    """_py_next_crossing, compiled (_flowc.leader_crossing): the same walk,
+    bisection and Illinois steps, with z_0 evaluated from the trajectory's
+    program, and by its scalar function at any point where that function
+    would take numpy's path (a division by zero, a math function at or to
+    a non-finite value)."""
+    ops, values = traj._program  # type: ignore[attr-defined]
+    return _c_crossing(ops, values, traj._scalar, traj.max_rate,  # type: ignore[attr-defined]
+                       t_from, zhat, c_eff, t_end)
+
+
+#: next_crossing(traj, t_from, zhat, c_eff, t_end): compiled when the kernel is
+#: built (it computes what _py_next_crossing computes, bit for bit:
+#: tests/crosscheck/test_leader_compiled.py), else the Python one.
+next_crossing = _compiled_next_crossing if _c_crossing is not None else _py_next_crossing
