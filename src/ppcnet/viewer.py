@@ -63,7 +63,7 @@ from .scenario import Scenario
 from .trace import Samples
 from .viewer_layout import (FLEET_SERIES_RATE, PALETTE, STATS, TIMELINE, WALL_TIMELINE, WORST, Layout, blueprint,
                             certificate_text, fleet_stats, log_rates, worst_text,
-                            delay_entity, is_fleet, log_scenario, style)
+                            delay_entity, is_fleet, log_scenario, style_rows)
 
 __all__ = ["RerunSink", "log_reference", "blueprint", "certificate_text", "TIMELINE"]
 
@@ -128,7 +128,7 @@ class RerunSink:
         self._bins = np.zeros((len(self._ids) + 1, max(1, int(np.ceil(sc.horizon / self._bin - 1e-9)))))
         self._bins_changed = False
         self._closed = False
-        style(self.rec, sc)
+        log_static(self.rec, style_rows(sc))
         log_scenario(self.rec, sc, cert)
         if self._fleet:
             self.rec.log("fleet/worst", rr.TextDocument(
@@ -167,13 +167,12 @@ class RerunSink:
             if net is None:
                 return
             c = PALETTE[4] if source == "budget" else PALETTE[1]
-            for i in self._ids:
-                for side in ("upper", "lower"):
-                    self.rec.log(f"envelope/follower_{i}/net_{source}/{side}",
-                                 rr.SeriesLines(colors=[c], names=[f"{side} envelope ({source} network)"]),
-                                 static=True)
-            self.rec.log(f"leader_error/bound_net_{source}",
-                         rr.SeriesLines(colors=[c], names=[f"bound ({source} network)"]), static=True)
+            log_static(self.rec, [
+                *((f"envelope/follower_{i}/net_{source}/{side}", rr.SeriesLines,
+                   {"colors": c, "names": f"{side} envelope ({source} network)"})
+                  for i in self._ids for side in ("upper", "lower")),
+                (f"leader_error/bound_net_{source}", rr.SeriesLines,
+                 {"colors": c, "names": f"bound ({source} network)"})])
             hist = list(self._hist)
             if self._logged.any():       # the instants logged from the rows: read back from them
                 ks = np.flatnonzero(self._logged)
@@ -480,6 +479,40 @@ class RerunSink:
             self._closed = True
         self.rec.flush()
         self.rec.disconnect()
+
+
+def log_static(rec: rr.RecordingStream, rows) -> None:
+    """Static components of many entities: ``rows`` of (entity, archetype,
+    {field: value}) logged as ``rec.log(entity, archetype(field=[value], ...),
+    static=True)`` logs each, in their order, but with each field's batch
+    built once (by the archetype's own batch class) for every row that has
+    it, each log taking its one-row slice: an archetype per entity costs
+    some 80 us, and a fleet has 7 entities a follower and one an edge."""
+    rows = list(rows)
+    groups: dict[tuple, list[int]] = {}
+    for k, (_, arch, fields) in enumerate(rows):
+        groups.setdefault((arch, *fields), []).append(k)
+    parts: list = [None] * len(rows)
+    for (arch, *names), ks in groups.items():
+        one = arch(**{f: [rows[ks[0]][2][f]] for f in names})       # its batch classes
+        cols = [(getattr(arch, f"descriptor_{f}")(),
+                 type(getattr(one, f))([rows[k][2][f] for k in ks]).as_arrow_array()) for f in names]
+        for j, k in enumerate(ks):
+            parts[k] = [rr.DescribedComponentBatch(_Row(a, j), d) for d, a in cols]
+    for (entity, _, _), batches in zip(rows, parts):
+        rec.log(entity, batches, static=True)
+
+
+class _Row:
+    """Row j of an arrow array as a component batch (rerun's ComponentBatchLike)."""
+
+    __slots__ = ("array", "j")
+
+    def __init__(self, array, j: int) -> None:
+        self.array, self.j = array, j
+
+    def as_arrow_array(self):
+        return self.array.slice(self.j, 1)
 
 
 def log_reference(sink: RerunSink, trace, smp: Samples) -> None:

@@ -193,53 +193,50 @@ def _fleet_rows(sc: Scenario, lay: Layout) -> list:
 
 # -- static styles: colours and legend names, logged once ---------------------------------
 
-def style(rec: rr.RecordingStream, sc: Scenario) -> None:
-    log = rec.log
+def style_rows(sc: Scenario) -> list[tuple[str, type, dict]]:
+    """The series' static styles: (entity, archetype, {field: its one value})
+    for viewer.log_static."""
+    rows: list[tuple[str, type, dict]] = []
+
+    def add(entity: str, archetype: type, **fields) -> None:
+        rows.append((entity, archetype, fields))
+    lines, points = rr.SeriesLines, rr.SeriesPoints
     ids = sc.graph.ids
     fleet = is_fleet(sc)
-    log("states/leader", rr.SeriesLines(colors=[BLACK], names=["z_0 (leader)"], widths=[2.0]),
-        static=True)
-    log("normalized/sampled_max", rr.SeriesLines(colors=[color(0)],
-                                                 names=["max_i |ehat_i|/(rho_i+s_i)"]), static=True)
-    log("normalized/continuous_max",
-        rr.SeriesLines(colors=[color(1)], names=["max_i |e_i|/(rho_i+Delta_i+s_i)"]), static=True)
-    log("normalized/bound", rr.SeriesLines(colors=[RED], names=["bound 1"]), static=True)
-    log("leader_error/norm", rr.SeriesLines(colors=[color(0)], names=["||z - 1 z0||"]), static=True)
-    log("leader_error/bound", rr.SeriesLines(colors=[RED], names=["eq:leader_result bound"]),
-        static=True)
-    log("latency/reception_ms", rr.SeriesPoints(colors=[color(2)], names=["latency [ms wall]"],
-                                                marker_sizes=[1.5]), static=True)
+    add("states/leader", lines, colors=BLACK, names="z_0 (leader)", widths=2.0)
+    add("normalized/sampled_max", lines, colors=color(0), names="max_i |ehat_i|/(rho_i+s_i)")
+    add("normalized/continuous_max", lines, colors=color(1),
+        names="max_i |e_i|/(rho_i+Delta_i+s_i)")
+    add("normalized/bound", lines, colors=RED, names="bound 1")
+    add("leader_error/norm", lines, colors=color(0), names="||z - 1 z0||")
+    add("leader_error/bound", lines, colors=RED, names="eq:leader_result bound")
+    add("latency/reception_ms", points, colors=color(2), names="latency [ms wall]",
+        marker_sizes=1.5)
     for k, i in enumerate(ids):
         c = color(k)
-        log(f"states/follower_{i}", rr.SeriesLines(colors=[c], names=[f"z_{i}"]), static=True)
-        log(f"inputs/follower_{i}", rr.SeriesLines(colors=[c], names=[f"u_{i}"]), static=True)
-        log(f"correction/follower_{i}", rr.SeriesLines(colors=[c], names=[f"s_{i}"]), static=True)
-        log(f"envelope/follower_{i}/e", rr.SeriesLines(colors=[PALETTE[0]], names=[f"e_{i}"],
-                                                       widths=[1.5]), static=True)
-        log(f"envelope/follower_{i}/ehat", rr.SeriesLines(colors=[GREY], names=[f"ehat_{i}"]),
-            static=True)
-        log(f"envelope/follower_{i}/upper", rr.SeriesLines(
-            colors=[ENVELOPE], names=[f"+(rho_{i}+Delta_{i}+s_{i})"]), static=True)
-        log(f"envelope/follower_{i}/lower", rr.SeriesLines(
-            colors=[ENVELOPE], names=[f"-(rho_{i}+Delta_{i}+s_{i})"]), static=True)
-        log(f"events/node_{i}", rr.SeriesPoints(colors=[c], names=[f"row {i}: follower {i}"],
-                                                marker_sizes=[1.0 if fleet else 2.0]), static=True)
-    log("events/node_0", rr.SeriesPoints(colors=[BLACK], names=["row 0: leader"],
-                                         marker_sizes=[2.0]), static=True)
+        add(f"states/follower_{i}", lines, colors=c, names=f"z_{i}")
+        add(f"inputs/follower_{i}", lines, colors=c, names=f"u_{i}")
+        add(f"correction/follower_{i}", lines, colors=c, names=f"s_{i}")
+        add(f"envelope/follower_{i}/e", lines, colors=PALETTE[0], names=f"e_{i}", widths=1.5)
+        add(f"envelope/follower_{i}/ehat", lines, colors=GREY, names=f"ehat_{i}")
+        add(f"envelope/follower_{i}/upper", lines, colors=ENVELOPE,
+            names=f"+(rho_{i}+Delta_{i}+s_{i})")
+        add(f"envelope/follower_{i}/lower", lines, colors=ENVELOPE,
+            names=f"-(rho_{i}+Delta_{i}+s_{i})")
+        add(f"events/node_{i}", points, colors=c, names=f"row {i}: follower {i}",
+            marker_sizes=1.0 if fleet else 2.0)
+    add("events/node_0", points, colors=BLACK, names="row 0: leader", marker_sizes=2.0)
     for k, (q, i, _) in enumerate(sc.graph.edges):
-        log(delay_entity(q, i), rr.SeriesPoints(colors=[color(k)], names=[f"{q}->{i}"],
-                                                marker_sizes=[1.5]), static=True)
+        add(delay_entity(q, i), points, colors=color(k), names=f"{q}->{i}", marker_sizes=1.5)
     if fleet:
         for kind in ("continuous_norm", "sampled_norm", "s_ratio"):
             for stat in STATS:
-                log(f"fleet/{kind}/{stat}", rr.SeriesLines(colors=[STAT_COLORS[stat]],
-                                                           names=[f"{stat} over followers"]),
-                    static=True)
+                add(f"fleet/{kind}/{stat}", lines, colors=STAT_COLORS[stat],
+                    names=f"{stat} over followers")
         for kind in ("continuous_norm", "sampled_norm"):
-            log(f"fleet/{kind}/bound", rr.SeriesLines(colors=[BLACK], names=["bound 1"]),
-                static=True)
-        log("fleet/s_ratio/bound", rr.SeriesLines(colors=[BLACK], names=["thm:main: 1"]),
-            static=True)
+            add(f"fleet/{kind}/bound", lines, colors=BLACK, names="bound 1")
+        add("fleet/s_ratio/bound", lines, colors=BLACK, names="thm:main: 1")
+    return rows
 
 
 def fleet_stats(x):
