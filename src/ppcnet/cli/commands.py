@@ -118,10 +118,9 @@ def cmd_router(args) -> int:
 
 
 def cmd_run(args) -> int:
-    from ..certificate import certify
     from ..options import RunOptions
     from ..report import wrote
-    from ..runtime.run import execute
+    from ..runtime.run import emulation
     from ..scenario import load
 
     if args.clock == "virtual" and args.time_scale is not None:
@@ -137,9 +136,9 @@ def cmd_run(args) -> int:
                       progress=not args.no_progress, lookahead=args.lookahead, budget=args.budget,
                       overrides=tuple(args.overrides))
     with one_line():
-        summary = execute(opts)
+        summary, monitor = emulation(opts)
     if args.json != "-":
-        _report(summary, certify(sc))
+        _report(summary, monitor.cert)       # the run's own certificate (certify(sc))
         print(wrote(summary["_paths"].values()))
     return _exit(args, summary, 0 if summary["complete"] else 130)
 

@@ -11,10 +11,14 @@ applied by the receiving agent, as over Zenoh. Runs with the same seed
 produce identical event logs.
 
 The driver is the VirtualClock's discipline (a heap of (t, order) with
-equal instants in scheduling order) written out inline: one heap entry per
+equal instants in scheduling order) written out inline: one entry per
 scheduled wake (an agent's next_wake; a later schedule for the same agent
 supersedes the entry, which is skipped when it comes up) or injection, and
 no closure per entry, since at fleet size the scheduling is per-event work.
+A wake scheduled at the present instant (a zero-delay delivery's receiver)
+goes to a FIFO instead of the heap: it sorts after every heap entry of that
+instant (those were scheduled earlier) and before any later one, as its
+(t, order) would.
 Nobody watches telemetry in between, so an agent's telemetry goes out in
 large columnar batches (Outbox ``telemetry_batch``); reception records keep
 the wall-clock cadence, so the event log is the same as ever. The monitor
@@ -28,6 +32,7 @@ import heapq
 import itertools
 import math
 import time
+from collections import deque
 from collections.abc import Callable
 
 from ..keys import Keys
@@ -65,6 +70,11 @@ def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
     heap: list[tuple[float, int, int, object]] = []   # (t, order, node or -1, version or (key, payload))
     order = itertools.count()
     push, pop = heapq.heappush, heapq.heappop
+    # the wakes scheduled at the present instant (a delivery's receivers, mostly), in
+    # scheduling order: they come after the heap's entries for that instant (scheduled
+    # before it was the present) and before any later one, as (t, order) would sort them
+    present: deque[tuple[int, int]] = deque()
+    ready, next_present = present.append, present.popleft
     scheduled: dict[int, float] = {}
     version: dict[int, int] = {q: 0 for q in agents}
     inf = math.inf
@@ -77,32 +87,43 @@ def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
             return
         v = version[q] = version[q] + 1
         scheduled[q] = t
-        now = clock.t
-        push(heap, (t if t > now else now, next(order), q, v))
+        if t > clock.t:
+            push(heap, (t, next(order), q, v))
+        else:
+            ready((q, v))
 
-    def deliver(q: int, receivers: list[tuple[int, Agent]]):
+    def deliver(q: int, receivers: list[tuple[int, Callable, Callable]]):
         """The subscription of q's in-process receivers, in the order they
         subscribed: the payload decoded once (decode_broadcast), then handed
-        to each receiver as Agent.on_payload would (Agent.on_decoded)."""
+        to each receiver as Agent.on_payload would (Agent.on_decoded), and
+        the receiver rescheduled (reschedule(), inline: per-delivery work)."""
         def cb(key: str, payload: bytes, now: float) -> None:
             try:                                   # key is keys.bcast(q): its node is q
                 decoded = decode_broadcast(payload)
             except DecodeError as exc:
                 decoded = exc
-            for i, agent in receivers:
-                agent.on_decoded(q, decoded, now)
-                reschedule(i)
+            for i, on_decoded, wake_at in receivers:
+                on_decoded(q, decoded, now)
+                t = wake_at()
+                if t == inf or scheduled.get(i) == t:
+                    continue
+                v = version[i] = version[i] + 1
+                scheduled[i] = t
+                if t > now:
+                    push(heap, (t, next(order), i, v))
+                else:
+                    ready((i, v))
         return cb
 
     outbox = {q: Outbox(bus.put, keys, q, telemetry_batch=VIRTUAL_TELEMETRY_BATCH)
               for q in agents}
-    receivers: dict[int, list[tuple[int, Agent]]] = {}
+    receivers: dict[int, list[tuple[int, Callable, Callable]]] = {}
     for i, agent in agents.items():
         for q in agent.in_neighbours:
             if q not in receivers:
                 receivers[q] = []
                 bus.subscribe(keys.bcast(q), deliver(q, receivers[q]))
-            receivers[q].append((i, agent))
+            receivers[q].append((i, agent.on_decoded, next_wake[i]))
     if monitor is not None:
         bus.subscribe(keys.everything(), monitor.on_payload)
         if hasattr(monitor, "sink_flush_rows"):
@@ -120,17 +141,30 @@ def run_virtual(agents: dict[int, Agent], keys: Keys, monitor=None,
     next_tick = 0.0 if progress else inf
     wake = {q: a.wake for q, a in agents.items()}
     send = {q: box.send for q, box in outbox.items()}
-    while heap:
-        t, _, q, v = pop(heap)
-        clock.t = t
-        if q < 0:                                  # an outsider's put
-            bus.put(*v)
-            continue
+    t = 0.0                                        # the present instant (clock.t)
+    while True:
+        if present and (not heap or heap[0][0] > t):
+            q, v = next_present()                  # a wake at the present instant
+        elif heap:
+            t, _, q, v = pop(heap)
+            clock.t = t
+            if q < 0:                              # an outsider's put
+                bus.put(*v)
+                continue
+        else:
+            break
         if v != version[q]:
             continue                               # superseded
         del scheduled[q]
         send[q](wake[q](t))
-        reschedule(q)
+        tq = next_wake[q]()                        # reschedule(q), inline: per-wake work
+        if tq != inf and scheduled.get(q) != tq:
+            v = version[q] = version[q] + 1
+            scheduled[q] = tq
+            if tq > t:
+                push(heap, (tq, next(order), q, v))
+            else:
+                ready((q, v))
         if t >= next_tick:
             next_tick = t + tick
             progress(t)
