@@ -1,6 +1,7 @@
 """Builds the optional C kernels; everything else is in pyproject.toml.
 
-_flowc: flow.py's step, trigger search, grid fill and telemetry; _netc:
+_flowc: flow.py's step, trigger search, grid fill and telemetry, and
+leader.next_crossing; _netc:
 reference.py's event loop, over the ideal network and link models
 (reference_compiled.py); _corec: node.FollowerCore's per-event methods
 (node_compiled.py). All include _flow_kernel.h. optional=True: if the compiler is missing the
