@@ -22,6 +22,7 @@ import sys
 import time
 
 import numpy as np
+import zenoh
 
 from ..clock import ScaledWallClock
 from ..keys import Keys
@@ -156,11 +157,37 @@ async def _agents(opts: AgentOptions, transport: ZenohTransport) -> int:
                         "faults": agent.faults()[:MAX_LISTED_FAULTS],
                         "barrier_faults": len(agent.faults())}
             transport.put(keys.ctl(f"done/{q}"), json.dumps(json_safe(done_msg)).encode())
+        # only once the done messages are at the monitor may the tokens go: their DELETE
+        # travels ahead of queued data, and closing the session drops what is still queued
+        # (the monitor then counted the last nodes of a group lost, the run incomplete)
+        reached_monitor(transport, keys, nodes[0], DONE_CONFIRM_TIMEOUT)
         return 0 if complete else 130
     finally:
         start.close()
         for token in tokens:
             token.undeclare()
+
+
+#: the longest wait (wall s) for the monitor to confirm that the done messages reached it
+DONE_CONFIRM_TIMEOUT = 2.0
+
+
+def reached_monitor(transport: ZenohTransport, keys: Keys, node: int, timeout: float) -> bool:
+    """Whether what this session has put so far at priority DATA has reached
+    the monitor: a query to its state queryable, sent after those puts at the
+    same priority (so behind them on every link, in order), is answered only
+    once they are there; any answer counts (an error too). False if none came
+    within ``timeout`` wall seconds (no monitor)."""
+    try:
+        replies = transport.session.get(keys.state(node), timeout=timeout,
+                                        priority=zenoh.Priority.DATA,
+                                        congestion_control=zenoh.CongestionControl.BLOCK,
+                                        express=True)
+        for _ in replies:
+            return True
+    except Exception:  # noqa: BLE001 - a closed session: nothing to confirm
+        pass
+    return False
 
 
 def _query_state(transport: ZenohTransport, keys: Keys, node: int, timeout: float) -> dict:
