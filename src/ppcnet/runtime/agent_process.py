@@ -159,8 +159,10 @@ async def _agents(opts: AgentOptions, transport: ZenohTransport) -> int:
             transport.put(keys.ctl(f"done/{q}"), json.dumps(json_safe(done_msg)).encode())
         # only once the done messages are at the monitor may the tokens go: their DELETE
         # travels ahead of queued data, and closing the session drops what is still queued
-        # (the monitor then counted the last nodes of a group lost, the run incomplete)
-        reached_monitor(transport, keys, nodes[0], DONE_CONFIRM_TIMEOUT)
+        # (the monitor then counted the last nodes of a group lost, the run incomplete);
+        # a stopped run does not wait long: its monitor may be stopping too
+        reached_monitor(transport, keys, nodes[0],
+                        DONE_CONFIRM_TIMEOUT if complete else STOPPED_CONFIRM_TIMEOUT)
         return 0 if complete else 130
     finally:
         start.close()
@@ -169,7 +171,9 @@ async def _agents(opts: AgentOptions, transport: ZenohTransport) -> int:
 
 
 #: the longest wait (wall s) for the monitor to confirm that the done messages reached it
+#: (a stopped run: the shorter)
 DONE_CONFIRM_TIMEOUT = 2.0
+STOPPED_CONFIRM_TIMEOUT = 0.2
 
 
 def reached_monitor(transport: ZenohTransport, keys: Keys, node: int, timeout: float) -> bool:
