@@ -51,7 +51,7 @@ def test_the_done_messages_are_at_the_monitor_once_it_answers():
         monitor.close()
 
 
-def test_without_a_monitor_it_gives_up_after_its_timeout():
+def test_without_a_monitor_it_says_so():
     keys = Keys("dc2")
     monitor, agent = _pair()        # nobody declares the state queryable
     try:
@@ -59,6 +59,31 @@ def test_without_a_monitor_it_gives_up_after_its_timeout():
     finally:
         agent.close()
         monitor.close()
+
+
+def test_a_monitor_that_does_not_answer_is_not_a_confirmation():
+    # Zenoh ends a get that nobody answers with its own "Timeout" error reply
+    import time
+    keys = Keys("dc3")
+    monitor, agent = _pair()
+    silent = []
+    queryable = monitor.session.declare_queryable(keys.state("*"), silent.append)  # never replies
+    try:
+        assert _until(lambda: _queryable_seen(agent, keys), 10)
+        t0 = time.monotonic()
+        assert reached_monitor(agent, keys, 1, timeout=0.3) is False
+        assert time.monotonic() - t0 >= 0.25          # it waited for its timeout
+    finally:
+        for q in silent:
+            q.drop()
+        queryable.undeclare()
+        agent.close()
+        monitor.close()
+
+
+def _queryable_seen(agent, keys):
+    # a get with a short timeout reaches the queryable (which keeps it unanswered)
+    return any(True for _ in agent.session.get(keys.state("0") + "?probe", timeout=0.05))
 
 
 def _until(cond, deadline_s):

@@ -34,7 +34,7 @@ from ..report import json_safe
 from ..scenario import Scenario
 from ..transport.zenoh import ZenohTransport
 from .agent import Agent, build_agents
-from .session import DRAIN_TIMEOUT, ProcessError, control, epoch_to_monotonic, open_transport, session_config
+from .session import ACK, DRAIN_TIMEOUT, ProcessError, control, epoch_to_monotonic, open_transport, session_config
 from .scheduler import AgentTask, WallScheduler
 from .wall import SWITCH_INTERVAL, freeze_heap, lag_stats, on_loop, run_precise, subscribe_broadcasts
 
@@ -180,15 +180,18 @@ def reached_monitor(transport: ZenohTransport, keys: Keys, node: int, timeout: f
     """Whether what this session has put so far at priority DATA has reached
     the monitor: a query to its state queryable, sent after those puts at the
     same priority (so behind them on every link, in order), is answered only
-    once they are there; any answer counts (an error too). False if none came
-    within ``timeout`` wall seconds (no monitor)."""
+    once they are there; the monitor answers ``?ack`` at once (an error
+    reply, without computing the node's state). False when no monitor
+    answered within ``timeout`` wall seconds (Zenoh then gives its own
+    "Timeout" error reply) or there is no monitor to ask."""
     try:
-        replies = transport.session.get(keys.state(node), timeout=timeout,
+        replies = transport.session.get(f"{keys.state(node)}?{ACK}", timeout=timeout,
                                         priority=zenoh.Priority.DATA,
                                         congestion_control=zenoh.CongestionControl.BLOCK,
                                         express=True)
-        for _ in replies:
-            return True
+        for reply in replies:
+            if reply.ok is not None or reply.err.payload.to_bytes() != b"Timeout":
+                return True
     except Exception:  # noqa: BLE001 - a closed session: nothing to confirm
         pass
     return False

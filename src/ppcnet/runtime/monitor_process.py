@@ -35,7 +35,7 @@ from ..transport.zenoh import ZenohTransport
 from .faults import LOSS_SETTLE, FaultBook, parse_done
 from ..provenance import event_log_header
 from .outputs import RunError, RunOutputs
-from .session import DRAIN_TIMEOUT, ProcessError, control, epoch_to_monotonic, open_transport, session_config
+from .session import ACK, DRAIN_TIMEOUT, ProcessError, control, epoch_to_monotonic, open_transport, session_config
 from .wall import lag_summary, on_loop
 
 #: at the end, telemetry still missing is given up for dropped after this many
@@ -159,8 +159,13 @@ class MonitorProcess:
     def on_query(self, query: zenoh.Query) -> None:
         """A rejoin query (on a Zenoh thread), answered with state_of; the
         query is finalized at once (drop), as StartBarrier does, rather than
-        whenever the object is collected: the asker's get ends only then."""
+        whenever the object is collected: the asker's get ends only then.
+        ``?ack`` (an agent process confirming that its done messages are
+        here, agent_process.reached_monitor) is answered at once."""
         try:
+            if str(query.parameters) == ACK:
+                query.reply_err(b"ack")
+                return
             state = self.state_of(self.keys.node_of(str(query.key_expr)))
             if state is None:
                 query.reply_err(b"no telemetry for that node yet")

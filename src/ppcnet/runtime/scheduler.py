@@ -148,12 +148,12 @@ class WallScheduler:
         (lag: how late), each at the present; reschedule each; arm the timer
         for the next."""
         clock, tasks = self.clock, self.tasks
-        wall = clock.wall()
-        now = clock.to_sim(wall)
         if self._touched:
             touched, self._touched = self._touched, {}
             for q in touched:
                 if q in self._live:
+                    wall = clock.wall()             # each at its own present (the earlier
+                    now = clock.to_sim(wall)        # ones in this pass took time)
                     task = tasks[q]
                     agent = task.agent
                     t = self._scheduled.get(q, math.inf)
@@ -166,6 +166,8 @@ class WallScheduler:
                     self._reschedule(q)
         heap, version = self._heap, self._version
         pop = heapq.heappop
+        wall = clock.wall()
+        now = clock.to_sim(wall)
         while heap:
             t = heap[0][0]
             if t > now:
@@ -177,6 +179,8 @@ class WallScheduler:
             if v != version[q]:
                 continue                            # superseded
             del self._scheduled[q]
+            wall = clock.wall()                     # this agent's present: how late it runs
+            now = clock.to_sim(wall)
             task = tasks[q]
             agent = task.agent
             lag = wall - clock.to_wall(t)

@@ -45,6 +45,10 @@ FETCH_RETRY = 0.1
 #: at the end, the longest wait (wall s) for samples and records still in transit
 DRAIN_TIMEOUT = 10.0
 
+#: the selector parameter of a state query that only asks the monitor to confirm that
+#: what came before it is there (agent_process.reached_monitor, MonitorProcess.on_query)
+ACK = "ack"
+
 
 class ProcessError(RunError):
     """A process of a fleet that cannot start or go on: one line, exit 2."""
