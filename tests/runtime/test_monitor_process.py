@@ -171,3 +171,41 @@ def test_refused_telemetry_is_rejected_not_missing():
                                 rows_missing=0)
     line = format_emulation(summary).splitlines()[-1]
     assert "4 rows arrived off the grid and were refused" in line and "never arrived" not in line
+
+
+def test_the_pump_hands_the_queues_over_in_batches_and_survives_a_bad_handler(paper):
+    """MonitorProcess._take: at most PUMP_BATCH samples of each queue per
+    call, in order, whether a queue had more; a handler's exception goes to
+    the loop's exception handler and the other samples are still handled."""
+    from ppcnet.runtime.monitor_process import PUMP_BATCH
+    mp, _ = monitor_process(paper)
+    keys = Keys("r")
+    queued = [(keys.bcast(1), encode_broadcast(Broadcast(t=0.01 * (k + 1), node=1, value=0.5, seq=k + 1)))
+              for k in range(PUMP_BATCH + 3)]
+
+    def queue(items):
+        def take(n):
+            batch, items[:] = items[:n], items[n:]
+            return batch
+        return take
+    seen, reported = [], []
+    original = mp.on_data
+
+    def on_data(key, payload, wall):
+        if payload == b"boom":
+            raise RuntimeError("a handler failed")
+        seen.append(key)
+        original(key, payload, wall)
+    mp.on_data = on_data
+
+    async def drive():
+        asyncio.get_running_loop().set_exception_handler(lambda loop, ctx: reported.append(ctx))
+        queues = [queue(list(queued)), queue([(keys.event(2), b"boom"), (keys.telemetry(9), b"x")])]
+        assert mp._take(queues) is True          # the first queue had more than a batch
+        assert mp._take(queues) is False
+    asyncio.run(drive())
+    assert len(mp.monitor.broadcasts) == PUMP_BATCH + 3
+    assert [b.seq for b in mp.monitor.broadcasts] == list(range(1, PUMP_BATCH + 4))
+    assert [c["exception"].args[0] for c in reported] == ["a handler failed"]
+    assert keys.telemetry(9) in seen            # handled after the failure (a malformed batch)
+    assert sum(v for k, v in mp.monitor.dropped.items() if k.startswith("telemetry_")) == 1

@@ -41,6 +41,12 @@ from .wall import lag_summary, on_loop
 #: at the end, telemetry still missing is given up for dropped after this many
 #: wall seconds without a new row
 TELEMETRY_QUIET = 0.5
+#: the data (broadcasts, reception records, telemetry) waits in Zenoh's queues
+#: (ZenohTransport.subscribe_queue) until the monitor takes it: at most PUMP_BATCH
+#: samples of each queue at a time, and a look every PUMP_PERIOD wall seconds
+#: once they are empty
+PUMP_BATCH = 512
+PUMP_PERIOD = 0.002
 
 
 def monitor_main(opts: MonitorOptions) -> dict:
@@ -209,8 +215,11 @@ class MonitorProcess:
         opts, transport, keys, monitor = self.opts, self.transport, self.keys, self.monitor
         loop = asyncio.get_running_loop()
         stop, start = control(loop, transport, keys)
-        for key in (keys.bcast("*"), keys.telemetry("*"), keys.event("*")):
-            transport.subscribe(key, on_loop(loop, self.on_data))
+        # the data in queues the loop empties (not a callback per sample: a busy monitor
+        # would slow Zenoh's reading of its link, and through it the agents' broadcasts)
+        queues = [transport.subscribe_queue(key)
+                  for key in (keys.bcast("*"), keys.event("*"), keys.telemetry("*"))]
+        pump = asyncio.ensure_future(self._pump(queues))
         transport.subscribe(keys.ctl("done/*"), on_loop(loop, self.on_done))
 
         def on_alive(sample: zenoh.Sample) -> None:
@@ -237,11 +246,38 @@ class MonitorProcess:
                 print(f"ppcnet monitor: no start message for run '{opts.run}' within "
                       f"{opts.start_timeout:g} s; the summary has what arrived", file=sys.stderr)
         finally:
+            pump.cancel()
             start.close()
             token.undeclare()
             queryable.undeclare()
             live_sub.undeclare()
+        while self._take(queues):       # what is still queued belongs to the run too
+            pass
         return self.summary(complete, time.perf_counter() - wall0)
+
+    def _take(self, queues: list) -> bool:
+        """Hand what the queues hold (at most PUMP_BATCH of each) to on_data,
+        stamped with the present (a node's last message, for its outages);
+        whether a queue had more. A handler's exception is reported as the
+        loop reports a callback's, and the rest go on."""
+        wall = time.monotonic()
+        more = False
+        for take in queues:
+            batch = take(PUMP_BATCH)
+            for key, payload in batch:
+                try:
+                    self.on_data(key, payload, wall)
+                except Exception as exc:  # noqa: BLE001 - as _Inbox does (runtime/wall.py)
+                    asyncio.get_running_loop().call_exception_handler(
+                        {"message": f"exception handling a sample on {key}", "exception": exc})
+            more = more or len(batch) == PUMP_BATCH
+        return more
+
+    async def _pump(self, queues: list) -> None:
+        """Empty the queues as long as the run lasts: at once again while they
+        have more, else after PUMP_PERIOD."""
+        while True:
+            await asyncio.sleep(0.0 if self._take(queues) else PUMP_PERIOD)
 
     async def _until_the_end(self, stop: asyncio.Event) -> bool:
         """Wait until every node is done (or lost, past the horizon and the

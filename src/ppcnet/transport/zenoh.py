@@ -101,6 +101,10 @@ def traffic_class(key: str) -> tuple:
     return TRAFFIC_CLASSES.get(chunks[-2], _DEFAULT_CLASS) if len(chunks) >= 2 else _DEFAULT_CLASS
 
 
+#: samples a queued subscription (ZenohTransport.subscribe_queue) holds before Zenoh waits
+QUEUE_CAPACITY = 1 << 20
+
+
 class ZenohTransport:
     """One Zenoh session; ``put`` on declared publishers, ``subscribe`` with a
     callback(key, payload, t_wall_received) run on a Zenoh thread."""
@@ -138,6 +142,29 @@ class ZenohTransport:
             callback(str(sample.key_expr), sample.payload.to_bytes(), t)
         origin = zenoh.Locality.REMOTE if remote_only else None
         self._subs.append(self.session.declare_subscriber(key, on_sample, allowed_origin=origin))
+
+    def subscribe_queue(self, key: str, capacity: int = QUEUE_CAPACITY) -> Callable[[int], list]:
+        """A subscription whose samples Zenoh's thread puts in a FIFO channel
+        (Zenoh's FifoChannel: without the interpreter lock, and when it holds
+        ``capacity`` samples Zenoh waits, nothing is dropped); returns
+        ``take(n)``, which takes at most ``n`` of them, in arrival order, as
+        (key, payload) pairs. For a consumer that polls in batches and must
+        never hold up the network (the monitor): a callback needs the lock
+        once per sample, and a busy consumer then slows Zenoh's reading of its
+        link, which backs up to every publisher (congestion control BLOCK)."""
+        sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
+        self._subs.append(sub)
+        try_recv = sub.handler.try_recv        # (not sub.try_recv: notes/zenoh_rerun.md)
+
+        def take(n: int) -> list:
+            out = []
+            for _ in range(n):
+                sample = try_recv()
+                if sample is None:
+                    break
+                out.append((str(sample.key_expr), sample.payload.to_bytes()))
+            return out
+        return take
 
     def close(self) -> None:
         for sub in self._subs:
