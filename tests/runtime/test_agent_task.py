@@ -186,3 +186,18 @@ def test_one_scheduler_hands_its_own_agents_broadcasts_to_their_listeners(paper)
         assert agents[i].last_seq(q) == agents[q].core.seq, (q, i)
     assert sum(a.records for a in agents.values()) > 0
     assert sum(1 for k in puts if "/bcast/" in k) == sum(a.sent for a in agents.values())
+
+
+def test_a_large_process_batches_its_telemetry_over_more_instants(paper):
+    """scheduler.telemetry_batch: 10 instants up to 20 agents a process, then
+    half their number, at most 50; an AgentTask's outbox batches its records
+    and telemetry as its agent wakes for telemetry."""
+    from ppcnet.runtime.scheduler import telemetry_batch
+    assert [telemetry_batch(n) for n in (1, 13, 20, 21, 60, 100, 101, 1000)] == \
+        [10, 10, 10, 10, 30, 50, 50, 50]
+    agents = build_agents(paper, LatencyModel(LinkModel(), {}, seed=0), 0.01, lookahead=0.05,
+                          telemetry_wake_every=30)
+    task = AgentTask(agents[1], Keys("t"), lambda key, payload: None, ScaledWallClock(1.0))
+    assert task.outbox.batch == 30
+    assert AgentTask(agents[1], Keys("t"), lambda key, payload: None, ScaledWallClock(1.0),
+                     batch=7).outbox.batch == 7

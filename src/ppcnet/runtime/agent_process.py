@@ -35,7 +35,7 @@ from ..scenario import Scenario
 from ..transport.zenoh import ZenohTransport
 from .agent import Agent, build_agents
 from .session import ACK, DRAIN_TIMEOUT, ProcessError, control, epoch_to_monotonic, open_transport, session_config
-from .scheduler import AgentTask, WallScheduler
+from .scheduler import AgentTask, WallScheduler, telemetry_batch
 from .wall import SWITCH_INTERVAL, freeze_heap, lag_stats, on_loop, run_precise, subscribe_broadcasts
 
 
@@ -85,7 +85,7 @@ async def _agents(opts: AgentOptions, transport: ZenohTransport) -> int:
         agents = {node: agent}
     else:
         agents = build_agents(sc, latency, period, lookahead=0.05, nodes=set(nodes),
-                              telemetry_wake_every=10)
+                              telemetry_wake_every=telemetry_batch(len(nodes)))
     clock = ScaledWallClock()              # started once the run's epoch is known
     tasks = {q: AgentTask(a, keys, transport.put, clock) for q, a in agents.items()}
     scheduler = WallScheduler(tasks, clock)

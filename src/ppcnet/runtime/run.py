@@ -170,13 +170,16 @@ class _Run:
         """The wall-clock run on the running loop; ``freeze``: the agents,
         once built, go to the collector's permanent generation too
         (wall.freeze_heap; wall_blocking undoes it after)."""
+        from .scheduler import telemetry_batch
         from .wall import freeze_heap, run_inprocess
         opts = self.opts
         # simulated look-ahead worth about 50 ms of wall time
         lookahead = opts.lookahead or 0.05 * opts.time_scale
-        # telemetry goes out in batches of 10 instants (0.1 simulated s at 100 Hz)
+        # telemetry goes out in batches of 10 instants (0.1 simulated s at 100 Hz), more
+        # in a large fleet (scheduler.telemetry_batch)
         self.agents = build_agents(self.sc, self.latency, self.period, lookahead=lookahead,
-                                   telemetry_wake_every=10, cert=self.cert)
+                                   telemetry_wake_every=telemetry_batch(len(self.sc.graph.ids) + 1),
+                                   cert=self.cert)
         if freeze:
             freeze_heap()
         old_interval = sys.getswitchinterval()

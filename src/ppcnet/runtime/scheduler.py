@@ -27,13 +27,28 @@ from ..messages import DecodeError, decode_broadcast
 from .agent import Agent, Outbox
 
 
+def telemetry_batch(agents_in_process: int) -> int:
+    """Telemetry instants per batch, and per telemetry wake, of each agent of
+    a wall-clock process of ``agents_in_process`` agents: 10 (0.1 simulated s
+    at 100 Hz) up to 20 agents, then half their number, at most 50. From 20
+    to 100 agents a process then puts about 200 telemetry batches a second
+    (at 100 Hz), and fewer record batches, instead of a number growing with
+    its agents, and its agents wake as much less often for telemetry alone:
+    in a 100-agent worker of ``run --workers 2`` (200 followers), telemetry
+    and records had been 16.5 k of its 45 k puts over 10 s."""
+    return min(50, max(10, agents_in_process // 2))
+
+
 class AgentTask:
     """One agent on the scaled wall clock, as a WallScheduler drives it: its
-    outbox (broadcasts stamped with the wall time they leave) and its lags."""
+    outbox (broadcasts stamped with the wall time they leave; records and
+    telemetry in batches of ``batch`` instants, by default the agent's
+    telemetry_wake_every, or 10) and its lags."""
 
-    def __init__(self, agent: Agent, keys: Keys, put, clock: ScaledWallClock, batch: int = 10):
+    def __init__(self, agent: Agent, keys: Keys, put, clock: ScaledWallClock,
+                 batch: int | None = None):
         self.agent = agent
-        self.outbox = Outbox(put, keys, agent.node, batch)
+        self.outbox = Outbox(put, keys, agent.node, batch or agent.telemetry_wake_every or 10)
         self.clock = clock
         self.lags: list[float] = []
 
