@@ -201,3 +201,37 @@ def test_a_large_process_batches_its_telemetry_over_more_instants(paper):
     assert task.outbox.batch == 30
     assert AgentTask(agents[1], Keys("t"), lambda key, payload: None, ScaledWallClock(1.0),
                      batch=7).outbox.batch == 7
+
+
+def test_an_agent_that_fails_on_a_sample_ends_the_run_with_its_exception(paper):
+    # (on the Zenoh path the sample comes through the inbox, which would only log it)
+    async def main():
+        agents = build_agents(paper, LatencyModel(LinkModel(), {}, seed=0), 0.01, lookahead=0.05,
+                              nodes={1, 2}, telemetry_wake_every=10)
+        clock = ScaledWallClock(1.0)
+        clock.start()
+        tasks = {q: AgentTask(a, Keys("t"), lambda key, payload: None, clock) for q, a in agents.items()}
+        scheduler = WallScheduler(tasks, clock)
+        listener = scheduler.heard[0][0].agent
+
+        def broken(*args):
+            raise ZeroDivisionError("a bug in an agent")
+        listener.on_decoded = broken
+        runner = asyncio.ensure_future(scheduler.run())
+        await asyncio.sleep(0)
+        wall = time.monotonic()
+        scheduler.hearing(0)("ppcnet/t/bcast/0", encode_broadcast(Broadcast(0.02, 0, 0.0099, 1), wall), wall)
+        try:
+            await asyncio.wait_for(runner, timeout=30)
+        except ZeroDivisionError as exc:
+            return str(exc)
+    assert asyncio.run(main()) == "a bug in an agent"
+
+
+def test_a_scheduler_without_agents_returns_at_once():
+    async def main():
+        clock = ScaledWallClock(1.0)
+        clock.start()
+        await asyncio.wait_for(WallScheduler({}, clock).run(), timeout=5)
+        return True
+    assert asyncio.run(main())

@@ -60,7 +60,8 @@ class WallScheduler:
     """The agents of one process (``tasks``) on one loop and one clock (see
     the module's docstring). ``hearing(q)`` is the loop-side callback of the
     subscription to q's broadcasts; ``run()`` starts every agent and returns
-    once each has reached its horizon (flushing its outbox as it does). A
+    once each has reached its horizon (flushing its outbox as it does), or
+    raises an agent's exception (from a wake or from taking a sample). A
     sample that arrives before run() (this process has not heard the run's
     epoch yet: another agent's first broadcast may overtake the start
     message) is kept and timed once it has."""
@@ -110,13 +111,17 @@ class WallScheduler:
                 decoded = exc
             t_recv = self.clock.to_sim(wall)
             touched = self._touched
-            for task in listeners:
-                agent = task.agent
-                agent.on_decoded(q, decoded, t_recv, wall)
-                touched[agent.node] = None
             if not self._pass_pending:
                 self._pass_pending = True
                 self._loop.call_soon(self._pass)
+            try:
+                for task in listeners:
+                    agent = task.agent
+                    agent.on_decoded(q, decoded, t_recv, wall)
+                    touched[agent.node] = None
+            except BaseException as exc:  # noqa: BLE001 - an agent's exception ends run()
+                if not self._done.done():
+                    self._done.set_exception(exc)
         return on_sample
 
     def _local(self, q: int) -> Callable[[bytes], None]:
@@ -137,6 +142,8 @@ class WallScheduler:
             self.hearing(q)("", payload, wall)
         for q in self.tasks:
             self._reschedule(q)
+        if not self._live and not done.done():      # no agents at all
+            done.set_result(None)
         self._pass()
         try:
             await done
