@@ -1,7 +1,9 @@
 """ZenohTransport.subscribe_queue: samples wait in Zenoh's queue, in arrival
-order, until the consumer takes them (the monitor's data: it must never
-hold up the network)."""
+order, until the consumer takes them (the monitor's data: it must not hold
+up the network while it is busy); a full queue holds up the publisher and
+loses nothing."""
 
+import threading
 import time
 
 from ppcnet.runtime.outputs import free_port
@@ -22,7 +24,7 @@ def test_samples_wait_until_taken_in_order_and_whole():
     consumer = ZenohTransport(make_config(listen=[f"tcp/127.0.0.1:{port}"]))
     producer = ZenohTransport(make_config(listen=[], connect=[f"tcp/127.0.0.1:{port}"]))
     try:
-        take = consumer.subscribe_queue("q/bcast/*")
+        take = consumer.subscribe_queue("q/bcast/*", capacity=4096)
         pub = producer.session.declare_publisher("q/bcast/1")
         assert _until(lambda: pub.matching_status.matching, 10)
         pub.undeclare()
@@ -57,6 +59,31 @@ def test_take_returns_at_most_n():
         assert _until(lambda: batches.append(take(7)) or sum(map(len, batches)) >= 50, 20)
         assert all(len(b) <= 7 for b in batches)
         assert [p for b in batches for _, p in b] == [b"%d" % k for k in range(50)]
+    finally:
+        producer.close()
+        consumer.close()
+
+
+def test_a_queue_far_smaller_than_the_burst_loses_nothing():
+    port = free_port()
+    consumer = ZenohTransport(make_config(listen=[f"tcp/127.0.0.1:{port}"]))
+    producer = ZenohTransport(make_config(listen=[], connect=[f"tcp/127.0.0.1:{port}"]))
+    try:
+        take = consumer.subscribe_queue("f/bcast/*", capacity=16)
+        pub = producer.session.declare_publisher("f/bcast/1")
+        assert _until(lambda: pub.matching_status.matching, 10)
+        pub.undeclare()
+        sent = threading.Event()
+
+        def publish():
+            for k in range(400):                # 25 times the queue (BLOCK: none dropped)
+                producer.put("f/bcast/1", b"%d" % k)
+            sent.set()
+        threading.Thread(target=publish, daemon=True).start()
+        got: list = []
+        assert _until(lambda: got.extend(take(8)) or len(got) >= 400, 30)
+        assert sent.wait(10)
+        assert [p for _, p in got] == [b"%d" % k for k in range(400)]
     finally:
         producer.close()
         consumer.close()

@@ -101,8 +101,11 @@ def traffic_class(key: str) -> tuple:
     return TRAFFIC_CLASSES.get(chunks[-2], _DEFAULT_CLASS) if len(chunks) >= 2 else _DEFAULT_CLASS
 
 
-#: samples a queued subscription (ZenohTransport.subscribe_queue) holds before Zenoh waits
-QUEUE_CAPACITY = 1 << 20
+#: samples a queued subscription (ZenohTransport.subscribe_queue) holds before Zenoh waits:
+#: a queued sample keeps the whole batch it came in (up to 64 KB) alive, so a consumer that
+#: falls behind holds that much per sample (1024: a 200-follower monitor's peak RSS 433 MB,
+#: against 1126 MB with 2^20 and 321 MB with a callback per sample)
+QUEUE_CAPACITY = 1024
 
 
 class ZenohTransport:
@@ -145,8 +148,8 @@ class ZenohTransport:
 
     def subscribe_queue(self, key: str, capacity: int = QUEUE_CAPACITY) -> Callable[[int], list]:
         """A subscription whose samples Zenoh's thread puts in a FIFO channel
-        (Zenoh's FifoChannel: without the interpreter lock, and when it holds
-        ``capacity`` samples Zenoh waits, nothing is dropped); returns
+        (Zenoh's FifoChannel: without the interpreter lock; when it holds
+        ``capacity`` samples Zenoh waits, and nothing is dropped); returns
         ``take(n)``, which takes at most ``n`` of them, in arrival order, as
         (key, payload) pairs. For a consumer that polls in batches and must
         never hold up the network (the monitor): a callback needs the lock
