@@ -112,3 +112,35 @@ class Graph:
     def e(self, z: np.ndarray, z0) -> np.ndarray:
         """eq:actual_error_stacked: e = W (z - 1 z_0); z is (N,) or (N, T)."""
         return self.W @ (z - z0)
+
+    @cached_property
+    def _a_slots(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """A's nonzeros as slots: slot j holds every row's (j+1)-th nonzero
+        (rows, columns, weights; each row once in a slot)."""
+        rows, cols = np.nonzero(self.A)                  # row-major: sorted by row, then column
+        first = np.searchsorted(rows, rows, "left")
+        rank = np.arange(rows.size) - first              # the nonzero's place in its row
+        return [(rows[rank == j], cols[rank == j], self.A[rows[rank == j], cols[rank == j]])
+                for j in range(int(rank.max(initial=-1)) + 1)]
+
+    @cached_property
+    def in_degree(self) -> int:
+        """The most nonzeros in a row of A (0: every follower hears the leader only)."""
+        return int(np.count_nonzero(self.A, axis=1).max(initial=0))
+
+    def a_sparse(self, x: np.ndarray) -> np.ndarray:
+        """A @ x for x (N, T), summed over each row's nonzeros only: about
+        in_degree N T operations instead of N^2 T, but in another order than
+        BLAS's dense product, so the last bits may differ (metrics.Audit bounds
+        the difference; ``A @ x`` stays the definition)."""
+        out = np.zeros(x.shape)
+        for rows, cols, w in self._a_slots:
+            out[rows] += w[:, None] * x[cols]
+        return out
+
+    def a_abs(self, v: np.ndarray) -> np.ndarray:
+        """|A| v for a vector v (N,) (A's weights are positive: A v), over the nonzeros."""
+        out = np.zeros(self.n)
+        for rows, cols, w in self._a_slots:
+            out[rows] += np.abs(w) * v[cols]
+        return out

@@ -84,6 +84,30 @@ def event_stats(sc: Scenario, broadcasts: list[Broadcast], updates: list[Update]
     }
 
 
+#: From this many followers on the audit sums A zhat and W (z - z0) over the
+#: graph's edges (Audit._add_bounded); below, BLAS's dense product is cheaper.
+SPARSE_FROM = 64
+
+def by_edges(g) -> bool:
+    """Whether the audit sums the products over the edges (Audit._add_bounded):
+    from SPARSE_FROM followers on, where A's rows are sparse."""
+    return g.n >= SPARSE_FROM and g.in_degree <= g.n // 8
+
+
+#: the unit roundoff of float64
+_U = 2.0 ** -53
+
+
+def _slack(n: int) -> float:
+    """A bound, relative to the sum of the magnitudes of the terms, on how
+    far two evaluations of ``h z - (a sum of n products) - b zhat_0`` can be
+    apart, whatever the order of the sums and with or without fused
+    multiply-adds: each is within gamma_(2n+2) of the exact value (at most
+    2n + 2 roundings on a path; Higham, Accuracy and Stability, 3.1), with
+    room to spare for the roundings of the bound itself."""
+    return 4.0 * (2 * n + 4) * _U
+
+
 #: The audit takes the grid this many values (followers x instants) at a time.
 CHUNK = 1 << 18
 
@@ -137,16 +161,21 @@ class Audit:
         self.max_s = np.full(len(ids), -np.inf)
         self.leader_final = math.nan
         self.columns = 0                     # grid columns audited
+        g = sc.graph
+        law = [sc.follower[i] for i in ids]
+        self.law = tuple(np.array([getattr(f, k) for f in law])[:, None]
+                         for k in ("rho0", "rho_inf", "decay"))
+        self.delta = np.array([sc.delta[i] for i in ids])[:, None]
+        self.bounded = by_edges(g)                # add() by _add_bounded
+        self.slack = _slack(g.in_degree + 1)     # + 1: W's row has the diagonal too
 
     def add(self, part: Samples) -> None:
+        if self.bounded:
+            return self._add_bounded(part)
         sc, cert, network, acc, counts = self.sc, self.cert, self.network, self.acc, self.counts
         sig = signals(sc, part, control=False)
-        sampled = sig["sampled_norm"]
-        continuous = sig["continuous_norm"]
-        acc.add("sampled", sampled)
-        acc.add("continuous", continuous)
-        counts["sampled"] += int((~(sampled < 1.0)).sum())     # NaN counts as a violation
-        counts["continuous"] += int((~(continuous < 1.0)).sum())
+        self._take("sampled", sig["sampled_norm"])
+        self._take("continuous", sig["continuous_norm"])
         counts["s_bound"] += int((part.s > self.sbar).sum())
         counts["leader_bound"] += int((sig["leader_error"] > cert.leader_bound(sig["rho"])).sum())
         self.max_s = np.maximum(self.max_s, part.s.max(axis=1))
@@ -154,12 +183,87 @@ class Audit:
         self.leader_final = sig["leader_error"][-1]
         self.columns += part.t.size
         if network is not None:
-            continuous_net = np.abs(sig["e"]) / (sig["rho"] + part.s + self.delta_net)
-            acc.add("continuous_net", continuous_net)
-            counts["continuous_net"] += int((~(continuous_net < 1.0)).sum())
-            counts["s_net"] += int(np.sum(part.s > self.sbar_net_col))
-            net_bound = network.leader_bound(sig["rho"], cert.sigma_min)
-            counts["leader_net"] += int((sig["leader_error"] > net_bound).sum())
+            self._take("continuous_net",
+                       np.abs(sig["e"]) / (sig["rho"] + part.s + self.delta_net))
+            self._network_counts(part, sig["rho"], sig["leader_error"])
+
+    def _take(self, key: str, norm: np.ndarray) -> None:
+        """A normalized signal's block: its maximum, and its samples not below 1 (NaN too)."""
+        self.acc.add(key, norm)
+        self.counts[key] += int((~(norm < 1.0)).sum())
+
+    def _network_counts(self, part: Samples, rho_t: np.ndarray, leader: np.ndarray) -> None:
+        self.counts["s_net"] += int(np.sum(part.s > self.sbar_net_col))
+        net_bound = self.network.leader_bound(rho_t, self.cert.sigma_min)
+        self.counts["leader_net"] += int((leader > net_bound).sum())
+
+    def _add_bounded(self, part: Samples) -> None:
+        """add() with the neighbourhood products A zhat and W (z - z0) summed
+        over the graph's edges (Graph.a_sparse) instead of BLAS's dense N x N
+        product, every figure still the dense product's, bit for bit: the
+        sparse sum differs from any order of summing the same products by at
+        most _slack(in_degree) times the sum of their magnitudes (Higham's
+        gamma_n bound, both ways), so each row's normalized signal has a bound
+        (_bound) on what the dense product could give. A block is left out of
+        a maximum and a count only when that bound proves it: below 1 (no
+        violation) and not above the maximum so far. Otherwise (the first
+        block, a block that may hold a new maximum or a violation, anything
+        not finite) the dense product is made and the block taken as add()
+        takes it, so the result is add()'s whatever the sums' order."""
+        cert, g, counts = self.cert, self.sc.graph, self.counts
+        rho0, rho_inf, decay = self.law
+        # signals()' operations, in its order (the same bits)
+        rho_t = (rho0 - rho_inf) * np.exp(-decay * part.t[None, :]) + rho_inf
+        varrho = rho_t + part.s
+        d = part.z - part.z0[None, :]
+        if part.ehat is not None:
+            self._take("sampled", np.abs(part.ehat) / varrho)
+        else:
+            hz, bz0 = g.h[:, None] * part.z, g.b[:, None] * part.zhat0[None, :]
+            near = np.abs(hz - g.a_sparse(part.zhat) - bz0) / varrho
+            zhat_top = np.abs(part.zhat).max(axis=1)
+            size = (g.h * np.abs(part.z).max(axis=1) + g.a_abs(zhat_top)
+                    + g.b * np.abs(part.zhat0).max(initial=0.0))
+            if not self._settled("sampled", near, size, varrho):
+                self._take("sampled", np.abs(hz - g.A @ part.zhat - bz0) / varrho)
+        wide = varrho + self.delta
+        near = np.abs(g.h[:, None] * d - g.a_sparse(d))
+        d_top = np.abs(d).max(axis=1)
+        size = g.h * d_top + g.a_abs(d_top)          # |W| |d|, row by row
+        exact = None
+        if not self._settled("continuous", near / wide, size, wide):
+            exact = np.abs(g.W @ d)
+            self._take("continuous", exact / wide)
+        leader = np.linalg.norm(d, axis=0)
+        counts["s_bound"] += int((part.s > self.sbar).sum())
+        counts["leader_bound"] += int((leader > cert.leader_bound(rho_t)).sum())
+        self.max_s = np.maximum(self.max_s, part.s.max(axis=1))
+        self.acc.add("leader_error", leader)
+        self.leader_final = leader[-1]
+        self.columns += part.t.size
+        if self.network is not None:
+            wide = rho_t + part.s + self.delta_net
+            if not self._settled("continuous_net", near / wide, size, wide):
+                exact = np.abs(g.W @ d) if exact is None else exact
+                self._take("continuous_net", exact / wide)
+            self._network_counts(part, rho_t, leader)
+
+    def _settled(self, key: str, near: np.ndarray, size: np.ndarray, under: np.ndarray) -> bool:
+        """Whether a block of the normalized signal ``key`` (its value with
+        the sparse product ``near``, (N, T); each row's products' magnitudes
+        at most ``size`` (N,); its denominators ``under``) is proven to add
+        nothing: every dense value below 1 and none above the maximum so far."""
+        if near.size == 0:
+            return True
+        old = self.acc._max.get(key)
+        if old is None:
+            return False
+        low = under.min(axis=1)
+        with np.errstate(all="ignore"):
+            bound = near.max(axis=1) * (1.0 + 8 * _U) + 2.0 * self.slack * size / low
+        top = bound.max()
+        return bool(math.isfinite(top) and (low > 0.0).all() and top < 1.0
+                    and (old != old or top <= old))
 
     def result(self, broadcasts, updates, mode: str, wall_time: float) -> dict:
         sc, cert, network, acc = self.sc, self.cert, self.network, self.acc

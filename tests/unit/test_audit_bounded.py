@@ -1,0 +1,135 @@
+"""The audit's neighbourhood products summed over the graph's edges
+(metrics.Audit._add_bounded, issue 10: events per second at 1000 followers)
+give the dense product's figures, bit for bit: a block is left out only
+where the bound proves that the dense values add nothing to a maximum or a
+count; everywhere else the dense product is made.
+
+Each case audits the same blocks both ways (Audit.bounded True / False) and
+compares every figure; a spy on Audit._settled shows that blocks were
+really left out (else the test would compare the dense path with itself)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ppcnet import generate, metrics
+from ppcnet.api import _budget, _injected, reference
+from ppcnet.certificate import certify
+from ppcnet.scenario import from_dict, load
+from ppcnet.trace import Samples
+from tests.conftest import CONFIGS
+
+
+@pytest.fixture
+def settled(monkeypatch):
+    """The verdicts of Audit._settled during the test (True: a block left out)."""
+    seen = []
+    real = metrics.Audit._settled
+
+    def spy(self, *args):
+        seen.append(real(self, *args))
+        return seen[-1]
+
+    monkeypatch.setattr(metrics.Audit, "_settled", spy)
+    return seen
+
+
+def _summaries(sc, monkeypatch, inj=None, budget=None):
+    """The command's summary (streamed) with the dense products and with the
+    edges' (forced on whatever the size), wall_time taken out."""
+    out = []
+    inj = inj or _injected(sc, None, 0, None)
+    for edges in (False, True):
+        monkeypatch.setattr(metrics, "by_edges", lambda g, edges=edges: edges)
+        s = dict(reference(sc, inj, budget=budget, keep_samples=False).summary)
+        assert s.pop("wall_time") >= 0
+        out.append(s)
+    return out
+
+
+def _generated(n, topology, seed, horizon):
+    return from_dict(generate.scenario(n, topology, seed, horizon=horizon))
+
+
+@pytest.mark.parametrize("case", ["fleet200", "paper", "random-120", "tree-90", "grid-64"])
+def test_the_edges_audit_gives_the_dense_figures(case, monkeypatch, settled):
+    monkeypatch.setattr(metrics, "CHUNK", 20000)      # many blocks in a short run
+    if case == "fleet200":
+        sc = load(CONFIGS / "fleet200.yaml", ["horizon=2"])
+    elif case == "paper":
+        sc = load(CONFIGS / "paper.yaml", ["horizon=10"])
+    else:
+        topology, n = case.split("-")
+        sc = _generated(int(n), topology, 5, 3.0)
+    dense, edges = _summaries(sc, monkeypatch)
+    assert edges == dense
+    assert any(settled) and not all(settled)          # blocks left out, and the first made
+
+
+def test_a_declared_budget_network_audit_gives_the_dense_figures(monkeypatch, settled):
+    """ehat given (the held inputs) and the network-aware verdict: continuous_net
+    from the same products, judged against Delta_i^net; a tight budget has
+    samples outside it."""
+    monkeypatch.setattr(metrics, "CHUNK", 20000)
+    sc = _generated(70, "random", 2, 2.0)
+    inj = _injected(sc, "0.01,0.005,0.05", 3, None)
+    dense, edges = _summaries(sc, monkeypatch, inj, _budget("0.001,0.0005"))
+    assert edges == dense and "violations_network" in dense
+    assert any(settled)
+
+
+def _random_blocks(sc, rng, blocks, width):
+    """Samples of made-up signals: errors growing block by block (new maxima
+    late), a few samples over the bounds, one block with a NaN."""
+    n = sc.graph.n
+    out = []
+    for k in range(blocks):
+        t = np.linspace(k, k + 1, width, endpoint=False)
+        scale = 0.02 * (1 + k) if k != 3 else 0.001
+        z = rng.normal(size=(n, width)) * scale + 1.0
+        zhat = z + rng.normal(size=(n, width)) * scale
+        s = np.abs(rng.normal(size=(n, width))) * 1e-3
+        if k == 5:
+            z[7, 3] = math.nan
+        if k == 6:
+            zhat[2, :4] *= 50.0                       # sampled violations
+        out.append(Samples(t, np.ones(width), np.ones(width), z, zhat, s))
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_made_up_blocks_give_the_dense_figures(seed, settled):
+    """Violations, a NaN, maxima in late blocks and in early ones: the same
+    maxima (NaN included), counts and last values both ways."""
+    sc = _generated(96, "random", seed, 10.0)
+    cert = certify(sc)
+    rng = np.random.default_rng(seed)
+    parts = _random_blocks(sc, rng, 9, 150)
+    audits = []
+    for bounded in (False, True):
+        a = metrics.Audit(sc, cert)
+        a.bounded = bounded
+        for p in parts:
+            a.add(p)
+        audits.append(a)
+    dense, edges = audits
+    assert edges.counts == dense.counts and dense.counts["sampled"] > 0
+    for key in ("sampled", "continuous", "leader_error"):
+        assert repr(edges.acc.max(key)) == repr(dense.acc.max(key))
+    assert math.isnan(dense.acc.max("continuous"))
+    assert (edges.max_s == dense.max_s).all() and edges.leader_final == dense.leader_final
+    assert any(settled) and not all(settled)
+
+
+def test_the_edge_sums_are_within_the_slack_of_the_dense_product():
+    """Graph.a_sparse against BLAS's A @ x, and |A| v: within _slack (the
+    bound the audit relies on), on a graph with rows of up to 4 nonzeros."""
+    g = _generated(300, "random", 4, 1.0).graph
+    rng = np.random.default_rng(7)
+    x = rng.normal(size=(g.n, 500)) * np.exp(rng.normal(size=(g.n, 1)) * 3)
+    size = np.abs(g.A) @ np.abs(x)
+    assert (np.abs(g.a_sparse(x) - g.A @ x) <= metrics._slack(g.in_degree) * size).all()
+    v = np.abs(x[:, 0])
+    assert np.allclose(g.a_abs(v), np.abs(g.A) @ v, rtol=1e-14, atol=0)
+    assert g.in_degree == int(np.count_nonzero(g.A, axis=1).max()) >= 2
