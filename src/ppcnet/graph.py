@@ -134,8 +134,13 @@ class Graph:
         BLAS's dense product, so the last bits may differ (metrics.Audit bounds
         the difference; ``A @ x`` stays the definition)."""
         out = np.zeros(x.shape)
-        for rows, cols, w in self._a_slots:
-            out[rows] += w[:, None] * x[cols]
+        for j, (rows, cols, w) in enumerate(self._a_slots):
+            part = x[cols]
+            part *= w[:, None]
+            if j:
+                out[rows] += part
+            else:
+                out[rows] = part
         return out
 
     def a_abs(self, v: np.ndarray) -> np.ndarray:

@@ -220,15 +220,20 @@ class Audit:
             self._take("sampled", np.abs(part.ehat) / varrho)
         else:
             hz, bz0 = g.h[:, None] * part.z, g.b[:, None] * part.zhat0[None, :]
-            near = np.abs(hz - g.a_sparse(part.zhat) - bz0) / varrho
-            zhat_top = np.abs(part.zhat).max(axis=1)
-            size = (g.h * np.abs(part.z).max(axis=1) + g.a_abs(zhat_top)
+            near = g.a_sparse(part.zhat)
+            np.subtract(hz, near, out=near)
+            near -= bz0
+            np.abs(near, out=near)
+            near /= varrho
+            size = (g.h * _abs_top(part.z) + g.a_abs(_abs_top(part.zhat))
                     + g.b * np.abs(part.zhat0).max(initial=0.0))
             if not self._settled("sampled", near, size, varrho):
                 self._take("sampled", np.abs(hz - g.A @ part.zhat - bz0) / varrho)
         wide = varrho + self.delta
-        near = np.abs(g.h[:, None] * d - g.a_sparse(d))
-        d_top = np.abs(d).max(axis=1)
+        near = g.a_sparse(d)
+        np.subtract(g.h[:, None] * d, near, out=near)
+        np.abs(near, out=near)
+        d_top = _abs_top(d)
         size = g.h * d_top + g.a_abs(d_top)          # |W| |d|, row by row
         exact = None
         if not self._settled("continuous", near / wide, size, wide):
@@ -361,6 +366,11 @@ def s_jumps(sc: Scenario, updates, bound: dict[int, float]) -> tuple[dict[int, f
         peak[i] = float(v.max()) if v.size else None
         bad += int(np.sum(v > bound[i]))
     return peak, bad
+
+
+def _abs_top(x: np.ndarray) -> np.ndarray:
+    """max |x| of each row (NaN where the row has one)."""
+    return np.maximum(x.max(axis=1), -x.min(axis=1))
 
 
 def _max(a: np.ndarray) -> float:

@@ -144,17 +144,18 @@ class StreamSamples:
         self._bpos += nb
         bt, bv = bc["t"][:nb], bc["value"][:nb]
         brow = self._rows(bc["node"][:nb])
-        k = _last_at(brow, bt, self._bt.size, t)
-        orphan = (k[:, 0] < 0) & ~self._known
+        rows = self._bt.size
+        k = _last_at(brow, bt, rows, t)
+        orphan = (k[:, 0] < rows) & ~self._known
         for q in np.flatnonzero(orphan):      # _held's clip: before a node's first sample, that one
             mine = np.flatnonzero(brow == q)
             if mine.size == 0:
                 node = LEADER if q == 0 else self._ids[q - 1]
                 raise ValueError(f"node {node} has no broadcast at or before t = {t[0]!r}")
-            k[q, k[q] < 0] = mine[0]
-        zhat = np.where(k >= 0, bv[k] if nb else 0.0, self._bv[:, None])
-        done = k[:, -1] >= 0
-        self._bt[done], self._bv[done] = bt[k[done, -1]], bv[k[done, -1]]
+            k[q, k[q] < rows] = rows + mine[0]
+        zhat = np.concatenate([self._bv, bv])[k]
+        done = k[:, -1] >= rows
+        self._bt[done], self._bv[done] = bt[k[done, -1] - rows], bv[k[done, -1] - rows]
         self._known |= done
         uc = trace.updates.since(self._upos)
         nu = int(np.searchsorted(uc["t"], last, "right"))
@@ -162,16 +163,15 @@ class StreamSamples:
         if self._r is not None and "r" not in uc:
             raise ValueError("the trace's updates carry no held inputs (r_i)")
         ut, us = uc["t"][:nu], uc["s_after"][:nu]
-        k = _last_at(self._rows(uc["node"][:nu]) - 1, ut, self._tu.size, t)
-        got = k >= 0
-        tu = np.where(got, ut[k] if nu else 0.0, self._tu[:, None])
-        su = np.where(got, us[k] if nu else 0.0, self._su[:, None])
+        n = self._tu.size
+        k = _last_at(self._rows(uc["node"][:nu]) - 1, ut, n, t)
+        tu, su = np.concatenate([self._tu, ut])[k], np.concatenate([self._su, us])[k]
         s = s_decay(su, t - tu, self._theta)
         ehat = None
         if self._r is not None:
-            ru = np.where(got, uc["r"][:nu][k] if nu else 0.0, self._r[:, None])
+            ru = np.concatenate([self._r, uc["r"][:nu]])[k]
             ehat = self._h * z - ru
-        done = k[:, -1] >= 0
+        done = k[:, -1] >= n
         self._tu[done], self._su[done] = tu[done, -1], su[done, -1]
         if self._r is not None:
             self._r[done] = ru[done, -1]
@@ -179,13 +179,16 @@ class StreamSamples:
 
 
 def _last_at(rows: np.ndarray, times: np.ndarray, n: int, t: np.ndarray) -> np.ndarray:
-    """(n, t.size): for each row and instant of ``t``, the index of the row's
-    last record at or before it (``rows``, ``times``: the records, in time
-    order, none after t[-1]), or -1 (none): what _held's
-    searchsorted(times, t, "right") - 1 selects, for every row at once."""
-    k = np.full((n, t.size), -1, np.intp)
+    """(n, t.size): for each row and instant of ``t``, n + the index of the
+    row's last record at or before it (``rows``, ``times``: the records, in
+    time order, none after t[-1]), or the row itself where it has none: what
+    _held's searchsorted(times, t, "right") - 1 selects, for every row at
+    once, as an index into [what each row held before the block, then the
+    records] (one gather makes a block's values)."""
+    k = np.empty((n, t.size), np.intp)
+    k[:] = np.arange(n)[:, None]
     if times.size:
-        np.maximum.at(k, (rows, np.searchsorted(t, times, "left")), np.arange(times.size))
+        np.maximum.at(k, (rows, np.searchsorted(t, times, "left")), n + np.arange(times.size))
         np.maximum.accumulate(k, axis=1, out=k)
     return k
 

@@ -276,3 +276,45 @@ def test_the_largest_follower_ids_stream_too(monkeypatch):
     streamed, whole, a, b = _both(sc, _injected(sc, None, 0, None))
     assert a == b and streamed.reference.grid is None
     assert a["transmissions"]["total"] > 50
+
+
+def test_stream_blocks_hold_what_held_selects_with_late_first_samples():
+    """StreamSamples.block on made-up records, three blocks: a node whose
+    first broadcast comes after the first block's start takes that sample
+    before it (_held's clip), values change inside and between blocks, a
+    block with no records keeps what each node held; s_i decays from each
+    follower's last update; a node with no broadcast at all is refused."""
+    from ppcnet.performance import s_decay
+    from ppcnet.trace import Trace, _held
+    sc = load(CONFIGS / "paper.yaml", ["horizon=3"])
+    nodes = [0, *sc.graph.ids]
+    rng = np.random.default_rng(3)
+    bcs = [Broadcast(0.0, q, float(q), 0) for q in nodes if q != 2]
+    bcs += [Broadcast(0.35, 2, 20.0, 0)]                  # node 2: first sample late
+    bcs += [Broadcast(float(t), int(q), float(rng.normal()), 1)
+            for t, q in sorted(zip(rng.uniform(0.0, 1.6, 40).round(3), rng.choice(nodes, 40)))
+            if q != 2 or t > 0.35]
+    bcs.sort(key=lambda b: b.t)
+    ups = [Update(float(t), int(q), (0,), 0.0, 0.0, 0.0, float(s))
+           for t, q, s in sorted(zip(rng.uniform(0.0, 1.6, 30).round(3),
+                                     rng.choice(sc.graph.ids, 30), rng.uniform(0, 1, 30)))]
+    trace = Trace(sc, "reference", Broadcasts(bcs), Updates(ups))
+    grid = uniform_grid(3.0, 0.01)
+    samples = StreamSamples(sc, 0.01)
+    parts = [samples.block(trace, grid[a:b], np.zeros((sc.graph.n, b - a)))
+             for a, b in ((0, 50), (50, 170), (170, grid.size))]
+    zhat = np.hstack([np.vstack([p.zhat0, p.zhat]) for p in parts])
+    for row, q in enumerate(nodes):
+        mine = [b for b in bcs if b.node == q]
+        want = _held(np.array([b.t for b in mine]), np.array([b.value for b in mine]), grid)
+        assert (zhat[row] == want).all()
+    assert (zhat[2, :35] == 20.0).all()
+    s = np.hstack([p.s for p in parts])
+    for row, i in enumerate(sc.graph.ids):
+        tu = np.array([0.0] + [u.t for u in ups if u.node == i])
+        su = np.array([0.0] + [u.s_after for u in ups if u.node == i])
+        k = np.searchsorted(tu, grid, "right") - 1
+        assert (s[row] == s_decay(su[k], grid - tu[k], sc.follower[i].theta)).all()
+    lonely = Trace(sc, "reference", Broadcasts([b for b in bcs if b.node != 3]), Updates([]))
+    with pytest.raises(ValueError, match="node 3 has no broadcast"):
+        StreamSamples(sc, 0.01).block(lonely, grid[:50], np.zeros((sc.graph.n, 50)))
