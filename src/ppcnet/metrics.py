@@ -75,7 +75,9 @@ def event_stats(sc: Scenario, broadcasts: list[Broadcast], updates: list[Update]
         per_node_gap[str(q)] = float(gaps.min()) if gaps.size else None
     finite = [v for v in per_node_gap.values() if v is not None]
     # Update.adverse (performance.is_adverse), on the columns
-    adverse = Counter(uc["node"][np.abs(uc["ehat_after"]) > np.abs(uc["ehat_before"])].tolist())
+    ids = sc.graph.ids
+    k, known = _rows_of(ids, uc["node"][np.abs(uc["ehat_after"]) > np.abs(uc["ehat_before"])])
+    adverse = dict(zip(ids, np.bincount(k[known], minlength=len(ids)).tolist()))
     return {
         "transmissions": {"total": int(sum(post.get(q, 0) for q in rows)),
                           "per_node": {str(q): int(post.get(q, 0)) for q in nodes}},
@@ -342,8 +344,9 @@ def jump_samples(sc: Scenario, updates: list[Update]) -> np.ndarray:
     c = event_columns(updates, "update", ("t", "node", "ehat_before", "ehat_after", "s_before",
                                           "s_after"))
     ids = sc.graph.ids
-    row = {i: k for k, i in enumerate(ids)}
-    k = np.array([row[q] for q in c["node"].tolist()], np.intp)
+    k, known = _rows_of(ids, c["node"])
+    if not known.all():
+        raise KeyError(int(c["node"][~known][0]))
     t = c["t"]
     rho0 = np.array([sc.follower[i].rho0 for i in ids])[k]
     rinf = np.array([sc.follower[i].rho_inf for i in ids])[k]
@@ -359,13 +362,26 @@ def s_jumps(sc: Scenario, updates, bound: dict[int, float]) -> tuple[dict[int, f
     and how many of those exceed ``bound[i]`` (s_i peaks right after its
     jumps: the audit takes those instants too)."""
     c = event_columns(updates, "update", ("node", "s_after"))
-    rows = group_rows(c["node"])
-    peak, bad = {}, 0
-    for i in sc.graph.ids:
-        v = c["s_after"][rows[i]] if i in rows else np.zeros(0)
-        peak[i] = float(v.max()) if v.size else None
-        bad += int(np.sum(v > bound[i]))
+    ids = sc.graph.ids
+    k, known = _rows_of(ids, c["node"])
+    k, v = k[known], c["s_after"][known]
+    top = np.full(len(ids), -np.inf)
+    with np.errstate(invalid="ignore"):
+        np.maximum.at(top, k, v)               # each follower's v.max() (NaN if one is)
+    held = np.bincount(k, minlength=len(ids)) > 0
+    bad = int(np.count_nonzero(v > np.array([bound[i] for i in ids])[k]))
+    peak = {i: float(top[r]) if held[r] else None for r, i in enumerate(ids)}
     return peak, bad
+
+
+def _rows_of(ids: tuple[int, ...], node: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each record's follower row (its place in ``ids``, sorted as graph.ids
+    are) and whether its node is a follower at all."""
+    order = np.asarray(ids, np.int64)
+    k = np.searchsorted(order, node)
+    known = k < order.size
+    known[known] = order[k[known]] == node[known]
+    return np.where(known, k, 0), known
 
 
 def _abs_top(x: np.ndarray) -> np.ndarray:

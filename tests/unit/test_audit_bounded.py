@@ -133,3 +133,58 @@ def test_the_edge_sums_are_within_the_slack_of_the_dense_product():
     v = np.abs(x[:, 0])
     assert np.allclose(g.a_abs(v), np.abs(g.A) @ v, rtol=1e-14, atol=0)
     assert g.in_degree == int(np.count_nonzero(g.A, axis=1).max()) >= 2
+
+
+def _old_s_jumps(sc, updates, bound):
+    """metrics.s_jumps as it was (per follower, group_rows): the oracle."""
+    from ppcnet.records import event_columns, group_rows
+    c = event_columns(updates, "update", ("node", "s_after"))
+    rows = group_rows(c["node"])
+    peak, bad = {}, 0
+    for i in sc.graph.ids:
+        v = c["s_after"][rows[i]] if i in rows else np.zeros(0)
+        peak[i] = float(v.max()) if v.size else None
+        bad += int(np.sum(v > bound[i]))
+    return peak, bad
+
+
+def _old_adverse(sc, updates):
+    from collections import Counter
+    from ppcnet.records import event_columns
+    uc = event_columns(updates, "update", ("node", "ehat_before", "ehat_after"))
+    adverse = Counter(uc["node"][np.abs(uc["ehat_after"]) > np.abs(uc["ehat_before"])].tolist())
+    return {str(i): int(adverse.get(i, 0)) for i in sc.graph.ids}
+
+
+def test_the_event_figures_by_rows_are_the_per_follower_ones():
+    """s_jumps, the adverse receptions and jump_samples from row indices
+    (metrics._rows_of) against the per-follower code they replace, on a run's
+    records and on made-up ones: a follower without updates, a NaN s_i,
+    an update of a node that is no follower (ignored; jump_samples refuses it)."""
+    from ppcnet.records import Update, Updates
+    sc = load(CONFIGS / "paper.yaml", ["horizon=4"])
+    cert = certify(sc)
+    run = reference(sc, _injected(sc, None, 0, None), keep_samples=False)
+    rng = np.random.default_rng(1)
+    made = [Update(float(t), int(q), (0,), float(a), float(b), 0.0, float(s))
+            for t, q, a, b, s in zip(np.sort(rng.uniform(0, 4, 200)), rng.choice([1, 2, 3, 5], 200),
+                                     rng.normal(size=200), rng.normal(size=200),
+                                     rng.uniform(0, 0.05, 200))]
+    made[17] = Update(made[17].t, 2, (0,), 0.1, 0.2, 0.0, math.nan)
+    tight = {i: 0.02 for i in sc.graph.ids}
+
+    def same(a, b):
+        return repr(a) == repr(b)                   # NaN equal to NaN
+
+    for updates in (run.updates, Updates(made)):
+        for bound in (cert.sbar, tight):
+            assert same(metrics.s_jumps(sc, updates, bound), _old_s_jumps(sc, updates, bound))
+        got = metrics.event_stats(sc, [], updates)["adverse_receptions"]
+        assert got == _old_adverse(sc, updates)
+    peak, bad = metrics.s_jumps(sc, Updates(made), tight)
+    assert math.isnan(peak[2]) and peak[4] is None and peak[6] is None and bad > 0
+    stranger = Updates([*made[:5], Update(3.9, 99, (0,), 0.0, 0.0, 0.0, 1.0)])
+    assert same(metrics.s_jumps(sc, stranger, tight), _old_s_jumps(sc, stranger, tight))
+    with pytest.raises(KeyError):
+        metrics.jump_samples(sc, stranger)
+    assert metrics.jump_samples(sc, Updates(made[:5])).size == 10
