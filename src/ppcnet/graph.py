@@ -114,6 +114,31 @@ class Graph:
         return self.W @ (z - z0)
 
     @cached_property
+    def _row_table(self) -> np.ndarray | None:
+        """rows_of's table indexed by node id (None where the ids are too sparse for one)."""
+        top = max(self.ids, default=0)
+        if top > 8 * self.n + 1024:
+            return None
+        table = np.full(top + 1, -1, np.intp)
+        table[list(self.ids)] = np.arange(self.n)
+        return table
+
+    def rows_of(self, node: np.ndarray) -> np.ndarray:
+        """Each node's follower row (its place in ``ids``), -1 for the leader or
+        a node that is no follower; ``node`` an integer array."""
+        node = np.asarray(node, np.int64)
+        table = self._row_table
+        if table is not None:
+            k = table[np.clip(node, 0, table.size - 1)]
+            k[node >= table.size] = -1
+            return k
+        order = np.asarray(self.ids, np.int64)
+        k = np.searchsorted(order, node)
+        known = k < order.size
+        known[known] = order[k[known]] == node[known]
+        return np.where(known, k, -1)
+
+    @cached_property
     def _a_slots(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
         """A's nonzeros as slots: slot j holds every row's (j+1)-th nonzero
         (rows, columns, weights; each row once in a slot)."""

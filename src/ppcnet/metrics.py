@@ -76,7 +76,7 @@ def event_stats(sc: Scenario, broadcasts: list[Broadcast], updates: list[Update]
     finite = [v for v in per_node_gap.values() if v is not None]
     # Update.adverse (performance.is_adverse), on the columns
     ids = sc.graph.ids
-    k, known = _rows_of(ids, uc["node"][np.abs(uc["ehat_after"]) > np.abs(uc["ehat_before"])])
+    k, known = _rows_of(sc.graph, uc["node"][np.abs(uc["ehat_after"]) > np.abs(uc["ehat_before"])])
     adverse = dict(zip(ids, np.bincount(k[known], minlength=len(ids)).tolist()))
     return {
         "transmissions": {"total": int(sum(post.get(q, 0) for q in rows)),
@@ -344,7 +344,7 @@ def jump_samples(sc: Scenario, updates: list[Update]) -> np.ndarray:
     c = event_columns(updates, "update", ("t", "node", "ehat_before", "ehat_after", "s_before",
                                           "s_after"))
     ids = sc.graph.ids
-    k, known = _rows_of(ids, c["node"])
+    k, known = _rows_of(sc.graph, c["node"])
     if not known.all():
         raise KeyError(int(c["node"][~known][0]))
     t = c["t"]
@@ -363,7 +363,7 @@ def s_jumps(sc: Scenario, updates, bound: dict[int, float]) -> tuple[dict[int, f
     jumps: the audit takes those instants too)."""
     c = event_columns(updates, "update", ("node", "s_after"))
     ids = sc.graph.ids
-    k, known = _rows_of(ids, c["node"])
+    k, known = _rows_of(sc.graph, c["node"])
     k, v = k[known], c["s_after"][known]
     top = np.full(len(ids), -np.inf)
     with np.errstate(invalid="ignore"):
@@ -374,13 +374,11 @@ def s_jumps(sc: Scenario, updates, bound: dict[int, float]) -> tuple[dict[int, f
     return peak, bad
 
 
-def _rows_of(ids: tuple[int, ...], node: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Each record's follower row (its place in ``ids``, sorted as graph.ids
-    are) and whether its node is a follower at all."""
-    order = np.asarray(ids, np.int64)
-    k = np.searchsorted(order, node)
-    known = k < order.size
-    known[known] = order[k[known]] == node[known]
+def _rows_of(g, node: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each record's follower row (its place in graph.ids; 0 where it is
+    none) and whether its node is a follower at all (Graph.rows_of)."""
+    k = g.rows_of(node)
+    known = k >= 0
     return np.where(known, k, 0), known
 
 

@@ -108,7 +108,6 @@ class StreamSamples:
         self._sc = sc
         self._ids = sc.graph.ids
         nodes = [LEADER, *self._ids]
-        self._nodes = np.array(nodes, np.int64)    # sorted (graph.ids are): row = searchsorted
         self._theta = np.array([sc.follower[i].theta for i in self._ids])[:, None]
         self._z0 = sc.leader.values
         self._bpos = self._upos = 0
@@ -133,9 +132,9 @@ class StreamSamples:
         return uniform_grid(self._sc.horizon, self.dt)
 
     def _rows(self, node: np.ndarray) -> np.ndarray:
-        """Each record's row (the leader's 0, then the followers in id order);
-        ids may be as large as scenario.MAX_NODE_ID, so no table indexed by id."""
-        return np.searchsorted(self._nodes, node)
+        """Each record's row (the leader's 0, then the followers in id order:
+        Graph.rows_of, -1 for the leader, plus 1)."""
+        return self._sc.graph.rows_of(node) + 1
 
     def block(self, trace: Trace, t: np.ndarray, z: np.ndarray) -> Samples:
         last = t[-1]

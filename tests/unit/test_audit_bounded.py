@@ -188,3 +188,18 @@ def test_the_event_figures_by_rows_are_the_per_follower_ones():
     with pytest.raises(KeyError):
         metrics.jump_samples(sc, stranger)
     assert metrics.jump_samples(sc, Updates(made[:5])).size == 10
+
+
+def test_rows_of_by_table_and_by_search():
+    """Graph.rows_of: a table indexed by id where the ids are dense, a search
+    where they are sparse (ids up to scenario.MAX_NODE_ID); the same rows,
+    -1 for the leader and for nodes that are no followers."""
+    from ppcnet.graph import Graph
+    dense = Graph((1, 2, 5, 9), ((0, 1, 1.0), (1, 2, 1.0), (2, 5, 1.0), (5, 9, 1.0)))
+    sparse = Graph((1, 2, 5, 2**32 - 1), ((0, 1, 1.0), (1, 2, 1.0), (2, 5, 1.0),
+                                           (5, 2**32 - 1, 1.0)))
+    assert dense._row_table is not None and sparse._row_table is None
+    nodes = np.array([0, 1, 2, 3, 5, 9, 10, 2**32 - 1, 2**33, 5])
+    assert dense.rows_of(nodes).tolist() == [-1, 0, 1, -1, 2, 3, -1, -1, -1, 2]
+    assert sparse.rows_of(nodes).tolist() == [-1, 0, 1, -1, 2, -1, -1, 3, -1, 2]
+    assert dense.rows_of(np.zeros(0, np.int64)).size == 0
