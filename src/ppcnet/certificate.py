@@ -117,10 +117,16 @@ def _dbar_sup(h, k, ebar, d0, rho0, rho_inf, decay, theta) -> float:
     the admissible set is an interval (0, d*); d* is found by bisection on
     log d."""
     top = min(d0, rho_inf)
+    hk, settle = h * k, decay * (rho0 - rho_inf)
+    log = math.log
 
     def ok(d: float) -> bool:
-        lhs, rhs = d_condition_sides(d, h, k, ebar, rho0, rho_inf, decay, theta)
-        return lhs > rhs
+        # d_condition_sides(d, ...) written out, operation for operation (the
+        # same bits; the bisection calls it about 60 times a follower)
+        x = d / rho_inf
+        lhs = hk / (ebar + d) * (0.5 * log((2.0 - x) / x) / (x * (2.0 - x)))
+        rest = ebar + d - rho_inf
+        return lhs > settle + theta * (0.0 if 0.0 > rest else rest)   # max(rest, 0.0)
 
     if ok(top * (1.0 - 1e-15)):
         return top

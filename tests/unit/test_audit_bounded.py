@@ -203,3 +203,44 @@ def test_rows_of_by_table_and_by_search():
     assert dense.rows_of(nodes).tolist() == [-1, 0, 1, -1, 2, 3, -1, -1, -1, 2]
     assert sparse.rows_of(nodes).tolist() == [-1, 0, 1, -1, 2, -1, -1, 3, -1, 2]
     assert dense.rows_of(np.zeros(0, np.int64)).size == 0
+
+
+def _old_dbar_sup(h, k, ebar, d0, rho0, rho_inf, decay, theta):
+    """certificate._dbar_sup as it was (through d_condition_sides): the oracle."""
+    from ppcnet.certificate import d_condition_sides
+    top = min(d0, rho_inf)
+
+    def ok(d):
+        lhs, rhs = d_condition_sides(d, h, k, ebar, rho0, rho_inf, decay, theta)
+        return lhs > rhs
+
+    if ok(top * (1.0 - 1e-15)):
+        return top
+    lo, hi = math.log(top) - 700.0, math.log(top)
+    lo = max(lo, math.log(5e-324) + 1.0)
+    if not lo < hi or not ok(math.exp(lo)):
+        return 0.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if mid == lo or mid == hi:
+            break
+        if ok(math.exp(mid)):
+            lo = mid
+        else:
+            hi = mid
+    return min(math.exp(lo), top)
+
+
+def test_dbar_sup_written_out_is_the_old_one_bit_for_bit():
+    """certificate._dbar_sup's condition written out (no call per step)
+    against the old one through d_condition_sides, on 3000 drawn followers
+    (wide ranges: admissible everywhere, nowhere, or in between)."""
+    from ppcnet.certificate import _dbar_sup
+    rng = np.random.default_rng(11)
+    for _ in range(3000):
+        h, k = rng.uniform(0.1, 5), rng.uniform(0.01, 3)
+        rho_inf = 10 ** rng.uniform(-3, 0)
+        rho0 = rho_inf + 10 ** rng.uniform(-3, 1)
+        args = (h, k, h * 10 ** rng.uniform(-2, 1), rho0 * rng.uniform(0.01, 1.0), rho0,
+                rho_inf, 10 ** rng.uniform(-2, 1), 10 ** rng.uniform(-1, 2))
+        assert repr(_dbar_sup(*args)) == repr(_old_dbar_sup(*args)), args
