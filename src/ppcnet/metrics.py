@@ -13,6 +13,12 @@ restarts the flow with s_i raised until |xi_i| = 0.9; its record carries that
 s_i, so the audit sees the jump after the recovery. The fault itself is in
 the summary's ``faults`` and ``barrier_faults`` (counted by the monitor), and
 ``report.format_summary`` counts it as a violation.
+
+From SPARSE_FROM followers on (sparse graphs), the audit sums the
+neighbourhood products over the edges and makes BLAS's dense product only
+for the blocks where a bound cannot prove that it changes nothing
+(Audit._add_bounded): the same figures, bit for bit, at a fraction of the
+N^2 cost per grid instant.
 """
 
 from __future__ import annotations
@@ -98,6 +104,8 @@ def by_edges(g) -> bool:
 
 #: the unit roundoff of float64
 _U = 2.0 ** -53
+#: above what the underflows of a row's sums can add (at most 2^-1075 an operation)
+_TINY = 2.0 ** -1000
 
 
 def _slack(n: int) -> float:
@@ -204,9 +212,9 @@ class Audit:
         over the graph's edges (Graph.a_sparse) instead of BLAS's dense N x N
         product, every figure still the dense product's, bit for bit: the
         sparse sum differs from any order of summing the same products by at
-        most _slack(in_degree) times the sum of their magnitudes (Higham's
+        most _slack(in_degree + 1) times the sum of their magnitudes (Higham's
         gamma_n bound, both ways), so each row's normalized signal has a bound
-        (_bound) on what the dense product could give. A block is left out of
+        (_settled) on what the dense product could give. A block is left out of
         a maximum and a count only when that bound proves it: below 1 (no
         violation) and not above the maximum so far. Otherwise (the first
         block, a block that may hold a new maximum or a violation, anything
@@ -267,7 +275,7 @@ class Audit:
             return False
         low = under.min(axis=1)
         with np.errstate(all="ignore"):
-            bound = near.max(axis=1) * (1.0 + 8 * _U) + 2.0 * self.slack * size / low
+            bound = near.max(axis=1) * (1.0 + 8 * _U) + (2.0 * self.slack * size + _TINY) / low
         top = bound.max()
         return bool(math.isfinite(top) and (low > 0.0).all() and top < 1.0
                     and (old != old or top <= old))
