@@ -13,6 +13,12 @@ restarts the flow with s_i raised until |xi_i| = 0.9; its record carries that
 s_i, so the audit sees the jump after the recovery. The fault itself is in
 the summary's ``faults`` and ``barrier_faults`` (counted by the monitor), and
 ``report.format_summary`` counts it as a violation.
+
+From SPARSE_FROM followers on (sparse graphs), the audit sums the
+neighbourhood products over the edges and makes BLAS's dense product only
+for the blocks where a bound cannot prove that it changes nothing
+(Audit._add_bounded): the same figures, bit for bit, at a fraction of the
+N^2 cost per grid instant.
 """
 
 from __future__ import annotations
@@ -75,13 +81,41 @@ def event_stats(sc: Scenario, broadcasts: list[Broadcast], updates: list[Update]
         per_node_gap[str(q)] = float(gaps.min()) if gaps.size else None
     finite = [v for v in per_node_gap.values() if v is not None]
     # Update.adverse (performance.is_adverse), on the columns
-    adverse = Counter(uc["node"][np.abs(uc["ehat_after"]) > np.abs(uc["ehat_before"])].tolist())
+    ids = sc.graph.ids
+    k, known = _rows_of(sc.graph, uc["node"][np.abs(uc["ehat_after"]) > np.abs(uc["ehat_before"])])
+    adverse = dict(zip(ids, np.bincount(k[known], minlength=len(ids)).tolist()))
     return {
         "transmissions": {"total": int(sum(post.get(q, 0) for q in rows)),
                           "per_node": {str(q): int(post.get(q, 0)) for q in nodes}},
         "min_inter_event": {"overall": min(finite) if finite else None, "per_node": per_node_gap},
         "adverse_receptions": {str(i): int(adverse.get(i, 0)) for i in sc.graph.ids},
     }
+
+
+#: From this many followers on the audit sums A zhat and W (z - z0) over the
+#: graph's edges (Audit._add_bounded); below, BLAS's dense product is cheaper.
+SPARSE_FROM = 64
+
+def by_edges(g) -> bool:
+    """Whether the audit sums the products over the edges (Audit._add_bounded):
+    from SPARSE_FROM followers on, where A's rows are sparse."""
+    return g.n >= SPARSE_FROM and g.in_degree <= g.n // 8
+
+
+#: the unit roundoff of float64
+_U = 2.0 ** -53
+#: above what the underflows of a row's sums can add (at most 2^-1075 an operation)
+_TINY = 2.0 ** -1000
+
+
+def _slack(n: int) -> float:
+    """A bound, relative to the sum of the magnitudes of the terms, on how
+    far two evaluations of ``h z - (a sum of n products) - b zhat_0`` can be
+    apart, whatever the order of the sums and with or without fused
+    multiply-adds: each is within gamma_(2n+2) of the exact value (at most
+    2n + 2 roundings on a path; Higham, Accuracy and Stability, 3.1), with
+    room to spare for the roundings of the bound itself."""
+    return 4.0 * (2 * n + 4) * _U
 
 
 #: The audit takes the grid this many values (followers x instants) at a time.
@@ -137,16 +171,21 @@ class Audit:
         self.max_s = np.full(len(ids), -np.inf)
         self.leader_final = math.nan
         self.columns = 0                     # grid columns audited
+        g = sc.graph
+        law = [sc.follower[i] for i in ids]
+        self.law = tuple(np.array([getattr(f, k) for f in law])[:, None]
+                         for k in ("rho0", "rho_inf", "decay"))
+        self.delta = np.array([sc.delta[i] for i in ids])[:, None]
+        self.bounded = by_edges(g)                # add() by _add_bounded
+        self.slack = _slack(g.in_degree + 1)     # + 1: W's row has the diagonal too
 
     def add(self, part: Samples) -> None:
+        if self.bounded:
+            return self._add_bounded(part)
         sc, cert, network, acc, counts = self.sc, self.cert, self.network, self.acc, self.counts
         sig = signals(sc, part, control=False)
-        sampled = sig["sampled_norm"]
-        continuous = sig["continuous_norm"]
-        acc.add("sampled", sampled)
-        acc.add("continuous", continuous)
-        counts["sampled"] += int((~(sampled < 1.0)).sum())     # NaN counts as a violation
-        counts["continuous"] += int((~(continuous < 1.0)).sum())
+        self._take("sampled", sig["sampled_norm"])
+        self._take("continuous", sig["continuous_norm"])
         counts["s_bound"] += int((part.s > self.sbar).sum())
         counts["leader_bound"] += int((sig["leader_error"] > cert.leader_bound(sig["rho"])).sum())
         self.max_s = np.maximum(self.max_s, part.s.max(axis=1))
@@ -154,12 +193,92 @@ class Audit:
         self.leader_final = sig["leader_error"][-1]
         self.columns += part.t.size
         if network is not None:
-            continuous_net = np.abs(sig["e"]) / (sig["rho"] + part.s + self.delta_net)
-            acc.add("continuous_net", continuous_net)
-            counts["continuous_net"] += int((~(continuous_net < 1.0)).sum())
-            counts["s_net"] += int(np.sum(part.s > self.sbar_net_col))
-            net_bound = network.leader_bound(sig["rho"], cert.sigma_min)
-            counts["leader_net"] += int((sig["leader_error"] > net_bound).sum())
+            self._take("continuous_net",
+                       np.abs(sig["e"]) / (sig["rho"] + part.s + self.delta_net))
+            self._network_counts(part, sig["rho"], sig["leader_error"])
+
+    def _take(self, key: str, norm: np.ndarray) -> None:
+        """A normalized signal's block: its maximum, and its samples not below 1 (NaN too)."""
+        self.acc.add(key, norm)
+        self.counts[key] += int((~(norm < 1.0)).sum())
+
+    def _network_counts(self, part: Samples, rho_t: np.ndarray, leader: np.ndarray) -> None:
+        self.counts["s_net"] += int(np.sum(part.s > self.sbar_net_col))
+        net_bound = self.network.leader_bound(rho_t, self.cert.sigma_min)
+        self.counts["leader_net"] += int((leader > net_bound).sum())
+
+    def _add_bounded(self, part: Samples) -> None:
+        """add() with the neighbourhood products A zhat and W (z - z0) summed
+        over the graph's edges (Graph.a_sparse) instead of BLAS's dense N x N
+        product, every figure still the dense product's, bit for bit: the
+        sparse sum differs from any order of summing the same products by at
+        most _slack(in_degree + 1) times the sum of their magnitudes (Higham's
+        gamma_n bound, both ways), so each row's normalized signal has a bound
+        (_settled) on what the dense product could give. A block is left out of
+        a maximum and a count only when that bound proves it: below 1 (no
+        violation) and not above the maximum so far. Otherwise (the first
+        block, a block that may hold a new maximum or a violation, anything
+        not finite) the dense product is made and the block taken as add()
+        takes it, so the result is add()'s whatever the sums' order."""
+        cert, g, counts = self.cert, self.sc.graph, self.counts
+        rho0, rho_inf, decay = self.law
+        # signals()' operations, in its order (the same bits)
+        rho_t = (rho0 - rho_inf) * np.exp(-decay * part.t[None, :]) + rho_inf
+        varrho = rho_t + part.s
+        d = part.z - part.z0[None, :]
+        if part.ehat is not None:
+            self._take("sampled", np.abs(part.ehat) / varrho)
+        else:
+            hz, bz0 = g.h[:, None] * part.z, g.b[:, None] * part.zhat0[None, :]
+            near = g.a_sparse(part.zhat)
+            np.subtract(hz, near, out=near)
+            near -= bz0
+            np.abs(near, out=near)
+            near /= varrho
+            size = (g.h * _abs_top(part.z) + g.a_abs(_abs_top(part.zhat))
+                    + g.b * np.abs(part.zhat0).max(initial=0.0))
+            if not self._settled("sampled", near, size, varrho):
+                self._take("sampled", np.abs(hz - g.A @ part.zhat - bz0) / varrho)
+        wide = varrho + self.delta
+        near = g.a_sparse(d)
+        np.subtract(g.h[:, None] * d, near, out=near)
+        np.abs(near, out=near)
+        d_top = _abs_top(d)
+        size = g.h * d_top + g.a_abs(d_top)          # |W| |d|, row by row
+        exact = None
+        if not self._settled("continuous", near / wide, size, wide):
+            exact = np.abs(g.W @ d)
+            self._take("continuous", exact / wide)
+        leader = np.linalg.norm(d, axis=0)
+        counts["s_bound"] += int((part.s > self.sbar).sum())
+        counts["leader_bound"] += int((leader > cert.leader_bound(rho_t)).sum())
+        self.max_s = np.maximum(self.max_s, part.s.max(axis=1))
+        self.acc.add("leader_error", leader)
+        self.leader_final = leader[-1]
+        self.columns += part.t.size
+        if self.network is not None:
+            wide = rho_t + part.s + self.delta_net
+            if not self._settled("continuous_net", near / wide, size, wide):
+                exact = np.abs(g.W @ d) if exact is None else exact
+                self._take("continuous_net", exact / wide)
+            self._network_counts(part, rho_t, leader)
+
+    def _settled(self, key: str, near: np.ndarray, size: np.ndarray, under: np.ndarray) -> bool:
+        """Whether a block of the normalized signal ``key`` (its value with
+        the sparse product ``near``, (N, T); each row's products' magnitudes
+        at most ``size`` (N,); its denominators ``under``) is proven to add
+        nothing: every dense value below 1 and none above the maximum so far."""
+        if near.size == 0:
+            return True
+        old = self.acc._max.get(key)
+        if old is None:
+            return False
+        low = under.min(axis=1)
+        with np.errstate(all="ignore"):
+            bound = near.max(axis=1) * (1.0 + 8 * _U) + (2.0 * self.slack * size + _TINY) / low
+        top = bound.max()
+        return bool(math.isfinite(top) and (low > 0.0).all() and top < 1.0
+                    and (old != old or top <= old))
 
     def result(self, broadcasts, updates, mode: str, wall_time: float) -> dict:
         sc, cert, network, acc = self.sc, self.cert, self.network, self.acc
@@ -233,8 +352,9 @@ def jump_samples(sc: Scenario, updates: list[Update]) -> np.ndarray:
     c = event_columns(updates, "update", ("t", "node", "ehat_before", "ehat_after", "s_before",
                                           "s_after"))
     ids = sc.graph.ids
-    row = {i: k for k, i in enumerate(ids)}
-    k = np.array([row[q] for q in c["node"].tolist()], np.intp)
+    k, known = _rows_of(sc.graph, c["node"])
+    if not known.all():
+        raise KeyError(int(c["node"][~known][0]))
     t = c["t"]
     rho0 = np.array([sc.follower[i].rho0 for i in ids])[k]
     rinf = np.array([sc.follower[i].rho_inf for i in ids])[k]
@@ -250,13 +370,29 @@ def s_jumps(sc: Scenario, updates, bound: dict[int, float]) -> tuple[dict[int, f
     and how many of those exceed ``bound[i]`` (s_i peaks right after its
     jumps: the audit takes those instants too)."""
     c = event_columns(updates, "update", ("node", "s_after"))
-    rows = group_rows(c["node"])
-    peak, bad = {}, 0
-    for i in sc.graph.ids:
-        v = c["s_after"][rows[i]] if i in rows else np.zeros(0)
-        peak[i] = float(v.max()) if v.size else None
-        bad += int(np.sum(v > bound[i]))
+    ids = sc.graph.ids
+    k, known = _rows_of(sc.graph, c["node"])
+    k, v = k[known], c["s_after"][known]
+    top = np.full(len(ids), -np.inf)
+    with np.errstate(invalid="ignore"):
+        np.maximum.at(top, k, v)               # each follower's v.max() (NaN if one is)
+    held = np.bincount(k, minlength=len(ids)) > 0
+    bad = int(np.count_nonzero(v > np.array([bound[i] for i in ids])[k]))
+    peak = {i: float(top[r]) if held[r] else None for r, i in enumerate(ids)}
     return peak, bad
+
+
+def _rows_of(g, node: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each record's follower row (its place in graph.ids; 0 where it is
+    none) and whether its node is a follower at all (Graph.rows_of)."""
+    k = g.rows_of(node)
+    known = k >= 0
+    return np.where(known, k, 0), known
+
+
+def _abs_top(x: np.ndarray) -> np.ndarray:
+    """max |x| of each row (NaN where the row has one)."""
+    return np.maximum(x.max(axis=1), -x.min(axis=1))
 
 
 def _max(a: np.ndarray) -> float:
