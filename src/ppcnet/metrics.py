@@ -218,7 +218,7 @@ class Audit:
         a maximum and a count only when that bound proves it: below 1 (no
         violation) and not above the maximum so far. Otherwise (the first
         block, a block that may hold a new maximum or a violation, anything
-        not finite) the dense product is made and the block taken as add()
+        not finite, zhat_j of a node nobody hears too) the dense product is made and the block taken as add()
         takes it, so the result is add()'s whatever the sums' order."""
         cert, g, counts = self.cert, self.sc.graph, self.counts
         rho0, rho_inf, decay = self.law
@@ -235,9 +235,9 @@ class Audit:
             near -= bz0
             np.abs(near, out=near)
             near /= varrho
-            size = (g.h * _abs_top(part.z) + g.a_abs(_abs_top(part.zhat))
+            size = (g.h * _abs_top(part.z) + g.a_abs(zhat_top := _abs_top(part.zhat))
                     + g.b * np.abs(part.zhat0).max(initial=0.0))
-            if not self._settled("sampled", near, size, varrho):
+            if not (np.isfinite(zhat_top).all() and self._settled("sampled", near, size, varrho)):
                 self._take("sampled", np.abs(hz - g.A @ part.zhat - bz0) / varrho)
         wide = varrho + self.delta
         near = g.a_sparse(d)
@@ -246,7 +246,8 @@ class Audit:
         d_top = _abs_top(d)
         size = g.h * d_top + g.a_abs(d_top)          # |W| |d|, row by row
         exact = None
-        if not self._settled("continuous", near / wide, size, wide):
+        finite = bool(np.isfinite(d_top).all())      # (0 * NaN: any non-finite makes all dense)
+        if not (finite and self._settled("continuous", near / wide, size, wide)):
             exact = np.abs(g.W @ d)
             self._take("continuous", exact / wide)
         leader = np.linalg.norm(d, axis=0)
@@ -258,7 +259,7 @@ class Audit:
         self.columns += part.t.size
         if self.network is not None:
             wide = rho_t + part.s + self.delta_net
-            if not self._settled("continuous_net", near / wide, size, wide):
+            if not (finite and self._settled("continuous_net", near / wide, size, wide)):
                 exact = np.abs(g.W @ d) if exact is None else exact
                 self._take("continuous_net", exact / wide)
             self._network_counts(part, rho_t, leader)

@@ -122,6 +122,60 @@ def test_made_up_blocks_give_the_dense_figures(seed, settled):
     assert any(settled) and not all(settled)
 
 
+def _both_ways(sc, parts):
+    cert = certify(sc)
+    audits = []
+    for bounded in (False, True):
+        a = metrics.Audit(sc, cert)
+        a.bounded = bounded
+        for p in parts:
+            a.add(p)
+        audits.append(a)
+    return audits
+
+
+def test_a_non_finite_held_value_of_a_node_nobody_hears_is_seen(settled):
+    """The dense A zhat multiplies every column, so a NaN zhat_j of a node no
+    follower hears makes every row NaN: the edge sums never read it, so such
+    a block must be made dense (helper-35's case)."""
+    sc = _generated(96, "tree", 0, 10.0)
+    g = sc.graph
+    unheard = np.flatnonzero(np.count_nonzero(g.A, axis=0) == 0)
+    assert metrics.by_edges(g) and unheard.size
+    rng = np.random.default_rng(0)
+    parts = []
+    for k in range(3):
+        t = np.linspace(k, k + 1, 50, endpoint=False)
+        z = 1.0 + 0.01 * rng.normal(size=(g.n, 50)) * (3 - k)
+        zhat = z.copy()
+        if k == 2:
+            zhat[unheard[0], 10] = math.nan
+        parts.append(Samples(t, np.ones(50), np.ones(50), z, zhat, np.full((g.n, 50), 1e-3)))
+    dense, edges = _both_ways(sc, parts)
+    assert math.isnan(dense.acc.max("sampled")) and dense.counts["sampled"] > 0
+    assert repr(edges.acc.max("sampled")) == repr(dense.acc.max("sampled"))
+    assert edges.counts == dense.counts
+    assert any(settled)
+
+
+def test_a_block_with_a_new_maximum_below_one_is_made(settled):
+    """Errors growing block by block but every normalized value below 1: a
+    block is left out only when its bound is not above the maximum so far,
+    so each new maximum is still found."""
+    sc = _generated(96, "random", 3, 10.0)
+    rng = np.random.default_rng(3)
+    n, parts = sc.graph.n, []
+    for k in range(6):
+        t = np.linspace(k, k + 1, 80, endpoint=False)
+        z = 1.0 + rng.normal(size=(n, 80)) * 1e-4 * (1 + k) ** 2
+        parts.append(Samples(t, np.ones(80), np.ones(80), z, z.copy(), np.full((n, 80), 1e-3)))
+    dense, edges = _both_ways(sc, parts)
+    assert dense.counts["sampled"] == 0 and dense.counts["continuous"] == 0
+    for key in ("sampled", "continuous"):
+        assert repr(edges.acc.max(key)) == repr(dense.acc.max(key))
+    assert edges.counts == dense.counts
+
+
 def test_the_edge_sums_are_within_the_slack_of_the_dense_product():
     """Graph.a_sparse against BLAS's A @ x, and |A| v: within _slack (the
     bound the audit relies on), on a graph with rows of up to 4 nonzeros."""

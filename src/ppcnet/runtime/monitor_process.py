@@ -31,7 +31,7 @@ from ..keys import Keys
 from ..messages import ENCODING_JSON
 from ..monitor import Monitor
 from ..options import MonitorOptions
-from ..transport.zenoh import ZenohTransport
+from ..transport.zenoh import QUEUE_CAPACITY, ZenohTransport
 from .faults import LOSS_SETTLE, FaultBook, parse_done
 from ..provenance import event_log_header
 from .outputs import RunError, RunOutputs
@@ -139,7 +139,10 @@ class MonitorProcess:
         t_sim = self.clock.now() if self.clock is not None else 0.0
         at_unix = time.time() - (time.monotonic() - wall)
         if kind == zenoh.SampleKind.DELETE:
-            self.book.token_lost(node, t_sim, wall - self.last_wall.get(node, wall), at_unix)
+            # (a node's last message is stamped when the monitor took it from its queue,
+            # within PUMP_PERIOD plus any backlog of its arrival: never after the loss)
+            self.book.token_lost(node, t_sim, max(0.0, wall - self.last_wall.get(node, wall)),
+                                 at_unix)
         elif kind == zenoh.SampleKind.PUT:
             self.book.token_back(node, t_sim, at_unix)
         self.changed.set()
@@ -251,8 +254,11 @@ class MonitorProcess:
             token.undeclare()
             queryable.undeclare()
             live_sub.undeclare()
-        while self._take(queues):       # what is still queued belongs to the run too
-            pass
+        # what is still queued belongs to the run too (at most what the queues held: a
+        # monitor stopped alone would otherwise take what running agents still send)
+        for _ in range(QUEUE_CAPACITY // PUMP_BATCH + 1):
+            if not self._take(queues):
+                break
         return self.summary(complete, time.perf_counter() - wall0)
 
     def _take(self, queues: list) -> bool:

@@ -162,7 +162,8 @@ class WallScheduler:
         try:
             self._run_due()
         except BaseException as exc:  # noqa: BLE001 - an agent's exception ends run()
-            self._done.set_exception(exc)
+            if not self._done.done():
+                self._done.set_exception(exc)
 
     def _run_due(self) -> None:
         """Wake the agents given samples (lag 0: woken by a sample, unless its
@@ -219,7 +220,7 @@ class WallScheduler:
             if q in self._live:
                 self._live.discard(q)
                 self.tasks[q].outbox.flush()
-                if not self._live:
+                if not self._live and not self._done.done():
                     self._done.set_result(None)
             return
         if self._scheduled.get(q) == t:
