@@ -218,8 +218,8 @@ class Audit:
         a maximum and a count only when that bound proves it: below 1 (no
         violation) and not above the maximum so far. Otherwise (the first
         block, a block that may hold a new maximum or a violation, anything
-        not finite, zhat_j of a node nobody hears too) the dense product is made and the block taken as add()
-        takes it, so the result is add()'s whatever the sums' order."""
+        not finite, a zhat_j nobody hears included) the dense product is made
+        and the block taken as add() takes it: add()'s result, whatever the order."""
         cert, g, counts = self.cert, self.sc.graph, self.counts
         rho0, rho_inf, decay = self.law
         # signals()' operations, in its order (the same bits)

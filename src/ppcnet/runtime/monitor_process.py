@@ -139,8 +139,8 @@ class MonitorProcess:
         t_sim = self.clock.now() if self.clock is not None else 0.0
         at_unix = time.time() - (time.monotonic() - wall)
         if kind == zenoh.SampleKind.DELETE:
-            # (a node's last message is stamped when the monitor took it from its queue,
-            # within PUMP_PERIOD plus any backlog of its arrival: never after the loss)
+            # (a node's last message is stamped when the monitor took it from its queue:
+            # up to PUMP_PERIOD plus any backlog after it arrived; the gap is at least 0)
             self.book.token_lost(node, t_sim, max(0.0, wall - self.last_wall.get(node, wall)),
                                  at_unix)
         elif kind == zenoh.SampleKind.PUT:

@@ -151,10 +151,12 @@ class ZenohTransport:
         (Zenoh's FifoChannel: without the interpreter lock; when it holds
         ``capacity`` samples Zenoh waits, and nothing is dropped); returns
         ``take(n)``, which takes at most ``n`` of them, in arrival order, as
-        (key, payload) pairs. For a consumer that polls in batches and must
-        never hold up the network (the monitor): a callback needs the lock
-        once per sample, and a busy consumer then slows Zenoh's reading of its
-        link, which backs up to every publisher (congestion control BLOCK)."""
+        (key, payload) pairs. For a consumer that polls in batches and should
+        not hold up the network while it is busy (the monitor): a callback
+        needs the lock once per sample, and a busy consumer then slows Zenoh's
+        reading of its link, which backs up to every publisher (congestion
+        control BLOCK). A consumer ``capacity`` samples behind holds it up
+        again (QUEUE_CAPACITY: the memory a queued sample keeps)."""
         sub = self.session.declare_subscriber(key, zenoh.handlers.FifoChannel(capacity))
         self._subs.append(sub)
         try_recv = sub.handler.try_recv        # (not sub.try_recv: notes/zenoh_rerun.md)
