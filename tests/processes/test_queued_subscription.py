@@ -1,10 +1,10 @@
 """ZenohTransport.subscribe_queue: samples wait in Zenoh's queue, in arrival
 order, until the consumer takes them (the monitor's data: it must not hold
-up the network while it is busy); a full queue holds up the publisher and
-loses nothing."""
+up the network while it is busy); a full queue loses nothing (Zenoh waits)."""
 
 import threading
 import time
+from contextlib import contextmanager
 
 from ppcnet.runtime.outputs import free_port
 from ppcnet.transport.zenoh import ZenohTransport, make_config
@@ -19,60 +19,51 @@ def _until(cond, timeout: float) -> bool:
     return True
 
 
-def test_samples_wait_until_taken_in_order_and_whole():
+@contextmanager
+def _linked(key: str, **kw):
+    """(take, producer): a queued subscription to ``key`` in one session and a
+    session connected to it, once the producer's puts on ``key`` reach it."""
     port = free_port()
     consumer = ZenohTransport(make_config(listen=[f"tcp/127.0.0.1:{port}"]))
     producer = ZenohTransport(make_config(listen=[], connect=[f"tcp/127.0.0.1:{port}"]))
     try:
-        take = consumer.subscribe_queue("q/bcast/*", capacity=4096)
-        pub = producer.session.declare_publisher("q/bcast/1")
+        take = consumer.subscribe_queue(key, **kw)
+        pub = producer.session.declare_publisher(key.replace("*", "1"))
         assert _until(lambda: pub.matching_status.matching, 10)
         pub.undeclare()
+        yield take, producer
+    finally:
+        producer.close()
+        consumer.close()
+
+
+def test_samples_wait_until_taken_in_order_and_whole():
+    with _linked("q/bcast/*", capacity=4096) as (take, producer):
         payloads = [b"%d:" % k + bytes(k % 251 for _ in range(k % 97)) for k in range(3000)]
-        for k, p in enumerate(payloads):        # BLOCK (the default class): none is dropped
+        for k, p in enumerate(payloads):        # BLOCK (a broadcast's class): none is dropped
             producer.put(f"q/bcast/{k % 5}", p)
         got: list = []
-        # nothing is taken until asked; then at most n at a time, in the order they were put
+        # at most n at a time, in the order they were put
         assert _until(lambda: got.extend(take(512)) or len(got) >= len(payloads), 20)
         assert [p for _, p in got] == payloads
         assert [k for k, _ in got] == [f"q/bcast/{k % 5}" for k in range(len(payloads))]
         assert take(10) == []
         producer.put("q/bcast/9", b"late")
         assert _until(lambda: got.extend(take(1)) or got[-1] == ("q/bcast/9", b"late"), 10)
-    finally:
-        producer.close()
-        consumer.close()
 
 
 def test_take_returns_at_most_n():
-    port = free_port()
-    consumer = ZenohTransport(make_config(listen=[f"tcp/127.0.0.1:{port}"]))
-    producer = ZenohTransport(make_config(listen=[], connect=[f"tcp/127.0.0.1:{port}"]))
-    try:
-        take = consumer.subscribe_queue("r/event/*")
-        pub = producer.session.declare_publisher("r/event/1")
-        assert _until(lambda: pub.matching_status.matching, 10)
-        pub.undeclare()
+    with _linked("r/event/*") as (take, producer):
         for k in range(50):
             producer.put("r/event/1", b"%d" % k)
         batches: list = []
         assert _until(lambda: batches.append(take(7)) or sum(map(len, batches)) >= 50, 20)
         assert all(len(b) <= 7 for b in batches)
         assert [p for b in batches for _, p in b] == [b"%d" % k for k in range(50)]
-    finally:
-        producer.close()
-        consumer.close()
 
 
 def test_a_queue_far_smaller_than_the_burst_loses_nothing():
-    port = free_port()
-    consumer = ZenohTransport(make_config(listen=[f"tcp/127.0.0.1:{port}"]))
-    producer = ZenohTransport(make_config(listen=[], connect=[f"tcp/127.0.0.1:{port}"]))
-    try:
-        take = consumer.subscribe_queue("f/bcast/*", capacity=16)
-        pub = producer.session.declare_publisher("f/bcast/1")
-        assert _until(lambda: pub.matching_status.matching, 10)
-        pub.undeclare()
+    with _linked("f/bcast/*", capacity=16) as (take, producer):
         sent = threading.Event()
 
         def publish():
@@ -84,6 +75,3 @@ def test_a_queue_far_smaller_than_the_burst_loses_nothing():
         assert _until(lambda: got.extend(take(8)) or len(got) >= 400, 30)
         assert sent.wait(10)
         assert [p for _, p in got] == [b"%d" % k for k in range(400)]
-    finally:
-        producer.close()
-        consumer.close()

@@ -98,31 +98,8 @@ def _random_blocks(sc, rng, blocks, width):
     return out
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_made_up_blocks_give_the_dense_figures(seed, settled):
-    """Violations, a NaN, maxima in late blocks and in early ones: the same
-    maxima (NaN included), counts and last values both ways."""
-    sc = _generated(96, "random", seed, 10.0)
-    cert = certify(sc)
-    rng = np.random.default_rng(seed)
-    parts = _random_blocks(sc, rng, 9, 150)
-    audits = []
-    for bounded in (False, True):
-        a = metrics.Audit(sc, cert)
-        a.bounded = bounded
-        for p in parts:
-            a.add(p)
-        audits.append(a)
-    dense, edges = audits
-    assert edges.counts == dense.counts and dense.counts["sampled"] > 0
-    for key in ("sampled", "continuous", "leader_error"):
-        assert repr(edges.acc.max(key)) == repr(dense.acc.max(key))
-    assert math.isnan(dense.acc.max("continuous"))
-    assert (edges.max_s == dense.max_s).all() and edges.leader_final == dense.leader_final
-    assert any(settled) and not all(settled)
-
-
 def _both_ways(sc, parts):
+    """Audits of ``parts`` with the dense products and with the edges'."""
     cert = certify(sc)
     audits = []
     for bounded in (False, True):
@@ -132,6 +109,21 @@ def _both_ways(sc, parts):
             a.add(p)
         audits.append(a)
     return audits
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_made_up_blocks_give_the_dense_figures(seed, settled):
+    """Violations, a NaN, maxima in late blocks and in early ones: the same
+    maxima (NaN included), counts and last values both ways."""
+    sc = _generated(96, "random", seed, 10.0)
+    rng = np.random.default_rng(seed)
+    dense, edges = _both_ways(sc, _random_blocks(sc, rng, 9, 150))
+    assert edges.counts == dense.counts and dense.counts["sampled"] > 0
+    for key in ("sampled", "continuous", "leader_error"):
+        assert repr(edges.acc.max(key)) == repr(dense.acc.max(key))
+    assert math.isnan(dense.acc.max("continuous"))
+    assert (edges.max_s == dense.max_s).all() and edges.leader_final == dense.leader_final
+    assert any(settled) and not all(settled)
 
 
 def test_a_non_finite_held_value_of_a_node_nobody_hears_is_seen(settled):
