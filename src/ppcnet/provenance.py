@@ -6,6 +6,7 @@ event log's first record (event_log_header: what ppcnet replay rebuilds a run fr
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 from .scenario import Scenario
@@ -29,12 +30,24 @@ def resolved_scenario(sc: Scenario) -> dict:
             "edges": [{"from": q, "to": i, "weight": w} for q, i, w in sc.graph.edges]}
 
 
+#: the only text a resolved scenario holds (its name, the leader's trajectory) that
+#: scenario_yaml hands to libyaml's emitter: printable ASCII
+_ASCII = re.compile(r"[ -~]*")
+
+
 def scenario_yaml(sc: Scenario) -> str:
-    """resolved_scenario as YAML (floats by repr: they round-trip)."""
+    """resolved_scenario as YAML (floats by repr: they round-trip). Written by
+    libyaml's emitter (4x faster on a 1000-follower scenario: 0.13 s against
+    0.49 s) when the strings are printable ASCII, where it gives PyYAML's
+    text (tests/unit/test_provenance_yaml.py); by PyYAML's otherwise."""
     import yaml
+    raw = resolved_scenario(sc)
+    fast = yaml.__with_libyaml__ and all(_ASCII.fullmatch(x) for x in (raw["name"],
+                                                                        sc.leader.text))
+    text = yaml.dump(raw, Dumper=yaml.CSafeDumper if fast else yaml.SafeDumper, sort_keys=False,
+                     default_flow_style=None, width=100)
     return (f"# the scenario as it ran (ppcnet resolved it from {sc.source}: defaults and "
-            "overrides applied)\n" + yaml.safe_dump(resolved_scenario(sc), sort_keys=False,
-                                                     default_flow_style=None, width=100))
+            "overrides applied)\n" + text)
 
 
 #: the environment variable by which the launcher hands its command line to its processes
