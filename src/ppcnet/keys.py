@@ -3,8 +3,6 @@
 ``ppcnet/<run>/bcast/<node>``       broadcasts (the only control traffic)
 ``ppcnet/<run>/telemetry/<node>``   telemetry batches, for the monitor
 ``ppcnet/<run>/event/<node>``       reception-record batches
-``ppcnet/<run>/sent/<node>``        copies of a node's broadcasts, in batches, for the
-                                    monitor of a process run (``ppcnet launch``, ``run --workers``)
 ``ppcnet/<run>/ctl/<what>``         start, stop, end/<node>, done/<node>
 ``ppcnet/<run>/alive/<who>``        liveliness tokens (a node id, or ``monitor``)
 ``ppcnet/<run>/state/<node>``       the monitor's queryable, for a rejoin
@@ -39,9 +37,6 @@ class Keys:
     def event(self, node: int | str) -> str:
         return self._k("event", node)
 
-    def sent(self, node: int | str) -> str:
-        return self._k("sent", node)
-
     def ctl(self, what: str) -> str:
         """``ctl/start``, ``ctl/stop``, ``ctl/end/<node>``, ``ctl/done/<node>``."""
         return f"{self.base}/ctl/{what}"
@@ -53,7 +48,7 @@ class Keys:
         return self._k("state", node)
 
     def everything(self) -> str:
-        """Broadcasts, their copies, telemetry and records of every node (what the monitor hears)."""
+        """Broadcasts, telemetry and records of every node (what the monitor hears)."""
         return f"{self.base}/*/*"
 
     def all(self) -> str:

@@ -67,10 +67,9 @@ BROADCAST_SIZE = _BCAST.size
 ENCODING_BROADCAST = f"zenoh/bytes;ppcnet.bcast.v{VERSION}"
 ENCODING_TELEMETRY = f"zenoh/bytes;ppcnet.telemetry_columns.v{VERSION}"
 ENCODING_RECEPTION = f"zenoh/bytes;ppcnet.reception.v{VERSION}"
-ENCODING_SENT = f"zenoh/bytes;ppcnet.bcast_copies.v{VERSION}"
 ENCODING_JSON = "application/json"
 _ENCODING_OF_KIND = {"bcast": ENCODING_BROADCAST, "telemetry": ENCODING_TELEMETRY,
-                     "event": ENCODING_RECEPTION, "sent": ENCODING_SENT}
+                     "event": ENCODING_RECEPTION}
 
 
 def encoding_of_key(key: str) -> str:

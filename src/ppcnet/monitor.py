@@ -28,8 +28,8 @@ from .certificate import Certificate
 from .graph import LEADER
 from .network_measure import evaluate
 from .event_log import _reception_lines
-from .messages import (BROADCAST_SIZE, MAX_BATCH, RECEPTION_DTYPE, DecodeError, ReceptionRecord,
-                       Telemetry, decode_broadcast_fields, decode_reception_array, decode_telemetry,
+from .messages import (RECEPTION_DTYPE, DecodeError, ReceptionRecord, Telemetry,
+                       decode_broadcast_fields, decode_reception_array, decode_telemetry,
                        reception_records)
 from .metrics import summarize
 from .reception_store import ReceptionStore
@@ -40,8 +40,9 @@ from .trace import Samples
 
 #: barrier faults listed per node in a summary (all are counted)
 MAX_LISTED_FAULTS = 100
-#: broadcast instants whose text the monitor keeps for the receptions' lines (forgotten all
-#: at once beyond: a record follows its broadcast; about 1 MB; repr writes the same text)
+#: broadcast instants whose text the monitor keeps for the receptions' lines
+#: (forgotten all at once beyond: a record follows its broadcast closely; about
+#: 1 MB at most; a forgotten one is written by repr, the same text)
 KNOWN_INSTANTS = 1 << 13
 
 
@@ -91,10 +92,11 @@ class TelemetryGrid:
         return np.nonzero(self.have.all(axis=0))[0]
 
     def samples(self, ks: np.ndarray, followers: list[int]) -> Samples:
-        """The rows of grid instants ``ks`` as Samples (rows ``followers``): one copy,
-        laid out as the audit has always had them (data[rows][:, ks], two copies: (N, K, 8)
-        in (K, N, 8) memory order). numpy takes the order of its reductions from the
-        strides (the norm over followers), so another layout changes last bits."""
+        """The rows of grid instants ``ks`` as Samples (rows ``followers``):
+        one copy of those rows, laid out as the audit has always had them
+        (data[rows][:, ks], two copies: (N, K, 8) in (K, N, 8) memory order).
+        numpy takes the order of its reductions from the strides (the norm
+        over followers), so another layout changes last bits."""
         lead = self.data[self.row_of[LEADER], ks]
         rows = [self.row_of[i] for i in followers]
         fol = self.data.transpose(1, 0, 2)[np.ix_(ks, rows)].transpose(1, 0, 2)   # (N, K, 8)
@@ -103,9 +105,10 @@ class TelemetryGrid:
 
 
 class GridColumns:
-    """The grid instants ``ks`` of followers ``followers`` for metrics.summarize: ``t``
-    and ``columns(a, b)``, each block's Samples copied when asked for
-    (TelemetryGrid.samples, the same layout): the audit holds one block, not the run's."""
+    """The grid instants ``ks`` of followers ``followers`` for
+    metrics.summarize: ``t`` and ``columns(a, b)``, each block's Samples
+    copied when asked for (TelemetryGrid.samples, the same layout), so the
+    audit holds one block, not the run's samples."""
 
     def __init__(self, grid: TelemetryGrid, ks: np.ndarray, followers: list[int]):
         self.grid, self.ks, self.followers = grid, ks, followers
@@ -141,7 +144,8 @@ class Monitor:
         self.faults: list[dict] = []         # barrier faults reported by the agents (listed)
         self.fault_totals: dict[int, int] = {}   # ... and their number per node
         self.network = None      # the network-aware constants of the last summary
-        #: flush the sink once it holds so many items (rows, broadcasts, records; 0: its thread does)
+        #: flush the sink once it holds so many items (telemetry rows, broadcasts, reception
+        #: records; 0: its own thread flushes it)
         self.sink_flush_rows = 0
         self._sink_mark = 0          # items handed to the sink (rows + ...) at its last flush
         self._rows_in = 0            # telemetry rows handed to the sink
@@ -178,17 +182,6 @@ class Monitor:
         if self.sink:
             self.sink.broadcast(node, t)
 
-    def on_sent(self, key_node: int | None, payload: bytes) -> None:
-        """Node ``key_node``'s broadcasts as it sent them (payloads end to end,
-        Outbox ``copies``), each taken as on_broadcast takes one from the wire."""
-        n = len(payload)
-        if n == 0 or n % BROADCAST_SIZE or n > MAX_BATCH * BROADCAST_SIZE:
-            self.dropped["sent_size"] += 1
-            return
-        view = memoryview(payload)
-        for k in range(0, n, BROADCAST_SIZE):
-            self.on_broadcast(key_node, view[k:k + BROADCAST_SIZE])
-
     def on_payload(self, key: str, payload: bytes, *_ignored) -> None:
         """Dispatch a payload from any of the run's keys (``.../<kind>/<node>``;
         a key's route is parsed once, for the first 65536 keys)."""
@@ -203,7 +196,7 @@ class Monitor:
         handler = None
         if len(parts) == 3 and parts[2].isdigit():
             handler = {"bcast": self.on_broadcast, "telemetry": self.on_telemetry,
-                       "event": self.on_reception, "sent": self.on_sent}.get(parts[1])
+                       "event": self.on_reception}.get(parts[1])
         route = (handler, None if handler is None else int(parts[2]))
         if len(self._routes) < 1 << 16:
             self._routes[key] = route

@@ -7,8 +7,8 @@
   and key) or ``tcp/...``, checking user/password (``transport.auth.usrpwd``)
   and enforcing an access-control list: every participant may subscribe,
   query and receive everything of the run, but may publish only on its own
-  keys (agent q: ``bcast/q``, ``telemetry/q``, ``event/q``, ``sent/q``,
-  ``ctl/end/q``, ``ctl/done/q``, token ``alive/q``; the monitor: token ``alive/monitor``
+  keys (agent q: ``bcast/q``, ``telemetry/q``, ``event/q``, ``ctl/end/q``,
+  ``ctl/done/q``, token ``alive/q``; the monitor: token ``alive/monitor``
   and the queryable ``state/*``; ``control``: ``ctl/start``, ``ctl/stop``
   and the queryable ``ctl/start``); ``watcher`` may only listen. A put
   outside them is dropped by the router, and nothing of the run reaches a
@@ -63,7 +63,7 @@ def own_keys(run: str, who: str, groups: dict[str, list[int]] | None = None) -> 
     if who == "watcher":
         return []
     q = who.removeprefix("agent")
-    return [keys.bcast(q), keys.telemetry(q), keys.event(q), keys.sent(q), keys.ctl(f"end/{q}"),
+    return [keys.bcast(q), keys.telemetry(q), keys.event(q), keys.ctl(f"end/{q}"),
             keys.ctl(f"done/{q}"), keys.alive(q)]
 
 

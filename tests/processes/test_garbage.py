@@ -1,5 +1,4 @@
-"""13,500 malformed, oversized, forged and replayed packets during a process run: 10,000
-broadcasts (the agents count them) and 3,500 copies (the monitor counts them)."""
+"""10,000 malformed, oversized, forged and replayed packets during a process run."""
 
 import asyncio
 import json
@@ -20,11 +19,9 @@ def test_ten_thousand_bad_packets_are_counted_and_crash_nothing(fleet_factory):
     wait_for(lambda: time.time() >= fleet.sim_to_unix(1.0), 10, "t = 1 s simulated")
     run = fleet.run
     mix = garbage_mix(f"ppcnet/{run}/bcast/1", f"ppcnet/{run}/bcast/2", 10_000)
-    # and on the keys of the broadcasts' copies, which the monitor reads (Monitor.on_sent)
-    copies = garbage_mix(f"ppcnet/{run}/sent/1", f"ppcnet/{run}/sent/2", 3_500)
     # RELIABLE + BLOCK, as the agents publish: the default DROP may shed a burst
     pubs = {}
-    for _, key, payload, _ in mix + copies:
+    for _, key, payload, _ in mix:
         if key not in pubs:
             pubs[key] = fleet.session.declare_publisher(
                 key, congestion_control=zenoh.CongestionControl.BLOCK,
@@ -40,11 +37,7 @@ def test_ten_thousand_bad_packets_are_counted_and_crash_nothing(fleet_factory):
     for _, _, _, reason in mix:
         want[reason] = want.get(reason, 0) + 2        # followers 3, 4 (key 1) or 5, 6 (key 2)
     assert summary["dropped_packets"] == want
-    on_sent = {"size": "sent_size", "oversized": "sent_size"}      # not whole payloads
-    want = {}
-    for _, _, _, reason in copies:
-        want[on_sent.get(reason, reason)] = want.get(on_sent.get(reason, reason), 0) + 1
-    assert summary["monitor_dropped"] == want
+    assert sum(summary["monitor_dropped"].values()) == 10_000
     for edge, row in summary["edges"].items():
         assert row["sent"] == row["received"] + row["in_flight"], edge
 

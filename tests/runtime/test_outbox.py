@@ -5,7 +5,7 @@ import math
 
 from ppcnet.clock import VirtualClock
 from ppcnet.keys import Keys
-from ppcnet.messages import (BROADCAST_SIZE, MAX_BATCH, ReceptionRecord, TelemetryRows, decode_reception,
+from ppcnet.messages import (MAX_BATCH, ReceptionRecord, TelemetryRows, decode_reception,
                              decode_telemetry)
 from ppcnet.runtime.agent import Outbox
 from ppcnet.trace import Broadcast
@@ -103,32 +103,3 @@ def test_the_virtual_driver_reports_progress_at_most_every_thousandth_of_the_hor
     assert seen == sorted(seen) and 100 < len(seen) <= 1001
     assert all(b - a >= 2 / 1000 for a, b in zip(seen, seen[1:]))
     assert seen[-1] > 2 - 2 / 1000 and stats["t_reached"] == 2.0
-
-
-def test_copies_are_the_broadcasts_payloads_sent_with_the_records():
-    """With ``copies``, every broadcast's payload also goes to sent/<node>,
-    end to end in batches that leave with the records; without, nothing does."""
-    for copies in (False, True):
-        puts = []
-        box = Outbox(lambda k, p: puts.append((k, p)), Keys("r"), 2, copies=copies)
-        for m in script():
-            box.send(m, t_wall=1.5)
-        box.flush()
-        wire = b"".join(p for k, p in puts if k == "ppcnet/r/bcast/2")
-        copied = [p for k, p in puts if k == "ppcnet/r/sent/2"]
-        assert len(wire) == 14 * BROADCAST_SIZE              # w = 0, 3, ..., 39
-        assert b"".join(copied) == (wire if copies else b"")
-        if copies:
-            assert len(copied) > 1 and all(len(p) % BROADCAST_SIZE == 0 for p in copied)
-            # each batch leaves after its broadcasts, never before
-            first_copy = next(j for j, (k, _) in enumerate(puts) if k.endswith("sent/2"))
-            assert puts[first_copy][1][:BROADCAST_SIZE] == wire[:BROADCAST_SIZE]
-
-
-def test_copies_beyond_a_batch_are_split():
-    puts = []
-    box = Outbox(lambda k, p: puts.append((k, p)), Keys("r"), 2, copies=True, batch=MAX_BATCH)
-    box.send([Broadcast(0.001 * j, 2, 0.5, j) for j in range(MAX_BATCH + 5)])
-    box.flush()
-    sizes = [len(p) // BROADCAST_SIZE for k, p in puts if k.endswith("sent/2")]
-    assert sizes == [MAX_BATCH, 5]

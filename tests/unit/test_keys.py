@@ -8,8 +8,8 @@ from ppcnet.security import access_control, own_keys
 def test_every_key_of_a_run():
     k = Keys("lab1")
     assert k.base == "ppcnet/lab1"
-    assert (k.bcast(3), k.telemetry(3), k.event(3), k.sent(3)) == (
-        "ppcnet/lab1/bcast/3", "ppcnet/lab1/telemetry/3", "ppcnet/lab1/event/3", "ppcnet/lab1/sent/3")
+    assert (k.bcast(3), k.telemetry(3), k.event(3)) == (
+        "ppcnet/lab1/bcast/3", "ppcnet/lab1/telemetry/3", "ppcnet/lab1/event/3")
     assert (k.ctl("start"), k.ctl("done/3")) == ("ppcnet/lab1/ctl/start", "ppcnet/lab1/ctl/done/3")
     assert (k.alive("monitor"), k.state("*")) == ("ppcnet/lab1/alive/monitor", "ppcnet/lab1/state/*")
     assert (k.everything(), k.all()) == ("ppcnet/lab1/*/*", "ppcnet/lab1/**")
@@ -19,8 +19,8 @@ def test_every_key_of_a_run():
 
 def test_the_access_list_is_built_from_the_same_keys():
     k = Keys("lab1")
-    assert own_keys("lab1", "agent2") == [k.bcast(2), k.telemetry(2), k.event(2), k.sent(2),
-                                          k.ctl("end/2"), k.ctl("done/2"), k.alive(2)]
+    assert own_keys("lab1", "agent2") == [k.bcast(2), k.telemetry(2), k.event(2), k.ctl("end/2"),
+                                          k.ctl("done/2"), k.alive(2)]
     acl = access_control("lab1", ["monitor", "control", "agent0"])
     answer = {r["id"]: r["key_exprs"] for r in acl["rules"] if r["id"].startswith("answer-")}
     assert answer == {"answer-monitor": [k.state("*")], "answer-control": [k.ctl("start")]}

@@ -23,7 +23,7 @@ from collections import Counter
 from collections.abc import Callable
 
 from ..keys import Keys
-from ..messages import (_RECEP_ROW, MAX_BATCH, DecodeError, ReceptionRecord, ReceptionRows, Telemetry,
+from ..messages import (_RECEP_ROW, DecodeError, ReceptionRecord, ReceptionRows, Telemetry,
                         TelemetryRows, decode_broadcast, encode_broadcast, encode_reception_rows,
                         encode_telemetry_rows)
 from ..node import FollowerCore, LeaderCore, Sample, build_cores
@@ -284,14 +284,11 @@ class Outbox:
     that many rows (a batch holds at most messages.MAX_BATCH rows; more are
     split). flush() sends what is left. ``local``, when set, is also handed
     each broadcast's payload as it goes out: a driver delivers it to the
-    agents of its own process that hear this one (runtime/wall.py). With
-    ``copies``, each broadcast's payload is also kept and sent with the
-    records, in batches of whole payloads on ``sent/<node>``: the monitor of
-    a process run reads its broadcasts there, not from the wire, where one
-    sample a broadcast cost every process a share (runtime/monitor_process.py)."""
+    agents of its own process that hear this one (runtime/wall.py)."""
 
     def __init__(self, put, keys: Keys, node: int, batch: int = 10,
-                 telemetry_batch: int | None = None, copies: bool = False):
+                 telemetry_batch: int | None = None):
+        from ..messages import MAX_BATCH
         self.put, self.keys, self.node, self.batch = put, keys, node, batch
         self.telemetry_batch = telemetry_batch
         self.local: Callable[[bytes], None] | None = None
@@ -303,8 +300,6 @@ class Outbox:
         self._tel = TelemetryRows(node)
         self._tel_since = 0                # telemetry rows since the records last went out
         self._rec = ReceptionRows(node)
-        self._sent_key = keys.sent(node)
-        self._copies: list[bytes] | None = [] if copies else None
 
     def send(self, messages: list, t_wall: float = 0.0) -> None:
         if not messages:        # (nothing new: the batches were below their sizes after the last)
@@ -317,8 +312,6 @@ class Outbox:
                 put(self._bcast_key, payload)
                 if self.local is not None:
                     self.local(payload)
-                if self._copies is not None:
-                    self._copies.append(payload)
             elif tm is TelemetryRows:
                 self._tel.buf.extend(m.buf)             # (TelemetryRows.extend)
                 self._tel_since += len(m.buf) >> 3      # (len(m): 8 values a row)
@@ -326,8 +319,7 @@ class Outbox:
                 self._rec.extend(m)
             elif isinstance(m, ReceptionRecord):
                 self._rec.add(*m[1:])
-        if (self._tel_since >= self.batch or self._rec.count >= self.batch
-                or (self._copies is not None and len(self._copies) >= self.batch)):
+        if self._tel_since >= self.batch or self._rec.count >= self.batch:
             self._send_records()
             if self.telemetry_batch is None or len(self._tel) >= self.telemetry_batch:
                 self._send_telemetry()
@@ -337,11 +329,6 @@ class Outbox:
         if self._rec.count:
             self.put(self._event_key, encode_reception_rows(self._rec))
             self._rec = ReceptionRows(self.node)
-        copies = self._copies
-        if copies:
-            for k in range(0, len(copies), MAX_BATCH):
-                self.put(self._sent_key, b"".join(copies[k:k + MAX_BATCH]))
-            copies.clear()
 
     def _send_telemetry(self) -> None:
         if len(self._tel):

@@ -87,8 +87,7 @@ async def _agents(opts: AgentOptions, transport: ZenohTransport) -> int:
         agents = build_agents(sc, latency, period, lookahead=0.05, nodes=set(nodes),
                               telemetry_wake_every=telemetry_batch(len(nodes)))
     clock = ScaledWallClock()              # started once the run's epoch is known
-    # the monitor (a process of its own) reads the broadcasts' copies on sent/<node>
-    tasks = {q: AgentTask(a, keys, transport.put, clock, copies=True) for q, a in agents.items()}
+    tasks = {q: AgentTask(a, keys, transport.put, clock) for q, a in agents.items()}
     scheduler = WallScheduler(tasks, clock)
 
     subscribe_broadcasts(transport, keys, loop, scheduler)

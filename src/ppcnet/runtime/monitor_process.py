@@ -219,12 +219,9 @@ class MonitorProcess:
         loop = asyncio.get_running_loop()
         stop, start = control(loop, transport, keys)
         # the data in queues the loop empties (not a callback per sample: a busy monitor
-        # would slow Zenoh's reading of its link, and through it the agents' broadcasts).
-        # The broadcasts come as their senders' copies, batched with the records (sent/*),
-        # not from bcast/*: a sample per broadcast to the monitor cost the router, the
-        # monitor and, through the cores they took, the agents (docs/performance.md)
+        # would slow Zenoh's reading of its link, and through it the agents' broadcasts)
         queues = [transport.subscribe_queue(key)
-                  for key in (keys.sent("*"), keys.event("*"), keys.telemetry("*"))]
+                  for key in (keys.bcast("*"), keys.event("*"), keys.telemetry("*"))]
         pump = asyncio.ensure_future(self._pump(queues))
         transport.subscribe(keys.ctl("done/*"), on_loop(loop, self.on_done))
 

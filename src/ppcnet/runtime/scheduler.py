@@ -43,14 +43,12 @@ class AgentTask:
     """One agent on the scaled wall clock, as a WallScheduler drives it: its
     outbox (broadcasts stamped with the wall time they leave; records and
     telemetry in batches of ``batch`` instants, by default the agent's
-    telemetry_wake_every, or 10; with ``copies``, its broadcasts' copies for
-    the monitor of a process run too: Outbox) and its lags."""
+    telemetry_wake_every, or 10) and its lags."""
 
     def __init__(self, agent: Agent, keys: Keys, put, clock: ScaledWallClock,
-                 batch: int | None = None, copies: bool = False):
+                 batch: int | None = None):
         self.agent = agent
-        self.outbox = Outbox(put, keys, agent.node, batch or agent.telemetry_wake_every or 10,
-                             copies=copies)
+        self.outbox = Outbox(put, keys, agent.node, batch or agent.telemetry_wake_every or 10)
         self.clock = clock
         self.lags: list[float] = []
 
