@@ -4,7 +4,8 @@ _flowc: flow.py's step, trigger search, grid fill and telemetry, and
 leader.next_crossing; _netc:
 reference.py's event loop, over the ideal network and link models
 (reference_compiled.py); _corec: node.FollowerCore's per-event methods
-(node_compiled.py). All include _flow_kernel.h. optional=True: if the compiler is missing the
+(node_compiled.py). All three include _flow_kernel.h. _textc: the event
+log's reception lines (event_log._reception_lines). optional=True: if the compiler is missing the
 install still succeeds and the Python code runs instead (same results,
 slower). -ffp-contract=off: no fused multiply-adds, so the C arithmetic
 rounds like the Python it mirrors on every architecture.
@@ -22,4 +23,5 @@ setup(ext_modules=[
               extra_compile_args=FLAGS, optional=True),
     Extension("ppcnet._netc", ["src/ppcnet/_netc.c"], depends=KERNEL, extra_compile_args=FLAGS,
               optional=True),
+    Extension("ppcnet._textc", ["src/ppcnet/_textc.c"], extra_compile_args=FLAGS, optional=True),
 ])

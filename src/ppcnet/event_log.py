@@ -1,5 +1,6 @@
 """The event log: JSON lines written from a thread of their own (LineWriter)
-and the reception records' lines, formatted as json.dumps would."""
+and the reception records' lines, formatted as json.dumps would (compiled,
+_textc.c, when it is built; the Python formatting here otherwise)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,18 @@ from math import isfinite
 import numpy as np
 
 from .messages import RECEPTION_DTYPE, reception_records
+
+try:
+    from ._textc import OFFSETS as _C_OFFSETS
+    from ._textc import ROW as _C_ROW
+    from ._textc import reception_lines as _c_lines
+except ImportError:     # not built: the Python formatting below (the same text, slower)
+    _c_lines = None
+else:
+    assert _C_ROW == RECEPTION_DTYPE.itemsize and _C_OFFSETS == tuple(
+        RECEPTION_DTYPE.fields[f][1] for f in ("t", "sender", "seq", "t_sent", "adverse",
+                                               "s_before", "s_after", "latency_wall",
+                                               "latency_injected"))
 
 
 class LineWriter:
@@ -68,8 +81,20 @@ _LINE_OF: dict[int, str] = {}        # receiver -> _RECEPTION_LINE with it put i
 def _reception_lines(node: int, rows: np.ndarray, known: dict[float, str] | None = None) -> str:
     """The event log's lines of a batch of reception records: the text
     json.dumps gives each record's dict (floats as repr, the wall latency
-    null when unknown), formatted with the receiver put in once; a small
-    batch (a wall-clock run's) row by row, a large one over its columns.
+    null when unknown, NaN and Infinity json.dumps' way). _textc's when it is
+    built (the rows as they are decoded: contiguous), _reception_lines_py's
+    otherwise; ``known`` (repr of instants) serves the Python formatting only."""
+    if _c_lines is not None and rows.dtype == RECEPTION_DTYPE and rows.flags.c_contiguous:
+        text = _c_lines(node, rows)
+        return _reception_dumps(node, rows) if text is None else text
+    return _reception_lines_py(node, rows, known)
+
+
+def _reception_lines_py(node: int, rows: np.ndarray, known: dict[float, str] | None = None) -> str:
+    """_reception_lines in Python, the definition _textc.c transcribes: the
+    text json.dumps gives each record's dict, formatted with the receiver put
+    in once; a small batch (a wall-clock run's) row by row, a large one over
+    its columns.
 
     The instants t and t_sent repeat a broadcast's (t_sent is its t, and so
     is t on an ideal network, where a sample is applied as it is sent): their
@@ -92,8 +117,10 @@ def _reception_lines(node: int, rows: np.ndarray, known: dict[float, str] | None
                               "true" if adv else "false", sb, sa,
                               repr(lw) if isfinite(lw) else "null", li))
         return "".join(out)
-    if not np.isfinite(rows["t"] + rows["t_sent"] + rows["s_before"] + rows["s_after"]
-                       + rows["latency_injected"]).all():     # (an overflow too: still exact)
+    with np.errstate(over="ignore", invalid="ignore"):    # (an overflow too: still exact)
+        finite = np.isfinite(rows["t"] + rows["t_sent"] + rows["s_before"] + rows["s_after"]
+                             + rows["latency_injected"]).all()
+    if not finite:
         return _reception_dumps(node, rows)
     wall = [repr(x) if isfinite(x) else "null" for x in rows["latency_wall"].tolist()]
     adverse = ["true" if a else "false" for a in rows["adverse"].tolist()]

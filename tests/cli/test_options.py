@@ -143,7 +143,10 @@ def test_version_says_whether_the_c_kernel_is_used(capsys, monkeypatch):
         from ppcnet import node_compiled
         loop = ", the reference's event loop ppcnet._netc too" if reference_compiled.available() else ""
         cores = ", the agents' follower cores ppcnet._corec too" if node_compiled.available() else ""
-        assert out.startswith(f"ppcnet 0.1.0 (C kernel ppcnet._flowc in use{loop}{cores}; Python ")
+        from ppcnet import event_log
+        text = ", the event log's reception lines ppcnet._textc too" if event_log._c_lines else ""
+        assert out.startswith(f"ppcnet 0.1.0 (C kernel ppcnet._flowc in use{loop}{cores}{text}; "
+                              "Python ")
     monkeypatch.setattr(flow, "_c_step", None)
     assert version_text().startswith("ppcnet 0.1.0 (C kernel ppcnet._flowc not built: "
                                      "pure-Python flow (same results, slower); Python ")

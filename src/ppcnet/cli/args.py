@@ -162,15 +162,18 @@ def _endpoint(text: str) -> str:
 
 def version_text() -> str:
     """``ppcnet --version``: the version and whether flow.py runs the C kernel
-    (and the reference its compiled event loop, ppcnet._netc, and the agents
-    their compiled follower cores, ppcnet._corec)."""
-    from .. import flow, node_compiled, reference_compiled
+    (and the reference its compiled event loop, ppcnet._netc, the agents
+    their compiled follower cores, ppcnet._corec, and the event log its
+    compiled reception lines, ppcnet._textc)."""
+    from .. import event_log, flow, node_compiled, reference_compiled
     if flow._c_step is not None:
         kernel = "C kernel ppcnet._flowc in use"
         if reference_compiled.available():
             kernel += ", the reference's event loop ppcnet._netc too"
         if node_compiled.available():
             kernel += ", the agents' follower cores ppcnet._corec too"
+        if event_log._c_lines is not None:
+            kernel += ", the event log's reception lines ppcnet._textc too"
     else:
         kernel = "C kernel ppcnet._flowc not built: pure-Python flow (same results, slower)"
     return f"ppcnet {__version__} ({kernel}; Python {sys.version.split()[0]})"
