@@ -159,3 +159,16 @@ def test_bad_arguments_raise():
     with pytest.raises(TypeError):
         textc.reception_lines("1", b"")
     assert textc.reception_lines(1, b"") == ""
+
+
+def test_without_the_extension_the_python_formatting_writes_the_text(monkeypatch):
+    """_textc not built (as where no compiler was found): _reception_lines is
+    the Python formatting, ``known`` and all, with the same text."""
+    monkeypatch.setattr(event_log, "_c_lines", None)
+    rows = as_rows([(0.25, 1, 2, 0.25, 0, 0.0, 0.0, math.nan, 0.0)] * 20)
+    for r in (rows[:3], rows):
+        assert _reception_lines(4, r, {0.25: "0.25"}) == dumps_text(4, r)
+        assert "WRONG" in _reception_lines(4, r, {0.25: "WRONG"})
+    odd = as_rows([(0.5, 1, 2, 0.5, 1, math.nan, 1.0, 1.0, 0.0)])
+    assert _reception_lines(4, odd) == _reception_dumps(4, odd)
+    assert '"s_before": NaN' in _reception_dumps(4, odd)
