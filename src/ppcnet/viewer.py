@@ -53,10 +53,13 @@ import uuid
 from collections import defaultdict, deque
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
+import rerun_bindings as bindings
 
 from .certificate import Certificate
 from .graph import LEADER
+from .messages import RECEPTION_DTYPE
 from .metrics import signals
 from .performance import rho
 from .scenario import Scenario
@@ -101,6 +104,9 @@ class RerunSink:
         self.url = f"rerun+http://127.0.0.1:{serve_port}/proxy" if serve_port is not None else None
         self._ids = sc.graph.ids
         self._nodes = [LEADER, *sc.graph.ids]
+        self._node_sorted = np.array(sorted(self._nodes), np.int64)    # node id -> its row (heat map)
+        row_of = {q: r for r, q in enumerate(self._nodes)}
+        self._row_of_sorted = np.array([row_of[q] for q in self._node_sorted.tolist()], np.int64)
         self._grid = None            # the rows: a Monitor's grid (share_grid) or one of its own
         self._period = 1.0 / telemetry_rate
         size = int(round(sc.horizon / self._period)) + 1
@@ -281,7 +287,7 @@ class RerunSink:
     def _drain_inbox(self) -> None:
         q = self._inbox
         inbox = [q.popleft() for _ in range(len(q))]
-        events: dict[int, tuple[list, list]] = defaultdict(lambda: ([], []))
+        b_nodes, b_ts, b_walls = [], [], []
         recs, rec_walls = [], []
         tel_rows, tel_ks, tel_walls = [], [], []
         row_of = {q: r for r, q in enumerate(self._nodes)}
@@ -294,9 +300,9 @@ class RerunSink:
                 tel_ks.append(k)
                 tel_walls.append(wall)
             elif kind == "b":
-                ts, ws = events[item[0]]
-                ts.append(item[1])
-                ws.append(wall)
+                b_nodes.append(item[0])
+                b_ts.append(item[1])
+                b_walls.append(wall)
             else:
                 recs.append(item)
                 rec_walls.append(wall)
@@ -305,11 +311,10 @@ class RerunSink:
             ks = np.concatenate(tel_ks)
             self._have[np.repeat(tel_rows, sizes), ks] = True
             np.fmax.at(self._arrived, ks, np.repeat(tel_walls, sizes))
-        for q, (ts, ws) in events.items():
-            self._events(q, ts, ws)
+        if b_nodes:
+            self._events(np.array(b_nodes, np.int64), np.array(b_ts, float), np.array(b_walls, float))
         if recs:
-            from .monitor import join_rows
-            rows = join_rows([r for _, r in recs])
+            rows = _join([r for _, r in recs])
             sizes = [r.size for _, r in recs]
             node = np.repeat(np.array([q for q, _ in recs], np.int64), sizes)
             wall = np.repeat(np.array(rec_walls, float), sizes)
@@ -326,11 +331,22 @@ class RerunSink:
             self._grid = TelemetryGrid(self._nodes, self._period, self.sc.horizon)
         return self._grid
 
-    def _events(self, q: int, ts, walls=None) -> None:
-        self._col(f"events/node_{q}", ts, [float(q)] * len(ts), walls)
-        row = q if q == LEADER else 1 + self._ids.index(q)
-        k = np.clip((np.asarray(ts, float) / self._bin).astype(int), 0, self._bins.shape[1] - 1)
-        np.add.at(self._bins[row], k, 1.0)
+    def _events(self, nodes: np.ndarray, ts: np.ndarray, walls=None) -> None:
+        """Broadcasts of ``nodes[j]`` at ``ts[j]`` (arrived at ``walls[j]``):
+        one point (value q) each in events/node_<q>, the nodes in the order
+        they first come, each one's in theirs; and the heat map's counts."""
+        order = np.argsort(nodes, kind="stable")
+        by_node = nodes[order]
+        first = np.flatnonzero(np.r_[True, by_node[1:] != by_node[:-1]])
+        ends = [*first[1:].tolist(), nodes.size]
+        for j in np.argsort(order[first], kind="stable").tolist():      # first come first
+            part = order[first[j]:ends[j]]
+            q = int(by_node[first[j]])
+            self._col(f"events/node_{q}", ts[part], np.full(part.size, float(q)),
+                      None if walls is None else walls[part])
+        row = self._row_of_sorted[np.searchsorted(self._node_sorted, nodes)]
+        k = np.clip((ts / self._bin).astype(int), 0, self._bins.shape[1] - 1)
+        np.add.at(self._bins, (row, k), 1.0)
         self._bins_changed = True
 
     def _delays(self, recs) -> None:
@@ -409,39 +425,39 @@ class RerunSink:
     def _flush(self) -> None:
         self._drain_inbox()
         self._complete_rows()
-        indexes: dict[tuple, list] = {}      # the time columns, once per set of instants
+        sends: list[tuple] = []     # (entity, key, value arrays) in the order they are sent
+        times: dict[tuple, list] = {}      # key -> its parts: the time columns, once per set of instants
         for entity, parts in self._buf.items():
-            if not parts:
-                continue
             for timed in (True, False):      # rows with a wall time, and those without
                 sel = [p for p in parts if (p[2] is not None) == timed]
                 if not sel:
                     continue
-                v = np.concatenate([p[1] for p in sel])
-                # the series of one grid() call share their time arrays (alive until
-                # parts.clear()), so their identities name the instants
+                # the series of one grid() call share their time arrays (alive until the
+                # parts are cleared below), so their identities name the instants
                 key = (timed, *(id(p[0]) for p in sel), *(id(p[2]) for p in sel if timed))
-                index = indexes.get(key)
-                if index is None:
-                    index = indexes[key] = self._index(sel, timed)
-                self.rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=v))
+                times.setdefault(key, sel)
+                sends.append((entity, key, [p[1] for p in sel]))
+        if sends:
+            index = _indexes(times)
+            values = [v for _, _, vs in sends for v in vs]
+            flat = pa.array(np.concatenate(values) if len(values) > 1 else values[0], pa.float64())
+            offsets = _offsets(max(v.size for v in values))
+            a = 0
+            native = self.rec.to_native()
+            for entity, key, vs in sends:
+                n = sum(v.size for v in vs)
+                # what rec.send_columns(entity, indexes=[rr.TimeColumn(...)], columns=
+                # rr.Scalars.columns(scalars=v)) hands to the bindings: n rows of one scalar
+                bindings.send_arrow_chunk(entity, timelines=index[key], components={
+                    _SCALARS: pa.ListArray.from_arrays(offsets.slice(0, n + 1), flat.slice(a, n))},
+                    recording=native)
+                a += n
+        for parts in self._buf.values():
             parts.clear()
         if self._fleet and self._bins_changed:
             self._bins_changed = False
             log_rates(self.rec, self._bins, self._bin, self.sc.horizon)
         self._send_layout()
-
-    @staticmethod
-    def _index(parts, timed: bool) -> list:
-        t = np.concatenate([p[0] for p in parts])
-        # whole nanoseconds, rounded (a float duration truncates: 2.05 s -> 2049999999 ns)
-        ns = np.round(t * 1e9).astype(np.int64).astype("timedelta64[ns]")
-        index = [rr.TimeColumn(TIMELINE, duration=ns)]
-        if timed:
-            w = np.concatenate([p[2] for p in parts])
-            index.append(rr.TimeColumn(WALL_TIMELINE, timestamp=np.round(
-                np.nan_to_num(w) * 1e9).astype(np.int64).astype("datetime64[ns]")))
-        return index
 
     def _send_layout(self) -> None:
         if self.layout.key() != self._sent_layout:
@@ -481,13 +497,57 @@ class RerunSink:
         self.rec.disconnect()
 
 
+_SCALARS = rr.Scalars.descriptor_scalars()
+_OFFSETS = [pa.array(np.arange(1025, dtype=np.int32))]
+
+
+def _offsets(n: int) -> pa.Array:
+    """0, 1... n (int32, at least): a list array's offsets of n one-value rows (sliced)."""
+    off = _OFFSETS[0]
+    if len(off) <= n:
+        off = _OFFSETS[0] = pa.array(np.arange(2 * n + 1, dtype=np.int32))
+    return off
+
+
+def _indexes(times: dict[tuple, list]) -> dict[tuple, dict]:
+    """The timelines of each key's parts, as rr.TimeColumn would build them
+    (sim_time a duration, wall_time a timestamp, whole nanoseconds), each
+    computed once for every key of a flush and sliced per key (a float
+    duration truncates: 2.05 s -> 2049999999 ns; these are rounded)."""
+    t = np.concatenate([p[0] for parts in times.values() for p in parts])
+    sim = pa.array(np.round(t * 1e9).astype(np.int64), pa.duration("ns"))
+    walls = [p[2] for key, parts in times.items() if key[0] for p in parts]
+    wall = pa.array(np.round(np.nan_to_num(np.concatenate(walls)) * 1e9).astype(np.int64),
+                    pa.timestamp("ns")) if walls else None
+    out, a, b = {}, 0, 0
+    for key, parts in times.items():
+        n = sum(p[0].size for p in parts)
+        out[key] = {TIMELINE: sim.slice(a, n)}
+        if key[0]:
+            out[key][WALL_TIMELINE] = wall.slice(b, n)
+            b += n
+        a += n
+    return out
+
+
+def _join(parts: list[np.ndarray]) -> np.ndarray:
+    """RECEPTION_DTYPE batches as one array: their bytes concatenated
+    (monitor.join_rows copies them a batch at a time: 3-4x slower for a
+    virtual run's thousands of small ones)."""
+    if all(r.dtype == RECEPTION_DTYPE and r.flags.c_contiguous for r in parts):
+        return np.concatenate([r.view(np.uint8) for r in parts]).view(RECEPTION_DTYPE)
+    from .monitor import join_rows
+    return join_rows(parts)
+
+
 def log_static(rec: rr.RecordingStream, rows) -> None:
     """Static components of many entities: ``rows`` of (entity, archetype,
     {field: value}) logged as ``rec.log(entity, archetype(field=[value], ...),
     static=True)`` logs each, in their order, but with each field's batch
     built once (by the archetype's own batch class) for every row that has
-    it, each log taking its one-row slice: an archetype per entity costs
-    some 80 us, and a fleet has 7 entities a follower and one an edge."""
+    it, each entity taking its one-row slice, handed to the bindings as
+    rec.log hands them (an archetype per entity costs some 80 us, rec.log's
+    own Python some 8 us; a fleet has 7 entities a follower and one an edge)."""
     rows = list(rows)
     groups: dict[tuple, list[int]] = {}
     for k, (_, arch, fields) in enumerate(rows):
@@ -498,21 +558,10 @@ def log_static(rec: rr.RecordingStream, rows) -> None:
         cols = [(getattr(arch, f"descriptor_{f}")(),
                  type(getattr(one, f))([rows[k][2][f] for k in ks]).as_arrow_array()) for f in names]
         for j, k in enumerate(ks):
-            parts[k] = [rr.DescribedComponentBatch(_Row(a, j), d) for d, a in cols]
-    for (entity, _, _), batches in zip(rows, parts):
-        rec.log(entity, batches, static=True)
-
-
-class _Row:
-    """Row j of an arrow array as a component batch (rerun's ComponentBatchLike)."""
-
-    __slots__ = ("array", "j")
-
-    def __init__(self, array, j: int) -> None:
-        self.array, self.j = array, j
-
-    def as_arrow_array(self):
-        return self.array.slice(self.j, 1)
+            parts[k] = {d: a.slice(j, 1) for d, a in cols}
+    native = rec.to_native()
+    for (entity, _, _), components in zip(rows, parts):
+        bindings.log_arrow_msg(entity, components=components, static_=True, recording=native)
 
 
 def log_reference(sink: RerunSink, trace, smp: Samples) -> None:
@@ -525,11 +574,9 @@ def log_reference(sink: RerunSink, trace, smp: Samples) -> None:
     if dt > 0:
         sink._rates = (1.0 / (dt * every), 1.0 / dt)
     sink.grid(smp, every=every)
-    by_node: dict[int, list[float]] = defaultdict(list)
-    for b in trace.broadcasts:
-        by_node[b.node].append(b.t)
-    for q, ts in by_node.items():
-        sink._events(q, ts)
+    if trace.broadcasts:
+        sink._events(np.array([b.node for b in trace.broadcasts], np.int64),
+                     np.array([b.t for b in trace.broadcasts], float))
     horizon = trace.scenario.horizon        # the samples applied by then (lost: release None)
     sink._delays((d.sender, d.receiver, d.seq, d.t_sent, d.release) for d in trace.deliveries
                  if d.release is not None and d.release <= horizon)

@@ -1,7 +1,7 @@
 """viewer.log_static: the static styles of many entities, each field's batch
 built once, give the recording what one archetype per entity gives (read
 back with rerun.chunk.RrdReader): the same entities with the same
-components, value for value."""
+components, value for value, and the same field metadata."""
 
 import pytest
 import rerun as rr
@@ -11,6 +11,7 @@ from ppcnet import generate
 from ppcnet.scenario import from_dict
 from ppcnet.viewer import log_static
 from ppcnet.viewer_layout import style_rows
+from tests.runtime.test_viewer_flush import content
 
 
 def static_contents(path) -> dict[str, dict[str, list]]:
@@ -47,6 +48,8 @@ def test_batched_styles_are_the_archetypes_styles(tmp_path, paper, followers):
     plain = record(tmp_path / "plain.rrd", one_by_one)
     assert len(plain) == len(rows) >= 7 * followers        # every entity, every follower's 7
     assert batched == plain
+    # and row for row, with every field's metadata (tests/runtime/test_viewer_flush.py)
+    assert content(tmp_path / "batched.rrd")[0] == content(tmp_path / "plain.rrd")[0]
     assert plain[f"/states/follower_{sc.graph.ids[-1]}"]["SeriesLines:names"] == \
         [[f"z_{sc.graph.ids[-1]}"]]
     assert plain["/states/leader"]["SeriesLines:widths"] == [[2.0]]
