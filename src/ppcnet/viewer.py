@@ -3,8 +3,12 @@
 viewer_layout.py; recording.py reads a recording back into numpy.
 
 Everything is logged on the ``sim_time`` timeline (a duration, simulated
-seconds) in batches with ``send_columns``; an emulation's rows also carry
-``wall_time`` (UNIX time at which the monitor had them). The reference
+seconds) in batches, a chunk per entity and flush; an emulation's rows also
+carry ``wall_time`` (UNIX time at which the monitor had them). A flush hands
+``rerun_bindings.send_arrow_chunk`` the arrow arrays ``rr.send_columns``
+would build (rerun-sdk is pinned to 0.41.x; tests/runtime/test_viewer_flush.py
+compares the two recordings row for row): send_columns' Python (its
+TimeColumn, Scalars.columns and wrappers) cost 4-5x the call itself. The reference
 simulator and the emulator's monitor write the same entities:
 
     states/leader, states/follower_<i>          z_0, z_i
@@ -425,7 +429,7 @@ class RerunSink:
     def _flush(self) -> None:
         self._drain_inbox()
         self._complete_rows()
-        sends: list[tuple] = []     # (entity, key, value arrays) in the order they are sent
+        sends: list[tuple] = []     # (entity, key, value arrays, rows) in the order they are sent
         times: dict[tuple, list] = {}      # key -> its parts: the time columns, once per set of instants
         for entity, parts in self._buf.items():
             for timed in (True, False):      # rows with a wall time, and those without
@@ -436,16 +440,15 @@ class RerunSink:
                 # parts are cleared below), so their identities name the instants
                 key = (timed, *(id(p[0]) for p in sel), *(id(p[2]) for p in sel if timed))
                 times.setdefault(key, sel)
-                sends.append((entity, key, [p[1] for p in sel]))
+                sends.append((entity, key, [p[1] for p in sel], sum(p[1].size for p in sel)))
         if sends:
             index = _indexes(times)
-            values = [v for _, _, vs in sends for v in vs]
+            values = [v for s in sends for v in s[2]]
             flat = pa.array(np.concatenate(values) if len(values) > 1 else values[0], pa.float64())
-            offsets = _offsets(max(v.size for v in values))
+            offsets = _offsets(max(s[3] for s in sends))
             a = 0
             native = self.rec.to_native()
-            for entity, key, vs in sends:
-                n = sum(v.size for v in vs)
+            for entity, key, _, n in sends:
                 # what rec.send_columns(entity, indexes=[rr.TimeColumn(...)], columns=
                 # rr.Scalars.columns(scalars=v)) hands to the bindings: n rows of one scalar
                 bindings.send_arrow_chunk(entity, timelines=index[key], components={

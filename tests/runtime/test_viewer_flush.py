@@ -24,6 +24,7 @@ from ppcnet.graph import LEADER
 from ppcnet.monitor import Monitor, join_rows
 from ppcnet.network_certificate import NetworkBudget
 from ppcnet.network_measure import as_budget, measure
+from ppcnet.recording import read_rrd
 from ppcnet.reference import simulate
 from ppcnet.runtime.agent import build_agents
 from ppcnet.runtime import virtual
@@ -253,3 +254,16 @@ def test_the_comparison_sees_one_value_changed(tmp_path, fleet, monkeypatch):
     (a, _), (b, _) = content(paths[0]), content(paths[1])
     assert set(a) == set(b) and a["/events/node_0"] == b["/events/node_0"]
     assert a["/states/leader"] != b["/states/leader"]
+
+
+def test_an_entity_with_several_parts_in_one_flush_sends_them_all(tmp_path, fleet):
+    # two grid() calls' worth of one series (700 rows each) before a flush: one chunk of 1400
+    sink = RerunSink(fleet, certify(fleet), rrd=str(tmp_path / "parts.rrd"), recording_id="parts")
+    t = np.arange(1400) * 1e-3
+    v = np.sin(t)
+    sink._col("states/leader", t[:700], v[:700])
+    sink._col("states/leader", t[700:], v[700:])
+    sink.close()
+    got_t, got_v = read_rrd(tmp_path / "parts.rrd")["/states/leader"]
+    assert np.array_equal(got_v, v) and np.array_equal(np.round(got_t * 1e9), np.round(t * 1e9))
+    assert content(tmp_path / "parts.rrd")[1]["/states/leader"] == [1400]
