@@ -352,8 +352,9 @@ def certificate_text(sc: Scenario, cert: Certificate, nets: dict) -> str:
                   f"Envelope +-(rho_i + Delta_i^net + s_i). Budget per edge (D = {_g(b.delay)} s, "
                   f"J = {_g(b.jitter)} s, L = {b.losses} where none is given for the edge):", "",
                   "| edge | D [s] | J [s] | L |", "|---|---|---|---|"]
+        on = dict(reversed(b.edges))              # b.on(q, i) by lookup (it scans every edge)
         for q, i, _ in sc.graph.edges:
-            e = b.on(q, i)
+            e = on.get((q, i), b)
             lines.append(f"| {q}->{i} | {_g(e.delay)} | {_g(e.jitter)} | {e.losses} |")
         lines += ["", "| follower | Delta_i | Delta_i^net | sbar_i | sbar_i^net "
                   "| rho_i^inf+Delta_i^net+sbar_i^net | h_i D_z |", "|---|---|---|---|---|---|---|"]

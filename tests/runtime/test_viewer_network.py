@@ -24,6 +24,7 @@ from ppcnet.runtime.virtual import run_virtual
 from ppcnet.trace import sample_reference
 from ppcnet.transport.latency import LatencyModel, LinkModel
 from ppcnet.viewer import RerunSink, log_reference
+from ppcnet.viewer_layout import _g, certificate_text
 from tests.conftest import CONFIGS
 
 DELAY = 0.01          # a constant injected delay, simulated seconds
@@ -211,3 +212,18 @@ def test_the_blueprint_adds_the_delay_view_once_delays_arrive():
     origins = {str(v.origin) for v in views(blueprint(sc))}
     assert "/delay" not in origins and "/certificate" in origins
     assert "/delay" in {str(v.origin) for v in views(blueprint(sc, Layout(delay=True)))}
+
+
+def test_the_certificate_gives_each_edge_its_own_budget_or_the_default(paper):
+    # edges given their own budget and the others the default, as NetworkBudget.on says
+    edges = [(q, i) for q, i, _ in paper.graph.edges]
+    budget = NetworkBudget(0.006, 0.002, 3, edges={edges[0]: (0.009, 0.001, 1),
+                                                   edges[-1]: (0.004, 0.0, 0)})
+    cert = certify(paper, network=budget)
+    text = certificate_text(paper, cert, {"budget": cert.network})
+    rows = [f"| {q}->{i} | {_g(e.delay)} | {_g(e.jitter)} | {e.losses} |"
+            for q, i in edges for e in [budget.on(q, i)]]
+    lines = text.splitlines()
+    at = lines.index(rows[0])
+    assert lines[at:at + len(rows)] == rows
+    assert len({r.split(" | ", 1)[1] for r in rows}) == 3          # both given and the default
