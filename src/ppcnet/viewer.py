@@ -339,6 +339,10 @@ class RerunSink:
         """Broadcasts of ``nodes[j]`` at ``ts[j]`` (arrived at ``walls[j]``):
         one point (value q) each in events/node_<q>, the nodes in the order
         they first come, each one's in theirs; and the heat map's counts."""
+        at = np.minimum(np.searchsorted(self._node_sorted, nodes), self._node_sorted.size - 1)
+        if not np.array_equal(self._node_sorted[at], nodes):
+            raise ValueError(f"broadcasts of nodes not in the graph: "
+                             f"{sorted(set(nodes.tolist()) - set(self._nodes))}")
         order = np.argsort(nodes, kind="stable")
         by_node = nodes[order]
         first = np.flatnonzero(np.r_[True, by_node[1:] != by_node[:-1]])
@@ -348,7 +352,7 @@ class RerunSink:
             q = int(by_node[first[j]])
             self._col(f"events/node_{q}", ts[part], np.full(part.size, float(q)),
                       None if walls is None else walls[part])
-        row = self._row_of_sorted[np.searchsorted(self._node_sorted, nodes)]
+        row = self._row_of_sorted[at]
         k = np.clip((ts / self._bin).astype(int), 0, self._bins.shape[1] - 1)
         np.add.at(self._bins, (row, k), 1.0)
         self._bins_changed = True

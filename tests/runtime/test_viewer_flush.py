@@ -267,3 +267,13 @@ def test_an_entity_with_several_parts_in_one_flush_sends_them_all(tmp_path, flee
     got_t, got_v = read_rrd(tmp_path / "parts.rrd")["/states/leader"]
     assert np.array_equal(got_v, v) and np.array_equal(np.round(got_t * 1e9), np.round(t * 1e9))
     assert content(tmp_path / "parts.rrd")[1]["/states/leader"] == [1400]
+
+
+def test_a_broadcast_of_a_node_not_in_the_graph_is_refused(tmp_path, fleet):
+    sink = RerunSink(fleet, certify(fleet), memory=True)
+    with pytest.raises(ValueError, match=r"not in the graph: \[999\]"):
+        sink._events(np.array([0, 999, 1]), np.array([0.0, 0.1, 0.2]))
+    assert not sink._bins.any() and not sink._buf
+    sink._events(np.array([3, 0, 3]), np.array([0.0, 0.1, 0.2]))
+    assert sink._bins[0].sum() == 1 and sink._bins[fleet.graph.ids.index(3) + 1].sum() == 2
+    assert list(sink._buf) == ["events/node_3", "events/node_0"]         # first come first
