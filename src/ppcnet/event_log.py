@@ -20,11 +20,12 @@ try:
     from ._textc import reception_lines as _c_lines
 except ImportError:     # not built: the Python formatting below (the same text, slower)
     _c_lines = None
-else:
-    assert _C_ROW == RECEPTION_DTYPE.itemsize and _C_OFFSETS == tuple(
-        RECEPTION_DTYPE.fields[f][1] for f in ("t", "sender", "seq", "t_sent", "adverse",
-                                               "s_before", "s_after", "latency_wall",
-                                               "latency_injected"))
+else:   # a build whose row layout is not RECEPTION_DTYPE's is not used (tests: it is used)
+    if _C_ROW != RECEPTION_DTYPE.itemsize or _C_OFFSETS != tuple(
+            RECEPTION_DTYPE.fields[f][1] for f in ("t", "sender", "seq", "t_sent", "adverse",
+                                                   "s_before", "s_after", "latency_wall",
+                                                   "latency_injected")):
+        _c_lines = None
 
 
 class LineWriter:

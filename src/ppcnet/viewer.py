@@ -255,8 +255,13 @@ class RerunSink:
                 self._net_cols(source, net, t, sig["rho"], smp.s, keep)
 
     def _col(self, entity: str, t, values, wall=None) -> None:
-        self._buf[entity].append((np.asarray(t, float), np.asarray(values, float),
-                                  None if wall is None else np.asarray(wall, float)))
+        t, values = np.asarray(t, float), np.asarray(values, float)
+        wall = None if wall is None else np.asarray(wall, float)
+        if t.shape != values.shape or (wall is not None and wall.shape != t.shape):
+            # (rr.send_columns warned and dropped such a column; the bindings would raise at
+            # the flush, on the sink's thread: refused here, where the mistake is)
+            raise ValueError(f"{entity}: {values.size} values for {t.size} instants")
+        self._buf[entity].append((t, values, wall))
 
     # -- live input from the monitor: queued with their arrival, converted at flush() -----
     def share_grid(self, grid) -> None:
@@ -339,6 +344,8 @@ class RerunSink:
         """Broadcasts of ``nodes[j]`` at ``ts[j]`` (arrived at ``walls[j]``):
         one point (value q) each in events/node_<q>, the nodes in the order
         they first come, each one's in theirs; and the heat map's counts."""
+        if not nodes.size:
+            return
         at = np.minimum(np.searchsorted(self._node_sorted, nodes), self._node_sorted.size - 1)
         if not np.array_equal(self._node_sorted[at], nodes):
             raise ValueError(f"broadcasts of nodes not in the graph: "
@@ -445,22 +452,24 @@ class RerunSink:
                 key = (timed, *(id(p[0]) for p in sel), *(id(p[2]) for p in sel if timed))
                 times.setdefault(key, sel)
                 sends.append((entity, key, [p[1] for p in sel], sum(p[1].size for p in sel)))
-        if sends:
-            index = _indexes(times)
-            values = [v for s in sends for v in s[2]]
-            flat = pa.array(np.concatenate(values) if len(values) > 1 else values[0], pa.float64())
-            offsets = _offsets(max(s[3] for s in sends))
-            a = 0
-            native = self.rec.to_native()
-            for entity, key, _, n in sends:
-                # what rec.send_columns(entity, indexes=[rr.TimeColumn(...)], columns=
-                # rr.Scalars.columns(scalars=v)) hands to the bindings: n rows of one scalar
-                bindings.send_arrow_chunk(entity, timelines=index[key], components={
-                    _SCALARS: pa.ListArray.from_arrays(offsets.slice(0, n + 1), flat.slice(a, n))},
-                    recording=native)
-                a += n
-        for parts in self._buf.values():
-            parts.clear()
+        try:
+            if sends:
+                index = _indexes(times)
+                # (a copy, even of one array: the recording must not follow the caller's buffer)
+                flat = pa.array(np.concatenate([v for s in sends for v in s[2]]), pa.float64())
+                offsets = _offsets(max(s[3] for s in sends))
+                a = 0
+                native = self.rec.to_native()
+                for entity, key, _, n in sends:
+                    # what rec.send_columns(entity, indexes=[rr.TimeColumn(...)], columns=
+                    # rr.Scalars.columns(scalars=v)) hands to the bindings: n rows of one scalar
+                    bindings.send_arrow_chunk(entity, timelines=index[key], components={
+                        _SCALARS: pa.ListArray.from_arrays(offsets.slice(0, n + 1),
+                                                           flat.slice(a, n))}, recording=native)
+                    a += n
+        finally:        # what was handed over (or failed) is never sent twice
+            for parts in self._buf.values():
+                parts.clear()
         if self._fleet and self._bins_changed:
             self._bins_changed = False
             log_rates(self.rec, self._bins, self._bin, self.sc.horizon)
@@ -480,28 +489,30 @@ class RerunSink:
             self._stop.set()
             self._thread.join()
             self._thread = None
-        with self._flush_lock:
-            self._drain_inbox()
-            self._complete_rows()
-            if self._fleet:
-                worst = self.worst()
-                self.layout.worst = tuple(i for i, _ in worst)
-                self.layout.worst_values = dict(worst)
-                self.rec.log("fleet/worst", rr.TextDocument(worst_text(worst),
-                                                            media_type=rr.MediaType.MARKDOWN),
-                             static=True)
-                if self._rates is not None:
-                    self.rec.log("fleet/rates", rr.TextDocument(
-                        "The per-follower series (states, inputs, correction, envelope) are "
-                        f"sampled at {self._rates[0]:g} Hz; the maxima and the fleet's "
-                        f"distributions at {self._rates[1]:g} Hz."), static=True)
-            if self.mode is None:        # named by what arrived: wall latency only on a wall clock
-                self.rec.send_recording_name(
-                    f"{'wall clock' if self.layout.latency else 'virtual clock'} · {self.sc.name}")
-            self._flush()
-            self._closed = True
-        self.rec.flush()
-        self.rec.disconnect()
+        try:
+            with self._flush_lock:
+                self._drain_inbox()
+                self._complete_rows()
+                if self._fleet:
+                    worst = self.worst()
+                    self.layout.worst = tuple(i for i, _ in worst)
+                    self.layout.worst_values = dict(worst)
+                    self.rec.log("fleet/worst", rr.TextDocument(worst_text(worst),
+                                                                media_type=rr.MediaType.MARKDOWN),
+                                 static=True)
+                    if self._rates is not None:
+                        self.rec.log("fleet/rates", rr.TextDocument(
+                            "The per-follower series (states, inputs, correction, envelope) are "
+                            f"sampled at {self._rates[0]:g} Hz; the maxima and the fleet's "
+                            f"distributions at {self._rates[1]:g} Hz."), static=True)
+                if self.mode is None:        # named by what arrived: wall latency only on a wall clock
+                    self.rec.send_recording_name(
+                        f"{'wall clock' if self.layout.latency else 'virtual clock'} · {self.sc.name}")
+                self._flush()
+                self._closed = True
+        finally:        # the recording is finished (its footer written) whatever happened
+            self.rec.flush()
+            self.rec.disconnect()
 
 
 _SCALARS = rr.Scalars.descriptor_scalars()

@@ -277,3 +277,56 @@ def test_a_broadcast_of_a_node_not_in_the_graph_is_refused(tmp_path, fleet):
     sink._events(np.array([3, 0, 3]), np.array([0.0, 0.1, 0.2]))
     assert sink._bins[0].sum() == 1 and sink._bins[fleet.graph.ids.index(3) + 1].sum() == 2
     assert list(sink._buf) == ["events/node_3", "events/node_0"]         # first come first
+
+
+def test_a_column_of_another_length_is_refused_where_it_is_made(tmp_path, fleet):
+    sink = RerunSink(fleet, certify(fleet), memory=True)
+    with pytest.raises(ValueError, match=r"states/leader: 1 values for 2 instants"):
+        sink._col("states/leader", [0.0, 0.1], [1.0])
+    with pytest.raises(ValueError, match=r"states/leader: 2 values for 2 instants"):
+        sink._col("states/leader", [0.0, 0.1], [1.0, 2.0], wall=[1.0])
+    assert not sink._buf["states/leader"]
+
+
+def test_a_failed_send_sends_nothing_twice_and_the_recording_is_finished(tmp_path, fleet,
+                                                                          monkeypatch):
+    """A send the bindings refuse ends that flush (the error is raised), but
+    what it held is not sent again by the next, and close() still writes the
+    recording whole (its footer: readable)."""
+    path = tmp_path / "failed.rrd"
+    sink = RerunSink(fleet, certify(fleet), rrd=str(path), recording_id="failed")
+    real, calls = viewer.bindings.send_arrow_chunk, []
+
+    def once_failing(entity, **kw):
+        calls.append(entity)
+        if entity == "states/bad":
+            raise RuntimeError("refused")
+        return real(entity, **kw)
+    monkeypatch.setattr(viewer.bindings, "send_arrow_chunk", once_failing)
+    for name in ("good", "bad"):
+        sink._col(f"states/{name}", [0.0, 0.1], [1.0, 2.0])
+    with pytest.raises(RuntimeError, match="refused"):
+        sink.flush()
+    sink._col("states/later", [0.2], [3.0])
+    sink.close()
+    assert calls == ["states/good", "states/bad", "states/later"]
+    got = read_rrd(path)
+    assert got["/states/good"][1].tolist() == [1.0, 2.0] and got["/states/later"][1].tolist() == [3.0]
+    assert "/states/bad" not in got
+
+
+def test_the_recording_does_not_follow_the_callers_buffer(tmp_path, fleet):
+    path = tmp_path / "copy.rrd"
+    sink = RerunSink(fleet, certify(fleet), rrd=str(path), recording_id="copy")
+    v = np.array([1.0, 2.0])
+    sink._col("states/leader", [0.0, 0.1], v)
+    sink.flush()
+    v[:] = 7.0
+    sink.close()
+    assert read_rrd(path)["/states/leader"][1].tolist() == [1.0, 2.0]
+
+
+def test_no_broadcasts_log_nothing(fleet):
+    sink = RerunSink(fleet, certify(fleet), memory=True)
+    sink._events(np.array([], int), np.array([]))
+    assert not sink._buf and not sink._bins.any()

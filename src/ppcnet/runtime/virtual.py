@@ -25,7 +25,7 @@ the wall-clock cadence, so the event log is the same as ever. The monitor
 flushes its viewer sink every so many items it handed it (telemetry rows,
 broadcasts and reception records: VIRTUAL_SINK_FLUSH_ITEMS, or
 VIRTUAL_SINK_FLUSH_PER_NODE per node in a fleet, where a flush costs a
-send_columns call per entity), so the sink holds a bounded amount whatever
+chunk per entity), so the sink holds a bounded amount whatever
 the horizon (on the wall clock the sink's own thread flushes).
 """
 
@@ -51,7 +51,7 @@ VIRTUAL_TELEMETRY_BATCH = 1024
 #: flushes at close only, as before (a flush costs it ~29 M instructions); smaller
 #: bounds (2^15, 2^13) grew the paper's RSS no less over a horizon of 1000) ...
 VIRTUAL_SINK_FLUSH_ITEMS = 40_000
-#: ... or this many per node, if more (a flush makes a send_columns call per entity,
+#: ... or this many per node, if more (a flush sends a chunk per entity,
 #: 7 per follower: a fleet's flushes stay as few as before, about one per 2^18 rows)
 VIRTUAL_SINK_FLUSH_PER_NODE = 512
 
