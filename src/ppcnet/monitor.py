@@ -162,8 +162,9 @@ class Monitor:
         if node != key_node or node not in self.grid.row_of:
             self.dropped["sender_mismatch" if node != key_node else "unknown_node"] += 1
             return
-        if seq <= self._last_seq.get(node, -1):
-            self.dropped["replayed"] += 1
+        late = t > self.sc.horizon            # no broadcast of the run comes after its end
+        if late or seq <= self._last_seq.get(node, -1):
+            self.dropped["late_instant" if late else "replayed"] += 1
             return
         self._last_seq[node] = seq
         if self.clock is not None and t > 0.0 and t_wall > 0.0:

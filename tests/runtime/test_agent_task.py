@@ -155,7 +155,7 @@ def test_a_sample_after_the_horizon_is_held_not_lost(paper):
         await asyncio.wait_for(scheduler.run(), timeout=30)
         wall = clock.wall()
         scheduler.hearing(0)("ppcnet/t/bcast/0",
-                             encode_broadcast(Broadcast(0.3, 0, 0.01, 7), wall), wall)
+                             encode_broadcast(Broadcast(0.15, 0, 0.01, 7), wall), wall)
         await asyncio.sleep(0)
         return agent
     agent = asyncio.run(main())

@@ -141,7 +141,7 @@ def test_broadcast_lines_are_json_dumps_text(paper_virtual):
     mon = Monitor(sc, certify(sc), 0.01)
     mon.log = Log()
     bs = [Broadcast(0.1 + 1 / 3, 2, -1.0 / 7, 1), Broadcast(1e-300, 2, 5e-324, 2),
-          Broadcast(123456.789, 2, -0.0, 3)]
+          Broadcast(12.3456789012345, 2, -0.0, 3), Broadcast(sc.horizon, 2, 1e16, 4)]
     for b in bs:
         mon.on_payload("ppcnet/r/bcast/2", encode_broadcast(b))
     assert mon.log.lines == [json.dumps({"type": "broadcast", "t": b.t, "node": b.node,
@@ -190,3 +190,17 @@ def test_the_monitor_flushes_its_sink_every_so_many_rows_when_asked(paper):
     feed(every, 10)
     assert never.sink.flushes == 0 and never.sink.rows == every.sink.rows == 50
     assert every.sink.flushes == 3          # after rows 15, 30, 45
+
+
+def test_a_broadcast_after_the_horizon_is_dropped_and_its_sequence_number_not_taken(paper):
+    import math
+
+    from ppcnet.messages import encode_broadcast
+    from ppcnet.trace import Broadcast
+    mon = Monitor(paper, certify(paper), 0.01)
+    h = paper.horizon
+    for b in (Broadcast(h, 2, 0.5, 1), Broadcast(math.nextafter(h, math.inf), 2, 0.5, 10**9),
+              Broadcast(h, 2, 0.5, 2)):
+        mon.on_payload("ppcnet/r/bcast/2", encode_broadcast(b))
+    assert mon.dropped == {"late_instant": 1}
+    assert [(b.t, b.seq) for b in mon.broadcasts] == [(h, 1), (h, 2)]

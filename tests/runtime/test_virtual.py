@@ -90,7 +90,7 @@ def test_twenty_ms_delay_is_audited_truthfully(paper):
 
 
 def garbage_mix(key1, key2, n, t0=0.05, dt=0.0025):
-    """n payloads of seven kinds: malformed, oversized, forged, replayed."""
+    """n payloads of eight kinds: malformed, oversized, forged, replayed, past the horizon."""
     good = encode_broadcast(Broadcast(5.0, 1, 123.0, 10**9))     # a plausible forged sample
     kinds = [
         (key1, b"garbage", "size"),
@@ -100,6 +100,7 @@ def garbage_mix(key1, key2, n, t0=0.05, dt=0.0025):
         (key1, good[:22] + struct.pack("<d", math.inf) + good[30:], "non_finite"),
         (key2, good, "sender_mismatch"),
         (key1, encode_broadcast(Broadcast(0.0, 1, 9.0, 0)), "replayed"),
+        (key1, encode_broadcast(Broadcast(1e10, 1, 0.5, 10**8)), "late_instant"),    # after the end
     ]
     out = []
     for k in range(n):

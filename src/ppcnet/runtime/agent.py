@@ -114,8 +114,8 @@ class Agent:
                      wall_recv: float | None = None) -> None:
         """A decoded broadcast (decode_broadcast: well formed and finite) that
         arrived on ``.../bcast/<key_node>``: checked against the key, the
-        in-neighbours, replays and the plausible range, then held for its
-        injected delay (on_payload)."""
+        in-neighbours, replays, the horizon and the plausible range, then held
+        for its injected delay (on_payload)."""
         sender = msg.node
         if sender != key_node:
             self.dropped["sender_mismatch"] += 1
@@ -125,6 +125,9 @@ class Agent:
             return
         if msg.seq <= self._last_seq[sender]:
             self.dropped["replayed"] += 1
+            return
+        if msg.t > self.horizon:                  # no broadcast of the run comes after its end
+            self.dropped["late_instant"] += 1     # and its sequence number is not taken
             return
         lo, hi = self.value_range
         if not lo <= msg.value <= hi:
