@@ -376,8 +376,12 @@ class Monitor:
 
 
 def join_rows(chunks: list[np.ndarray]) -> np.ndarray:
-    """RECEPTION_DTYPE batches as one array (np.concatenate of structured
-    arrays promotes their fields batch by batch: slow for many small ones)."""
+    """RECEPTION_DTYPE batches as one array: their bytes concatenated when
+    each is a contiguous RECEPTION_DTYPE array (as decoded; 3-4x faster for a
+    virtual run's thousands of small ones), else copied a batch at a time
+    (np.concatenate of structured arrays promotes their fields batch by batch)."""
+    if chunks and all(r.dtype == RECEPTION_DTYPE and r.flags.c_contiguous for r in chunks):
+        return np.concatenate([r.view(np.uint8) for r in chunks]).view(RECEPTION_DTYPE)
     out = np.empty(sum(r.size for r in chunks), RECEPTION_DTYPE)
     a = 0
     for r in chunks:

@@ -63,7 +63,6 @@ import rerun_bindings as bindings
 
 from .certificate import Certificate
 from .graph import LEADER
-from .messages import RECEPTION_DTYPE
 from .metrics import signals
 from .performance import rho
 from .scenario import Scenario
@@ -323,7 +322,8 @@ class RerunSink:
         if b_nodes:
             self._events(np.array(b_nodes, np.int64), np.array(b_ts, float), np.array(b_walls, float))
         if recs:
-            rows = _join([r for _, r in recs])
+            from .monitor import join_rows
+            rows = join_rows([r for _, r in recs])
             sizes = [r.size for _, r in recs]
             node = np.repeat(np.array([q for q, _ in recs], np.int64), sizes)
             wall = np.repeat(np.array(rec_walls, float), sizes)
@@ -546,16 +546,6 @@ def _indexes(times: dict[tuple, list]) -> dict[tuple, dict]:
             b += n
         a += n
     return out
-
-
-def _join(parts: list[np.ndarray]) -> np.ndarray:
-    """RECEPTION_DTYPE batches as one array: their bytes concatenated
-    (monitor.join_rows copies them a batch at a time: 3-4x slower for a
-    virtual run's thousands of small ones)."""
-    if all(r.dtype == RECEPTION_DTYPE and r.flags.c_contiguous for r in parts):
-        return np.concatenate([r.view(np.uint8) for r in parts]).view(RECEPTION_DTYPE)
-    from .monitor import join_rows
-    return join_rows(parts)
 
 
 def log_static(rec: rr.RecordingStream, rows) -> None:
