@@ -44,7 +44,7 @@ def test_traffic_classes_put_broadcasts_first_and_let_telemetry_yield():
 
     from ppcnet.transport.zenoh import traffic_class
     k = Keys("lab1")
-    assert traffic_class(k.bcast(3)) == (zenoh.Priority.REAL_TIME, zenoh.CongestionControl.BLOCK, True)
+    assert traffic_class(k.bcast(3)) == (zenoh.Priority.REAL_TIME, zenoh.CongestionControl.BLOCK, False)
     assert traffic_class(k.telemetry(3)) == (zenoh.Priority.DATA_LOW, zenoh.CongestionControl.DROP,
                                              False)
     for key in (k.event(3), k.ctl("done/3"), k.ctl("start")):

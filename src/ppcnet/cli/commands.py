@@ -65,7 +65,7 @@ def cmd_monitor(args) -> int:
     from ..certificate import certify
     from ..options import MonitorOptions
     from ..report import wrote
-    from ..runtime.monitor_process import monitor_main
+    from ..runtime.monitor_process import monitor_main, yield_cores
     from ..scenario import load
     no_stdout_json(args)
     sc = load(args.scenario, args.overrides)
@@ -75,6 +75,7 @@ def cmd_monitor(args) -> int:
                           telemetry_rate=args.telemetry_rate, start_timeout=args.start_timeout,
                           budget=args.budget, overrides=tuple(args.overrides))
     with one_line("ppcnet monitor: "):
+        yield_cores()        # before its threads (Zenoh's, the sink's) start: they inherit it
         summary = monitor_main(opts)
     _report(summary, certify(sc))
     faults = summary.get("faults") or []

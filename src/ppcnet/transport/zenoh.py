@@ -7,7 +7,11 @@ session still delivers its own puts to its own subscribers). A user json5
 config file, or ``--connect``/``--listen`` endpoints, override it.
 Traffic classes (``traffic_class``, by the key's kind): broadcasts, the
 protocol's own traffic, go at priority REAL_TIME with congestion control
-BLOCK (the default DROP loses samples under load) and express (no batching);
+BLOCK (the default DROP loses samples under load), not express: Zenoh
+batches only what queues up behind a link that is busy (alone, a broadcast
+leaves as soon as it is put: the same latency at 3 k/s), so under load
+several broadcasts share a write and a read (200 followers on two cores,
+alternately: lag p99 69-72 ms against 118-177 ms express; docs/performance.md);
 telemetry batches, which only the monitor reads, at DATA_LOW with DROP and
 batching, so that under load they yield to the broadcasts and are dropped
 rather than delay them (the monitor counts the rows announced against the
@@ -88,7 +92,7 @@ def make_config(listen: list[str] | None = None, connect: list[str] | None = Non
 
 #: (priority, congestion control, express) per key kind; anything else: DATA, BLOCK, express
 TRAFFIC_CLASSES = {
-    "bcast": (zenoh.Priority.REAL_TIME, zenoh.CongestionControl.BLOCK, True),
+    "bcast": (zenoh.Priority.REAL_TIME, zenoh.CongestionControl.BLOCK, False),     # (batched: above)
     "telemetry": (zenoh.Priority.DATA_LOW, zenoh.CongestionControl.DROP, False),
 }
 _DEFAULT_CLASS = (zenoh.Priority.DATA, zenoh.CongestionControl.BLOCK, True)
