@@ -77,6 +77,22 @@ class Certificate:
         """{i: sbar_i} (eq:sbar), made once: shared by every caller, not to be changed."""
         return {f.id: f.sbar for f in self.followers}
 
+    @cached_property
+    def plausible_values(self) -> tuple[float, float]:
+        """The values a broadcast may carry: [z_low - D - 1, z_high + D + 1].
+
+        Every state stays in [z_low, z_high] (eq:interval_invariance, D = z_high
+        - z_low); the margin of D + 1 on each side leaves room for what losses
+        or a rejoin can do. A value beyond it can only be forged, and would be
+        a barrier fault that no recovery makes tractable: with s_i raised to
+        |ehat_i| / 0.9 and decaying at theta_i, z_i must chase the value at a
+        speed of about theta_i |ehat_i|, so the flow grows stiff as |ehat_i|^2
+        (52,000 steps for a forged 300 in the paper's scenario; 3000 does not
+        finish). The agents drop such a broadcast (Agent.on_broadcast), and so
+        does the monitor, neither taking its sequence number."""
+        margin = self.D + 1.0
+        return self.z_low - margin, self.z_high + margin
+
     def leader_bound(self, rho: np.ndarray) -> np.ndarray:
         """eq:leader_result: ||rho(t) + Delta + sbar||_2 / sigma_min(W); rho is (N, T)."""
         extra = np.array([f.delta + f.sbar for f in self.followers])[:, None]

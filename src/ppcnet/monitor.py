@@ -32,7 +32,7 @@ from .messages import (RECEPTION_DTYPE, DecodeError, ReceptionRecord, Telemetry,
                        decode_broadcast_fields, decode_reception_array, decode_telemetry,
                        reception_records)
 from .metrics import summarize
-from .reception_store import ReceptionStore
+from .reception_store import ReceptionCheck, ReceptionStore
 from .records import Broadcasts, Updates
 from .scenario import Scenario
 from .trace import Samples
@@ -129,6 +129,7 @@ class Monitor:
         self.nodes = [LEADER, *scenario.graph.ids]
         self.broadcasts = Broadcasts()       # columns: 32 bytes a broadcast (records.py)
         self._recs = ReceptionStore()        # every record: 81 bytes each (reception_store.py)
+        self._rec_check = ReceptionCheck(self.nodes, scenario.graph.in_weights, scenario.horizon)
         self._rec_count = 0
         self._rec_of: Counter[int] = Counter()          # records per receiver
         self._rec_list: list[ReceptionRecord] = []      # receptions, built when asked for
@@ -162,13 +163,13 @@ class Monitor:
         if node != key_node or node not in self.grid.row_of:
             self.dropped["sender_mismatch" if node != key_node else "unknown_node"] += 1
             return
-        late = t > self.sc.horizon            # no broadcast of the run comes after its end
-        if late or seq <= self._last_seq.get(node, -1):
-            self.dropped["late_instant" if late else "replayed"] += 1
+        lo, hi = self.cert.plausible_values   # (as the agents: the seq not taken, docs/wire.md)
+        if bad := ("late_instant" if t > self.sc.horizon else "out_of_range" if not lo <= value <= hi
+                   else "replayed" if seq <= self._last_seq.get(node, -1) else None):
+            self.dropped[bad] += 1
             return
         self._last_seq[node] = seq
-        if self.clock is not None and t > 0.0 and t_wall > 0.0:
-            # publication time minus the exact crossing instant on the wall clock
+        if self.clock is not None and t > 0.0 and t_wall > 0.0:   # publication - crossing, wall
             self.trigger_errors.append(t_wall - self.clock.to_wall(t))
         self.broadcasts.add(t, node, value, seq)
         if self.log:      # json.dumps's text (t, value are finite: decode_broadcast checks)
@@ -239,8 +240,9 @@ class Monitor:
         except DecodeError as exc:
             self.dropped["event_" + exc.reason] += 1
             return
-        if node != key_node:
-            self.dropped["event_sender_mismatch"] += 1
+        bad = "sender_mismatch" if node != key_node else self._rec_check(node, rows)
+        if bad is not None:
+            self.dropped["event_" + bad] += 1
             return
         self._recs.add(node, rows)
         self._rec_count += rows.size

@@ -93,3 +93,48 @@ class ReceptionStore:
         """The bytes held (every chunk allocated, the partly filled one whole,
         the pending batches' rows)."""
         return sum(r.nbytes for r in self._pending) + sum(r.nbytes + q.nbytes for r, q in self._chunks) + self._rows.nbytes + self._node.nbytes
+
+
+class ReceptionCheck:
+    """What the monitor can check of a reception batch against the scenario
+    (docs/wire.md): every row's sender is one of the receiver's in-neighbours,
+    and its instants ``t`` (applied) and ``t_sent`` lie in [0, horizon] (an
+    agent applies nothing after its horizon, and no broadcast comes after
+    it). ``check(node, rows)`` gives the reason to drop the whole batch
+    (``sender_mismatch`` for a receiver that is not a node of the scenario,
+    ``not_in_neighbour``, ``out_of_range``), or None. A genuine agent sends
+    no such row: one in a batch makes the batch forged or corrupt. (What a
+    node reports of its own state, ehat and s, is its word: not checked.)"""
+
+    def __init__(self, nodes, in_neighbours, horizon: float):
+        """``nodes``: every node id; ``in_neighbours(i)``: the ids node i hears."""
+        self.horizon = float(horizon)
+        self._hears: dict[int, tuple[frozenset, np.ndarray]] = {}
+        for i in nodes:
+            ids = sorted(in_neighbours(i))
+            heard = np.zeros(max(ids, default=-1) + 1, bool)
+            heard[ids] = True
+            self._hears[i] = (frozenset(ids), heard)
+
+    def __call__(self, node: int, rows: np.ndarray) -> str | None:
+        hears = self._hears.get(node)
+        if hears is None:
+            return "sender_mismatch"
+        h = self.horizon
+        if rows.size <= 128:                # (row by row: cheaper up to about that many)
+            heard = hears[0]
+            for s in rows["sender"].tolist():
+                if s not in heard:
+                    return "not_in_neighbour"
+            for t in rows["t"].tolist() + rows["t_sent"].tolist():
+                if not 0.0 <= t <= h:       # (NaN too)
+                    return "out_of_range"
+            return None
+        heard, sender = hears[1], rows["sender"]
+        if int(sender.max()) >= heard.size or not heard[sender].all():
+            return "not_in_neighbour"
+        with np.errstate(invalid="ignore"):
+            for col in (rows["t"], rows["t_sent"]):
+                if not ((col >= 0.0).all() and (col <= h).all()):
+                    return "out_of_range"
+        return None

@@ -61,8 +61,16 @@ def test_updates_and_edges_equal_the_per_row_computation(jittered, paper):
         assert summary["edges"][f"{q}->{i}"]["received"] == got[q, i]
 
 
+def unchecked(mon):
+    """``mon`` taking records the scenario rules out (senders node 3 does not hear,
+    instants past the horizon): these tests are of formatting and grouping;
+    the checks are test_reception_check.py's."""
+    mon._rec_check = lambda node, rows: None
+    return mon
+
+
 def test_records_of_one_instant_group_in_arrival_order_across_batches(paper):
-    mon = Monitor(paper, certify(paper), 0.01)
+    mon = unchecked(Monitor(paper, certify(paper), 0.01))
     def rec(node, t, sender, seq, e):
         return ReceptionRecord(node, t, sender, seq, t - 0.01, False, e, -e, 0.0, 0.0, math.nan, 0.0)
     batches = {3: [rec(3, 0.5, 1, 4, 0.1), rec(3, 0.5, 2, 7, 0.2), rec(3, 0.25, 2, 6, 0.3)],
@@ -78,7 +86,7 @@ def test_records_of_one_instant_group_in_arrival_order_across_batches(paper):
 
 @pytest.mark.parametrize("n", [7, 40])     # a small batch is formatted row by row, a large by columns
 def test_reception_lines_are_json_dumps_text(paper, n):
-    mon = Monitor(paper, certify(paper), 0.01)
+    mon = unchecked(Monitor(paper, certify(paper), 0.01))
     mon.log = Log()
     recs = [ReceptionRecord(3, 0.1 * k + 1 / 3, 1 + k % 5, k, 0.1 * k, k % 2 == 0, 0.1, -0.2,
                             1e-17 * k, 0.05 + k, math.nan if k % 3 else 1e-4 * k, 0.002 * k)
@@ -138,10 +146,12 @@ def test_broadcast_lines_are_json_dumps_text(paper_virtual):
     from ppcnet.messages import encode_broadcast
     from ppcnet.trace import Broadcast
     sc = paper_virtual[0][1].scenario
-    mon = Monitor(sc, certify(sc), 0.01)
+    cert = certify(sc)
+    mon = Monitor(sc, cert, 0.01)
     mon.log = Log()
     bs = [Broadcast(0.1 + 1 / 3, 2, -1.0 / 7, 1), Broadcast(1e-300, 2, 5e-324, 2),
-          Broadcast(12.3456789012345, 2, -0.0, 3), Broadcast(sc.horizon, 2, 1e16, 4)]
+          Broadcast(12.3456789012345, 2, -0.0, 3), Broadcast(sc.horizon, 2, -1.5e-17, 4),
+          Broadcast(sc.horizon, 2, cert.plausible_values[1], 5)]       # (1e16: out of range)
     for b in bs:
         mon.on_payload("ppcnet/r/bcast/2", encode_broadcast(b))
     assert mon.log.lines == [json.dumps({"type": "broadcast", "t": b.t, "node": b.node,
@@ -204,3 +214,18 @@ def test_a_broadcast_after_the_horizon_is_dropped_and_its_sequence_number_not_ta
         mon.on_payload("ppcnet/r/bcast/2", encode_broadcast(b))
     assert mon.dropped == {"late_instant": 1}
     assert [(b.t, b.seq) for b in mon.broadcasts] == [(h, 1), (h, 2)]
+
+
+def test_a_broadcast_no_state_can_take_is_dropped_and_its_sequence_number_not_taken(paper):
+    # as the agents do (Certificate.plausible_values): before, the monitor took seq 10**9
+    # and dropped every later genuine broadcast of that node as a replay
+    from ppcnet.messages import encode_broadcast
+    from ppcnet.trace import Broadcast
+    cert = certify(paper)
+    lo, hi = cert.plausible_values
+    mon = Monitor(paper, cert, 0.01)
+    for b in (Broadcast(1.0, 2, hi, 1), Broadcast(1.5, 2, math.nextafter(hi, math.inf), 10**9),
+              Broadcast(1.6, 2, lo - 1.0, 10**9), Broadcast(2.0, 2, lo, 2)):
+        mon.on_payload("ppcnet/r/bcast/2", encode_broadcast(b))
+    assert mon.dropped == {"out_of_range": 2}
+    assert [(b.t, b.seq) for b in mon.broadcasts] == [(1.0, 1), (2.0, 2)]

@@ -90,7 +90,9 @@ def test_twenty_ms_delay_is_audited_truthfully(paper):
 
 
 def garbage_mix(key1, key2, n, t0=0.05, dt=0.0025):
-    """n payloads of eight kinds: malformed, oversized, forged, replayed, past the horizon."""
+    """n payloads of nine kinds: malformed, oversized, forged, replayed, past the horizon,
+    a value no state takes (with a sequence number far ahead: taking it would make every
+    genuine later one a replay)."""
     good = encode_broadcast(Broadcast(5.0, 1, 123.0, 10**9))     # a plausible forged sample
     kinds = [
         (key1, b"garbage", "size"),
@@ -101,6 +103,7 @@ def garbage_mix(key1, key2, n, t0=0.05, dt=0.0025):
         (key2, good, "sender_mismatch"),
         (key1, encode_broadcast(Broadcast(0.0, 1, 9.0, 0)), "replayed"),
         (key1, encode_broadcast(Broadcast(1e10, 1, 0.5, 10**8)), "late_instant"),    # after the end
+        (key1, encode_broadcast(Broadcast(0.04, 1, 1e6, 10**9)), "out_of_range"),
     ]
     out = []
     for k in range(n):
@@ -124,3 +127,26 @@ def test_ten_thousand_garbage_and_forged_payloads_change_nothing(paper, paper_vi
     assert sum(dropped.values()) == 20_000
     assert sum(mon.dropped.values()) == 10_000
     assert log_of(mon) == log_of(clean)
+
+
+def test_forged_reception_records_change_nothing_in_the_summary(paper, paper_virtual):
+    # records the scenario rules out (ReceptionCheck): before, each was audited and measured
+    # (a fake sampled violation, an edge 4->1 with 999999999 losses in the network budget)
+    from ppcnet.messages import ReceptionRecord, encode_reception
+    _, clean, clean_summary = paper_virtual
+
+    def record(**kw):
+        base = dict(node=1, t=1.0, sender=0, seq=5, t_sent=1.0, adverse=False, ehat_before=0.1,
+                    ehat_after=0.1, s_before=0.0, s_after=0.0, latency_wall=math.nan,
+                    latency_injected=0.0)
+        return encode_reception([ReceptionRecord(**{**base, **kw})])
+    forged = [record(t=1e10, t_sent=1e10), record(t=-5.0, t_sent=-5.0),
+              record(sender=4, seq=10**9), record(t_sent=math.nan)]
+    injections = [(0.05 + 0.01 * k, "ppcnet/test/event/1", forged[k % 4]) for k in range(40)]
+    _, mon, summary = virtual_run(paper, injections=injections)
+    assert mon.dropped == {"event_out_of_range": 30, "event_not_in_neighbour": 10}
+    assert log_of(mon) == log_of(clean)
+    for key in ("transmissions", "network", "edges", "violations", "violations_network",
+                "max_normalized", "max_s", "adverse_receptions", "latency"):
+        assert summary[key] == clean_summary[key], key
+    assert summary["monitor_dropped"] == {"event_out_of_range": 30, "event_not_in_neighbour": 10}

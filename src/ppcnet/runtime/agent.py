@@ -34,21 +34,12 @@ from ..transport.latency import LatencyModel, release
 
 
 def plausible_range(scenario: Scenario, cert=None) -> tuple[float, float]:
-    """The values a broadcast may carry: [z_low - D - 1, z_high + D + 1].
-
-    Every state stays in [z_low, z_high] (eq:interval_invariance, D = z_high
-    - z_low); the margin of D + 1 on each side leaves room for what losses
-    or a rejoin can do. A value beyond it can only be forged, and would be
-    a barrier fault that no recovery makes tractable: with s_i raised to
-    |ehat_i| / 0.9 and decaying at theta_i, z_i must chase the value at a
-    speed of about theta_i |ehat_i|, so the flow grows stiff as |ehat_i|^2
-    (52,000 steps for a forged 300 in the paper's scenario; 3000 does not
-    finish)."""
+    """The values a broadcast may carry (Certificate.plausible_values);
+    ``cert``: the scenario's certificate, else certify(scenario)."""
     if cert is None:                 # certify(scenario), unless the caller has it
         from ..certificate import certify
         cert = certify(scenario)
-    margin = cert.D + 1.0
-    return cert.z_low - margin, cert.z_high + margin
+    return cert.plausible_values
 
 
 class Agent:
