@@ -164,8 +164,8 @@ class Monitor:
             self.dropped["sender_mismatch" if node != key_node else "unknown_node"] += 1
             return
         lo, hi = self.cert.plausible_values   # (as the agents: the seq not taken, docs/wire.md)
-        if bad := ("late_instant" if t > self.sc.horizon else "out_of_range" if not lo <= value <= hi
-                   else "replayed" if seq <= self._last_seq.get(node, -1) else None):
+        if bad := ("replayed" if seq <= self._last_seq.get(node, -1) else "late_instant"
+                   if t > self.sc.horizon else "out_of_range" if not lo <= value <= hi else None):
             self.dropped[bad] += 1
             return
         self._last_seq[node] = seq

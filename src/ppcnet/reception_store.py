@@ -103,18 +103,19 @@ class ReceptionCheck:
     it). ``check(node, rows)`` gives the reason to drop the whole batch
     (``sender_mismatch`` for a receiver that is not a node of the scenario,
     ``not_in_neighbour``, ``out_of_range``), or None. A genuine agent sends
-    no such row: one in a batch makes the batch forged or corrupt. (What a
-    node reports of its own state, ehat and s, is its word: not checked.)"""
+    no such row (Agent.wake holds a sample released past the horizon): one
+    in a batch makes the batch forged or corrupt. Not checked: what a node
+    reports of its own state (ehat, s), and whether (sender, seq, t_sent)
+    is a broadcast the monitor took (a forged record naming a real
+    in-neighbour still counts; docs/wire.md)."""
 
     def __init__(self, nodes, in_neighbours, horizon: float):
         """``nodes``: every node id; ``in_neighbours(i)``: the ids node i hears."""
         self.horizon = float(horizon)
-        self._hears: dict[int, tuple[frozenset, np.ndarray]] = {}
+        self._hears: dict[int, tuple[frozenset, np.ndarray]] = {}    # (ids, the same as an array)
         for i in nodes:
             ids = sorted(in_neighbours(i))
-            heard = np.zeros(max(ids, default=-1) + 1, bool)
-            heard[ids] = True
-            self._hears[i] = (frozenset(ids), heard)
+            self._hears[i] = (frozenset(ids), np.array(ids, np.int64))
 
     def __call__(self, node: int, rows: np.ndarray) -> str | None:
         hears = self._hears.get(node)
@@ -130,8 +131,7 @@ class ReceptionCheck:
                 if not 0.0 <= t <= h:       # (NaN too)
                     return "out_of_range"
             return None
-        heard, sender = hears[1], rows["sender"]
-        if int(sender.max()) >= heard.size or not heard[sender].all():
+        if not np.isin(rows["sender"], hears[1]).all():
             return "not_in_neighbour"
         with np.errstate(invalid="ignore"):
             for col in (rows["t"], rows["t_sent"]):

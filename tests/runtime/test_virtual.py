@@ -150,3 +150,27 @@ def test_forged_reception_records_change_nothing_in_the_summary(paper, paper_vir
                 "max_normalized", "max_s", "adverse_receptions", "latency"):
         assert summary[key] == clean_summary[key], key
     assert summary["monitor_dropped"] == {"event_out_of_range": 30, "event_not_in_neighbour": 10}
+
+
+def test_a_sample_released_just_past_the_horizon_stays_in_flight():
+    # helper-40's case: a delay that releases one broadcast of node 1 in (H, H + 1e-12], where
+    # the agents' last telemetry instant may lie; the agent applied it after its horizon, and the
+    # monitor (which refuses records past the horizon) then dropped that genuine batch whole
+    from ppcnet.scenario import load
+    from tests.conftest import CONFIGS
+    sc = load(str(CONFIGS / "paper.yaml"), ["horizon=1.0"])
+    h = sc.horizon
+    _, m0, _ = virtual_run(sc, LinkModel(0.59, 0.0, 0.0))
+    tb = next(b.t for b in m0.broadcasts if b.node == 1 and 0.3 < b.t < 0.4)
+    d = h - tb
+    while tb + d <= h:
+        d = math.nextafter(d, math.inf)
+    assert h < tb + d <= h + 1e-12
+    agents, mon, summary = virtual_run(sc, LinkModel(d, 0.0, 0.0))
+    assert mon.dropped == {}
+    assert mon.n_receptions == sum(a.records for a in agents.values())
+    for q, a in agents.items():
+        assert all(u.t <= h for u in getattr(a.core, "receptions", [])), q
+    for edge, row in summary["edges"].items():
+        assert row["sent"] == row["received"] + row["in_flight"], edge
+    assert sum(row["in_flight"] for row in summary["edges"].values()) >= 1

@@ -1,4 +1,4 @@
-"""The monitor yields the cores to the agents (monitor_process.yield_cores):
+"""The monitor yields the cores to the agents (runtime/session.yield_cores):
 every thread's nice value, and its autogroup's when it leads its own session."""
 
 import json
@@ -13,7 +13,7 @@ pytestmark = pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="Li
 
 PROBE = r"""
 import json, os, sys, threading
-from ppcnet.runtime.monitor_process import yield_cores
+from ppcnet.runtime.session import yield_cores
 if len(sys.argv) > 1:
     os.nice(int(sys.argv[1]))
 ready, stop = threading.Event(), threading.Event()
@@ -46,12 +46,17 @@ def own_group_nice() -> str | None:
         return None
 
 
+def want() -> int:
+    """The nice value a yielding child of this process takes (10, or this process's if higher)."""
+    return max(10, os.getpriority(os.PRIO_PROCESS, 0))
+
+
 def test_a_session_leader_lowers_every_thread_and_its_autogroup():
     got = probe(new_session=True)
-    assert got["took"] == 10
-    assert len(got["nice"]) >= 3 and set(got["nice"]) == {10}     # main, early, late
+    assert got["took"] == want()
+    assert len(got["nice"]) >= 3 and set(got["nice"]) == {want()}     # main, early, late
     if got["group"] is not None:
-        assert got["group"] == "10"
+        assert got["group"] == str(want())
 
 
 def test_outside_its_own_session_nothing_changes():
@@ -69,6 +74,7 @@ def test_a_lower_priority_already_taken_is_kept():
 
 
 def test_ppcnet_monitor_in_its_own_session_runs_every_thread_at_nice_10(tmp_path):
+    n = str(want())
     from tests.conftest import CONFIGS
     from tests.processes.conftest import PPCNET, stop_processes, wait_for
 
@@ -82,10 +88,10 @@ def test_ppcnet_monitor_in_its_own_session_runs_every_thread_at_nice_10(tmp_path
             tids = os.listdir(f"/proc/{proc.pid}/task")
             nice = {os.getpriority(os.PRIO_PROCESS, int(t)) for t in tids}
             group = (Path(f"/proc/{proc.pid}/autogroup").read_text().split()[-1]
-                     if own_group_nice() is not None else "10")     # (a kernel without autogroups)
+                     if own_group_nice() is not None else n)     # (a kernel without autogroups)
         except OSError:
             return None
-        return len(tids) >= 4 and nice == {10} and group == "10"
+        return len(tids) >= 4 and nice == {int(n)} and group == n
     try:
         wait_for(niced, 60, "the monitor's threads and autogroup at nice 10")
     finally:

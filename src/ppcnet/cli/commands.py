@@ -65,7 +65,8 @@ def cmd_monitor(args) -> int:
     from ..certificate import certify
     from ..options import MonitorOptions
     from ..report import wrote
-    from ..runtime.monitor_process import monitor_main, yield_cores
+    from ..runtime.monitor_process import monitor_main
+    from ..runtime.session import yield_cores
     from ..scenario import load
     no_stdout_json(args)
     sc = load(args.scenario, args.overrides)

@@ -143,7 +143,7 @@ class Agent:
     def next_wake(self) -> float:
         t = self.core.next_deadline()
         pending = self._pending
-        if pending and pending[0][0] < t:
+        if pending and pending[0][0] < t and pending[0][0] <= self.horizon:   # (past it: held)
             t = pending[0][0]
         last = self._last
         if self._k_tel * self.period <= last:                      # _next_telemetry() < inf
@@ -196,8 +196,11 @@ class Agent:
         t_tel = k * period                          # the next telemetry instant (_next_telemetry)
         if t_tel > last:
             t_tel = inf
+        horizon = self.horizon
         while True:
             t_rel = pending[0][0] if pending else inf
+            if t_rel > horizon:                     # released past the horizon: held, in flight
+                t_rel = inf                         # at the end (as the reference's), not applied
             if t_rel <= t_tel:                      # a release first (at a tie, too)
                 if t_rel > now or t_rel == inf:
                     break

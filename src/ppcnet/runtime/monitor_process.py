@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
 import sys
 import time
 from collections import Counter
@@ -48,49 +47,6 @@ TELEMETRY_QUIET = 0.5
 #: once they are empty
 PUMP_BATCH = 512
 PUMP_PERIOD = 0.002
-
-#: the nice value the monitor's threads (and, when it leads its own session, as the
-#: launcher starts it, its autogroup) take: the agents' wakes and the router's
-#: forwarding go first where the cores are contended (yield_cores)
-MONITOR_NICE = 10
-
-
-def yield_cores(nice: int = MONITOR_NICE) -> int | None:
-    """Lower this process's CPU priority to ``nice`` (never raise it), if it
-    leads its own session, as the launcher starts the monitor
-    (start_new_session): every thread's nice value (setpriority per thread:
-    Linux keeps one per thread, and the threads started later inherit it)
-    and its autogroup's (with autogroups, Linux's default on desktops and
-    here, the scheduler first shares the cores between sessions, and a
-    thread's nice value only counts inside its own). The monitor only
-    observes: a late telemetry row costs nothing, while a late agent misses
-    its trigger instant. Where the cores are not contended it changes
-    nothing. A process that does not lead its session (a monitor started by
-    hand in a terminal, a test calling the CLI in its own process) keeps its
-    priority: returns None; else the nice value taken (the old one if
-    higher). What the system refuses is left as it was."""
-    if os.getsid(0) != os.getpid():
-        return None
-    try:
-        nice = max(nice, os.getpriority(os.PRIO_PROCESS, 0))
-        tasks = [int(t) for t in os.listdir("/proc/self/task")]
-    except OSError:
-        tasks = [0]
-    for tid in tasks:
-        try:
-            if os.getpriority(os.PRIO_PROCESS, tid) < nice:
-                os.setpriority(os.PRIO_PROCESS, tid, nice)
-        except OSError:
-            pass
-    try:
-        with open("/proc/self/autogroup", "r+") as f:
-            if int(f.read().split()[-1]) < nice:
-                f.seek(0)
-                f.write(str(nice))
-    except (OSError, ValueError, IndexError):
-        pass                                # no autogroups (or not Linux): the threads' nice only
-    return nice
-
 
 def monitor_main(opts: MonitorOptions) -> dict:
     sc = opts.scenario

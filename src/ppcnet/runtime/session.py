@@ -18,6 +18,7 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import os
 import threading
 import time
 
@@ -48,6 +49,59 @@ DRAIN_TIMEOUT = 10.0
 #: the selector parameter of a state query that only asks the monitor to confirm that
 #: what came before it is there (agent_process.reached_monitor, MonitorProcess.on_query)
 ACK = "ack"
+
+
+#: the nice value the monitor's threads (and, when it leads its own session, as the
+#: launcher starts it, its autogroup) take: the agents' wakes and the router's
+#: forwarding go first where the cores are contended (yield_cores)
+MONITOR_NICE = 10
+
+
+def yield_cores(nice: int = MONITOR_NICE) -> int | None:
+    """Lower this process's CPU priority to ``nice`` (never raise it), if it
+    leads its own session, as the launcher starts the monitor
+    (start_new_session): every thread's nice value (setpriority per thread:
+    Linux keeps one per thread, and the threads started later inherit it)
+    and its autogroup's (with autogroups, Linux's default on desktops and
+    here, the scheduler first shares the cores between sessions, and a
+    thread's nice value only counts inside its own). The monitor only
+    observes: a late telemetry row costs nothing, while a late agent misses
+    its trigger instant. Where the cores are not contended it changes
+    nothing. A process that does not lead its session (a monitor started
+    from an interactive shell, a test calling the CLI in its own process)
+    keeps its priority, since its autogroup is the whole session's: returns
+    None. Else returns the nice value in effect for its threads, read back
+    (what the system refuses is left as it was). Linux lets an unprivileged
+    process set an autogroup's nice once per 100 ms machine-wide (EAGAIN
+    otherwise): tried up to 5 times, 0.11 s apart."""
+    if os.getsid(0) != os.getpid():
+        return None
+    try:
+        nice = max(nice, os.getpriority(os.PRIO_PROCESS, 0))
+        tasks = [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        tasks = [0]
+    for tid in tasks:
+        try:
+            if os.getpriority(os.PRIO_PROCESS, tid) < nice:
+                os.setpriority(os.PRIO_PROCESS, tid, nice)
+        except OSError:
+            pass
+    for _ in range(5):
+        try:
+            with open("/proc/self/autogroup", "r+") as f:
+                if int(f.read().split()[-1]) < nice:
+                    f.seek(0)
+                    f.write(str(nice))
+            break
+        except BlockingIOError:             # EAGAIN: another autogroup was set < 100 ms ago
+            time.sleep(0.11)
+        except (OSError, ValueError, IndexError):
+            break                           # no autogroups (or not Linux): the threads' nice only
+    try:
+        return os.getpriority(os.PRIO_PROCESS, 0)
+    except OSError:
+        return None
 
 
 class ProcessError(RunError):
