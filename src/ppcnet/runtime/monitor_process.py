@@ -48,6 +48,7 @@ TELEMETRY_QUIET = 0.5
 PUMP_BATCH = 512
 PUMP_PERIOD = 0.002
 
+
 def monitor_main(opts: MonitorOptions) -> dict:
     sc = opts.scenario
     cert = certify(sc)
