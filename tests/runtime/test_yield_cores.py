@@ -24,8 +24,8 @@ took = yield_cores()
 late = threading.Thread(target=stop.wait)                              # started after it
 late.start()
 nice = {t: os.getpriority(os.PRIO_PROCESS, int(t)) for t in os.listdir("/proc/self/task")}
-try:
-    group = open("/proc/self/autogroup").read().split()[-1]
+try:                   # (empty in the root autogroup, as under a container's init)
+    group = (open("/proc/self/autogroup").read().split() or [None])[-1]
 except OSError:
     group = None
 stop.set()
@@ -39,9 +39,12 @@ def probe(*argv, new_session: bool) -> dict:
     return json.loads(out)
 
 
-def own_group_nice() -> str | None:
+def group_nice(pid: int | str = "self") -> str | None:
+    """The nice value of a process's autogroup; None without autogroups, or in
+    the root autogroup (the file reads empty there: a process whose session
+    descends from init's without a setsid, as CI's may)."""
     try:
-        return Path("/proc/self/autogroup").read_text().split()[-1]
+        return (Path(f"/proc/{pid}/autogroup").read_text().split() or [None])[-1]
     except OSError:
         return None
 
@@ -60,10 +63,10 @@ def test_a_session_leader_lowers_every_thread_and_its_autogroup():
 
 
 def test_outside_its_own_session_nothing_changes():
-    before, mine = own_group_nice(), os.getpriority(os.PRIO_PROCESS, 0)
+    before, mine = group_nice(), os.getpriority(os.PRIO_PROCESS, 0)
     got = probe(new_session=False)
     assert got["took"] is None and set(got["nice"]) == {mine}
-    assert got["group"] == before and own_group_nice() == before
+    assert got["group"] == before and group_nice() == before
 
 
 def test_a_lower_priority_already_taken_is_kept():
@@ -87,11 +90,10 @@ def test_ppcnet_monitor_in_its_own_session_runs_every_thread_at_nice_10(tmp_path
         try:
             tids = os.listdir(f"/proc/{proc.pid}/task")
             nice = {os.getpriority(os.PRIO_PROCESS, int(t)) for t in tids}
-            group = (Path(f"/proc/{proc.pid}/autogroup").read_text().split()[-1]
-                     if own_group_nice() is not None else n)     # (a kernel without autogroups)
+            group = group_nice(proc.pid)        # its own session's: None without autogroups
         except OSError:
             return None
-        return len(tids) >= 4 and nice == {int(n)} and group == n
+        return len(tids) >= 4 and nice == {int(n)} and group in (n, None) and proc.poll() is None
     try:
         wait_for(niced, 60, "the monitor's threads and autogroup at nice 10")
     finally:
