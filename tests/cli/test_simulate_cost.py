@@ -3,6 +3,7 @@
 certificate, computed once per command. No timings: counts and names."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -137,3 +138,49 @@ def test_the_script_runs_simulate(tmp_path):
                        cwd=tmp_path, capture_output=True, text=True)
     assert p.returncode == 0 and p.stderr == ""
     assert json.loads((tmp_path / "s.json").read_text())["transmissions"]["total"] > 0
+
+
+FAULTS = r"""
+import resource, sys
+import numpy as np
+from ppcnet.cli import keep_freed_heap
+took = keep_freed_heap() if sys.argv[1] == "keep" else None
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(50):           # the audit's pattern: a few 2 MB temporaries at a time, then freed
+    parts = [np.ones(1 << 18) for _ in range(4)]
+    del parts
+print(took, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_a_kept_heap_serves_new_arrays_without_new_page_faults():
+    """keep_freed_heap: freed 2 MB arrays come back from the heap, not as new
+    pages (glibc's defaults trim the heap's top and fault them in again)."""
+    def faults(how, **env):
+        out = subprocess.run([sys.executable, "-c", FAULTS, how], capture_output=True, text=True,
+                             check=True, env={k: v for k, v in os.environ.items()
+                                              if not k.startswith("MALLOC_")} | env).stdout
+        took, n = out.split()
+        return took, int(n)
+    took, kept = faults("keep")
+    _, plain = faults("plain")
+    assert took == "True" and kept * 4 < plain, (kept, plain)       # 50 x 4 x 512 pages plain
+    assert faults("keep", MALLOC_TRIM_THRESHOLD_="131072")[0] == "False"   # the user's tuning kept
+
+
+@pytest.mark.parametrize("argv, kept", [(["simulate", PAPER, "--set", "horizon=1"], True),
+                                        (["validate", PAPER], False)])
+def test_the_script_keeps_the_heap_for_simulate_only(monkeypatch, capsys, argv, kept):
+    import gc
+
+    import ppcnet.cli as cli
+    calls = []
+    monkeypatch.setattr(cli, "keep_freed_heap", lambda: calls.append(1))
+    monkeypatch.setattr(sys, "argv", ["ppcnet", *argv])
+    try:
+        assert cli.console() == 0
+    finally:
+        gc.unfreeze()
+    assert bool(calls) == kept
+    capsys.readouterr()

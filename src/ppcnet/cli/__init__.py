@@ -80,12 +80,46 @@ def main(argv: list[str] | None = None) -> int:
 QUICK_EXIT = frozenset({"simulate", "validate", "certify"})
 
 
+#: the commands whose process keeps its freed heap (keep_freed_heap)
+KEEP_HEAP = frozenset({"simulate"})
+
+#: glibc's mallopt parameters (malloc.h)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+
+
+def keep_freed_heap(mmap_threshold: int = 64 << 20, trim_threshold: int = 256 << 20) -> bool:
+    """glibc's malloc told to serve blocks up to ``mmap_threshold`` bytes
+    from its heap and to give the heap's free top back to the system only
+    past ``trim_threshold``, unless the environment already tunes it
+    (MALLOC_*_): the reference's audit makes numpy temporaries of 2 MB a
+    block (metrics.CHUNK) and its window (stream.GridWindow) tens of MB,
+    and with glibc's adaptive defaults the freed top was trimmed and every
+    new array paid its page faults again: `simulate` of 1000 followers took
+    about 100,000 page faults, 45,000 with these (0.2-0.3 s of about 2.6 s
+    on this machine). A process's setting, for the commands that are the
+    whole process (console, KEEP_HEAP), not for the API or main() called in
+    another program. False where it does not apply (not glibc)."""
+    if any(k.startswith("MALLOC_") and k.endswith("_") for k in os.environ):
+        return False
+    import ctypes
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):
+        return False
+    mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
+    return bool(mallopt(_M_MMAP_THRESHOLD, mmap_threshold)) and bool(
+        mallopt(_M_TRIM_THRESHOLD, trim_threshold))
+
+
 def console() -> int:
     """The ``ppcnet`` script (and ``python -m ppcnet``): main(), then, for a
     QUICK_EXIT command, every object frozen (gc.freeze) before the
     interpreter's finalization, which would otherwise scan them all again:
     the paper's simulate exited 67 ms after main returned, 24 ms frozen
-    (loaded machine). The API and main() leave the collector as they found it."""
+    (loaded machine). The API and main() leave the collector as they found it.
+    A KEEP_HEAP command first tunes the process's malloc (keep_freed_heap)."""
+    if sys.argv[1:2] and sys.argv[1] in KEEP_HEAP:
+        keep_freed_heap()
     code = main()
     if sys.argv[1:2] and sys.argv[1] in QUICK_EXIT:
         import gc
