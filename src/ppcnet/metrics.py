@@ -17,9 +17,8 @@ the summary's ``faults`` and ``barrier_faults`` (counted by the monitor), and
 From SPARSE_FROM followers on (sparse graphs), the audit sums the
 neighbourhood products over the edges and makes BLAS's dense product only
 for the blocks where a bound cannot prove that it changes nothing
-(Audit._add_bounded): the same figures, bit for bit, at a fraction of the
-N^2 cost per grid instant.
-"""
+(Audit._add_bounded; its passes compiled: audit_compiled): the same
+figures, bit for bit, at a fraction of the N^2 cost per grid instant."""
 
 from __future__ import annotations
 
@@ -28,6 +27,7 @@ from collections import Counter
 
 import numpy as np
 
+from . import audit_compiled
 from .certificate import Certificate
 from .graph import LEADER
 from .performance import phi_t, rho
@@ -178,10 +178,13 @@ class Audit:
         self.delta = np.array([sc.delta[i] for i in ids])[:, None]
         self.bounded = by_edges(g)                # add() by _add_bounded
         self.slack = _slack(g.in_degree + 1)     # + 1: W's row has the diagonal too
+        self._kernel = (audit_compiled.BlockKernel(self)        # its passes compiled
+                        if self.bounded and audit_compiled.available() else None)
 
     def add(self, part: Samples) -> None:
         if self.bounded:
-            return self._add_bounded(part)
+            return (audit_compiled.add_bounded(self, part, self._kernel)   # (t.size 1: its doc)
+                    if self._kernel is not None and part.t.size > 1 else self._add_bounded(part))
         sc, cert, network, acc, counts = self.sc, self.cert, self.network, self.acc, self.counts
         sig = signals(sc, part, control=False)
         self._take("sampled", sig["sampled_norm"])
@@ -269,14 +272,15 @@ class Audit:
         the sparse product ``near``, (N, T); each row's products' magnitudes
         at most ``size`` (N,); its denominators ``under``) is proven to add
         nothing: every dense value below 1 and none above the maximum so far."""
-        if near.size == 0:
-            return True
+        return near.size == 0 or self._settled_rows(key, near.max(axis=1), size, under.min(axis=1))
+
+    def _settled_rows(self, key: str, peak: np.ndarray, size: np.ndarray, low: np.ndarray) -> bool:
+        """_settled from each row's largest value ``peak`` and smallest denominator ``low``."""
         old = self.acc._max.get(key)
         if old is None:
             return False
-        low = under.min(axis=1)
         with np.errstate(all="ignore"):
-            bound = near.max(axis=1) * (1.0 + 8 * _U) + (2.0 * self.slack * size + _TINY) / low
+            bound = peak * (1.0 + 8 * _U) + (2.0 * self.slack * size + _TINY) / low
         top = bound.max()
         return bool(math.isfinite(top) and (low > 0.0).all() and top < 1.0
                     and (old != old or top <= old))
@@ -394,7 +398,3 @@ def _rows_of(g, node: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _abs_top(x: np.ndarray) -> np.ndarray:
     """max |x| of each row (NaN where the row has one)."""
     return np.maximum(x.max(axis=1), -x.min(axis=1))
-
-
-def _max(a: np.ndarray) -> float:
-    return math.nan if np.isnan(a).any() else float(a.max())

@@ -145,8 +145,10 @@ def test_version_says_whether_the_c_kernel_is_used(capsys, monkeypatch):
         cores = ", the agents' follower cores ppcnet._corec too" if node_compiled.available() else ""
         from ppcnet import event_log
         text = ", the event log's reception lines ppcnet._textc too" if event_log._c_lines else ""
-        assert out.startswith(f"ppcnet 0.1.0 (C kernel ppcnet._flowc in use{loop}{cores}{text}; "
-                              "Python ")
+        from ppcnet import audit_compiled
+        audit = ", the audit's block passes ppcnet._auditc too" if audit_compiled.available() else ""
+        assert out.startswith(f"ppcnet 0.1.0 (C kernel ppcnet._flowc in use{loop}{cores}{text}"
+                              f"{audit}; Python ")
     monkeypatch.setattr(flow, "_c_step", None)
     assert version_text().startswith("ppcnet 0.1.0 (C kernel ppcnet._flowc not built: "
                                      "pure-Python flow (same results, slower); Python ")

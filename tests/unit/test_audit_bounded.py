@@ -5,15 +5,16 @@ where the bound proves that the dense values add nothing to a maximum or a
 count; everywhere else the dense product is made.
 
 Each case audits the same blocks both ways (Audit.bounded True / False) and
-compares every figure; a spy on Audit._settled shows that blocks were
-really left out (else the test would compare the dense path with itself)."""
+compares every figure; a spy on Audit._settled_rows shows that blocks were
+really left out (else the test would compare the dense path with itself).
+Every case runs with the block's passes compiled (_auditc.c) and in numpy."""
 
 import math
 
 import numpy as np
 import pytest
 
-from ppcnet import generate, metrics
+from ppcnet import audit_compiled, generate, metrics
 from ppcnet.api import _budget, _injected, reference
 from ppcnet.certificate import certify
 from ppcnet.scenario import from_dict, load
@@ -21,17 +22,29 @@ from ppcnet.trace import Samples
 from tests.conftest import CONFIGS
 
 
+@pytest.fixture(autouse=True, params=["compiled", "numpy"])
+def passes(request, monkeypatch):
+    """Every case twice: the block's passes compiled (audit_compiled, where
+    _auditc is built) and numpy's (_add_bounded, the definition)."""
+    if request.param == "numpy":
+        monkeypatch.setattr(audit_compiled, "_auditc", None)
+    elif not audit_compiled.available():
+        pytest.skip("ppcnet._auditc not built")
+    return request.param
+
+
 @pytest.fixture
 def settled(monkeypatch):
-    """The verdicts of Audit._settled during the test (True: a block left out)."""
+    """The verdicts of Audit._settled_rows during the test (True: a block
+    left out; both ways of making a block's bound come to it)."""
     seen = []
-    real = metrics.Audit._settled
+    real = metrics.Audit._settled_rows
 
     def spy(self, *args):
         seen.append(real(self, *args))
         return seen[-1]
 
-    monkeypatch.setattr(metrics.Audit, "_settled", spy)
+    monkeypatch.setattr(metrics.Audit, "_settled_rows", spy)
     return seen
 
 

@@ -95,7 +95,7 @@ def keep_freed_heap(mmap_threshold: int = 64 << 20, trim_threshold: int = 256 <<
     block (metrics.CHUNK) and its window (stream.GridWindow) tens of MB,
     and with glibc's adaptive defaults the freed top was trimmed and every
     new array paid its page faults again: `simulate` of 1000 followers took
-    about 100,000 page faults, 45,000 with these (0.2-0.3 s of about 2.6 s
+    about 100,000 page faults, 36,000 with these (0.1-0.3 s of about 2.6 s
     on this machine). A process's setting, for the commands that are the
     whole process (console, KEEP_HEAP), not for the API or main() called in
     another program. False where it does not apply (not glibc)."""

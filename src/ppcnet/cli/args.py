@@ -163,9 +163,10 @@ def _endpoint(text: str) -> str:
 def version_text() -> str:
     """``ppcnet --version``: the version and whether flow.py runs the C kernel
     (and the reference its compiled event loop, ppcnet._netc, the agents
-    their compiled follower cores, ppcnet._corec, and the event log its
-    compiled reception lines, ppcnet._textc)."""
-    from .. import event_log, flow, node_compiled, reference_compiled
+    their compiled follower cores, ppcnet._corec, the event log its
+    compiled reception lines, ppcnet._textc, and the audit its compiled
+    block passes, ppcnet._auditc)."""
+    from .. import audit_compiled, event_log, flow, node_compiled, reference_compiled
     if flow._c_step is not None:
         kernel = "C kernel ppcnet._flowc in use"
         if reference_compiled.available():
@@ -174,6 +175,8 @@ def version_text() -> str:
             kernel += ", the agents' follower cores ppcnet._corec too"
         if event_log._c_lines is not None:
             kernel += ", the event log's reception lines ppcnet._textc too"
+        if audit_compiled.available():
+            kernel += ", the audit's block passes ppcnet._auditc too"
     else:
         kernel = "C kernel ppcnet._flowc not built: pure-Python flow (same results, slower)"
     return f"ppcnet {__version__} ({kernel}; Python {sys.version.split()[0]})"
