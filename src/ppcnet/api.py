@@ -209,13 +209,11 @@ def simulate(sc: Scenario, latency=None, seed: int = 0, *, edge_latency=None, bu
     grid = _positive("--grid", grid)
     _grid("--grid", grid, grid, sc)
     if rtol is not None:                 # --rtol's rule (cli/args), its message
-        rtol = _checked(_number("--rtol", "in (0, 1)", lambda x: 0 < x < 1),
-                        _number_text(rtol, "--rtol"))
+        rtol = _checked(_number("--rtol", "in (0, 1)", lambda x: 0 < x < 1), _number_text(rtol, "--rtol"))
     atol = None if atol is None else _positive("--atol", atol)
     spec = None if baseline is None else _checked(_baseline, baseline)
     return reference(sc, inj, budget=_budget(budget), grid=grid, rtol=rtol, atol=atol,
-                     out_dir=None if out is None else Path(out), overrides=_overrides_of(sc),
-                     baseline=spec)
+                     out_dir=None if out is None else Path(out), overrides=_overrides_of(sc), baseline=spec)
 
 
 def reference(sc: Scenario, inj: Injected, *, budget=None, grid: float = 1e-3,
@@ -246,8 +244,9 @@ def reference(sc: Scenario, inj: Injected, *, budget=None, grid: float = 1e-3,
     outputs.check()                 # checked before the simulation, made after it
     json, trace, rrd, *more = outputs.paths
     wall0 = time.perf_counter()
-    cert, whole = certify(sc), keeps_whole(trace, rrd, baseline, keep_samples)
-    streamed = streams(whole, network, budget) and StreamedAudit(sc, cert, grid, network, budget)
+    whole = keeps_whole(trace, rrd, baseline, keep_samples)
+    streamed = streams(whole, network, budget) and StreamedAudit(sc, None, grid, network, budget)
+    cert = None if streamed else certify(sc)     # streamed: at its first block, W's SVD meanwhile
     try:
         rtol = DEFAULT_RTOL if rtol is None else rtol    # None: the default (0 is no default)
         atol = DEFAULT_ATOL if atol is None else atol
@@ -255,6 +254,7 @@ def reference(sc: Scenario, inj: Injected, *, budget=None, grid: float = 1e-3,
                             **(streamed.options if streamed else {}))
     except StepError as exc:
         raise RunError(f"{sc.source}: {exc}") from None
+    cert = cert or streamed.cert
     smp = (streamed.samples if streamed else     # streamed: the grid t only, made on demand
            sample_reference(raw, grid) if whole else ReferenceSamples(raw, grid))
     net = None

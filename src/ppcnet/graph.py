@@ -7,6 +7,7 @@ j = ids[m]), ``b[k] = b_i``, L, B, W = L + B, h_i, Q_i and Delta_i (eq:Delta).
 
 from __future__ import annotations
 
+import threading
 from collections import deque
 from dataclasses import dataclass
 from functools import cached_property
@@ -174,3 +175,32 @@ class Graph:
         for rows, cols, w in self._a_slots:
             out[rows] += np.abs(w) * v[cols]
         return out
+
+
+#: From this many followers on, simulate starts sigma_min's SVD on a thread
+#: of its own (sigma_min_meanwhile): below, the SVD takes a few ms at most.
+SIGMA_THREAD_FROM = 256
+
+
+def sigma_min_meanwhile(g: Graph):
+    """Start Graph.sigma_min (W's SVD, O(N^3)) on a thread of its own from
+    SIGMA_THREAD_FROM followers on, and return what waits for it (its join;
+    below, or if it is known already, nothing is started). LAPACK runs
+    without the GIL, so beside the reference's compiled event loop, which
+    holds it, the SVD takes a second core instead of wall time (1000
+    followers: about 0.27 s). The value is sigma_min's own (the same call,
+    cached on the graph); should the thread fail, sigma_min is computed
+    again where it is read, and raises there. W is made first, here: its
+    Python loop would only wait for the GIL."""
+    if g.n < SIGMA_THREAD_FROM or "sigma_min" in g.__dict__:
+        return lambda: None
+    _ = g.W                                  # made here (see above)
+
+    def work():
+        try:
+            return g.sigma_min
+        except Exception:                    # read again where it is needed, and raised there
+            pass
+    job = threading.Thread(target=work, name="ppcnet-sigma-min", daemon=True)
+    job.start()
+    return job.join

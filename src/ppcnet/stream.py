@@ -208,11 +208,37 @@ class StreamedAudit:
     network-aware constants, the very ones network_measure.evaluate gives)."""
 
     def __init__(self, sc: Scenario, cert, grid: float, network: bool, budget=None):
-        from .metrics import Audit, chunk_width
-        from .network_certificate import network_constants
-        self.audit = Audit(sc, cert, None if budget is None else network_constants(sc, cert, budget))
+        """``cert``: the Certificate, or None: certify(sc) at the first block
+        (or the summary), W's SVD started meanwhile on a thread of its own
+        (graph.sigma_min_meanwhile), while the event loop runs."""
+        from .certificate import certify
+        from .graph import sigma_min_meanwhile
+        from .metrics import chunk_width
+        if cert is None:
+            ready = sigma_min_meanwhile(sc.graph)
+
+            def cert():
+                ready()
+                return certify(sc)
+        self._sc, self._cert, self._budget, self._audit = sc, cert, budget, None
         self.samples = StreamSamples(sc, grid, network)
         self.options = {"on_block": self.block, "block": chunk_width(sc.graph.n)}
+
+    @property
+    def audit(self):
+        if self._audit is None:
+            from .metrics import Audit
+            from .network_certificate import network_constants
+            if callable(self._cert):
+                self._cert = self._cert()
+            sc, cert, budget = self._sc, self._cert, self._budget
+            self._audit = Audit(sc, cert, None if budget is None else network_constants(sc, cert,
+                                                                                       budget))
+        return self._audit
+
+    @property
+    def cert(self):
+        return self.audit.cert
 
     def block(self, trace: Trace, t: np.ndarray, z: np.ndarray) -> None:
         self.audit.add(self.samples.block(trace, t, z))
