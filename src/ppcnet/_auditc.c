@@ -7,7 +7,8 @@
  * the sparse sums in Graph.a_sparse's slot order, the column norms as
  * np.linalg.norm(axis=0) sums them (row 0 first, then each row in turn), and
  * maxima and minima NaN where a NaN is (numpy's max, min and maximum).
- * tests/crosscheck/test_audit_compiled.py checks it bit for bit.
+ * tests/crosscheck/test_audit_compiled.py checks it bit for bit. held (below):
+ * stream.StreamSamples' held values of a block, the same values as its numpy.
  *
  * block(z, zhat, s, rho, z0, zhat0, h, b, starts, cols, weights, offsets,
  *       extras, thresholds, sampled, out) -> None, with N followers and T columns:
@@ -46,6 +47,10 @@ static void release(bufs_t *B) {
 /* a float64 (or int64: fmt "q") buffer of ``ndim`` dimensions, rows of contiguous items */
 static Py_buffer *get(bufs_t *B, PyObject *o, int ndim, const char *fmt, int writable,
                       const char *name) {
+    if (B->n == MAXBUF) {
+        PyErr_SetString(PyExc_TypeError, "too many arrays");
+        return NULL;
+    }
     Py_buffer *v = &B->v[B->n];
     int flags = PyBUF_STRIDES | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
     if (PyObject_GetBuffer(o, v, flags)) return NULL;
@@ -270,9 +275,106 @@ done:
     return result;
 }
 
+/* held(rows, times, t, clip, cols, first, last) -> None: stream.StreamSamples' held values,
+ * what _last_at's index and the gathers of its block give, for every row at once:
+ *   rows (R,) int64 in [0, n), times (R,) float64: the block's records, in time order;
+ *   t (T,): the block's instants; clip (n,) uint8: rows with no sample before (_held's clip:
+ *   before a row's first record, that one);
+ *   cols: a tuple of (prev (n,), values (R,), out (n, T)) float64: out[r, c] = values of the
+ *   row's last record at or before t[c] (times <= t[c]), else values of its first record where
+ *   clip[r], else prev[r];
+ *   first, last (n,) int64: each row's first and last record (-1: none). */
+static PyObject *held(PyObject *self, PyObject *const *args, Py_ssize_t nargs) {
+    if (nargs != 7) {
+        PyErr_SetString(PyExc_TypeError, "held takes 7 arguments");
+        return NULL;
+    }
+    bufs_t B = {.n = 0};
+    PyObject *result = NULL;
+    Py_ssize_t *order = NULL, *at = NULL;
+    Py_buffer *rw, *tm, *tb, *cl, *fi, *la;
+    if (!(rw = get(&B, args[0], 1, "q", 0, "rows")) || !(tm = get(&B, args[1], 1, "d", 0, "times"))
+        || !(tb = get(&B, args[2], 1, "d", 0, "t")) || !(fi = get(&B, args[5], 1, "q", 1, "first"))
+        || !(la = get(&B, args[6], 1, "q", 1, "last")))
+        goto done;
+    cl = &B.v[B.n];                                         /* (B.n < MAXBUF: five so far) */
+    if (PyObject_GetBuffer(args[3], cl, PyBUF_C_CONTIGUOUS | PyBUF_FORMAT)) goto done;
+    B.n++;
+    Py_ssize_t R = rw->shape[0], T = tb->shape[0], n = fi->shape[0];
+    if (cl->itemsize != 1 || cl->len != n || !shape_is(tm, R, 0, "times") || !shape_is(la, n, 0, "last")) {
+        PyErr_SetString(PyExc_ValueError, "held: clip, first and last must be (n,), times (R,)");
+        goto done;
+    }
+    PyObject *cols = args[4];
+    if (!PyTuple_Check(cols) || PyTuple_GET_SIZE(cols) > 8) {
+        PyErr_SetString(PyExc_TypeError, "held: cols must be a tuple of at most 8 triples");
+        goto done;
+    }
+    Py_ssize_t J = PyTuple_GET_SIZE(cols);
+    Py_buffer *prev[8], *val[8], *out[8];
+    for (Py_ssize_t j = 0; j < J; j++) {
+        PyObject *c = PyTuple_GET_ITEM(cols, j);
+        if (!PyTuple_Check(c) || PyTuple_GET_SIZE(c) != 3) {
+            PyErr_SetString(PyExc_TypeError, "held: each of cols must be (prev, values, out)");
+            goto done;
+        }
+        if (!(prev[j] = get(&B, PyTuple_GET_ITEM(c, 0), 1, "d", 0, "prev"))
+            || !(val[j] = get(&B, PyTuple_GET_ITEM(c, 1), 1, "d", 0, "values"))
+            || !(out[j] = get(&B, PyTuple_GET_ITEM(c, 2), 2, "d", 1, "out"))
+            || !shape_is(prev[j], n, 0, "prev") || !shape_is(val[j], R, 0, "values")
+            || !shape_is(out[j], n, T, "out"))
+            goto done;
+    }
+    const int64_t *row = (const int64_t *)rw->buf;
+    const double *time = (const double *)tm->buf, *t = (const double *)tb->buf;
+    const unsigned char *clip = (const unsigned char *)cl->buf;
+    int64_t *first = (int64_t *)fi->buf, *lastr = (int64_t *)la->buf;
+    order = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)(R > 0 ? R : 1));
+    at = PyMem_Malloc(sizeof(Py_ssize_t) * (size_t)(n + 1));
+    if (order == NULL || at == NULL) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    for (Py_ssize_t r = 0; r <= n; r++) at[r] = 0;       /* the records by row, in time order */
+    for (Py_ssize_t e = 0; e < R; e++) {
+        if (row[e] < 0 || row[e] >= n) {
+            PyErr_SetString(PyExc_ValueError, "held: a record's row outside [0, n)");
+            goto done;
+        }
+        at[row[e] + 1]++;
+    }
+    for (Py_ssize_t r = 0; r < n; r++) at[r + 1] += at[r];
+    for (Py_ssize_t e = 0; e < R; e++) order[at[row[e]]++] = e;
+    for (Py_ssize_t r = n; r > 0; r--) at[r] = at[r - 1];  /* back to the starts */
+    at[0] = 0;
+    for (Py_ssize_t r = 0; r < n; r++) {
+        const Py_ssize_t *mine = order + at[r];
+        Py_ssize_t cnt = at[r + 1] - at[r], p = 0;
+        first[r] = cnt ? mine[0] : -1;
+        lastr[r] = cnt ? mine[cnt - 1] : -1;
+        for (Py_ssize_t c = 0; c < T; c++) {
+            while (p < cnt && time[mine[p]] <= t[c]) p++;
+            Py_ssize_t e = p ? mine[p - 1] : (clip[r] && cnt ? mine[0] : -1);
+            for (Py_ssize_t j = 0; j < J; j++) {
+                double *o = (double *)((char *)out[j]->buf + r * out[j]->strides[0]);
+                o[c] = e >= 0 ? ((const double *)val[j]->buf)[e] : ((const double *)prev[j]->buf)[r];
+            }
+        }
+    }
+    result = Py_None;
+    Py_INCREF(result);
+done:
+    PyMem_Free(order);
+    PyMem_Free(at);
+    release(&B);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"block", (PyCFunction)(void (*)(void))block, METH_FASTCALL,
      "metrics.Audit._add_bounded's passes over a block (see the module's comment)"},
+    {"held", (PyCFunction)(void (*)(void))held, METH_FASTCALL,
+     "stream.StreamSamples' held values of a block (see its comment)"},
     {NULL, NULL, 0, NULL},
 };
 

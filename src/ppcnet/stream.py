@@ -18,6 +18,11 @@ from .performance import s_decay
 from .scenario import Scenario
 from .trace import DEFAULT_GRID, Samples, Trace, grid_filler, uniform_grid
 
+try:                        # StreamSamples' held values compiled (_auditc.c); else numpy's
+    from ._auditc import held as _c_held
+except ImportError:
+    _c_held = None
+
 
 #: blocks of columns a streamed window holds before it asks for every follower settled
 SETTLE = 4
@@ -43,12 +48,27 @@ class GridWindow:
         self.peak = 0                                 # the widest window held
         self.spent = 0.0                              # seconds spent in on_block
         self.wants_settle = False                     # the window grew past SETTLE blocks
+        self._buf = np.empty(0)
         self._place(min(t.size, 4 * block))
 
-    def _place(self, width: int, keep=None) -> None:
-        z = np.empty((self.n, width))
-        if keep is not None:
-            z[:, :keep.shape[1]] = keep
+    def _place(self, width: int, start: int = 0, kept: int = 0) -> None:
+        """The window as ``width`` columns, its columns start:start + kept
+        (of the window before) first. They move within the one buffer where it
+        is large enough, row by row in the order that never overwrites a row
+        not yet moved; else into a new buffer twice the size (its pages are
+        touched only as they are written). A new buffer for every move, as
+        before, paid its page faults each time: 0.1-0.2 s of a 1000-follower
+        simulate (the window then grows to 36 MB)."""
+        n, size, buf = self.n, self.n * width, self._buf
+        if kept and buf.size >= size:
+            old = self.z.shape[1]
+            for r in (range(n - 1, -1, -1) if width >= old else range(n)):
+                buf[r * width:r * width + kept] = buf[r * old + start:r * old + start + kept]
+        else:
+            buf = np.empty(2 * size if kept else size)
+            if kept:
+                buf[:size].reshape(n, width)[:, :kept] = self.z[:, start:start + kept]
+        self._buf, z = buf, buf[:size].reshape(n, width)
         self.z, self.tw = z, self.t[self.off:self.off + width]
         self.last = self.tw[-1]
         self.peak = max(self.peak, width)
@@ -86,9 +106,9 @@ class GridWindow:
         width = min(width, self.t.size - self.done)
         if width > SETTLE * self.block:
             self.wants_settle = True
-        keep = self.z[:, self.done - self.off:end - self.off]
+        start, kept = self.done - self.off, end - self.done
         self.off = self.done
-        self._place(width, keep)
+        self._place(width, start, kept)
 
 
 class StreamSamples:
@@ -144,6 +164,8 @@ class StreamSamples:
         bt, bv = bc["t"][:nb], bc["value"][:nb]
         brow = self._rows(bc["node"][:nb])
         rows = self._bt.size
+        if _c_held is not None:
+            return self._block_compiled(trace, t, z, last, bt, bv, brow)
         k = _last_at(brow, bt, rows, t)
         orphan = (k[:, 0] < rows) & ~self._known
         for q in np.flatnonzero(orphan):      # _held's clip: before a node's first sample, that one
@@ -175,6 +197,48 @@ class StreamSamples:
         if self._r is not None:
             self._r[done] = ru[done, -1]
         return Samples(t, self._z0(t), zhat[0], z, zhat[1:], s, ehat)
+
+
+    def _block_compiled(self, trace, t, z, last, bt, bv, brow) -> Samples:
+        """block() from _auditc.held: each row's held values straight from the
+        records (what _last_at's index and its gathers give, the same values)."""
+        rows, n, T = self._bt.size, self._tu.size, t.size
+        zhat, first, final = np.empty((rows, T)), np.empty(rows, np.int64), np.empty(rows, np.int64)
+        _c_held(np.ascontiguousarray(brow, np.int64), _f64(bt), t, (~self._known).view(np.uint8),
+                ((self._bv, _f64(bv), zhat),), first, final)
+        orphan = ~self._known & (first < 0)
+        if orphan.any():                  # _held's clip: a node's first sample, and it has none
+            q = int(np.flatnonzero(orphan)[0])
+            node = LEADER if q == 0 else self._ids[q - 1]
+            raise ValueError(f"node {node} has no broadcast at or before t = {t[0]!r}")
+        done = final >= 0
+        self._bt[done], self._bv[done] = bt[final[done]], bv[final[done]]
+        self._known |= done
+        uc = trace.updates.since(self._upos)
+        nu = int(np.searchsorted(uc["t"], last, "right"))
+        self._upos += nu
+        if self._r is not None and "r" not in uc:
+            raise ValueError("the trace's updates carry no held inputs (r_i)")
+        ut, us = _f64(uc["t"][:nu]), _f64(uc["s_after"][:nu])
+        tu, su = np.empty((n, T)), np.empty((n, T))
+        cols = [(self._tu, ut, tu), (self._su, us, su)]
+        if self._r is not None:
+            ru = np.empty((n, T))
+            cols.append((self._r, _f64(uc["r"][:nu]), ru))
+        urow = np.ascontiguousarray(self._rows(uc["node"][:nu]) - 1, np.int64)
+        final = np.empty(n, np.int64)
+        _c_held(urow, ut, t, np.zeros(n, np.uint8), tuple(cols), np.empty(n, np.int64), final)
+        s = s_decay(su, t - tu, self._theta)
+        ehat = None if self._r is None else self._h * z - ru
+        done = final >= 0
+        self._tu[done], self._su[done] = tu[done, -1], su[done, -1]
+        if self._r is not None:
+            self._r[done] = ru[done, -1]
+        return Samples(t, self._z0(t), zhat[0], z, zhat[1:], s, ehat)
+
+
+def _f64(x) -> np.ndarray:
+    return np.ascontiguousarray(x, np.float64)
 
 
 def _last_at(rows: np.ndarray, times: np.ndarray, n: int, t: np.ndarray) -> np.ndarray:

@@ -278,12 +278,19 @@ def test_the_largest_follower_ids_stream_too(monkeypatch):
     assert a["transmissions"]["total"] > 50
 
 
-def test_stream_blocks_hold_what_held_selects_with_late_first_samples():
+@pytest.mark.parametrize("held", ["compiled", "numpy"])
+def test_stream_blocks_hold_what_held_selects_with_late_first_samples(held, monkeypatch):
     """StreamSamples.block on made-up records, three blocks: a node whose
     first broadcast comes after the first block's start takes that sample
     before it (_held's clip), values change inside and between blocks, a
     block with no records keeps what each node held; s_i decays from each
-    follower's last update; a node with no broadcast at all is refused."""
+    follower's last update; a node with no broadcast at all is refused.
+    Both ways: _auditc.held, and numpy's _last_at and gathers."""
+    from ppcnet import stream
+    if held == "numpy":
+        monkeypatch.setattr(stream, "_c_held", None)
+    elif stream._c_held is None:
+        pytest.skip("ppcnet._auditc not built")
     from ppcnet.performance import s_decay
     from ppcnet.trace import Trace, _held
     sc = load(CONFIGS / "paper.yaml", ["horizon=3"])
@@ -318,3 +325,50 @@ def test_stream_blocks_hold_what_held_selects_with_late_first_samples():
     lonely = Trace(sc, "reference", Broadcasts([b for b in bcs if b.node != 3]), Updates([]))
     with pytest.raises(ValueError, match="node 3 has no broadcast"):
         StreamSamples(sc, 0.01).block(lonely, grid[:50], np.zeros((sc.graph.n, 50)))
+
+
+def test_the_window_moves_its_columns_within_its_buffer_both_ways():
+    """GridWindow._place: the kept columns first, moved within the buffer
+    where it is large enough (wider and narrower rows), else copied into a
+    new one twice the size."""
+    from ppcnet.stream import GridWindow
+    n = 7
+    w = GridWindow(np.arange(200.0), n, 5, lambda *a: None, None)      # 20 columns
+    w.z[:] = np.arange(n * 20.0).reshape(n, 20)
+
+    def move(width, start, kept):
+        before, buf = w.z[:, start:start + kept].copy(), w._buf
+        w._place(width, start, kept)
+        assert w.z.shape == (n, width) and (w.z[:, :kept] == before).all()
+        w.z[:, kept:] = -1.0                                          # what fill() would write
+        return w._buf is buf
+    assert not move(30, 4, 16)            # wider than the buffer: a new one, 2 x 7 x 30
+    assert w._buf.size == 2 * n * 30
+    assert move(50, 9, 21)                # wider rows, in place (from the last row)
+    assert move(12, 30, 12)               # narrower rows, in place (from the first)
+    assert move(12, 0, 12)                # the same rows
+    assert not move(70, 2, 10) and w.peak == 70
+
+
+def test_the_compiled_held_values_are_numpys(monkeypatch):
+    """StreamSamples.block from _auditc.held and from numpy (_last_at and its
+    gathers): every array of every block the same, bit for bit, over a
+    network (held inputs r_i, receptions out of order). Made-up records, the
+    clip and the refusal: test_stream_blocks_hold_what_held_selects_..."""
+    from ppcnet import stream
+    if stream._c_held is None:
+        pytest.skip("ppcnet._auditc not built")
+    sc = load(CONFIGS / "hetero.yaml", ["horizon=3"])
+    tr = simulate(sc, latency=LatencyModel(LinkModel(0.01, 0.005, 0.05), seed=4))
+    whole = sample_reference(tr)
+    parts = {}
+    for how in ("compiled", "numpy"):
+        if how == "numpy":
+            monkeypatch.setattr(stream, "_c_held", None)
+        ss = StreamSamples(sc, 1e-3, network=True)
+        parts[how] = [ss.block(tr, whole.t[a:a + 211], whole.z[:, a:a + 211])
+                      for a in range(0, whole.t.size, 211)]
+        monkeypatch.undo()
+    for c, p in zip(*parts.values()):
+        for k in ("z0", "zhat0", "zhat", "s", "ehat"):
+            assert getattr(c, k).tobytes() == getattr(p, k).tobytes(), k
