@@ -91,12 +91,15 @@ def keep_freed_heap(mmap_threshold: int = 64 << 20, trim_threshold: int = 256 <<
     """glibc's malloc told to serve blocks up to ``mmap_threshold`` bytes
     from its heap and to give the heap's free top back to the system only
     past ``trim_threshold``, unless the environment already tunes it
-    (MALLOC_*_): the reference's audit makes numpy temporaries of 2 MB a
-    block (metrics.CHUNK) and its window (stream.GridWindow) tens of MB,
-    and with glibc's adaptive defaults the freed top was trimmed and every
-    new array paid its page faults again: `simulate` of 1000 followers took
-    about 100,000 page faults, 36,000 with these (0.1-0.3 s of about 2.6 s
-    on this machine). A process's setting, for the commands that are the
+    (MALLOC_*_): with glibc's adaptive defaults the freed top is trimmed
+    and a new array pays its page faults again. When the audit was numpy's
+    (temporaries of 2 MB a block, metrics.CHUNK), `simulate` of 1000
+    followers took about 100,000 page faults, 36,000 with these (0.1-0.3 s
+    of about 2.6 s on this machine); with its passes compiled
+    (audit_compiled) 67,000 against 43,000, and its time is the same either
+    way (1.87-2.07 s in-process, six pairs), while the paper's simulate
+    takes 12.4-13.2 ms in-process against 13.1-14.8 ms (faster in seven of eight
+    pairs). A process's setting, for the commands that are the
     whole process (console, KEEP_HEAP), not for the API or main() called in
     another program. False where it does not apply (not glibc)."""
     if any(k.startswith("MALLOC_") and k.endswith("_") for k in os.environ):
