@@ -65,6 +65,15 @@ static Py_buffer *get(bufs_t *B, PyObject *o, int ndim, const char *fmt, int wri
     return v;
 }
 
+/* a 2-d buffer read or written as [k * ncols + r]: its rows one after the other */
+static int packed(Py_buffer *v, const char *name) {
+    if (v->ndim == 2 && v->shape[0] > 1 && v->strides[0] != v->shape[1] * 8) {
+        PyErr_Format(PyExc_TypeError, "block: %s must be C-contiguous", name);
+        return 0;
+    }
+    return 1;
+}
+
 static int shape_is(Py_buffer *v, Py_ssize_t a, Py_ssize_t b, const char *name) {
     if (v->shape[0] != a || (v->ndim == 2 && v->shape[1] != b)) {
         PyErr_Format(PyExc_ValueError, "block: %s has the wrong shape", name);
@@ -120,6 +129,8 @@ static PyObject *block(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
         || !(thr = get(&B, args[13], 2, "d", 0, "thresholds")))
         goto done;
     Py_ssize_t K = off->shape[0], M = ext->shape[0], L = thr->shape[0];
+    if (!packed(off, "offsets") || !packed(ext, "extras") || !packed(thr, "thresholds"))
+        goto done;
     if (K > MAXK) {
         PyErr_SetString(PyExc_ValueError, "block: at most 4 offsets");
         goto done;
@@ -156,7 +167,8 @@ static PyObject *block(PyObject *self, PyObject *const *args, Py_ssize_t nargs) 
             goto done;
         Py_ssize_t a = i == 5 || i == 6 ? K : i == 8 ? M : i == 10 ? L : i == 7 ? T : N;
         Py_ssize_t c = i == 8 ? T : N;
-        if (!(dims[i] == 1 ? shape_is(o[i], a, 0, names[i]) : (a == 0 || shape_is(o[i], a, c, names[i]))))
+        if (!(dims[i] == 1 ? shape_is(o[i], a, 0, names[i]) : (a == 0 || shape_is(o[i], a, c, names[i])))
+            || !packed(o[i], names[i]))
             goto done;
     }
     const double *Z0 = (const double *)z0->buf, *ZH0 = sampled ? (const double *)zh0->buf : NULL;

@@ -8,10 +8,15 @@ N x T values (a block of 1000 followers x 262 columns: about 3 ms). The same dec
 (Audit._settled_rows) and, where a block may hold a new maximum or a
 violation, the same dense products as _add_bounded: metrics.py stays the
 definition, and tests/crosscheck/test_audit_compiled.py checks the two give
-the same values, bit for bit. A block of one column stays numpy's:
-np.linalg.norm(x, axis=0) sums an (N, T) block's rows one after the other,
-as the kernel does, but with T = 1 the rows are contiguous and numpy sums
-them pairwise, in another order (a leader error's last bit differed)."""
+the same values, bit for bit. Only blocks whose rows are contiguous are
+taken (takes): np.linalg.norm(x, axis=0) sums an (N, T) block's rows one
+after the other, as the kernel does, only where x's rows are its contiguous
+axis; with T = 1, or the monitor's grid (monitor.TelemetryGrid.samples:
+followers the fast axis), numpy sums pairwise, in another order (a leader
+error's last bit differed: fleet200, helper-41's monitor-layout probe), so
+those stay numpy's. s_i's row maxima are numpy's too (the sign of a zero
+maximum is numpy's SIMD reduction's own); the kernel's other extrema only
+enter the bound of Audit._settled_rows, where -0 and 0 decide alike."""
 
 from __future__ import annotations
 
@@ -26,6 +31,13 @@ except ImportError:                  # no compiler at install time: _add_bounded
 def available() -> bool:
     return _auditc is not None
 
+
+
+def takes(kernel, part) -> bool:
+    """Whether ``kernel`` (None: none built) audits this block: more than
+    one column, z's rows contiguous."""
+    return (kernel is not None and part.t.size > 1 and part.z.ndim == 2
+            and part.z.strides[1] == part.z.itemsize == 8)
 
 
 def _rows(x: np.ndarray) -> np.ndarray:
@@ -105,7 +117,7 @@ def add_bounded(audit, part, kernel: BlockKernel) -> None:
     counts["s_bound"] += int(k["s_count"][0])
     with np.errstate(all="ignore"):                   # sigma_min = 0: no bound (inf)
         counts["leader_bound"] += int((leader > k["bound_norm"][0] / cert.sigma_min).sum())
-    audit.max_s = np.maximum(audit.max_s, k["s_max"])
+    audit.max_s = np.maximum(audit.max_s, part.s.max(axis=1))     # numpy's (the docstring)
     audit.acc.add("leader_error", leader)
     audit.leader_final = leader[-1]
     audit.columns += part.t.size

@@ -183,8 +183,8 @@ class Audit:
 
     def add(self, part: Samples) -> None:
         if self.bounded:
-            return (audit_compiled.add_bounded(self, part, self._kernel)   # (t.size 1: its doc)
-                    if self._kernel is not None and part.t.size > 1 else self._add_bounded(part))
+            return (audit_compiled.add_bounded(self, part, self._kernel)  # (which: its doc)
+                    if audit_compiled.takes(self._kernel, part) else self._add_bounded(part))
         sc, cert, network, acc, counts = self.sc, self.cert, self.network, self.acc, self.counts
         sig = signals(sc, part, control=False)
         self._take("sampled", sig["sampled_norm"])

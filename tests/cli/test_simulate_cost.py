@@ -4,6 +4,7 @@ certificate, computed once per command. No timings: counts and names."""
 
 import json
 import os
+import platform
 import subprocess
 import sys
 
@@ -153,7 +154,7 @@ print(took, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 """
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+@pytest.mark.skipif(platform.libc_ver()[0] != "glibc", reason="glibc's mallopt")
 def test_a_kept_heap_serves_new_arrays_without_new_page_faults():
     """keep_freed_heap: freed 2 MB arrays come back from the heap, not as new
     pages (glibc's defaults trim the heap's top and fault them in again)."""
@@ -167,6 +168,7 @@ def test_a_kept_heap_serves_new_arrays_without_new_page_faults():
     _, plain = faults("plain")
     assert took == "True" and kept * 4 < plain, (kept, plain)       # 50 x 4 x 512 pages plain
     assert faults("keep", MALLOC_TRIM_THRESHOLD_="131072")[0] == "False"   # the user's tuning kept
+    assert faults("keep", GLIBC_TUNABLES="glibc.malloc.trim_threshold=131072")[0] == "False"
 
 
 @pytest.mark.parametrize("argv, kept", [(["simulate", PAPER, "--set", "horizon=1"], True),

@@ -132,3 +132,13 @@ def test_bad_arguments_raise_not_crash():
             audit_compiled._auditc.block(*args, out)
     with pytest.raises(TypeError):
         audit_compiled._auditc.block(*good)
+    wide = np.zeros((2, 2 * n))
+    for k, bad in [(11, wide[:, :n]), (12, wide[:, ::2][:, :n]), (13, np.broadcast_to(v, (2, n)))]:
+        args = list(good)                                 # side arrays read as [k n + r]
+        args[k] = bad
+        with pytest.raises((TypeError, ValueError)):
+            audit_compiled._auditc.block(*args, out)
+    strided = list(out)
+    strided[6] = np.zeros((2, 2 * n))[:1, ::2]            # cont_low, not its rows packed
+    with pytest.raises((TypeError, ValueError)):
+        audit_compiled._auditc.block(*good, tuple(strided))

@@ -303,3 +303,29 @@ def test_dbar_sup_written_out_is_the_old_one_bit_for_bit():
         args = (h, k, h * 10 ** rng.uniform(-2, 1), rho0 * rng.uniform(0.01, 1.0), rho0,
                 rho_inf, 10 ** rng.uniform(-2, 1), 10 ** rng.uniform(-1, 2))
         assert repr(_dbar_sup(*args)) == repr(_old_dbar_sup(*args)), args
+
+
+def test_a_block_in_the_monitors_layout_is_audited_as_numpy_does(passes):
+    """The monitor's grid has the followers as the fast axis (monitor.TelemetryGrid.samples),
+    where numpy's norm over followers sums pairwise: such a block is not the kernel's
+    (audit_compiled.takes), and the figures are numpy's whichever way (helper-41's case)."""
+    sc = _generated(200, "random", 1, 10.0)
+    rng = np.random.default_rng(11)
+    parts = []
+    for p in _random_blocks(sc, rng, 6, 120):
+        z, zhat, s = (np.ascontiguousarray(x.T).T for x in (p.z, p.zhat, p.s))  # (N, T), N fast
+        parts.append(Samples(p.t, p.z0, p.zhat0, z, zhat, s))
+    assert not audit_compiled.takes(True, parts[0]) and parts[0].z.strides[0] == 8
+    cert = certify(sc)
+    audits = []
+    for kernel in (True, False):
+        a = metrics.Audit(sc, cert)
+        if not kernel:
+            a._kernel = None
+        for p in parts:
+            a.add(p)
+        audits.append(a)
+    ours, numpys = audits
+    assert repr(ours.leader_final) == repr(numpys.leader_final) and ours.counts == numpys.counts
+    for key in ("sampled", "continuous", "leader_error"):
+        assert repr(ours.acc.max(key)) == repr(numpys.acc.max(key))

@@ -81,6 +81,8 @@ def test_simulate_with_the_svd_meanwhile_gives_the_same_summary(monkeypatch):
     same summary as with the thread off."""
     from ppcnet import graph
     from ppcnet.api import _injected, reference
+    from ppcnet.certificate import certify
+    before = certify(_fleet(300, horizon=0.5))            # made before any run, as it was
     out = []
     for start in (graph.SIGMA_THREAD_FROM, 10**9):
         monkeypatch.setattr(graph, "SIGMA_THREAD_FROM", start)
@@ -89,4 +91,5 @@ def test_simulate_with_the_svd_meanwhile_gives_the_same_summary(monkeypatch):
         s = dict(r.summary)
         s.pop("wall_time")
         out.append((s, r.certificate.sigma_min))
-    assert out[0] == out[1] and repr(out[0][1]) == repr(out[1][1])
+        assert r.certificate == before
+    assert out[0] == out[1] and repr(out[0][1]) == repr(out[1][1]) == repr(before.sigma_min)

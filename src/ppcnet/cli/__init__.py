@@ -87,22 +87,26 @@ KEEP_HEAP = frozenset({"simulate"})
 _M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
 
 
-def keep_freed_heap(mmap_threshold: int = 64 << 20, trim_threshold: int = 256 << 20) -> bool:
+def keep_freed_heap(mmap_threshold: int = 32 << 20, trim_threshold: int = 256 << 20) -> bool:
     """glibc's malloc told to serve blocks up to ``mmap_threshold`` bytes
     from its heap and to give the heap's free top back to the system only
-    past ``trim_threshold``, unless the environment already tunes it
-    (MALLOC_*_): with glibc's adaptive defaults the freed top is trimmed
-    and a new array pays its page faults again. When the audit was numpy's
+    past ``trim_threshold``, unless the environment already tunes it (a
+    MALLOC_*_ variable, or glibc.malloc in GLIBC_TUNABLES; 32 MB: the most
+    glibc up to 2.34 accepts, HEAP_MAX_SIZE / 2). With glibc's adaptive
+    defaults the freed top is trimmed and a new array pays its page faults
+    again. When the audit was numpy's
     (temporaries of 2 MB a block, metrics.CHUNK), `simulate` of 1000
-    followers took about 100,000 page faults, 36,000 with these (0.1-0.3 s
-    of about 2.6 s on this machine); with its passes compiled
-    (audit_compiled) 67,000 against 43,000, and its time is the same either
-    way (1.87-2.07 s in-process, six pairs), while the paper's simulate
-    takes 12.4-13.2 ms in-process against 13.1-14.8 ms (faster in seven of eight
-    pairs). A process's setting, for the commands that are the
-    whole process (console, KEEP_HEAP), not for the API or main() called in
-    another program. False where it does not apply (not glibc)."""
-    if any(k.startswith("MALLOC_") and k.endswith("_") for k in os.environ):
+    followers took about 100,000 page faults, 36,000 with these (64 MB
+    then; 0.1-0.3 s of about 2.6 s on this machine). With its passes
+    compiled (audit_compiled): 68,000 against 49,000, and the same time
+    either way (1.95-2.24 s against 2.00-2.20 s in-process, four pairs),
+    while the paper's simulate takes 12.8-16.5 ms in-process against
+    13.5-18.9 ms (faster in six of eight pairs). A process's setting, for
+    the commands that are the whole process (console, KEEP_HEAP), not for
+    the API or main() called in another program. False where it does not
+    apply (not glibc) or glibc refuses a value (each is tried on its own)."""
+    if (any(k.startswith("MALLOC_") and k.endswith("_") for k in os.environ)
+            or "glibc.malloc" in os.environ.get("GLIBC_TUNABLES", "")):
         return False
     import ctypes
     try:
@@ -110,8 +114,9 @@ def keep_freed_heap(mmap_threshold: int = 64 << 20, trim_threshold: int = 256 <<
     except (OSError, AttributeError):
         return False
     mallopt.argtypes, mallopt.restype = (ctypes.c_int, ctypes.c_int), ctypes.c_int
-    return bool(mallopt(_M_MMAP_THRESHOLD, mmap_threshold)) and bool(
-        mallopt(_M_TRIM_THRESHOLD, trim_threshold))
+    took = [bool(mallopt(_M_MMAP_THRESHOLD, mmap_threshold)),        # each on its own
+            bool(mallopt(_M_TRIM_THRESHOLD, trim_threshold))]
+    return all(took)
 
 
 def console() -> int:
