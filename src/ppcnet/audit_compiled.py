@@ -32,7 +32,6 @@ def available() -> bool:
     return _auditc is not None
 
 
-
 def takes(kernel, part) -> bool:
     """Whether ``kernel`` (None: none built) audits this block: more than
     one column, z's rows contiguous."""

@@ -60,9 +60,9 @@ class GridWindow:
         before, paid its page faults each time: 0.1-0.2 s of a 1000-follower
         simulate (the window then grows to 36 MB)."""
         n, size, buf = self.n, self.n * width, self._buf
-        if kept and buf.size >= size:
+        if buf.size >= size:
             old = self.z.shape[1]
-            for r in (range(n - 1, -1, -1) if width >= old else range(n)):
+            for r in (range(n - 1, -1, -1) if width >= old else range(n)) if kept else ():
                 buf[r * width:r * width + kept] = buf[r * old + start:r * old + start + kept]
         else:
             buf = np.empty(2 * size if kept else size)

@@ -347,7 +347,8 @@ def test_the_window_moves_its_columns_within_its_buffer_both_ways():
     assert move(50, 9, 21)                # wider rows, in place (from the last row)
     assert move(12, 30, 12)               # narrower rows, in place (from the first)
     assert move(12, 0, 12)                # the same rows
-    assert not move(70, 2, 10) and w.peak == 70
+    assert move(9, 0, 0)                  # nothing kept: the buffer reused as it is
+    assert not move(70, 2, 7) and w.peak == 70
 
 
 def test_the_compiled_held_values_are_numpys(monkeypatch):
