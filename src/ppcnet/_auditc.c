@@ -58,7 +58,7 @@ static Py_buffer *get(bufs_t *B, PyObject *o, int ndim, const char *fmt, int wri
     if (v->ndim != ndim || v->itemsize != 8 || v->format == NULL
         || !(strcmp(v->format, fmt) == 0 || (fmt[0] == 'q' && strcmp(v->format, "l") == 0))
         || (ndim >= 1 && v->shape[ndim - 1] > 1 && v->strides[ndim - 1] != 8)) {
-        PyErr_Format(PyExc_TypeError, "block: %s must be %d-d %s with contiguous rows", name,
+        PyErr_Format(PyExc_TypeError, "_auditc: %s must be %d-d %s with contiguous rows", name,
                      ndim, fmt[0] == 'q' ? "int64" : "float64");
         return NULL;
     }
@@ -68,7 +68,7 @@ static Py_buffer *get(bufs_t *B, PyObject *o, int ndim, const char *fmt, int wri
 /* a 2-d buffer read or written as [k * ncols + r]: its rows one after the other */
 static int packed(Py_buffer *v, const char *name) {
     if (v->ndim == 2 && v->shape[0] > 1 && v->strides[0] != v->shape[1] * 8) {
-        PyErr_Format(PyExc_TypeError, "block: %s must be C-contiguous", name);
+        PyErr_Format(PyExc_TypeError, "_auditc: %s must be C-contiguous", name);
         return 0;
     }
     return 1;
@@ -76,7 +76,7 @@ static int packed(Py_buffer *v, const char *name) {
 
 static int shape_is(Py_buffer *v, Py_ssize_t a, Py_ssize_t b, const char *name) {
     if (v->shape[0] != a || (v->ndim == 2 && v->shape[1] != b)) {
-        PyErr_Format(PyExc_ValueError, "block: %s has the wrong shape", name);
+        PyErr_Format(PyExc_ValueError, "_auditc: %s has the wrong shape", name);
         return 0;
     }
     return 1;

@@ -162,54 +162,10 @@ class StreamSamples:
         nb = int(np.searchsorted(bc["t"], last, "right"))   # the records are in time order
         self._bpos += nb
         bt, bv = bc["t"][:nb], bc["value"][:nb]
-        brow = self._rows(bc["node"][:nb])
-        rows = self._bt.size
-        if _c_held is not None:
-            return self._block_compiled(trace, t, z, last, bt, bv, brow)
-        k = _last_at(brow, bt, rows, t)
-        orphan = (k[:, 0] < rows) & ~self._known
-        for q in np.flatnonzero(orphan):      # _held's clip: before a node's first sample, that one
-            mine = np.flatnonzero(brow == q)
-            if mine.size == 0:
-                node = LEADER if q == 0 else self._ids[q - 1]
-                raise ValueError(f"node {node} has no broadcast at or before t = {t[0]!r}")
-            k[q, k[q] < rows] = rows + mine[0]
-        zhat = np.concatenate([self._bv, bv])[k]
-        done = k[:, -1] >= rows
-        self._bt[done], self._bv[done] = bt[k[done, -1] - rows], bv[k[done, -1] - rows]
-        self._known |= done
-        uc = trace.updates.since(self._upos)
-        nu = int(np.searchsorted(uc["t"], last, "right"))
-        self._upos += nu
-        if self._r is not None and "r" not in uc:
-            raise ValueError("the trace's updates carry no held inputs (r_i)")
-        ut, us = uc["t"][:nu], uc["s_after"][:nu]
-        n = self._tu.size
-        k = _last_at(self._rows(uc["node"][:nu]) - 1, ut, n, t)
-        tu, su = np.concatenate([self._tu, ut])[k], np.concatenate([self._su, us])[k]
-        s = s_decay(su, t - tu, self._theta)
-        ehat = None
-        if self._r is not None:
-            ru = np.concatenate([self._r, uc["r"][:nu]])[k]
-            ehat = self._h * z - ru
-        done = k[:, -1] >= n
-        self._tu[done], self._su[done] = tu[done, -1], su[done, -1]
-        if self._r is not None:
-            self._r[done] = ru[done, -1]
-        return Samples(t, self._z0(t), zhat[0], z, zhat[1:], s, ehat)
-
-
-    def _block_compiled(self, trace, t, z, last, bt, bv, brow) -> Samples:
-        """block() from _auditc.held: each row's held values straight from the
-        records (what _last_at's index and its gathers give, the same values)."""
-        rows, n, T = self._bt.size, self._tu.size, t.size
-        zhat, first, final = np.empty((rows, T)), np.empty(rows, np.int64), np.empty(rows, np.int64)
-        _c_held(np.ascontiguousarray(brow, np.int64), _f64(bt), t, (~self._known).view(np.uint8),
-                ((self._bv, _f64(bv), zhat),), first, final)
-        orphan = ~self._known & (first < 0)
-        if orphan.any():                  # _held's clip: a node's first sample, and it has none
-            q = int(np.flatnonzero(orphan)[0])
-            node = LEADER if q == 0 else self._ids[q - 1]
+        (zhat,), final, unseen = _hold(self._rows(bc["node"][:nb]), bt, t, ((self._bv, bv),),
+                                       clip=~self._known)
+        if unseen is not None:            # _held's clip: a node's first sample, and it has none
+            node = LEADER if unseen == 0 else self._ids[unseen - 1]
             raise ValueError(f"node {node} has no broadcast at or before t = {t[0]!r}")
         done = final >= 0
         self._bt[done], self._bv[done] = bt[final[done]], bv[final[done]]
@@ -219,22 +175,46 @@ class StreamSamples:
         self._upos += nu
         if self._r is not None and "r" not in uc:
             raise ValueError("the trace's updates carry no held inputs (r_i)")
-        ut, us = _f64(uc["t"][:nu]), _f64(uc["s_after"][:nu])
-        tu, su = np.empty((n, T)), np.empty((n, T))
-        cols = [(self._tu, ut, tu), (self._su, us, su)]
+        cols = [(self._tu, uc["t"][:nu]), (self._su, uc["s_after"][:nu])]
         if self._r is not None:
-            ru = np.empty((n, T))
-            cols.append((self._r, _f64(uc["r"][:nu]), ru))
-        urow = np.ascontiguousarray(self._rows(uc["node"][:nu]) - 1, np.int64)
-        final = np.empty(n, np.int64)
-        _c_held(urow, ut, t, np.zeros(n, np.uint8), tuple(cols), np.empty(n, np.int64), final)
+            cols.append((self._r, uc["r"][:nu]))
+        held, final, _ = _hold(self._rows(uc["node"][:nu]) - 1, uc["t"][:nu], t, cols)
+        tu, su = held[:2]
         s = s_decay(su, t - tu, self._theta)
-        ehat = None if self._r is None else self._h * z - ru
+        ehat = None if self._r is None else self._h * z - held[2]
         done = final >= 0
         self._tu[done], self._su[done] = tu[done, -1], su[done, -1]
         if self._r is not None:
-            self._r[done] = ru[done, -1]
+            self._r[done] = held[2][done, -1]
         return Samples(t, self._z0(t), zhat[0], z, zhat[1:], s, ehat)
+
+
+def _hold(rows: np.ndarray, times: np.ndarray, t: np.ndarray, cols, clip=None):
+    """What each of n rows holds at the instants ``t`` of a block, for each
+    (prev (n,), values) of ``cols``: the values of its last record (``rows``,
+    ``times``: in time order, none after t[-1]) at or before each instant,
+    else prev; where ``clip`` (n,) is set, its first record's before that
+    (_held's clip). Returns (the (n, T) arrays, each row's last record or -1,
+    the first clipped row without any record or None). _auditc.held where it
+    is built, else _last_at's index and numpy's gathers: the same values."""
+    n, T = len(cols[0][0]), t.size
+    if _c_held is not None:
+        held = [np.empty((n, T)) for _ in cols]
+        first, final = np.empty(n, np.int64), np.empty(n, np.int64)
+        _c_held(np.ascontiguousarray(rows, np.int64), _f64(times), t,
+                np.zeros(n, np.uint8) if clip is None else clip.view(np.uint8),
+                tuple((prev, _f64(v), out) for (prev, v), out in zip(cols, held)), first, final)
+        bad = np.flatnonzero(clip & (first < 0)) if clip is not None else ()
+        return held, final, int(bad[0]) if len(bad) else None
+    k = _last_at(rows, times, n, t)
+    if clip is not None:
+        for q in np.flatnonzero((k[:, 0] < n) & clip):
+            mine = np.flatnonzero(rows == q)
+            if mine.size == 0:
+                return [None] * len(cols), k[:, -1], int(q)
+            k[q, k[q] < n] = n + mine[0]
+    held = [np.concatenate([prev, v])[k] for prev, v in cols]
+    return held, np.where(k[:, -1] >= n, k[:, -1] - n, -1), None
 
 
 def _f64(x) -> np.ndarray:
